@@ -1,0 +1,205 @@
+"""DDPG (URLB's state-based variant) with a generic skill input, and DIAYN's discriminator on top."""
+from __future__ import annotations
+
+import contextlib
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .config import AgentConfig
+from .fusion import SkillHead, PassThrough
+
+ACTION_LIMIT = 1.0 - 1e-6
+
+
+def orthogonal_init(module: nn.Module) -> None:
+    if isinstance(module, nn.Linear):
+        nn.init.orthogonal_(module.weight)
+        nn.init.zeros_(module.bias)
+
+
+class Actor(nn.Module):
+    """(obs ‖ z) -> hidden -> LayerNorm -> tanh -> hidden -> ReLU -> action -> tanh: the mean action."""
+
+    def __init__(self, obs_dim: int, skill_dim: int, action_dim: int, hidden: int):
+        super().__init__()
+        self.trunk = nn.Sequential(nn.Linear(obs_dim + skill_dim, hidden), nn.LayerNorm(hidden), nn.Tanh())
+        self.policy = nn.Sequential(nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, action_dim))
+        self.apply(orthogonal_init)
+
+    def forward(self, obs: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self.policy(self.trunk(torch.cat([obs, z], -1))))
+
+
+class Critic(nn.Module):
+    """Twin Q: a shared trunk (obs ‖ z ‖ a) -> hidden -> LayerNorm -> tanh, two heads hidden -> ReLU -> 1."""
+
+    def __init__(self, obs_dim: int, skill_dim: int, action_dim: int, hidden: int):
+        super().__init__()
+        self.trunk = nn.Sequential(
+            nn.Linear(obs_dim + skill_dim + action_dim, hidden), nn.LayerNorm(hidden), nn.Tanh()
+        )
+        self.q1 = nn.Sequential(nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, 1))
+        self.q2 = nn.Sequential(nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, 1))
+        self.apply(orthogonal_init)
+
+    def forward(self, obs, z, action):
+        h = self.trunk(torch.cat([obs, z, action], -1))
+        return self.q1(h), self.q2(h)
+
+
+class Discriminator(nn.Module):
+    """DIAYN's q(z | s): obs -> hidden -> ReLU -> hidden -> ReLU -> skill logits."""
+
+    def __init__(self, obs_dim: int, skill_dim: int, hidden: int):
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.Linear(obs_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, skill_dim)
+        )
+        self.apply(orthogonal_init)
+
+    def forward(self, obs):
+        return self.net(obs)
+
+
+def clipped_noise_action(mean: torch.Tensor, std: float, clip: float | None) -> torch.Tensor:
+    """mean + N(0, std) noise (clipped to ±clip when given), clamped inside the action box.
+
+    The gradient flows through `mean` (as URLB's truncated normal does).
+    """
+    noise = torch.randn_like(mean) * std
+    if clip is not None:
+        noise = noise.clamp(-clip, clip)
+    return (mean + noise).clamp(-ACTION_LIMIT, ACTION_LIMIT)
+
+
+class DDPGAgent(nn.Module):
+    """DDPG whose actor and critic take a skill input z̃ produced by a `SkillHead` from (obs, meta).
+
+    The replay buffer stores `meta` (whatever the run fed as skill: a one-hot, or nothing); the
+    head turns it into z̃. For plain DDPG and the sequential DIAYN methods the head passes meta
+    through; the fusion heads of Table 3.1 replace it (see fusion.py). With `diayn=True` the agent
+    also owns DIAYN's discriminator and learns from the intrinsic reward instead of the task's.
+    """
+
+    def __init__(self, obs_dim: int, action_dim: int, cfg: AgentConfig, meta_dim: int,
+                 head: SkillHead | None = None, diayn: bool = False, device: str = "cpu"):
+        super().__init__()
+        self.cfg, self.obs_dim, self.action_dim, self.meta_dim = cfg, obs_dim, action_dim, meta_dim
+        self.head = head if head is not None else PassThrough(meta_dim)
+        z_dim = self.head.out_dim
+        self.actor = Actor(obs_dim, z_dim, action_dim, cfg.hidden_dim)
+        self.critic = Critic(obs_dim, z_dim, action_dim, cfg.hidden_dim)
+        self.critic_target = Critic(obs_dim, z_dim, action_dim, cfg.hidden_dim)
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        self.critic_target.requires_grad_(False)
+        self.discriminator = Discriminator(obs_dim, cfg.skill_dim, cfg.hidden_dim) if diayn else None
+        self.to(device)
+        self.device = torch.device(device)
+        self.build_optimisers()
+
+    def build_optimisers(self) -> None:
+        """(Re)create the optimisers; call after loading pretrained weights or swapping the head."""
+        lr = self.cfg.lr
+        self.actor_opt = torch.optim.Adam([*self.actor.parameters(), *self.head.parameters()], lr=lr)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=lr)
+        self.disc_opt = torch.optim.Adam(self.discriminator.parameters(), lr=lr) if self.discriminator else None
+        self._target_params = list(self.critic_target.parameters())
+        self._online_params = list(self.critic.parameters())
+
+    def autocast(self):
+        """bf16 autocast for the forward passes when the config asks for it, else nothing."""
+        if self.cfg.precision == "bf16":
+            return torch.autocast(self.device.type, dtype=torch.bfloat16)
+        return contextlib.nullcontext()
+
+    # ---- acting -------------------------------------------------------------------------------
+    @torch.no_grad()
+    def act(self, obs, meta, explore: bool):
+        obs_t = torch.as_tensor(obs, device=self.device).unsqueeze(0)
+        meta_t = torch.as_tensor(meta, device=self.device).unsqueeze(0)
+        with self.autocast():
+            mean = self.actor(obs_t, self.head(obs_t, meta_t)).float()
+        action = clipped_noise_action(mean, self.cfg.stddev, None) if explore else mean
+        return action[0].cpu().numpy()
+
+    # ---- learning -----------------------------------------------------------------------------
+    def intrinsic_reward(self, next_obs: torch.Tensor, skill: torch.Tensor) -> torch.Tensor:
+        """DIAYN: log q(z | s') - log p(z), with p(z) uniform over the skills."""
+        logits = self.discriminator(next_obs).float()
+        log_q = (F.log_softmax(logits, -1) * skill).sum(-1, keepdim=True)
+        return log_q + math.log(self.cfg.skill_dim)
+
+    def update(self, batch: dict) -> dict:
+        """One gradient step of every learner on a batch of tensors; returns 0-d metric tensors.
+
+        Metrics stay tensors so that a GPU run does not synchronise at every update.
+        """
+        obs, action, next_obs = batch["obs"], batch["action"], batch["next_obs"]
+        reward = batch["reward"].unsqueeze(-1)
+        discount = batch["discount"].unsqueeze(-1)
+        meta, next_meta = batch["meta"], batch["next_meta"]
+        metrics = {}
+
+        if self.discriminator is not None:
+            # Following URLB: the discriminator learns q(z_t | s_{t+n}) on the n-step next state, and
+            # the intrinsic reward at that state replaces the task reward of the n-step return.
+            with self.autocast():
+                logits = self.discriminator(next_obs).float()
+            disc_loss = F.cross_entropy(logits, meta.argmax(-1))
+            self.disc_opt.zero_grad(set_to_none=True)
+            disc_loss.backward()
+            self.disc_opt.step()
+            with torch.no_grad():
+                log_q = (F.log_softmax(logits.detach(), -1) * meta).sum(-1, keepdim=True)
+                reward = log_q + math.log(self.cfg.skill_dim)
+                metrics["disc_loss"] = disc_loss.detach()
+                metrics["disc_acc"] = (logits.argmax(-1) == meta.argmax(-1)).float().mean()
+                metrics["intrinsic_reward"] = reward.mean()
+
+        metrics.update(self.update_critic(obs, action, reward, discount, next_obs, meta, next_meta))
+        metrics.update(self.update_actor(obs, meta))
+        self.soft_update_target()
+        return metrics
+
+    def update_critic(self, obs, action, reward, discount, next_obs, meta, next_meta) -> dict:
+        # The critic sees z̃ detached: z̃ is an input the policy chooses, not something the TD loss
+        # should reshape (that would let the head chase easy-to-fit values instead of better actions).
+        with torch.no_grad(), self.autocast():
+            z_next = self.head(next_obs, next_meta)
+            # target action from the current actor plus clipped noise (no target actor, as URLB)
+            next_action = clipped_noise_action(self.actor(next_obs, z_next).float(), self.cfg.stddev,
+                                               self.cfg.stddev_clip)
+            tq1, tq2 = self.critic_target(next_obs, z_next, next_action)
+            target = reward + discount * torch.min(tq1, tq2).float()
+        with self.autocast():
+            z = self.head(obs, meta).detach()
+            q1, q2 = self.critic(obs, z, action)
+        critic_loss = F.mse_loss(q1.float(), target) + F.mse_loss(q2.float(), target)
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_opt.step()
+        return {"critic_loss": critic_loss.detach(), "q": q1.detach().float().mean(),
+                "target_q": target.mean()}
+
+    def update_actor(self, obs, meta) -> dict:
+        # The actor loss reaches the actor and the skill head: z̃ is part of the policy, so the
+        # head (w of `simple`, g of the controllers) moves z̃ toward mixes the critic values more.
+        self.critic.requires_grad_(False)  # no weight gradients for the critic from this loss
+        with self.autocast():
+            z = self.head(obs, meta)
+            action = clipped_noise_action(self.actor(obs, z).float(), self.cfg.stddev, self.cfg.stddev_clip)
+            q1, q2 = self.critic(obs, z, action)
+        actor_loss = -torch.min(q1, q2).float().mean()
+        self.actor_opt.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        self.actor_opt.step()
+        self.critic.requires_grad_(True)
+        return {"actor_loss": actor_loss.detach()}
+
+    @torch.no_grad()
+    def soft_update_target(self) -> None:
+        # one fused call over all parameters instead of a Python loop per tensor
+        torch._foreach_lerp_(self._target_params, self._online_params, self.cfg.tau)

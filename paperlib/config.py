@@ -1,0 +1,109 @@
+"""Every hyperparameter in one place: the agent's settings and the three run profiles, as data."""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """DDPG + DIAYN settings; the defaults are thesis Table A.2 (= URLB's, for states)."""
+
+    hidden_dim: int = 1024
+    batch_size: int = 1024  # the thesis table prints "24"; URLB's value is 1024
+    lr: float = 1e-4
+    gamma: float = 0.99
+    nstep: int = 3
+    tau: float = 0.01
+    stddev: float = 0.2
+    stddev_clip: float = 0.3
+    update_every: int = 2
+    skill_dim: int = 16
+    skill_every: int = 50  # steps between skill resamples (pretraining, urlb_diayn)
+    # "fp32": plain eager float32.  "bf16": matmuls under bfloat16 autocast (fast on CPUs with
+    # AMX/AVX512-bf16 and on GPUs); parameters, optimiser state and losses stay float32.
+    precision: str = "fp32"
+
+
+@dataclass(frozen=True)
+class Profile:
+    """How big the runs are. A profile changes numbers, never code paths."""
+
+    name: str
+    agent: AgentConfig
+    replay_capacity: int
+    seed_frames: int  # uniform random actions and no updates, at the start of every run
+    pretrain_frames: int
+    snapshot_frames: tuple[int, ...]  # pretraining snapshots; the last one is what fine-tuning loads
+    finetune_frames: int
+    long_finetune_frames: int  # figure 4.3
+    eval_every: int
+    eval_episodes: int
+    seeds: tuple[int, ...]
+    orig_diayn_select_episodes: int  # episodes per skill when `orig_diayn` picks its skill
+    description: str = ""
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+PROFILES: dict[str, Profile] = {
+    "tiny": Profile(
+        name="tiny",
+        agent=AgentConfig(hidden_dim=32, batch_size=32),
+        replay_capacity=20_000,
+        seed_frames=200,
+        pretrain_frames=1_000,
+        snapshot_frames=(500, 1_000),
+        finetune_frames=1_000,
+        long_finetune_frames=1_500,
+        eval_every=500,
+        eval_episodes=1,
+        seeds=(0,),
+        orig_diayn_select_episodes=1,
+        description="CI: every code path of the DAG in minutes on 2 CPU cores; numbers mean nothing",
+    ),
+    "small": Profile(
+        name="small",
+        agent=AgentConfig(hidden_dim=256, batch_size=256, precision="bf16"),
+        replay_capacity=200_000,
+        seed_frames=4_000,
+        pretrain_frames=100_000,
+        snapshot_frames=(50_000, 100_000),
+        finetune_frames=20_000,
+        long_finetune_frames=60_000,
+        eval_every=5_000,
+        eval_episodes=5,
+        seeds=(0, 1),
+        orig_diayn_select_episodes=1,
+        description="laptop: real but smaller runs (2 cores, a few hours for every figure)",
+    ),
+    "paper": Profile(
+        name="paper",
+        agent=AgentConfig(precision="bf16"),
+        replay_capacity=1_000_000,
+        seed_frames=4_000,
+        pretrain_frames=2_000_000,
+        snapshot_frames=(100_000, 500_000, 1_000_000, 2_000_000),
+        finetune_frames=100_000,
+        long_finetune_frames=2_000_000,
+        eval_every=10_000,
+        eval_episodes=10,
+        seeds=(0, 1, 2),
+        orig_diayn_select_episodes=1,
+        description="thesis Table A.2 exactly; meant for a GPU",
+    ),
+}
+
+
+def get_profile(name: str) -> Profile:
+    """The named profile, or a ValueError that lists the valid names."""
+    try:
+        return PROFILES[name]
+    except KeyError:
+        raise ValueError(f"unknown profile {name!r}; valid profiles: {', '.join(PROFILES)}") from None
+
+
+def with_agent(profile: Profile, **changes) -> Profile:
+    """A copy of `profile` with some agent settings changed (benchmarks, tests)."""
+    return dataclasses.replace(profile, agent=dataclasses.replace(profile.agent, **changes))

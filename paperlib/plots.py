@@ -1,0 +1,90 @@
+"""Figures and tables of the thesis, drawn from the runs' eval tables into the profile's figures folder."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless by default; notebooks show the saved files
+import matplotlib.pyplot as plt
+import pandas as pd
+import seaborn as sns
+
+from . import dag, paths
+from .config import Profile, get_profile
+from .methods import METHODS
+from .results import aggregate_over_seeds, atomic_write, final_returns, read_eval_curves, write_table
+
+
+def _save(fig, out: Path) -> list[Path]:
+    written = []
+    for ext in ("png", "pdf"):
+        written.append(atomic_write(out.with_suffix(f".{ext}"), lambda tmp, e=ext: fig.savefig(tmp, format=e, dpi=150,
+                                                                                               bbox_inches="tight")))
+    plt.close(fig)
+    return written
+
+
+def return_curves(curves: pd.DataFrame, title: str, ax=None):
+    """Mean ± standard error over seeds of the eval return against frames, one line per method."""
+    agg = aggregate_over_seeds(curves)
+    if ax is None:
+        _, ax = plt.subplots(figsize=(6.4, 4.2))
+    palette = dict(zip(METHODS, sns.color_palette("tab10", len(METHODS))))
+    for method, g in agg.groupby("method", sort=False):
+        label = f"{METHODS[method].label} (n={int(g['seeds'].max())})"
+        ax.plot(g["frame"], g["mean"], label=label, color=palette[method])
+        ax.fill_between(g["frame"], g["mean"] - g["se"], g["mean"] + g["se"], alpha=0.2, color=palette[method])
+    ax.set_xlabel("fine-tuning frames")
+    ax.set_ylabel("episode return")
+    ax.set_title(title, fontsize=10)
+    ax.legend(fontsize=7)
+    return ax.figure
+
+
+def table_3_1() -> pd.DataFrame:
+    """Thesis Table 3.1, rendered from the method registry."""
+    return pd.DataFrame([dict(method=m.name, name=m.label, class_=m.klass, skill_input=m.skill_input,
+                              trained=m.trained, pretrained=m.pretrained) for m in METHODS.values()]
+                        ).rename(columns={"class_": "class"})
+
+
+def make_figure(figure_id: str, profile: str | Profile, build: str | Path = "build") -> list[Path]:
+    """Draw `figure_id` for `profile` from its runs; returns the files written."""
+    profile = get_profile(profile) if isinstance(profile, str) else profile
+    runs = dag.get_figure_runs(figure_id, profile)
+    out = paths.figures_dir(build, profile.name) / figure_id
+    if figure_id == "table-3.1":
+        t = table_3_1()
+        return [atomic_write(out.with_suffix(".md"), lambda tmp: Path(tmp).write_text(t.to_markdown(index=False))),
+                atomic_write(out.with_suffix(".tex"), lambda tmp: Path(tmp).write_text(
+                    t.to_latex(index=False, caption="Fine-tuning methods (thesis Table 3.1), from paperlib.methods.",
+                               label="tab:methods"))),
+                write_table(t, out.with_suffix(".csv"))]
+    curves = read_eval_curves([dag.eval_table(build, profile, r) for r in runs])
+    frames = max(r.frames for r in runs)
+    seeds = sorted({r.seed for r in runs})
+    what = {"figure-4.2": "fine-tuning on walker_run (thesis Fig. 4.2)",
+            "figure-4.3": "long fine-tuning on walker_run (thesis Fig. 4.3)"}[figure_id]
+    title = f"{what}\nprofile={profile.name}, {frames} frames, seeds={seeds}, mean ± s.e."
+    fig = return_curves(curves, title)
+    written = _save(fig, out)
+    finals = final_returns(curves).groupby("method")["episode_return"].agg(["mean", "sem", "count"]).reset_index()
+    written.append(write_table(curves, out.with_name(f"{figure_id}_curves.csv")))
+    written.append(write_table(finals, out.with_name(f"{figure_id}_final.csv")))
+    return written
+
+
+def pretraining_diagnostics(metrics: pd.DataFrame, title: str = ""):
+    """What DIAYN learned over time: discriminator accuracy (chance = 1/16) and intrinsic reward."""
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.2))
+    if len(metrics):
+        axes[0].plot(metrics["frame"], metrics["disc_acc"])
+        axes[1].plot(metrics["frame"], metrics["intrinsic_reward"])
+    axes[0].axhline(1 / 16, ls="--", c="gray", label="chance")
+    axes[0].set(xlabel="frame", ylabel="discriminator accuracy", ylim=(0, 1))
+    axes[0].legend()
+    axes[1].set(xlabel="frame", ylabel="intrinsic reward log q(z|s') - log p(z)")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig

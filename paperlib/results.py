@@ -1,0 +1,62 @@
+"""Run outputs on disk: atomic writes, eval-curve tables, and their aggregation over seeds."""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+EVAL_COLUMNS = ["phase", "task", "method", "seed", "profile", "frame", "episode_return",
+                "return_std", "episodes", "wall_s"]
+
+
+def atomic_write(path: str | Path, write) -> Path:
+    """Call write(tmp_path) and rename the result onto `path`, so `path` is never half-written."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+    return path
+
+
+def write_table(df: pd.DataFrame, path: str | Path) -> Path:
+    return atomic_write(path, lambda tmp: df.to_csv(tmp, index=False))
+
+
+def write_json(obj, path: str | Path) -> Path:
+    return atomic_write(path, lambda tmp: Path(tmp).write_text(json.dumps(obj, indent=2, default=str)))
+
+
+def read_eval_curves(paths) -> pd.DataFrame:
+    """Concatenate eval tables; a missing one is an error that names it."""
+    paths = [Path(p) for p in paths]
+    missing = [str(p) for p in paths if not p.exists()]
+    if missing:
+        raise FileNotFoundError(f"eval tables not found (run their targets first): {', '.join(missing)}")
+    return pd.concat([pd.read_csv(p) for p in paths], ignore_index=True)
+
+
+def aggregate_over_seeds(curves: pd.DataFrame, by=("task", "method", "frame")) -> pd.DataFrame:
+    """Mean and standard error (over seeds) of the episode return at each frame."""
+    def sem(x):
+        return x.std(ddof=1) / np.sqrt(len(x)) if len(x) > 1 else 0.0
+
+    g = curves.groupby(list(by))["episode_return"]
+    out = g.agg(mean="mean", se=sem, seeds="count").reset_index()
+    return out
+
+
+def final_returns(curves: pd.DataFrame) -> pd.DataFrame:
+    """Each run's return at its last evaluated frame."""
+    last = curves.loc[curves.groupby(["task", "method", "seed"])["frame"].idxmax()]
+    return last.reset_index(drop=True)

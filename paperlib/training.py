@@ -1,0 +1,276 @@
+"""One training loop for both phases: reward-free DIAYN pretraining and fine-tuning on a task reward."""
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+from tqdm.auto import tqdm
+
+from . import envs
+from .agents import DDPGAgent
+from .config import Profile, get_profile
+from .methods import Method, get_method
+from .replay import ReplayBuffer
+from .results import write_json, write_table, atomic_write
+
+
+def resolve_device() -> str:
+    """cuda when there is one, else cpu; PAPERLIB_DEVICE overrides."""
+    return os.environ.get("PAPERLIB_DEVICE") or ("cuda" if torch.cuda.is_available() else "cpu")
+
+
+class SkillSchedule:
+    """The meta the agent acts with: nothing, a one-hot resampled every `every` steps, or a fixed one-hot."""
+
+    def __init__(self, mode: str, skill_dim: int, every: int, rng: np.random.Generator, fixed: int | None = None):
+        self.mode, self.skill_dim, self.every, self.rng, self.fixed = mode, skill_dim, every, rng, fixed
+        self.meta = self._draw()
+
+    def _one_hot(self, k: int) -> np.ndarray:
+        z = np.zeros(self.skill_dim, np.float32)
+        z[k] = 1.0
+        return z
+
+    def _draw(self) -> np.ndarray:
+        if self.mode == "none":
+            return np.zeros(0, np.float32)
+        if self.mode == "best":
+            return self._one_hot(self.fixed)
+        return self._one_hot(int(self.rng.integers(self.skill_dim)))
+
+    def episode_start(self) -> np.ndarray:
+        self.meta = self._draw()
+        return self.meta
+
+    def after_step(self, steps_in_episode: int) -> np.ndarray:
+        if self.mode == "resample" and steps_in_episode % self.every == 0:
+            self.meta = self._draw()
+        return self.meta
+
+
+def evaluate(env, agent: DDPGAgent, schedule: SkillSchedule, episodes: int) -> np.ndarray:
+    """Returns of `episodes` episodes acting with the mean action (no exploration noise)."""
+    returns = []
+    for _ in range(episodes):
+        ts, total, t = env.reset(), 0.0, 0
+        meta = schedule.episode_start()
+        while not ts.last():
+            ts = env.step(agent.act(ts.observation, meta, explore=False))
+            total += ts.reward
+            t += 1
+            meta = schedule.after_step(t)
+        returns.append(total)
+    return np.asarray(returns)
+
+
+@dataclass
+class Run:
+    """What identifies a run and where it writes; the columns that tell runs apart in every table."""
+
+    phase: str  # pretrain | finetune
+    task: str
+    method: str  # "diayn" when pretraining
+    seed: int
+    profile: Profile
+    frames: int
+    out_dir: Path
+    snapshot_frames: tuple[int, ...] = ()
+    info: dict = field(default_factory=dict)
+
+    def tags(self) -> dict:
+        return dict(phase=self.phase, task=self.task, method=self.method, seed=self.seed, profile=self.profile.name)
+
+
+def to_tensors(batch: dict, device) -> dict:
+    return {k: torch.from_numpy(v).to(device, non_blocking=True) for k, v in batch.items()}
+
+
+def train(run: Run, env, eval_env, agent: DDPGAgent, schedule: SkillSchedule, eval_schedule: SkillSchedule,
+          rng: np.random.Generator, on_snapshot=None, progress: bool = True):
+    """The loop both phases share. Returns (eval curve, training metrics) as tables."""
+    p, cfg = run.profile, run.profile.agent
+    replay = ReplayBuffer(min(p.replay_capacity, run.frames), env.obs_dim, env.action_dim,
+                          schedule.meta.shape[0], env.physics_state().shape[0])
+    curve, logged = [], []
+    start = time.perf_counter()
+
+    def record_eval(frame):
+        returns = evaluate(eval_env, agent, eval_schedule, p.eval_episodes)
+        curve.append(dict(**run.tags(), frame=frame, episode_return=float(returns.mean()),
+                          return_std=float(returns.std()), episodes=len(returns),
+                          wall_s=round(time.perf_counter() - start, 2)))
+        return curve[-1]["episode_return"]
+
+    ts = env.reset()
+    meta = schedule.episode_start()
+    steps_in_episode, episode_return = 0, 0.0
+    bar = tqdm(total=run.frames, desc=f"{run.phase} {run.task} {run.method} s{run.seed}",
+               disable=not progress, mininterval=10, smoothing=0.05)
+    # about 200 rows of training metrics per run, whatever its length
+    log_every = max(1, (run.frames - p.seed_frames) // (200 * cfg.update_every))
+    for frame in range(run.frames):
+        if frame % p.eval_every == 0:
+            bar.set_postfix(eval_return=f"{record_eval(frame):.1f}")
+        obs = ts.observation
+        if frame < p.seed_frames:
+            action = rng.uniform(-1, 1, env.action_dim).astype(np.float32)
+        else:
+            action = agent.act(obs, meta, explore=True)
+        ts = env.step(action)
+        steps_in_episode += 1
+        episode_return += ts.reward
+        replay.add(obs, action, ts.reward, ts.discount, ts.observation, meta, env.physics_state(), last=ts.last())
+
+        if frame >= p.seed_frames and frame % cfg.update_every == 0:
+            metrics = agent.update(to_tensors(replay.sample(rng, cfg.batch_size, cfg.nstep, cfg.gamma), agent.device))
+            if (frame // cfg.update_every) % log_every == 0:
+                row = {k: float(v) for k, v in metrics.items()}
+                bad = [k for k, v in row.items() if not math.isfinite(v)]
+                if bad:
+                    raise FloatingPointError(
+                        f"{run.phase} {run.task} {run.method} seed {run.seed}: non-finite {', '.join(bad)} at "
+                        f"frame {frame}; stopped. Outputs already written in {run.out_dir} are kept.")
+                logged.append(dict(frame=frame, fps=(frame + 1) / (time.perf_counter() - start), **row))
+
+        if ts.last():
+            ts = env.reset()
+            meta = schedule.episode_start()
+            steps_in_episode, episode_return = 0, 0.0
+        else:
+            meta = schedule.after_step(steps_in_episode)
+        if on_snapshot is not None and frame + 1 in run.snapshot_frames:
+            on_snapshot(frame + 1)
+        bar.update(1)
+    record_eval(run.frames)
+    bar.close()
+    run.info["train_seconds"] = round(time.perf_counter() - start, 2)
+    run.info["frames_per_second"] = round(run.frames / run.info["train_seconds"], 1)
+    return pd.DataFrame(curve), pd.DataFrame(logged)
+
+
+def _seed_everything(seed: int) -> np.random.Generator:
+    torch.manual_seed(seed)
+    return np.random.default_rng(seed)
+
+
+def _write_outputs(run: Run, curve: pd.DataFrame, logged: pd.DataFrame) -> None:
+    # eval.csv is written last: a run that has it finished
+    write_table(logged, run.out_dir / "metrics.csv")
+    write_json(dict(**run.tags(), frames=run.frames, profile_settings=run.profile.to_dict(), **run.info),
+               run.out_dir / "run.json")
+    write_table(curve, run.out_dir / "eval.csv")
+
+
+def pretrain(domain: str, seed: int, profile: str | Profile, out_dir, progress: bool = True) -> pd.DataFrame:
+    """Reward-free DIAYN pretraining on the domain's pretraining env; snapshots at the profile's frames."""
+    profile = get_profile(profile) if isinstance(profile, str) else profile
+    if domain not in envs.DOMAINS:
+        raise ValueError(f"unknown domain {domain!r}; valid domains: {', '.join(envs.DOMAINS)}")
+    task, cfg = envs.PRETRAIN_TASK[domain], profile.agent
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rng = _seed_everything(seed)
+    env, eval_env = envs.make_env(task, seed), envs.make_env(task, seed + 10_000)
+    agent = DDPGAgent(env.obs_dim, env.action_dim, cfg, meta_dim=cfg.skill_dim, diayn=True, device=resolve_device())
+    schedule = SkillSchedule("resample", cfg.skill_dim, cfg.skill_every, rng)
+    eval_schedule = SkillSchedule("resample", cfg.skill_dim, cfg.skill_every, np.random.default_rng(seed + 10_000))
+    run = Run("pretrain", task, "diayn", seed, profile, profile.pretrain_frames, out_dir, profile.snapshot_frames)
+
+    def save_snapshot(frame: int) -> None:
+        snap = dict(domain=domain, task=task, obs_dim=env.obs_dim, action_dim=env.action_dim, frame=frame,
+                    seed=seed, profile=profile.name, agent_config=profile.agent.__dict__,
+                    actor=agent.actor.state_dict(), critic=agent.critic.state_dict(),
+                    discriminator=agent.discriminator.state_dict())
+        atomic_write(out_dir / f"snapshot_{frame}.pt", lambda tmp: torch.save(snap, tmp))
+
+    curve, logged = train(run, env, eval_env, agent, schedule, eval_schedule, rng, save_snapshot, progress)
+    _write_outputs(run, curve, logged)
+    return logged
+
+
+def load_snapshot(path, task: str, profile: Profile) -> dict:
+    """Load a pretraining snapshot and check it fits `task` and `profile`; errors say what is wrong."""
+    path = Path(path)
+    if not path.exists():
+        there = sorted(p.name for p in path.parent.glob("snapshot_*.pt")) if path.parent.exists() else []
+        raise FileNotFoundError(
+            f"pretraining snapshot {path} does not exist"
+            + (f" (that folder has: {', '.join(there)})" if there else " (nor does any snapshot in its folder)")
+            + ". Build it first, e.g. `make pretrain-" + envs.domain_of(task) + f" PROFILE={profile.name}`.")
+    snap = torch.load(path, map_location="cpu", weights_only=False)
+    domain = envs.domain_of(task)
+    if snap["domain"] != domain:
+        raise ValueError(f"snapshot {path} is of domain {snap['domain']!r}, but task {task!r} is of domain {domain!r}")
+    if snap["agent_config"]["hidden_dim"] != profile.agent.hidden_dim:
+        raise ValueError(f"snapshot {path} has hidden size {snap['agent_config']['hidden_dim']}, profile "
+                         f"{profile.name!r} uses {profile.agent.hidden_dim}")
+    return snap
+
+
+def finetune(task: str, method: str, seed: int, profile: str | Profile, out_dir, snapshot=None,
+             frames: int | None = None, progress: bool = True) -> pd.DataFrame:
+    """Fine-tune on `task`'s reward with a Table 3.1 method; returns the eval curve (also in out_dir/eval.csv)."""
+    # every check that can fail comes before any work
+    profile = get_profile(profile) if isinstance(profile, str) else profile
+    domain = envs.domain_of(task)
+    m: Method = get_method(method)
+    cfg = profile.agent
+    frames = profile.finetune_frames if frames is None else int(frames)
+    snap = None
+    if m.pretrained:
+        if snapshot is None:
+            raise ValueError(f"method {method!r} starts from a pretraining snapshot; pass snapshot=")
+        snap = load_snapshot(snapshot, task, profile)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+    rng = _seed_everything(seed)
+    env, eval_env = envs.make_env(task, seed), envs.make_env(task, seed + 10_000)
+    if snap is not None and snap["obs_dim"] != env.obs_dim:
+        raise ValueError(f"snapshot {snapshot} expects observations of size {snap['obs_dim']}, {task} gives {env.obs_dim}")
+    head = m.make_head(env.obs_dim, cfg.skill_dim, cfg.hidden_dim)
+    agent = DDPGAgent(env.obs_dim, env.action_dim, cfg, meta_dim=m.meta_dim(cfg.skill_dim), head=head,
+                      device=resolve_device())
+    run = Run("finetune", task, method, seed, profile, frames, out_dir)
+    if snap is not None:
+        # As URLB: the pretrained actor and critic trunk carry over; the Q heads start fresh.
+        agent.actor.load_state_dict(snap["actor"])
+        trunk = {k[len("trunk."):]: v for k, v in snap["critic"].items() if k.startswith("trunk.")}
+        agent.critic.trunk.load_state_dict(trunk)
+        agent.critic_target.load_state_dict(agent.critic.state_dict())
+        if m.name == "diayn_ctrl":
+            agent.head.g.load_state_dict(snap["discriminator"])
+        agent.to(agent.device)
+        agent.build_optimisers()
+        run.info["snapshot"] = str(snapshot)
+        run.info["snapshot_frame"] = snap["frame"]
+
+    fixed = None
+    if m.skill_schedule == "best":
+        fixed = select_best_skill(agent, eval_env, cfg.skill_dim, profile.orig_diayn_select_episodes, run)
+    schedule = SkillSchedule(m.skill_schedule, cfg.skill_dim, cfg.skill_every, rng, fixed)
+    eval_schedule = SkillSchedule(m.skill_schedule, cfg.skill_dim, cfg.skill_every,
+                                  np.random.default_rng(seed + 10_000), fixed)
+    curve, logged = train(run, env, eval_env, agent, schedule, eval_schedule, rng, progress=progress)
+    _write_outputs(run, curve, logged)
+    return curve
+
+
+def select_best_skill(agent: DDPGAgent, env, skill_dim: int, episodes: int, run: Run) -> int:
+    """Original DIAYN: evaluate every skill on the task reward and keep the best.
+
+    These steps are not counted in the run's frames (as in the thesis); run.json records them.
+    """
+    returns = []
+    for k in range(skill_dim):
+        returns.append(float(evaluate(env, agent, SkillSchedule("best", skill_dim, 0, None, k), episodes).mean()))
+    best = int(np.argmax(returns))
+    run.info["skill_selection"] = dict(returns=returns, best=best,
+                                       uncounted_frames=skill_dim * episodes * env.episode_length)
+    return best
