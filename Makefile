@@ -8,6 +8,8 @@
 PROFILE ?= small
 BUILD   ?= build
 LAUNCH  ?=
+# Torch threads per run. Runs are meant to go in parallel (make -j N), one core each.
+RUN_THREADS ?= 1
 PYTHON  ?= python3
 VENV    ?= .venv
 PY      := $(VENV)/bin/python
@@ -45,7 +47,7 @@ lock:
 # the target only on success: a failed or interrupted run never leaves a target that looks done.
 define notebook
 	@mkdir -p $(dir $@)
-	$(LAUNCH) $(PY) -m papermill --log-output --no-progress-bar -k python3 $(1) $@.tmp.ipynb \
+	OMP_NUM_THREADS=$(RUN_THREADS) $(LAUNCH) $(PY) -m papermill --log-output --no-progress-bar -k python3 $(1) $@.tmp.ipynb \
 	  -p profile $(PROFILE) -p build_dir $(BUILD) $(2) > $@.log 2>&1 || { tail -n 40 $@.log; rm -f $@.tmp.ipynb; exit 1; }
 	mv $@.tmp.ipynb $@
 endef

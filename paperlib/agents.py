@@ -126,9 +126,12 @@ class DDPGAgent(nn.Module):
         return action[0].cpu().numpy()
 
     # ---- learning -----------------------------------------------------------------------------
+    @torch.no_grad()
     def intrinsic_reward(self, next_obs: torch.Tensor, skill: torch.Tensor) -> torch.Tensor:
         """DIAYN: log q(z | s') - log p(z), with p(z) uniform over the skills."""
-        logits = self.discriminator(next_obs).float()
+        return self._intrinsic_from_logits(self.discriminator(next_obs).float(), skill)
+
+    def _intrinsic_from_logits(self, logits: torch.Tensor, skill: torch.Tensor) -> torch.Tensor:
         log_q = (F.log_softmax(logits, -1) * skill).sum(-1, keepdim=True)
         return log_q + math.log(self.cfg.skill_dim)
 
@@ -153,8 +156,7 @@ class DDPGAgent(nn.Module):
             disc_loss.backward()
             self.disc_opt.step()
             with torch.no_grad():
-                log_q = (F.log_softmax(logits.detach(), -1) * meta).sum(-1, keepdim=True)
-                reward = log_q + math.log(self.cfg.skill_dim)
+                reward = self._intrinsic_from_logits(logits.detach(), meta)
                 metrics["disc_loss"] = disc_loss.detach()
                 metrics["disc_acc"] = (logits.argmax(-1) == meta.argmax(-1)).float().mean()
                 metrics["intrinsic_reward"] = reward.mean()

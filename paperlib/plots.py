@@ -16,11 +16,15 @@ from .methods import METHODS
 from .results import aggregate_over_seeds, atomic_write, final_returns, read_eval_curves, write_table
 
 
-def _save(fig, out: Path) -> list[Path]:
+def _out(folder: Path, figure_id: str, suffix: str) -> Path:
+    return folder / f"{figure_id}{suffix}"  # not with_suffix: ids like "figure-4.2" contain a dot
+
+
+def _save(fig, folder: Path, figure_id: str) -> list[Path]:
     written = []
     for ext in ("png", "pdf"):
-        written.append(atomic_write(out.with_suffix(f".{ext}"), lambda tmp, e=ext: fig.savefig(tmp, format=e, dpi=150,
-                                                                                               bbox_inches="tight")))
+        written.append(atomic_write(_out(folder, figure_id, f".{ext}"),
+                                    lambda tmp, e=ext: fig.savefig(tmp, format=e, dpi=150, bbox_inches="tight")))
     plt.close(fig)
     return written
 
@@ -53,14 +57,14 @@ def make_figure(figure_id: str, profile: str | Profile, build: str | Path = "bui
     """Draw `figure_id` for `profile` from its runs; returns the files written."""
     profile = get_profile(profile) if isinstance(profile, str) else profile
     runs = dag.get_figure_runs(figure_id, profile)
-    out = paths.figures_dir(build, profile.name) / figure_id
+    folder = paths.figures_dir(build, profile.name)
     if figure_id == "table-3.1":
         t = table_3_1()
-        return [atomic_write(out.with_suffix(".md"), lambda tmp: Path(tmp).write_text(t.to_markdown(index=False))),
-                atomic_write(out.with_suffix(".tex"), lambda tmp: Path(tmp).write_text(
+        return [atomic_write(_out(folder, figure_id, ".md"), lambda tmp: Path(tmp).write_text(t.to_markdown(index=False))),
+                atomic_write(_out(folder, figure_id, ".tex"), lambda tmp: Path(tmp).write_text(
                     t.to_latex(index=False, caption="Fine-tuning methods (thesis Table 3.1), from paperlib.methods.",
                                label="tab:methods"))),
-                write_table(t, out.with_suffix(".csv"))]
+                write_table(t, _out(folder, figure_id, ".csv"))]
     curves = read_eval_curves([dag.eval_table(build, profile, r) for r in runs])
     frames = max(r.frames for r in runs)
     seeds = sorted({r.seed for r in runs})
@@ -68,10 +72,10 @@ def make_figure(figure_id: str, profile: str | Profile, build: str | Path = "bui
             "figure-4.3": "long fine-tuning on walker_run (thesis Fig. 4.3)"}[figure_id]
     title = f"{what}\nprofile={profile.name}, {frames} frames, seeds={seeds}, mean ± s.e."
     fig = return_curves(curves, title)
-    written = _save(fig, out)
+    written = _save(fig, folder, figure_id)
     finals = final_returns(curves).groupby("method")["episode_return"].agg(["mean", "sem", "count"]).reset_index()
-    written.append(write_table(curves, out.with_name(f"{figure_id}_curves.csv")))
-    written.append(write_table(finals, out.with_name(f"{figure_id}_final.csv")))
+    written.append(write_table(curves, _out(folder, figure_id, "_curves.csv")))
+    written.append(write_table(finals, _out(folder, figure_id, "_final.csv")))
     return written
 
 

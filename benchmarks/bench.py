@@ -1,0 +1,519 @@
+#!/usr/bin/env python
+"""How fast DIAYN + DDPG trains here: matmul peak, cost of one update, frames per second of the real loop.
+
+Run from the repository root:  python benchmarks/bench.py [--out build/bench.json] [--quick]
+
+What it measures, on the device paperlib would use (cuda if available, else cpu; PAPERLIB_DEVICE
+overrides; on cpu torch's thread count is used as it is):
+
+1. Matmul peak: GFLOP/s of an n x n @ n x n matmul (n = 1024, 2048; 2 n^3 FLOPs each) in float32
+   and bfloat16, after warm-up. The peak of a dtype is the best of its sizes.
+2. Cost of one update, for each network size (SIZES) and each path (PATHS), on a fixed random
+   batch with walker's sizes (obs 24, action 6, skills 16):
+     pretrain: DDPGAgent(diayn=True), meta = one-hot skill: discriminator + critic + actor;
+     finetune: method `same` (UniformMix head, meta_dim 0, no discriminator): critic + actor.
+   The paths of one (size, phase) are timed side by side, in alternating rounds; the median
+   round is reported, and the speed-up is plain ms / path ms.
+3. FLOPs per update, counted from the nn.Linear shapes of the agent's networks (bias, LayerNorm,
+   activations, losses and Adam are left out: they are O(B·width), the matmuls O(B·width²)).
+   For an nn.Linear with in_features i, out_features o applied to a batch of B rows:
+       forward                                       2·B·i·o
+       backward, weight gradient  (weight trained)   2·B·i·o
+       backward, input gradient   (input needs it)   2·B·i·o
+   so a trained layer inside a network costs 2·B·i·o forward + 4·B·i·o backward; a frozen layer
+   that the gradient must pass through (the critic inside the actor loss, requires_grad_(False))
+   costs 2·B·i·o backward; a no-grad forward (the TD target) costs nothing backward; and the
+   first layer of a network, whose input is data (obs ‖ z ‖ a, no gradient wanted), only needs
+   its weight gradient, 2·B·i·o, which is what autograd computes.
+   One update (agents.DDPGAgent.update), network by network, for a batch of B:
+       discriminator(next_obs)           forward + backward, trained         (pretraining only)
+       head(next_obs), actor(next_obs)   forward, no grad                    (target action)
+       critic_target(next_obs, z, a')    forward, no grad                    (TD target)
+       head(obs) (detached)              forward only                        (critic's z)
+       critic(obs, z, a)                 forward + backward, trained         (TD loss)
+       head(obs), actor(obs)             forward + backward, trained         (actor loss)
+       critic(obs, z, actor(obs))        forward + input-gradient backward   (critic frozen)
+   (the `same` and DIAYN heads have no Linear layers; a Controller head would be counted too.)
+   The count is checked against a second one taken by hooks on every nn.Linear during one real
+   update (forward hooks for the calls, gradient hooks on their outputs for the backward part).
+   Achieved GFLOP/s = FLOPs per update / seconds per update, also as % of the fp32 and bf16 peaks.
+4. Frames per second of the real loop (paperlib.training.pretrain on walker, then finetune of
+   `same` on walker_run from that run's last snapshot), for each size and path, with short
+   frame counts, few seed frames and one eval episode at frame 0 and at the end. Reported:
+   fps of run.json (frames / train_seconds, the evals included), fps without the evals, and the
+   steady fps after the seed frames (the part with an update every `update_every` frames), with
+   the share of that steady time spent inside agent.update. The evals and updates are timed by
+   wrapping paperlib.training.evaluate and the agent class within this process only.
+
+Adding an optimisation path: one more entry in PATHS (AgentConfig fields to override on top of
+the profile's own AgentConfig). "plain" must reset every optimisation knob to its off value.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import json
+import math
+import os
+import platform
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+try:
+    import paperlib  # noqa: F401
+except ImportError:  # run from a checkout without the editable install
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np
+import torch
+from torch import nn
+
+from paperlib import methods, training
+from paperlib.agents import DDPGAgent
+from paperlib.config import PROFILES, AgentConfig, Profile
+
+# ---- the table of what is compared -------------------------------------------------------------
+# Each path: AgentConfig fields set on top of the profile's AgentConfig.
+#   plain:     eager float32, every optimisation off: the reference of every speed-up.
+#              (When AgentConfig grows a knob, e.g. compile, add compile=False here.)
+#   optimised: the profile's AgentConfig exactly as the profile sets it.
+PATHS: dict[str, dict] = {
+    "plain": dict(precision="fp32"),
+    "optimised": dict(),
+}
+REFERENCE_PATH = "plain"
+SIZES: tuple[str, ...] = ("paper", "small")  # profile names; their AgentConfig gives hidden and batch
+
+# walker: obs 24, action 6; DIAYN's 16 skills come from the AgentConfig (skill_dim)
+OBS_DIM, ACTION_DIM = 24, 6
+PRETRAIN_DOMAIN, FINETUNE_TASK, FINETUNE_METHOD = "walker", "walker_run", "same"
+
+# frames of the loop runs: (pretrain frames, finetune frames, seed frames), per size
+LOOP_FRAMES = {"paper": (1_500, 1_500, 500), "small": (3_000, 3_000, 500)}
+LOOP_FRAMES_QUICK = {"paper": (300, 300, 200), "small": (400, 400, 200)}
+
+
+# ---- device ------------------------------------------------------------------------------------
+def sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def machine_info(device: torch.device) -> dict:
+    info = dict(device=str(device), torch=torch.__version__, python=platform.python_version(),
+                threads=torch.get_num_threads(), cpu_count=os.cpu_count(), platform=platform.platform())
+    try:
+        info["cpu_capability"] = torch.backends.cpu.get_cpu_capability()
+    except Exception:  # older torch
+        pass
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                info["cpu_model"] = line.split(":", 1)[1].strip()
+                flags = next((ln for ln in Path("/proc/cpuinfo").read_text().splitlines()
+                              if ln.startswith("flags")), "")
+                info["cpu_flags"] = sorted(f for f in flags.split() if f.startswith(("amx", "avx512_bf16", "avx512f")))
+                break
+    if device.type == "cuda":
+        info["gpu"] = torch.cuda.get_device_name(device)
+    return info
+
+
+# ---- 1. matmul peak ----------------------------------------------------------------------------
+def matmul_gflops(n: int, dtype: torch.dtype, device: torch.device, seconds: float, warmup: int) -> float:
+    a = torch.randn(n, n, device=device).to(dtype)
+    b = torch.randn(n, n, device=device).to(dtype)
+    for _ in range(warmup):
+        torch.mm(a, b)
+    sync(device)
+    t0 = time.perf_counter()
+    torch.mm(a, b)
+    sync(device)
+    once = time.perf_counter() - t0
+    reps = max(2, math.ceil(seconds / max(once, 1e-6)))
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        torch.mm(a, b)
+    sync(device)
+    dt = time.perf_counter() - t0
+    return 2 * n ** 3 * reps / dt / 1e9
+
+
+def measure_peak(device, sizes, seconds, warmup) -> dict:
+    out = {}
+    for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
+        by_n = {str(n): round(matmul_gflops(n, dtype, device, seconds, warmup), 1) for n in sizes}
+        out[name] = dict(gflops_by_n=by_n, peak_gflops=max(by_n.values()))
+    return out
+
+
+# ---- agents, batches, paths --------------------------------------------------------------------
+def path_config(size: str, path: str) -> AgentConfig:
+    return dataclasses.replace(PROFILES[size].agent, **PATHS[path])
+
+
+def knobs(cfg: AgentConfig, size: str) -> dict:
+    """The fields in which `cfg` differs from the plain path of its size (what the path turns on)."""
+    plain = path_config(size, REFERENCE_PATH)
+    return {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)
+            if getattr(cfg, f.name) != getattr(plain, f.name)}
+
+
+def make_agent(cfg: AgentConfig, phase: str, device: torch.device, seed: int = 0) -> DDPGAgent:
+    torch.manual_seed(seed)
+    if phase == "pretrain":
+        return DDPGAgent(OBS_DIM, ACTION_DIM, cfg, meta_dim=cfg.skill_dim, diayn=True, device=str(device))
+    m = methods.METHODS[FINETUNE_METHOD]
+    head = m.make_head(OBS_DIM, cfg.skill_dim, cfg.hidden_dim)
+    return DDPGAgent(OBS_DIM, ACTION_DIM, cfg, meta_dim=m.meta_dim(cfg.skill_dim), head=head,
+                     device=str(device))
+
+
+def make_batch(agent: DDPGAgent, batch_size: int, device: torch.device, seed: int = 0) -> dict:
+    g = torch.Generator().manual_seed(seed)
+    B, k = batch_size, agent.meta_dim
+    meta = torch.zeros(B, k)
+    if k:
+        meta[torch.arange(B), torch.randint(k, (B,), generator=g)] = 1.0
+    cfg = agent.cfg
+    batch = dict(
+        obs=torch.randn(B, OBS_DIM, generator=g),
+        action=torch.rand(B, ACTION_DIM, generator=g) * 2 - 1,
+        reward=torch.rand(B, generator=g),
+        discount=torch.full((B,), cfg.gamma ** cfg.nstep),
+        next_obs=torch.randn(B, OBS_DIM, generator=g),
+        meta=meta,
+        next_meta=meta.clone(),
+    )
+    return {key: v.to(device) for key, v in batch.items()}
+
+
+# ---- 3. FLOPs ----------------------------------------------------------------------------------
+def linears(module: nn.Module | None) -> list[tuple[str, int, int]]:
+    if module is None:
+        return []
+    return [(name, m.in_features, m.out_features) for name, m in module.named_modules() if isinstance(m, nn.Linear)]
+
+
+def pass_flops(module, B: int, *, backward: bool, train_weights: bool, input_grad: bool) -> tuple[int, int]:
+    """(forward, backward) FLOPs of one pass of a network over B rows, by the docstring's formula.
+
+    The first nn.Linear in module order reads the network's input (true for Actor, Critic and
+    Discriminator); every later one reads something that depends on trained weights or on a
+    gradient-carrying input, so it needs its input gradient whenever any gradient flows.
+    """
+    fwd = bwd = 0
+    for k, (_, i, o) in enumerate(linears(module)):
+        mm = 2 * B * i * o
+        fwd += mm
+        if backward:
+            bwd += mm * train_weights
+            bwd += mm * (input_grad if k == 0 else (input_grad or train_weights))
+    return fwd, bwd
+
+
+def count_update_flops(agent: DDPGAgent, B: int) -> dict:
+    """FLOPs of one DDPGAgent.update, pass by pass, as read from agents.py."""
+    head_trained = any(p.requires_grad for p in agent.head.parameters())
+    passes = []
+    if agent.discriminator is not None:
+        passes.append(("discriminator fwd+bwd", agent.discriminator, True, True, False))
+    passes += [
+        ("target: head(next_obs), no grad", agent.head, False, False, False),
+        ("target: actor(next_obs), no grad", agent.actor, False, False, False),
+        ("target: critic_target, no grad", agent.critic_target, False, False, False),
+        ("critic loss: head(obs), detached", agent.head, False, False, False),
+        ("critic loss: critic fwd+bwd", agent.critic, True, True, False),
+        ("actor loss: head(obs) fwd+bwd", agent.head, head_trained, head_trained, False),
+        ("actor loss: actor fwd+bwd", agent.actor, True, True, head_trained),
+        ("actor loss: critic fwd + input-grad bwd (frozen)", agent.critic, True, False, True),
+    ]
+    rows, total_f, total_b = [], 0, 0
+    for name, module, backward, train_w, in_grad in passes:
+        f, b = pass_flops(module, B, backward=backward, train_weights=train_w, input_grad=in_grad)
+        if f or b:
+            rows.append(dict(pass_=name, forward=f, backward=b))
+        total_f += f
+        total_b += b
+    return dict(forward=total_f, backward=total_b, total=total_f + total_b, passes=rows)
+
+
+def hooked_update_flops(agent: DDPGAgent, batch: dict) -> dict:
+    """FLOPs of one real update, seen by hooks on every nn.Linear (a check of count_update_flops)."""
+    counts = dict(forward=0, backward=0, calls=0)
+    handles = []
+
+    def fwd_hook(module, inputs, output):
+        x = inputs[0]
+        rows = x.numel() // x.shape[-1]
+        mm = 2 * rows * module.in_features * module.out_features
+        counts["forward"] += mm
+        counts["calls"] += 1
+        if torch.is_grad_enabled() and output.requires_grad:
+            per = mm * bool(module.weight.requires_grad) + mm * bool(x.requires_grad)
+
+            def grad_hook(grad, per=per):
+                counts["backward"] += per
+            output.register_hook(grad_hook)
+
+    for m in agent.modules():
+        if isinstance(m, nn.Linear):
+            handles.append(m.register_forward_hook(fwd_hook))
+    try:
+        agent.update(batch)
+    finally:
+        for h in handles:
+            h.remove()
+    counts["total"] = counts["forward"] + counts["backward"]
+    return counts
+
+
+# ---- 2. time per update ------------------------------------------------------------------------
+def time_updates(agent: DDPGAgent, batch: dict, n: int) -> float:
+    sync(agent.device)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        agent.update(batch)
+    sync(agent.device)
+    return (time.perf_counter() - t0) / n
+
+
+def bench_updates(size: str, phase: str, paths: list[str], device, args) -> list[dict]:
+    cfgs = {p: path_config(size, p) for p in paths}
+    B = cfgs[paths[0]].batch_size
+    agents = {p: make_agent(cfgs[p], phase, device) for p in paths}
+    batch = make_batch(agents[paths[0]], B, device)
+    flops = count_update_flops(agents[paths[0]], B)
+    check = hooked_update_flops(make_agent(path_config(size, REFERENCE_PATH), phase, device), batch)
+    n_of = {}
+    for p, agent in agents.items():
+        for _ in range(args.warmup):
+            agent.update(batch)
+        est = time_updates(agent, batch, 1)
+        n_of[p] = max(2, min(10_000, round(args.round_seconds / max(est, 1e-6))))
+    times = {p: [] for p in paths}
+    for _ in range(args.rounds):  # alternate the paths so drifts (clock, neighbours) hit all alike
+        for p in paths:
+            times[p].append(time_updates(agents[p], batch, n_of[p]))
+    out = []
+    for p in paths:
+        s = statistics.median(times[p])
+        out.append(dict(size=size, phase=phase, path=p, knobs=knobs(cfgs[p], size), hidden=cfgs[p].hidden_dim,
+                        batch=B, updates_timed=n_of[p] * args.rounds, rounds=args.rounds,
+                        ms_per_update=round(s * 1e3, 3), ms_rounds=[round(t * 1e3, 3) for t in times[p]],
+                        flops_per_update=flops["total"], flops_forward=flops["forward"],
+                        flops_backward=flops["backward"], flops_passes=flops["passes"],
+                        flops_hook_check=check["total"], flops_check_ok=check["total"] == flops["total"],
+                        gflops_achieved=round(flops["total"] / s / 1e9, 2)))
+    return out
+
+
+# ---- 5. the real loop --------------------------------------------------------------------------
+class _Timers:
+    """Wraps paperlib.training's evaluate and agent class in this process to time evals and updates."""
+
+    def __init__(self, device: torch.device):
+        self.device = device
+        self.evals: list[tuple[float, float]] = []
+        self.update_seconds = 0.0
+        self.first_update: float | None = None
+
+    @contextlib.contextmanager
+    def installed(self):
+        timers = self
+        orig_eval, orig_agent = training.evaluate, training.DDPGAgent
+
+        def evaluate(*a, **k):
+            t0 = time.perf_counter()
+            try:
+                return orig_eval(*a, **k)
+            finally:
+                timers.evals.append((t0, time.perf_counter()))
+
+        class TimedAgent(orig_agent):
+            def update(self, batch):
+                t0 = time.perf_counter()
+                if timers.first_update is None:
+                    timers.first_update = t0
+                out = super().update(batch)
+                timers.update_seconds += time.perf_counter() - t0
+                return out
+
+        training.evaluate, training.DDPGAgent = evaluate, TimedAgent
+        try:
+            yield self
+        finally:
+            training.evaluate, training.DDPGAgent = orig_eval, orig_agent
+
+
+def loop_profile(size: str, path: str, frames: tuple[int, int, int]) -> Profile:
+    pre, fine, seed = frames
+    base = PROFILES[size]
+    return dataclasses.replace(
+        base, name=f"bench-{size}-{path}", agent=path_config(size, path),
+        replay_capacity=max(pre, fine), seed_frames=seed,
+        pretrain_frames=pre, snapshot_frames=(pre,), finetune_frames=fine, long_finetune_frames=fine,
+        eval_every=max(pre, fine) + 1, eval_episodes=1, seeds=(0,))
+
+
+def loop_row(size, path, phase, profile, frames, out_dir: Path, timers: _Timers) -> dict:
+    run = json.loads((out_dir / "run.json").read_text())
+    train_s = float(run["train_seconds"])
+    eval_s = sum(b - a for a, b in timers.evals)
+    row = dict(size=size, path=path, phase=phase, knobs=knobs(profile.agent, size), frames=frames,
+               seed_frames=profile.seed_frames, train_seconds=train_s, fps_run_json=run["frames_per_second"],
+               eval_seconds=round(eval_s, 2), evals=len(timers.evals),
+               fps_excl_eval=round(frames / max(train_s - eval_s, 1e-9), 1))
+    if timers.first_update is not None and len(timers.evals) >= 2:
+        steady = timers.evals[-1][0] - timers.first_update  # from the first update to the final eval
+        row.update(steady_seconds=round(steady, 2),
+                   fps_steady=round((frames - profile.seed_frames) / steady, 1),
+                   update_seconds=round(timers.update_seconds, 2),
+                   update_share=round(timers.update_seconds / steady, 3))
+    return row
+
+
+def bench_loop(size: str, path: str, frames, device, work: Path) -> list[dict]:
+    profile = loop_profile(size, path, frames)
+    pre_dir, fine_dir = work / f"{size}-{path}" / "pretrain", work / f"{size}-{path}" / "finetune"
+    rows = []
+    timers = _Timers(device)
+    with timers.installed():
+        training.pretrain(PRETRAIN_DOMAIN, 0, profile, pre_dir, progress=False)
+    rows.append(loop_row(size, path, "pretrain", profile, profile.pretrain_frames, pre_dir, timers))
+    timers = _Timers(device)
+    with timers.installed():
+        training.finetune(FINETUNE_TASK, FINETUNE_METHOD, 0, profile, fine_dir,
+                          snapshot=pre_dir / f"snapshot_{profile.pretrain_frames}.pt",
+                          frames=profile.finetune_frames, progress=False)
+    rows.append(loop_row(size, path, "finetune", profile, profile.finetune_frames, fine_dir, timers))
+    return rows
+
+
+# ---- 6. report ---------------------------------------------------------------------------------
+def fmt_table(header: list[str], rows: list[list]) -> str:
+    cells = [header] + [["" if c is None else str(c) for c in r] for r in rows]
+    width = [max(len(r[i]) for r in cells) for i in range(len(header))]
+    line = lambda r: "  ".join(c.rjust(w) if k else c.ljust(w) for k, (c, w) in enumerate(zip(r, width)))
+    return "\n".join([line(cells[0]), line(["-" * w for w in width])] + [line(r) for r in cells[1:]])
+
+
+def report(result: dict) -> str:
+    m, peak = result["machine"], result["peak"]
+    out = [f"device {m['device']}" + (f" ({m.get('gpu')})" if m.get("gpu") else f" ({m.get('cpu_model', '?')})")
+           + f", torch {m['torch']}, {m['threads']} threads, cpu capability {m.get('cpu_capability', '?')}"
+           + f", flags {' '.join(m.get('cpu_flags', []))}"]
+    ns = list(peak["fp32"]["gflops_by_n"])
+    out += ["", "Matmul peak (GFLOP/s)",
+            fmt_table(["dtype", *[f"n={n}" for n in ns], "peak"],
+                      [[d, *peak[d]["gflops_by_n"].values(), peak[d]["peak_gflops"]] for d in ("fp32", "bf16")])]
+    rows = []
+    for r in result["updates"]:
+        rows.append([r["size"], r["phase"], r["path"], fmt_knobs(r["knobs"]), f"{r['hidden']}/{r['batch']}",
+                     f"{r['ms_per_update']:.2f}", f"{r['flops_per_update'] / 1e9:.3f}", f"{r['gflops_achieved']:.1f}",
+                     f"{100 * r['gflops_achieved'] / peak['fp32']['peak_gflops']:.1f}",
+                     f"{100 * r['gflops_achieved'] / peak['bf16']['peak_gflops']:.1f}",
+                     f"{r['speedup']:.2f}x", "ok" if r["flops_check_ok"] else f"MISMATCH {r['flops_hook_check']}"])
+    out += ["", "One update on a fixed batch (median of rounds; speed-up = plain ms / path ms)",
+            fmt_table(["size", "phase", "path", "knobs", "hid/B", "ms/upd", "GFLOP/upd", "GFLOP/s",
+                       "%fp32pk", "%bf16pk", "speed-up", "flops chk"], rows)]
+    if result["loops"]:
+        rows = [[r["size"], r["phase"], r["path"], r["frames"], r["seed_frames"], r["train_seconds"],
+                 r["eval_seconds"], r["fps_run_json"], r["fps_excl_eval"], r.get("fps_steady"),
+                 r.get("update_share"), f"{r['speedup_steady']:.2f}x" if r.get("speedup_steady") else None]
+                for r in result["loops"]]
+        out += ["", "Training loop, walker (pretrain: DIAYN on walker_stand; finetune: `same` on walker_run)",
+                fmt_table(["size", "phase", "path", "frames", "seed", "train_s", "eval_s", "fps(run.json)",
+                           "fps(-eval)", "fps(steady)", "upd share", "speed-up"], rows),
+                "fps(run.json) = frames / train_seconds (2 evals of 1 episode included); fps(-eval) excludes "
+                "them; fps(steady) = frames after the seed frames / their time (an update every "
+                "update_every frames); upd share = time in agent.update / steady time; speed-up on fps(steady)."]
+    out += ["", f"total {result['seconds']:.0f} s"]
+    return "\n".join(out)
+
+
+def fmt_knobs(k: dict) -> str:
+    return ",".join(f"{a}={b}" for a, b in k.items()) or "-"
+
+
+# ---- main --------------------------------------------------------------------------------------
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", default="build/bench.json", help="JSON results (default build/bench.json)")
+    ap.add_argument("--quick", action="store_true", help="tiny everything: a smoke run in under a minute")
+    ap.add_argument("--paths", default=",".join(PATHS), help=f"comma-separated subset of {', '.join(PATHS)}")
+    ap.add_argument("--sizes", default=",".join(SIZES), help=f"comma-separated subset of {', '.join(SIZES)}")
+    ap.add_argument("--no-loop", action="store_true", help="skip the training-loop runs")
+    ap.add_argument("--runs-dir", default=None, help="keep the loop runs' outputs here (default: a temp dir)")
+    args = ap.parse_args(argv)
+    paths = [p for p in args.paths.split(",") if p]
+    sizes = [s for s in args.sizes.split(",") if s]
+    for p in paths:
+        if p not in PATHS:
+            ap.error(f"unknown path {p!r}; valid: {', '.join(PATHS)}")
+    for s in sizes:
+        if s not in PROFILES:
+            ap.error(f"unknown size {s!r}; valid: {', '.join(PROFILES)}")
+    if REFERENCE_PATH not in paths:
+        paths.insert(0, REFERENCE_PATH)
+    if args.quick:
+        args.warmup, args.rounds, args.round_seconds = 1, 1, 0.2
+        peak_ns, peak_s, loop_frames = (1024,), 0.2, LOOP_FRAMES_QUICK
+    else:
+        args.warmup, args.rounds, args.round_seconds = 3, 3, 1.0
+        peak_ns, peak_s, loop_frames = (1024, 2048), 1.0, LOOP_FRAMES
+
+    t_start = time.perf_counter()
+    device = torch.device(training.resolve_device())
+    result = dict(machine=machine_info(device), quick=args.quick,
+                  paths={p: PATHS[p] for p in paths},
+                  configs={s: {p: dataclasses.asdict(path_config(s, p)) for p in paths} for s in sizes})
+    print(f"[bench] matmul peak on {device} ...", flush=True)
+    result["peak"] = measure_peak(device, peak_ns, peak_s, warmup=1 if args.quick else 3)
+
+    result["updates"] = []
+    for size in sizes:
+        for phase in ("pretrain", "finetune"):
+            print(f"[bench] updates: {size} {phase} ...", flush=True)
+            rows = bench_updates(size, phase, paths, device, args)
+            ref = next(r for r in rows if r["path"] == REFERENCE_PATH)
+            for r in rows:
+                r["speedup"] = round(ref["ms_per_update"] / r["ms_per_update"], 3)
+                r["pct_fp32_peak"] = round(100 * r["gflops_achieved"] / result["peak"]["fp32"]["peak_gflops"], 2)
+                r["pct_bf16_peak"] = round(100 * r["gflops_achieved"] / result["peak"]["bf16"]["peak_gflops"], 2)
+            result["updates"] += rows
+
+    result["loops"] = []
+    if not args.no_loop:
+        with contextlib.ExitStack() as stack:
+            work = Path(args.runs_dir) if args.runs_dir else Path(stack.enter_context(
+                tempfile.TemporaryDirectory(prefix="paperlib-bench-")))
+            for size in sizes:
+                for path in paths:
+                    print(f"[bench] loop: {size} {path} (frames {loop_frames[size]}) ...", flush=True)
+                    t0 = time.perf_counter()
+                    result["loops"] += bench_loop(size, path, loop_frames[size], device, work)
+                    print(f"[bench]   {time.perf_counter() - t0:.0f} s", flush=True)
+        for r in result["loops"]:
+            ref = next(x for x in result["loops"] if x["size"] == r["size"] and x["phase"] == r["phase"]
+                       and x["path"] == REFERENCE_PATH)
+            if r.get("fps_steady") and ref.get("fps_steady"):
+                r["speedup_steady"] = round(r["fps_steady"] / ref["fps_steady"], 3)
+            r["speedup_excl_eval"] = round(r["fps_excl_eval"] / ref["fps_excl_eval"], 3)
+
+    result["seconds"] = round(time.perf_counter() - t_start, 1)
+    text = report(result)
+    print("\n" + text)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2, default=str))
+    print(f"\nwrote {out}")
+    return result
+
+
+if __name__ == "__main__":
+    main()

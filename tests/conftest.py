@@ -1,0 +1,19 @@
+"""Shared fixtures: one tiny pretraining run that several tests fine-tune from."""
+import pytest
+
+from paperlib import paths, training
+
+
+@pytest.fixture(scope="session")
+def tiny_build(tmp_path_factory):
+    """A build folder holding a tiny walker pretraining run (seed 0)."""
+    build = tmp_path_factory.mktemp("build")
+    training.pretrain("walker", 0, "tiny", paths.pretrain_dir(build, "tiny", "walker", 0), progress=False)
+    return build
+
+
+@pytest.fixture(scope="session")
+def walker_snapshot(tiny_build):
+    from paperlib.config import get_profile
+
+    return paths.snapshot_path(tiny_build, "tiny", "walker", 0, get_profile("tiny").pretrain_frames)

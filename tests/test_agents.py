@@ -1,0 +1,128 @@
+"""DDPG + DIAYN: targets, losses, noise, soft updates and the intrinsic reward on hand-built batches."""
+import dataclasses
+import math
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from paperlib.agents import ACTION_LIMIT, DDPGAgent, clipped_noise_action
+from paperlib.config import AgentConfig
+
+OBS, ACT, SKILLS = 5, 2, 4
+
+
+def make_agent(diayn=False, **cfg):
+    torch.manual_seed(0)
+    c = AgentConfig(hidden_dim=16, batch_size=8, skill_dim=SKILLS, **cfg)
+    return DDPGAgent(OBS, ACT, c, meta_dim=SKILLS, diayn=diayn)
+
+
+def batch(n=8):
+    g = torch.Generator().manual_seed(1)
+    meta = F.one_hot(torch.randint(0, SKILLS, (n,), generator=g), SKILLS).float()
+    return dict(obs=torch.randn(n, OBS, generator=g), action=torch.rand(n, ACT, generator=g) * 2 - 1,
+                reward=torch.rand(n, generator=g), discount=torch.full((n,), 0.97),
+                next_obs=torch.randn(n, OBS, generator=g), meta=meta, next_meta=meta)
+
+
+def test_critic_target_is_reward_plus_discounted_min_of_target_twins():
+    agent = make_agent(stddev=0.0)  # no target noise: a' is the actor's mean
+    b = batch()
+    with torch.no_grad():
+        a_next = agent.actor(b["next_obs"], b["next_meta"])
+        tq1, tq2 = agent.critic_target(b["next_obs"], b["next_meta"], a_next)
+        target = b["reward"][:, None] + b["discount"][:, None] * torch.min(tq1, tq2)
+        q1, q2 = agent.critic(b["obs"], b["meta"], b["action"])
+        want = F.mse_loss(q1, target) + F.mse_loss(q2, target)
+    m = agent.update_critic(b["obs"], b["action"], b["reward"][:, None], b["discount"][:, None], b["next_obs"],
+                            b["meta"], b["next_meta"])
+    assert float(m["critic_loss"]) == pytest.approx(float(want), rel=1e-5)
+    assert float(m["target_q"]) == pytest.approx(float(target.mean()), rel=1e-5)
+
+
+def test_actor_loss_is_minus_min_q_and_leaves_critic_alone():
+    agent = make_agent(stddev=0.0)
+    b = batch()
+    with torch.no_grad():
+        q1, q2 = agent.critic(b["obs"], b["meta"], agent.actor(b["obs"], b["meta"]))
+        want = -torch.min(q1, q2).mean()
+    critic_before = [p.clone() for p in agent.critic.parameters()]
+    actor_before = [p.clone() for p in agent.actor.parameters()]
+    m = agent.update_actor(b["obs"], b["meta"])
+    assert float(m["actor_loss"]) == pytest.approx(float(want), rel=1e-5)
+    assert all(torch.equal(p, q) for p, q in zip(critic_before, agent.critic.parameters()))
+    assert any(not torch.equal(p, q) for p, q in zip(actor_before, agent.actor.parameters()))
+    assert all(p.requires_grad for p in agent.critic.parameters())
+
+
+def test_soft_target_update_moves_tau_of_the_way():
+    agent = make_agent()
+    with torch.no_grad():
+        for p in agent.critic.parameters():
+            p.add_(1.0)
+    before = [p.clone() for p in agent.critic_target.parameters()]
+    agent.soft_update_target()
+    tau = agent.cfg.tau
+    for old, new, online in zip(before, agent.critic_target.parameters(), agent.critic.parameters()):
+        assert torch.allclose(new, (1 - tau) * old + tau * online, atol=1e-6)
+
+
+def test_clipped_noise_stays_within_clip_and_action_box():
+    mean = torch.tensor([[0.0, 0.99, -0.99]]).repeat(10_000, 1)
+    a = clipped_noise_action(mean, std=5.0, clip=0.3)
+    assert (a - mean).abs().max() <= 0.3 + 1e-6
+    assert a.abs().max() <= ACTION_LIMIT
+    unclipped = clipped_noise_action(mean, std=5.0, clip=None)
+    assert (unclipped - mean).abs().max() > 0.3
+
+
+def test_intrinsic_reward_is_log_q_minus_log_prior():
+    agent = make_agent(diayn=True)
+    obs, z = torch.randn(3, OBS), F.one_hot(torch.tensor([0, 1, 2]), SKILLS).float()
+    with torch.no_grad():
+        for p in agent.discriminator.parameters():
+            p.zero_()  # uniform q(z|s): reward log(1/k) - log(1/k) = 0
+    assert torch.allclose(agent.intrinsic_reward(obs, z), torch.zeros(3, 1), atol=1e-6)
+    with torch.no_grad():
+        agent.discriminator.net[-1].bias.copy_(torch.tensor([50.0, 0, 0, 0]))  # certain it is skill 0
+    r = agent.intrinsic_reward(obs, z)
+    assert float(r[0]) == pytest.approx(math.log(SKILLS), abs=1e-4)
+    assert float(r[1]) < -40
+
+
+def test_diayn_update_trains_discriminator_with_cross_entropy():
+    agent = make_agent(diayn=True)
+    b = batch()
+    with torch.no_grad():
+        want = F.cross_entropy(agent.discriminator(b["next_obs"]), b["meta"].argmax(-1))
+    m = agent.update(b)
+    assert float(m["disc_loss"]) == pytest.approx(float(want), rel=1e-5)
+    assert {"disc_acc", "intrinsic_reward", "critic_loss", "actor_loss"} <= set(m)
+    # the discriminator learns: repeated updates on one batch drive its loss down
+    for _ in range(50):
+        m = agent.update(b)
+    assert float(m["disc_loss"]) < float(want)
+
+
+def test_networks_start_orthogonal_with_zero_bias():
+    agent = make_agent()
+    w = agent.actor.policy[0].weight  # square hidden x hidden: orthogonal
+    assert torch.allclose(w @ w.T, torch.eye(w.shape[0]), atol=1e-5)
+    assert torch.count_nonzero(agent.actor.policy[0].bias) == 0
+
+
+def test_bf16_path_matches_fp32_losses():
+    """The optimised (bf16 autocast) path gives the same losses as plain fp32 on a fixed batch.
+
+    Tolerance 5e-2 relative: bf16 keeps 8 bits of mantissa (~4e-3 per rounding), accumulated over
+    a few layers; a wrong path (e.g. a missing term) moves the losses by far more.
+    """
+    b = batch(64)
+    losses = {}
+    for precision in ("fp32", "bf16"):
+        agent = make_agent(diayn=True, precision=precision, stddev=0.0)
+        m = agent.update(dict(b))
+        losses[precision] = {k: float(v) for k, v in m.items()}
+    for k in ("critic_loss", "actor_loss", "disc_loss"):
+        assert losses["bf16"][k] == pytest.approx(losses["fp32"][k], rel=5e-2, abs=1e-3), k

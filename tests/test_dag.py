@@ -1,0 +1,84 @@
+"""The tiny DAG end to end through make and papermill, into a temporary build folder."""
+import hashlib
+import os
+import subprocess
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from paperlib.config import get_profile
+from paperlib.dag import FIGURE_4_3_METHODS
+from paperlib.methods import METHODS
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.dag
+
+
+def make(*args, timeout=1500):
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MAKE")}  # not the outer make's flags
+    return subprocess.run(["make", "--no-print-directory", *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=timeout, env=env)
+
+
+def published():
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in (ROOT / "figures").glob("*") if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def tiny_dag(tmp_path_factory):
+    build = tmp_path_factory.mktemp("dag")
+    before = published()
+    r = make("-j2", "all", "PROFILE=tiny", f"BUILD={build}")
+    assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-4000:]
+    assert published() == before, "the tiny profile must never touch figures/"
+    return build / "tiny"
+
+
+def test_figure_4_2_and_its_eval_tables(tiny_dag):
+    p = get_profile("tiny")
+    png = tiny_dag / "figures" / "figure-4.2.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+    assert (tiny_dag / "figures" / "figure-4.2.pdf").exists()
+    curves = pd.read_csv(tiny_dag / "figures" / "figure-4.2_curves.csv")
+    assert set(curves["method"]) == set(METHODS)
+    for (method, seed), g in curves.groupby(["method", "seed"]):
+        assert g["frame"].tolist() == list(range(0, p.finetune_frames + 1, p.eval_every)), method
+        assert g["episode_return"].notna().all()
+        assert (g["task"] == "walker_run").all() and (g["profile"] == "tiny").all()
+    long = pd.read_csv(tiny_dag / "figures" / "figure-4.3_curves.csv")
+    assert set(long["method"]) == set(FIGURE_4_3_METHODS)
+    assert long["frame"].max() == p.long_finetune_frames
+
+
+def test_table_3_1_lists_every_method(tiny_dag):
+    md = (tiny_dag / "figures" / "table-3.1.md").read_text()
+    assert all(m in md for m in METHODS)
+    assert "\\begin{table}" in (tiny_dag / "figures" / "table-3.1.tex").read_text()
+
+
+def test_executed_notebooks_kept_per_run(tiny_dag):
+    nb = tiny_dag / "pretrain" / "walker" / "seed0" / "pretrain.ipynb"
+    assert nb.exists() and (nb.parent / "snapshot_1000.pt").exists()
+    assert not list(tiny_dag.rglob("*.tmp.ipynb"))
+
+
+def test_second_make_does_nothing(tiny_dag):
+    build = tiny_dag.parent
+    r = make("-q", "figure-4.2", "PROFILE=tiny", f"BUILD={build}")
+    assert r.returncode == 0, "figure-4.2 should be up to date: " + r.stdout
+
+
+def test_failed_run_leaves_no_target(tmp_path):
+    # a run that fails (here: a device that does not exist) must not leave anything that looks done
+    r = make("pretrain-walker", "PROFILE=tiny", f"BUILD={tmp_path}", "LAUNCH=env PAPERLIB_DEVICE=bogus")
+    assert r.returncode != 0
+    run = tmp_path / "tiny" / "pretrain" / "walker" / "seed0"
+    assert not (run / "pretrain.ipynb").exists() and not list(run.glob("*.tmp.ipynb"))
+    assert "bogus" in r.stdout + r.stderr  # the log's tail names the problem
+
+
+def test_unknown_profile_is_refused_with_the_valid_ones(tmp_path):
+    r = make("all", "PROFILE=huge", f"BUILD={tmp_path}")
+    assert r.returncode != 0
+    assert "unknown profile 'huge'" in r.stderr and "tiny, small, paper" in r.stderr

@@ -1,0 +1,103 @@
+"""The training loop and its entry points: schedules, eval rows, snapshots, and errors before work."""
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from paperlib import paths, training
+from paperlib.config import get_profile
+from paperlib.training import SkillSchedule
+
+
+def test_skill_resampled_every_50_steps_and_at_episode_start():
+    s = SkillSchedule("resample", 16, 50, np.random.default_rng(0))
+    metas = [s.episode_start()]
+    for t in range(1, 200):
+        metas.append(s.after_step(t))
+    changes = [t for t in range(1, 200) if not np.array_equal(metas[t], metas[t - 1])]
+    assert set(changes) <= {50, 100, 150} and len(changes) >= 2
+    assert all(m.sum() == 1 and m.shape == (16,) for m in metas)
+    draws = {int(s.episode_start().argmax()) for _ in range(200)}
+    assert len(draws) == 16  # uniform over all skills
+    fixed = SkillSchedule("best", 16, 50, None, fixed=3)
+    assert fixed.episode_start().argmax() == 3 and fixed.after_step(50).argmax() == 3
+    assert SkillSchedule("none", 16, 50, None).episode_start().shape == (0,)
+
+
+def test_pretraining_writes_snapshots_eval_rows_and_diagnostics(tiny_build):
+    p = get_profile("tiny")
+    out = paths.pretrain_dir(tiny_build, "tiny", "walker", 0)
+    for f in p.snapshot_frames:
+        snap = torch.load(out / f"snapshot_{f}.pt", weights_only=False)
+        assert snap["frame"] == f and snap["domain"] == "walker" and snap["obs_dim"] == 24
+        assert {"actor", "critic", "discriminator", "agent_config"} <= set(snap)
+    curve = pd.read_csv(out / "eval.csv")
+    assert curve["frame"].tolist() == list(range(0, p.pretrain_frames + 1, p.eval_every))
+    assert (curve[["phase", "task", "method", "profile"]].iloc[0] == ["pretrain", "walker_stand", "diayn", "tiny"]).all()
+    metrics = pd.read_csv(out / "metrics.csv")
+    assert metrics["frame"].min() >= p.seed_frames  # no updates during the seed frames
+    assert {"disc_acc", "intrinsic_reward", "critic_loss"} <= set(metrics.columns)
+    assert json.loads((out / "run.json").read_text())["frames_per_second"] > 0
+
+
+@pytest.mark.parametrize("method", ["ddpg", "urlb_diayn"])
+def test_finetune_eval_curve(tiny_build, walker_snapshot, method):
+    out = tiny_build / "ft" / method
+    curve = training.finetune("walker_run", method, 0, "tiny", out, snapshot=walker_snapshot, progress=False)
+    p = get_profile("tiny")
+    assert curve["frame"].tolist() == list(range(0, p.finetune_frames + 1, p.eval_every))
+    assert curve["episode_return"].between(0, 1000).all()
+    assert pd.read_csv(out / "eval.csv").equals(curve)
+
+
+def test_same_seed_same_curve(tiny_build, walker_snapshot):
+    a = training.finetune("walker_run", "urlb_diayn", 3, "tiny", tiny_build / "d1", snapshot=walker_snapshot,
+                          frames=600, progress=False)
+    b = training.finetune("walker_run", "urlb_diayn", 3, "tiny", tiny_build / "d2", snapshot=walker_snapshot,
+                          frames=600, progress=False)
+    assert a["episode_return"].tolist() == b["episode_return"].tolist()
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(task="walker_sprint"), "unknown task 'walker_sprint'.*walker_run"),
+    (dict(method="diayn_plus"), "unknown method 'diayn_plus'.*urlb_diayn"),
+    (dict(profile="huge"), "unknown profile 'huge'.*tiny, small, paper"),
+])
+def test_bad_input_fails_before_any_work(tmp_path, kwargs, match):
+    args = dict(task="walker_run", method="urlb_diayn", seed=0, profile="tiny", out_dir=tmp_path / "out",
+                snapshot=tmp_path / "none.pt") | kwargs
+    with pytest.raises(ValueError, match=match):
+        training.finetune(**args)
+    assert not (tmp_path / "out").exists()
+
+
+def test_unknown_domain(tmp_path):
+    with pytest.raises(ValueError, match="unknown domain 'cheetah'.*walker, quadruped, jaco"):
+        training.pretrain("cheetah", 0, "tiny", tmp_path)
+
+
+def test_snapshot_of_another_domain_is_refused(walker_snapshot, tmp_path):
+    with pytest.raises(ValueError, match="domain 'walker'.*quadruped_walk.*'quadruped'"):
+        training.finetune("quadruped_walk", "same", 0, "tiny", tmp_path / "out", snapshot=walker_snapshot)
+    assert not (tmp_path / "out").exists()
+
+
+def test_missing_snapshot_names_it_and_keeps_earlier_results(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "eval.csv").write_text("earlier results\n")
+    with pytest.raises(FileNotFoundError, match="snapshot_1000.pt does not exist.*make pretrain-walker"):
+        training.finetune("walker_run", "same", 0, "tiny", out, snapshot=tmp_path / "snapshot_1000.pt")
+    assert (out / "eval.csv").read_text() == "earlier results\n"
+
+
+def test_nan_loss_stops_with_a_clear_error(tiny_build, walker_snapshot, monkeypatch, tmp_path):
+    def nan_update(self, batch):
+        return {"critic_loss": torch.tensor(float("nan"))}
+
+    monkeypatch.setattr(training.DDPGAgent, "update", nan_update)
+    with pytest.raises(FloatingPointError, match="non-finite critic_loss"):
+        training.finetune("walker_run", "same", 0, "tiny", tmp_path / "nan", snapshot=walker_snapshot, progress=False)
+    assert not (tmp_path / "nan" / "eval.csv").exists()
