@@ -94,7 +94,8 @@ PRETRAIN_DOMAIN, FINETUNE_TASK, FINETUNE_METHOD = "walker", "walker_run", "same"
 
 # frames of the loop runs: (pretrain frames, finetune frames, seed frames), per size
 LOOP_FRAMES = {"paper": (1_500, 1_500, 500), "small": (3_000, 3_000, 500)}
-LOOP_FRAMES_QUICK = {"paper": (300, 300, 200), "small": (400, 400, 200)}
+LOOP_FRAMES_QUICK = {"paper": (120, 120, 100), "small": (300, 300, 200)}
+BUSY_WARN = 0.15  # warn when other processes keep more than this fraction of the CPUs busy
 
 
 # ---- device ------------------------------------------------------------------------------------
@@ -121,6 +122,23 @@ def machine_info(device: torch.device) -> dict:
     if device.type == "cuda":
         info["gpu"] = torch.cuda.get_device_name(device)
     return info
+
+
+def cpu_busy_elsewhere(seconds: float = 0.5) -> float | None:
+    """Fraction of all CPUs kept busy by other processes during `seconds` while this one sleeps."""
+    def read():
+        with open("/proc/stat") as f:
+            v = [int(x) for x in f.readline().split()[1:]]
+        return sum(v), v[3] + (v[4] if len(v) > 4 else 0), time.process_time()
+    try:
+        t0, i0, p0 = read()
+        time.sleep(seconds)
+        t1, i1, p1 = read()
+    except OSError:
+        return None
+    hz = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    busy = (t1 - t0) - (i1 - i0) - (p1 - p0) * hz  # minus this process's own (spinning) threads
+    return round(max(0.0, busy / max(t1 - t0, 1)), 3)
 
 
 # ---- 1. matmul peak ----------------------------------------------------------------------------
@@ -432,7 +450,12 @@ def report(result: dict) -> str:
                 "fps(run.json) = frames / train_seconds (2 evals of 1 episode included); fps(-eval) excludes "
                 "them; fps(steady) = frames after the seed frames / their time (an update every "
                 "update_every frames); upd share = time in agent.update / steady time; speed-up on fps(steady)."]
-    out += ["", f"total {result['seconds']:.0f} s"]
+    busy = result["busy_elsewhere"]
+    out += ["", f"total {result['seconds']:.0f} s; CPU busy with other processes (fraction of all cores, "
+            f"sampled while idle): " + ", ".join(f"{k} {v}" for k, v in busy.items())]
+    if any(v is not None and v > BUSY_WARN for v in busy.values()):
+        out.append(f"WARNING: other processes used more than {BUSY_WARN:.0%} of the CPUs around this run; "
+                   "its timings are contended and not representative of this machine.")
     return "\n".join(out)
 
 
@@ -472,6 +495,7 @@ def main(argv=None) -> dict:
     result = dict(machine=machine_info(device), quick=args.quick,
                   paths={p: PATHS[p] for p in paths},
                   configs={s: {p: dataclasses.asdict(path_config(s, p)) for p in paths} for s in sizes})
+    result["busy_elsewhere"] = {"start": cpu_busy_elsewhere()}
     print(f"[bench] matmul peak on {device} ...", flush=True)
     result["peak"] = measure_peak(device, peak_ns, peak_s, warmup=1 if args.quick else 3)
 
@@ -487,6 +511,7 @@ def main(argv=None) -> dict:
                 r["pct_bf16_peak"] = round(100 * r["gflops_achieved"] / result["peak"]["bf16"]["peak_gflops"], 2)
             result["updates"] += rows
 
+    result["busy_elsewhere"]["after_updates"] = cpu_busy_elsewhere()
     result["loops"] = []
     if not args.no_loop:
         with contextlib.ExitStack() as stack:
@@ -505,6 +530,7 @@ def main(argv=None) -> dict:
                 r["speedup_steady"] = round(r["fps_steady"] / ref["fps_steady"], 3)
             r["speedup_excl_eval"] = round(r["fps_excl_eval"] / ref["fps_excl_eval"], 3)
 
+    result["busy_elsewhere"]["end"] = cpu_busy_elsewhere()
     result["seconds"] = round(time.perf_counter() - t_start, 1)
     text = report(result)
     print("\n" + text)
