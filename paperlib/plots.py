@@ -35,7 +35,9 @@ def return_curves(curves: pd.DataFrame, title: str, ax=None):
     if ax is None:
         _, ax = plt.subplots(figsize=(6.4, 4.2))
     palette = dict(zip(METHODS, sns.color_palette("tab10", len(METHODS))))
-    for method, g in agg.groupby("method", sort=False):
+    order = [m for m in METHODS if m in set(agg["method"])]  # registry order, as in Table 3.1
+    for method in order:
+        g = agg[agg["method"] == method]
         label = f"{METHODS[method].label} (n={int(g['seeds'].max())})"
         ax.plot(g["frame"], g["mean"], label=label, color=palette[method])
         ax.fill_between(g["frame"], g["mean"] - g["se"], g["mean"] + g["se"], alpha=0.2, color=palette[method])
@@ -90,5 +92,35 @@ def pretraining_diagnostics(metrics: pd.DataFrame, title: str = ""):
     axes[0].legend()
     axes[1].set(xlabel="frame", ylabel="intrinsic reward log q(z|s') - log p(z)")
     fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def skill_trajectories(rollouts: dict, coords=(0, 1), title: str = ""):
+    """Each skill's path in two body coordinates (walker: root height and forward position)."""
+    q, names = rollouts["qpos"], rollouts["joint_names"]
+    fig, ax = plt.subplots(figsize=(5.5, 4.5))
+    colors = sns.color_palette("husl", q.shape[0])
+    for k in range(q.shape[0]):
+        ax.plot(q[k, :, coords[1]], q[k, :, coords[0]], color=colors[k], label=f"z={k}", lw=1)
+        ax.plot(q[k, -1, coords[1]], q[k, -1, coords[0]], "o", color=colors[k], ms=3)
+    ax.set(xlabel=names[coords[1]], ylabel=names[coords[0]], title=title)
+    ax.legend(fontsize=6, ncol=4)
+    return fig
+
+
+def skill_filmstrip(rollouts: dict, title: str = ""):
+    """A row of frames per skill; None when rendering was not available."""
+    images = rollouts["images"]
+    if images is None:
+        return None
+    k, n = images.shape[:2]
+    fig, axes = plt.subplots(k, n, figsize=(n * 0.9, k * 0.9), squeeze=False)
+    for i in range(k):
+        for j in range(n):
+            axes[i, j].imshow(images[i, j])
+            axes[i, j].axis("off")
+        axes[i, 0].text(-5, images.shape[2] / 2, f"z={i}", ha="right", va="center", fontsize=6)
+    fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     return fig
