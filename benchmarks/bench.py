@@ -124,21 +124,45 @@ def machine_info(device: torch.device) -> dict:
     return info
 
 
+def _cpu_sample():
+    with open("/proc/stat") as f:
+        v = [int(x) for x in f.readline().split()[1:]]
+    steal = v[7] if len(v) > 7 else 0
+    return sum(v[:8]), v[3] + v[4], steal, time.process_time()
+
+
+class CpuMeter:
+    """How much of the machine other processes (and the hypervisor: steal) took during a block.
+
+    others = (busy CPU time of the whole machine - this process's CPU time) / (cores x wall time);
+    this process's CPU time includes its threads' OpenMP spinning, so `others` is other work only.
+    """
+
+    def __enter__(self):
+        try:
+            self._s0 = _cpu_sample()
+        except (OSError, IndexError, ValueError):
+            self._s0 = None
+        self.others = self.steal = None
+        return self
+
+    def __exit__(self, *exc):
+        if self._s0 is None:
+            return False
+        t1, i1, st1, p1 = _cpu_sample()
+        t0, i0, st0, p0 = self._s0
+        total = max(t1 - t0, 1)
+        hz = os.sysconf("SC_CLK_TCK")
+        self.others = round(max(0.0, ((total - (i1 - i0)) - (p1 - p0) * hz) / total), 3)
+        self.steal = round((st1 - st0) / total, 3)
+        return False
+
+
 def cpu_busy_elsewhere(seconds: float = 0.5) -> float | None:
     """Fraction of all CPUs kept busy by other processes during `seconds` while this one sleeps."""
-    def read():
-        with open("/proc/stat") as f:
-            v = [int(x) for x in f.readline().split()[1:]]
-        return sum(v), v[3] + (v[4] if len(v) > 4 else 0), time.process_time()
-    try:
-        t0, i0, p0 = read()
+    with CpuMeter() as m:
         time.sleep(seconds)
-        t1, i1, p1 = read()
-    except OSError:
-        return None
-    hz = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
-    busy = (t1 - t0) - (i1 - i0) - (p1 - p0) * hz  # minus this process's own (spinning) threads
-    return round(max(0.0, busy / max(t1 - t0, 1)), 3)
+    return m.others
 
 
 # ---- 1. matmul peak ----------------------------------------------------------------------------
@@ -314,9 +338,10 @@ def bench_updates(size: str, phase: str, paths: list[str], device, args) -> list
         est = time_updates(agent, batch, 1)
         n_of[p] = max(2, min(10_000, round(args.round_seconds / max(est, 1e-6))))
     times = {p: [] for p in paths}
-    for _ in range(args.rounds):  # alternate the paths so drifts (clock, neighbours) hit all alike
-        for p in paths:
-            times[p].append(time_updates(agents[p], batch, n_of[p]))
+    with CpuMeter() as meter:
+        for _ in range(args.rounds):  # alternate the paths so drifts (clock, neighbours) hit all alike
+            for p in paths:
+                times[p].append(time_updates(agents[p], batch, n_of[p]))
     out = []
     for p in paths:
         s = statistics.median(times[p])
@@ -326,7 +351,8 @@ def bench_updates(size: str, phase: str, paths: list[str], device, args) -> list
                         flops_per_update=flops["total"], flops_forward=flops["forward"],
                         flops_backward=flops["backward"], flops_passes=flops["passes"],
                         flops_hook_check=check["total"], flops_check_ok=check["total"] == flops["total"],
-                        gflops_achieved=round(flops["total"] / s / 1e9, 2)))
+                        gflops_achieved=round(flops["total"] / s / 1e9, 2),
+                        cpu_others=meter.others, cpu_steal=meter.steal))
     return out
 
 
@@ -400,15 +426,17 @@ def bench_loop(size: str, path: str, frames, device, work: Path) -> list[dict]:
     pre_dir, fine_dir = work / f"{size}-{path}" / "pretrain", work / f"{size}-{path}" / "finetune"
     rows = []
     timers = _Timers(device)
-    with timers.installed():
+    with timers.installed(), CpuMeter() as meter:
         training.pretrain(PRETRAIN_DOMAIN, 0, profile, pre_dir, progress=False)
-    rows.append(loop_row(size, path, "pretrain", profile, profile.pretrain_frames, pre_dir, timers))
+    rows.append(loop_row(size, path, "pretrain", profile, profile.pretrain_frames, pre_dir, timers)
+                | dict(cpu_others=meter.others, cpu_steal=meter.steal))
     timers = _Timers(device)
-    with timers.installed():
+    with timers.installed(), CpuMeter() as meter:
         training.finetune(FINETUNE_TASK, FINETUNE_METHOD, 0, profile, fine_dir,
                           snapshot=pre_dir / f"snapshot_{profile.pretrain_frames}.pt",
                           frames=profile.finetune_frames, progress=False)
-    rows.append(loop_row(size, path, "finetune", profile, profile.finetune_frames, fine_dir, timers))
+    rows.append(loop_row(size, path, "finetune", profile, profile.finetune_frames, fine_dir, timers)
+                | dict(cpu_others=meter.others, cpu_steal=meter.steal))
     return rows
 
 
@@ -435,28 +463,36 @@ def report(result: dict) -> str:
                      f"{r['ms_per_update']:.2f}", f"{r['flops_per_update'] / 1e9:.3f}", f"{r['gflops_achieved']:.1f}",
                      f"{100 * r['gflops_achieved'] / peak['fp32']['peak_gflops']:.1f}",
                      f"{100 * r['gflops_achieved'] / peak['bf16']['peak_gflops']:.1f}",
-                     f"{r['speedup']:.2f}x", "ok" if r["flops_check_ok"] else f"MISMATCH {r['flops_hook_check']}"])
+                     f"{r['speedup']:.2f}x", "ok" if r["flops_check_ok"] else f"MISMATCH {r['flops_hook_check']}",
+                     pct(r.get("cpu_others"))])
     out += ["", "One update on a fixed batch (median of rounds; speed-up = plain ms / path ms)",
             fmt_table(["size", "phase", "path", "knobs", "hid/B", "ms/upd", "GFLOP/upd", "GFLOP/s",
-                       "%fp32pk", "%bf16pk", "speed-up", "flops chk"], rows)]
+                       "%fp32pk", "%bf16pk", "speed-up", "flops chk", "other%"], rows)]
     if result["loops"]:
         rows = [[r["size"], r["phase"], r["path"], r["frames"], r["seed_frames"], r["train_seconds"],
                  r["eval_seconds"], r["fps_run_json"], r["fps_excl_eval"], r.get("fps_steady"),
-                 r.get("update_share"), f"{r['speedup_steady']:.2f}x" if r.get("speedup_steady") else None]
+                 r.get("update_share"), f"{r['speedup_steady']:.2f}x" if r.get("speedup_steady") else None,
+                 pct(r.get("cpu_others"))]
                 for r in result["loops"]]
         out += ["", "Training loop, walker (pretrain: DIAYN on walker_stand; finetune: `same` on walker_run)",
                 fmt_table(["size", "phase", "path", "frames", "seed", "train_s", "eval_s", "fps(run.json)",
-                           "fps(-eval)", "fps(steady)", "upd share", "speed-up"], rows),
+                           "fps(-eval)", "fps(steady)", "upd share", "speed-up", "other%"], rows),
                 "fps(run.json) = frames / train_seconds (2 evals of 1 episode included); fps(-eval) excludes "
                 "them; fps(steady) = frames after the seed frames / their time (an update every "
-                "update_every frames); upd share = time in agent.update / steady time; speed-up on fps(steady)."]
+                "update_every frames); upd share = time in agent.update / steady time; speed-up on fps(steady).",
+                "other% = CPU time other processes (and steal) took during the measurement, % of all cores."]
     busy = result["busy_elsewhere"]
     out += ["", f"total {result['seconds']:.0f} s; CPU busy with other processes (fraction of all cores, "
             f"sampled while idle): " + ", ".join(f"{k} {v}" for k, v in busy.items())]
-    if any(v is not None and v > BUSY_WARN for v in busy.values()):
+    meters = list(busy.values()) + [r.get("cpu_others") for r in result["updates"] + result["loops"]]
+    if any(v is not None and v > BUSY_WARN for v in meters):
         out.append(f"WARNING: other processes used more than {BUSY_WARN:.0%} of the CPUs around this run; "
-                   "its timings are contended and not representative of this machine.")
+                   "rows with a high other% are contended and not representative of this machine.")
     return "\n".join(out)
+
+
+def pct(x) -> str:
+    return "?" if x is None else f"{100 * x:.0f}"
 
 
 def fmt_knobs(k: dict) -> str:

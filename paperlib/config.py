@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 
 @dataclass(frozen=True)
@@ -41,6 +41,7 @@ class Profile:
     eval_episodes: int
     seeds: tuple[int, ...]
     orig_diayn_select_episodes: int  # episodes per skill when `orig_diayn` picks its skill
+    bootstrap_reps: int  # rliable's stratified-bootstrap repetitions (figure 4.4)
     description: str = ""
 
     def to_dict(self) -> dict:
@@ -61,6 +62,7 @@ PROFILES: dict[str, Profile] = {
         eval_episodes=1,
         seeds=(0,),
         orig_diayn_select_episodes=1,
+        bootstrap_reps=50,
         description="CI: every code path of the DAG in minutes on 2 CPU cores; numbers mean nothing",
     ),
     "small": Profile(
@@ -76,6 +78,7 @@ PROFILES: dict[str, Profile] = {
         eval_episodes=5,
         seeds=(0, 1),
         orig_diayn_select_episodes=1,
+        bootstrap_reps=2_000,
         description="laptop: real but smaller runs (2 cores, a few hours for every figure)",
     ),
     "paper": Profile(
@@ -91,6 +94,7 @@ PROFILES: dict[str, Profile] = {
         eval_episodes=10,
         seeds=(0, 1, 2),
         orig_diayn_select_episodes=1,
+        bootstrap_reps=50_000,
         description="thesis Table A.2 exactly; meant for a GPU",
     ),
 }

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from . import paths
 from .config import Profile, get_profile
-from .envs import domain_of
+from .envs import TASKS, domain_of
 from .methods import METHODS
 
 
@@ -31,6 +31,7 @@ class FinetuneRun:
 
 
 FIGURE_4_3_METHODS = ("same", "simple", "scratch_ctrl", "diayn_ctrl")
+TWELVE_TASK_METHODS = ("same", "urlb_diayn", "ddpg")  # ddpg from scratch is the floor
 
 
 def _runs_4_2(p: Profile) -> list[FinetuneRun]:
@@ -41,10 +42,16 @@ def _runs_4_3(p: Profile) -> list[FinetuneRun]:
     return [FinetuneRun("walker_run", m, s, p.long_finetune_frames) for m in FIGURE_4_3_METHODS for s in p.seeds]
 
 
+def _runs_12_tasks(p: Profile) -> list[FinetuneRun]:
+    return [FinetuneRun(t, m, s, p.finetune_frames) for t in TASKS for m in TWELVE_TASK_METHODS for s in p.seeds]
+
+
 # figure id -> the fine-tuning runs it is drawn from
 FIGURES = {
     "figure-4.2": _runs_4_2,
     "figure-4.3": _runs_4_3,
+    "figure-4.4": _runs_12_tasks,
+    "table-A.1": _runs_12_tasks,
     "table-3.1": lambda p: [],
 }
 

@@ -7,10 +7,11 @@ import matplotlib
 
 matplotlib.use("Agg")  # headless by default; notebooks show the saved files
 import matplotlib.pyplot as plt
+import numpy as np
 import pandas as pd
 import seaborn as sns
 
-from . import dag, paths
+from . import dag, evaluation, paths
 from .config import Profile, get_profile
 from .methods import METHODS
 from .results import aggregate_over_seeds, atomic_write, final_returns, read_eval_curves, write_table
@@ -55,30 +56,99 @@ def table_3_1() -> pd.DataFrame:
                         ).rename(columns={"class_": "class"})
 
 
+def _write_text(path: Path, text: str) -> Path:
+    return atomic_write(path, lambda tmp: Path(tmp).write_text(text))
+
+
+def _write_tables(t: pd.DataFrame, folder: Path, figure_id: str, caption: str, label: str) -> list[Path]:
+    """The same table as markdown (caption first), LaTeX and CSV."""
+    return [_write_text(_out(folder, figure_id, ".md"), f"{caption}\n\n{t.to_markdown(index=False)}\n"),
+            _write_text(_out(folder, figure_id, ".tex"), t.to_latex(index=False, caption=caption, label=label)),
+            write_table(t, _out(folder, figure_id, ".csv"))]
+
+
+def _describe(profile: Profile, runs) -> str:
+    return (f"profile={profile.name}, {max(r.frames for r in runs)} fine-tuning frames, "
+            f"{profile.pretrain_frames} pretraining frames, seeds={sorted({r.seed for r in runs})}")
+
+
+def _curve_figure(figure_id, profile, runs, curves, folder):
+    what = {"figure-4.2": "fine-tuning on walker_run (thesis Fig. 4.2)",
+            "figure-4.3": "long fine-tuning on walker_run (thesis Fig. 4.3)"}[figure_id]
+    fig = return_curves(curves, f"{what}\n{_describe(profile, runs)}, mean ± s.e.")
+    finals = final_returns(curves).groupby("method")["episode_return"].agg(["mean", "sem", "count"]).reset_index()
+    return [*_save(fig, folder, figure_id), write_table(curves, _out(folder, figure_id, "_curves.csv")),
+            write_table(finals, _out(folder, figure_id, "_final.csv"))]
+
+
+def _table_a1(figure_id, profile, runs, curves, folder):
+    paper = evaluation.paper_table()
+    finals = final_returns(curves)
+    t = evaluation.table_a1(finals, dag.TWELVE_TASK_METHODS, paper)
+    shown = [c for c in t.columns if not c.endswith(("_mean", "_se", "_seeds"))]
+    caption = (f"Table A.1 reproduced: return after fine-tuning ({_describe(profile, runs)}); paper values "
+               f"(1e5 fine-tuning frames after 2e6 pretraining, 3 seeds) beside ours, mean ± s.e. over seeds. "
+               + evaluation.verdict(evaluation.wins(t, paper)))
+    return [*_write_tables(t[shown], folder, figure_id, caption, "tab:twelve-tasks"),
+            write_table(t, _out(folder, figure_id, "_full.csv")),
+            _write_text(_out(folder, figure_id, "_verdict.txt"), evaluation.verdict(evaluation.wins(t, paper)) + "\n")]
+
+
+def _figure_4_4(figure_id, profile, runs, curves, folder):
+    methods = list(dag.TWELVE_TASK_METHODS)
+    norm = evaluation.normalised_finals(final_returns(curves))
+    scores = evaluation.score_matrix(norm, methods)
+    agg = evaluation.aggregates(scores, profile.bootstrap_reps)
+    thresholds = np.linspace(0.0, 1.2, 61)
+    prof, prof_ci = evaluation.performance_profile(scores, thresholds, profile.bootstrap_reps)
+
+    fig = plt.figure(figsize=(14, 7.5))
+    grid = fig.add_gridspec(2, 12)  # top: 3 domains x 4 columns; bottom: 4 panels x 3 columns
+    palette = dict(zip(methods, sns.color_palette("tab10", len(methods))))
+    for i, domain in enumerate(("walker", "quadruped", "jaco")):
+        ax = fig.add_subplot(grid[0, 4 * i:4 * i + 4])
+        d = norm[norm["domain"] == domain]
+        sns.barplot(d, x="task", y="normalised", hue="method", hue_order=methods, errorbar="se", ax=ax,
+                    palette=palette, order=sorted(d["task"].unique()))
+        ax.set_xticks(ax.get_xticks(), [t.replace(domain + "_", "") for t in sorted(d["task"].unique())],
+                      rotation=20, fontsize=7)
+        ax.set(title=domain, xlabel="", ylabel="expert-normalised return" if i == 0 else "")
+        if i:
+            ax.get_legend().remove()
+    for j, metric in enumerate(("IQM", "mean", "optimality gap")):
+        ax = fig.add_subplot(grid[1, 3 * j:3 * j + 3])
+        a = agg[agg["metric"] == metric]
+        ax.barh(a["method"], a["value"], xerr=[a["value"] - a["ci_low"], a["ci_high"] - a["value"]],
+                color=[palette[m] for m in a["method"]])
+        ax.set(title=f"{metric} (95% stratified-bootstrap CI)", xlabel="expert-normalised score")
+    ax = fig.add_subplot(grid[1, 9:12])
+    for m in methods:
+        ax.plot(thresholds, prof[m], color=palette[m], label=m)
+        ax.fill_between(thresholds, prof_ci[m][0], prof_ci[m][1], color=palette[m], alpha=0.2)
+    ax.set(title="performance profile", xlabel="normalised score τ", ylabel="fraction of runs > τ")
+    ax.legend(fontsize=7)
+    fig.suptitle(f"Expert-normalised return on the 12 URLB tasks (thesis Fig. 4.4); {_describe(profile, runs)}",
+                 fontsize=10)
+    fig.tight_layout()
+    return [*_save(fig, folder, figure_id), write_table(norm, _out(folder, figure_id, "_normalised.csv")),
+            write_table(agg, _out(folder, figure_id, "_aggregates.csv"))]
+
+
+_DRAW = {"figure-4.2": _curve_figure, "figure-4.3": _curve_figure, "figure-4.4": _figure_4_4,
+         "table-A.1": _table_a1}
+
+
 def make_figure(figure_id: str, profile: str | Profile, build: str | Path = "build") -> list[Path]:
     """Draw `figure_id` for `profile` from its runs; returns the files written."""
     profile = get_profile(profile) if isinstance(profile, str) else profile
     runs = dag.get_figure_runs(figure_id, profile)
     folder = paths.figures_dir(build, profile.name)
     if figure_id == "table-3.1":
-        t = table_3_1()
-        return [atomic_write(_out(folder, figure_id, ".md"), lambda tmp: Path(tmp).write_text(t.to_markdown(index=False))),
-                atomic_write(_out(folder, figure_id, ".tex"), lambda tmp: Path(tmp).write_text(
-                    t.to_latex(index=False, caption="Fine-tuning methods (thesis Table 3.1), from paperlib.methods.",
-                               label="tab:methods"))),
-                write_table(t, _out(folder, figure_id, ".csv"))]
+        return _write_tables(table_3_1(), folder, figure_id,
+                             "Fine-tuning methods (thesis Table 3.1), generated from paperlib.methods.METHODS.",
+                             "tab:methods")
     curves = read_eval_curves([dag.eval_table(build, profile, r) for r in runs])
-    frames = max(r.frames for r in runs)
-    seeds = sorted({r.seed for r in runs})
-    what = {"figure-4.2": "fine-tuning on walker_run (thesis Fig. 4.2)",
-            "figure-4.3": "long fine-tuning on walker_run (thesis Fig. 4.3)"}[figure_id]
-    title = f"{what}\nprofile={profile.name}, {frames} frames, seeds={seeds}, mean ± s.e."
-    fig = return_curves(curves, title)
-    written = _save(fig, folder, figure_id)
-    finals = final_returns(curves).groupby("method")["episode_return"].agg(["mean", "sem", "count"]).reset_index()
-    written.append(write_table(curves, _out(folder, figure_id, "_curves.csv")))
-    written.append(write_table(finals, _out(folder, figure_id, "_final.csv")))
-    return written
+    return _DRAW[figure_id](figure_id, profile, runs, curves, folder)
 
 
 def pretraining_diagnostics(metrics: pd.DataFrame, title: str = ""):

@@ -1,0 +1,68 @@
+"""The 12-task evaluation: normalisation, table A.1 against the paper's data file, rliable aggregates."""
+import numpy as np
+import pandas as pd
+import pytest
+
+from paperlib import dag, evaluation, plots
+from paperlib.config import get_profile
+from paperlib.envs import TASKS
+
+
+def fake_finals(value_of):
+    rows = [dict(task=t, method=m, seed=s, frame=1000, episode_return=value_of(t, m, s))
+            for t in TASKS for m in dag.TWELVE_TASK_METHODS for s in (0, 1)]
+    return pd.DataFrame(rows)
+
+
+def test_normalisation_divides_by_the_expert():
+    finals = pd.DataFrame([dict(task="walker_run", method="same", seed=0, episode_return=398.0),
+                           dict(task="jaco_reach_top_right", method="same", seed=0, episode_return=22.3)])
+    norm = evaluation.normalised_finals(finals)
+    assert norm["normalised"].tolist() == pytest.approx([398 / 796, 22.3 / 223])
+    assert norm["domain"].tolist() == ["walker", "jaco"]
+
+
+def test_table_a1_rows_carry_the_paper_values_of_the_data_file():
+    paper = evaluation.paper_table()
+    finals = fake_finals(lambda t, m, s: {"same": 500.0, "urlb_diayn": 400.0, "ddpg": 100.0}[m] + 10 * s)
+    t = evaluation.table_a1(finals, dag.TWELVE_TASK_METHODS, paper)
+    assert len(t) == 12 and set(t["task"]) == set(TASKS)
+    for _, row in t.iterrows():
+        p = paper[paper["task"] == row["task"]].iloc[0]
+        assert row["expert"] == p["expert"]
+        assert row["paper_same"] == f"{p['same_mean']:.0f}±{p['same_se']:.0f}"
+        assert row["paper_urlb_diayn"] == f"{p['urlb_diayn_mean']:.0f}±{p['urlb_diayn_se']:.0f}"
+        assert row["ours_same_mean"] == 505.0 and row["ours_same_se"] == pytest.approx(5.0)  # (500, 510)
+        assert row["ours_same_seeds"] == 2
+    w = evaluation.wins(t, paper)
+    assert w["ours"] == 12 and w["tasks"] == 12
+    # counted from the data file: same > urlb_diayn on all 12, same > other best on 9 of 12
+    assert w["paper"] == 12 and w["paper_vs_other_best"] == 9
+
+
+def test_rliable_aggregates_and_profile():
+    scores = {"a": np.full((3, 12), 0.5), "b": np.linspace(0, 1, 36).reshape(3, 12)}
+    agg = evaluation.aggregates(scores, reps=20)
+    a = agg[agg["method"] == "a"].set_index("metric")["value"]
+    assert a["IQM"] == pytest.approx(0.5) and a["mean"] == pytest.approx(0.5)
+    assert a["optimality gap"] == pytest.approx(0.5)
+    prof, _ = evaluation.performance_profile(scores, np.array([0.25, 0.75]), reps=20)
+    assert prof["a"].tolist() == [1.0, 0.0]
+
+
+def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path):
+    profile = get_profile("tiny")
+    rng = np.random.default_rng(0)
+    for r in dag.get_figure_runs("table-A.1", profile):
+        f = dag.eval_table(tmp_path, profile, r)
+        f.parent.mkdir(parents=True, exist_ok=True)
+        pd.DataFrame([dict(phase="finetune", task=r.task, method=r.method, seed=r.seed, profile="tiny", frame=fr,
+                           episode_return=rng.uniform(0, 100)) for fr in (0, r.frames)]).to_csv(f, index=False)
+    table = plots.make_figure("table-A.1", profile, tmp_path)
+    md = next(p for p in table if p.suffix == ".md").read_text()
+    assert "profile=tiny" in md and "beats urlb_diayn on" in md and md.count("\n|") == 2 + 12  # header, rule, 12 rows
+    fig = plots.make_figure("figure-4.4", profile, tmp_path)
+    png = next(p for p in fig if p.suffix == ".png")
+    assert png.stat().st_size > 20_000
+    agg = pd.read_csv(next(p for p in fig if p.name.endswith("_aggregates.csv")))
+    assert set(agg["metric"]) == {"IQM", "mean", "optimality gap"}
