@@ -135,6 +135,12 @@ class DDPGAgent(nn.Module):
         log_q = (F.log_softmax(logits, -1) * skill).sum(-1, keepdim=True)
         return log_q + math.log(self.cfg.skill_dim)
 
+    def learn(self, replay, rng) -> dict:
+        """Sample an n-step batch from the replay buffer and update on it (what the training loop calls)."""
+        c = self.cfg
+        batch = replay.sample(rng, c.batch_size, c.nstep, c.gamma)
+        return self.update({k: torch.from_numpy(v).to(self.device, non_blocking=True) for k, v in batch.items()})
+
     def update(self, batch: dict) -> dict:
         """One gradient step of every learner on a batch of tensors; returns 0-d metric tensors.
 

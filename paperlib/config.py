@@ -26,6 +26,26 @@ class AgentConfig:
 
 
 @dataclass(frozen=True)
+class ContrastiveConfig:
+    """Method B (thesis Sec. 3.2): psi(s,a,z)ᵀphi(s') representations; defaults follow FB's published facts."""
+
+    objective: str = "nce"  # "nce": the thesis's eq. (3.5); "fb": Forward-Backward least squares
+    z_dim: int = 50
+    hidden_dim: int = 1024
+    batch_size: int = 1024
+    lr: float = 1e-4
+    gamma: float = 0.98
+    tau: float = 0.01
+    stddev: float = 0.2
+    stddev_clip: float = 0.3
+    update_every: int = 2
+    ortho_coef: float = 1.0  # FB's orthonormality penalty on phi (B)
+    z_from_phi_fraction: float = 0.5  # share of a batch's z replaced by normalised phi(s) of replay states
+    reward_samples: int = 10_000  # replay states whose rewards are recomputed to infer z_r
+    precision: str = "fp32"
+
+
+@dataclass(frozen=True)
 class Profile:
     """How big the runs are. A profile changes numbers, never code paths."""
 
@@ -42,6 +62,7 @@ class Profile:
     seeds: tuple[int, ...]
     orig_diayn_select_episodes: int  # episodes per skill when `orig_diayn` picks its skill
     bootstrap_reps: int  # rliable's stratified-bootstrap repetitions (figure 4.4)
+    contrastive: ContrastiveConfig = ContrastiveConfig()
     description: str = ""
 
     def to_dict(self) -> dict:
@@ -63,6 +84,7 @@ PROFILES: dict[str, Profile] = {
         seeds=(0,),
         orig_diayn_select_episodes=1,
         bootstrap_reps=50,
+        contrastive=ContrastiveConfig(z_dim=8, hidden_dim=32, batch_size=32, reward_samples=500),
         description="CI: every code path of the DAG in minutes on 2 CPU cores; numbers mean nothing",
     ),
     "small": Profile(
@@ -79,6 +101,8 @@ PROFILES: dict[str, Profile] = {
         seeds=(0, 1),
         orig_diayn_select_episodes=1,
         bootstrap_reps=2_000,
+        contrastive=ContrastiveConfig(z_dim=32, hidden_dim=256, batch_size=256, reward_samples=5_000,
+                                      precision="bf16"),
         description="laptop: real but smaller runs (2 cores, a few hours for every figure)",
     ),
     "paper": Profile(
@@ -95,6 +119,7 @@ PROFILES: dict[str, Profile] = {
         seeds=(0, 1, 2),
         orig_diayn_select_episodes=1,
         bootstrap_reps=50_000,
+        contrastive=ContrastiveConfig(precision="bf16"),
         description="thesis Table A.2 exactly; meant for a GPU",
     ),
 }

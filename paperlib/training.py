@@ -26,7 +26,9 @@ def resolve_device() -> str:
 
 
 class SkillSchedule:
-    """The meta the agent acts with: nothing, a one-hot resampled every `every` steps, or a fixed one-hot."""
+    """The meta the agent acts with, by mode: "none"; "resample": a uniform one-hot, redrawn every `every`
+    steps and at episode start; "best": a fixed one-hot; "sphere": z uniform on the sphere of radius
+    sqrt(dim), drawn at episode start (Algorithm 1 of the thesis, as FB normalises z)."""
 
     def __init__(self, mode: str, skill_dim: int, every: int, rng: np.random.Generator, fixed: int | None = None):
         self.mode, self.skill_dim, self.every, self.rng, self.fixed = mode, skill_dim, every, rng, fixed
@@ -42,6 +44,9 @@ class SkillSchedule:
             return np.zeros(0, np.float32)
         if self.mode == "best":
             return self._one_hot(self.fixed)
+        if self.mode == "sphere":
+            z = self.rng.standard_normal(self.skill_dim)
+            return (z * np.sqrt(self.skill_dim) / np.linalg.norm(z)).astype(np.float32)
         return self._one_hot(int(self.rng.integers(self.skill_dim)))
 
     def episode_start(self) -> np.ndarray:
@@ -87,10 +92,6 @@ class Run:
         return dict(phase=self.phase, task=self.task, method=self.method, seed=self.seed, profile=self.profile.name)
 
 
-def to_tensors(batch: dict, device) -> dict:
-    return {k: torch.from_numpy(v).to(device, non_blocking=True) for k, v in batch.items()}
-
-
 def train(run: Run, env, eval_env, agent: DDPGAgent, schedule: SkillSchedule, eval_schedule: SkillSchedule,
           rng: np.random.Generator, on_snapshot=None, progress: bool = True):
     """The loop both phases share. Returns (eval curve, training metrics) as tables."""
@@ -128,7 +129,7 @@ def train(run: Run, env, eval_env, agent: DDPGAgent, schedule: SkillSchedule, ev
         replay.add(obs, action, ts.reward, ts.discount, ts.observation, meta, env.physics_state(), last=ts.last())
 
         if frame >= p.seed_frames and frame % cfg.update_every == 0:
-            metrics = agent.update(to_tensors(replay.sample(rng, cfg.batch_size, cfg.nstep, cfg.gamma), agent.device))
+            metrics = agent.learn(replay, rng)
             if (frame // cfg.update_every) % log_every == 0:
                 row = {k: float(v) for k, v in metrics.items()}
                 bad = [k for k, v in row.items() if not math.isfinite(v)]
