@@ -93,8 +93,8 @@ OBS_DIM, ACTION_DIM = 24, 6
 PRETRAIN_DOMAIN, FINETUNE_TASK, FINETUNE_METHOD = "walker", "walker_run", "same"
 
 # frames of the loop runs: (pretrain frames, finetune frames, seed frames), per size
-LOOP_FRAMES = {"paper": (1_500, 1_500, 500), "small": (3_000, 3_000, 500)}
-LOOP_FRAMES_QUICK = {"paper": (120, 120, 100), "small": (300, 300, 200)}
+LOOP_FRAMES = {"paper": (800, 800, 400), "small": (3_000, 3_000, 500)}
+LOOP_FRAMES_QUICK = {"paper": (110, 110, 100), "small": (150, 150, 100)}
 BUSY_WARN = 0.15  # warn when other processes keep more than this fraction of the CPUs busy
 
 
@@ -520,8 +520,8 @@ def main(argv=None) -> dict:
     if REFERENCE_PATH not in paths:
         paths.insert(0, REFERENCE_PATH)
     if args.quick:
-        args.warmup, args.rounds, args.round_seconds = 1, 1, 0.2
-        peak_ns, peak_s, loop_frames = (1024,), 0.2, LOOP_FRAMES_QUICK
+        args.warmup, args.rounds, args.round_seconds = 1, 1, 0.1
+        peak_ns, peak_s, loop_frames = (1024,), 0.1, LOOP_FRAMES_QUICK
     else:
         args.warmup, args.rounds, args.round_seconds = 3, 3, 1.0
         peak_ns, peak_s, loop_frames = (1024, 2048), 1.0, LOOP_FRAMES

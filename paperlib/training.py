@@ -27,10 +27,10 @@ def resolve_device() -> str:
 
 class SkillSchedule:
     """The meta the agent acts with, by mode: "none"; "resample": a uniform one-hot, redrawn every `every`
-    steps and at episode start; "best": a fixed one-hot; "sphere": z uniform on the sphere of radius
+    steps and at episode start; "best": the one-hot of skill `fixed`; "fixed": the vector `fixed`; "sphere": z uniform on the sphere of radius
     sqrt(dim), drawn at episode start (Algorithm 1 of the thesis, as FB normalises z)."""
 
-    def __init__(self, mode: str, skill_dim: int, every: int, rng: np.random.Generator, fixed: int | None = None):
+    def __init__(self, mode: str, skill_dim: int, every: int, rng: np.random.Generator | None, fixed=None):
         self.mode, self.skill_dim, self.every, self.rng, self.fixed = mode, skill_dim, every, rng, fixed
         self.meta = self._draw()
 
@@ -44,6 +44,8 @@ class SkillSchedule:
             return np.zeros(0, np.float32)
         if self.mode == "best":
             return self._one_hot(self.fixed)
+        if self.mode == "fixed":
+            return np.asarray(self.fixed, np.float32)
         if self.mode == "sphere":
             z = self.rng.standard_normal(self.skill_dim)
             return (z * np.sqrt(self.skill_dim) / np.linalg.norm(z)).astype(np.float32)
@@ -95,7 +97,7 @@ class Run:
 def train(run: Run, env, eval_env, agent: DDPGAgent, schedule: SkillSchedule, eval_schedule: SkillSchedule,
           rng: np.random.Generator, on_snapshot=None, progress: bool = True):
     """The loop both phases share. Returns (eval curve, training metrics) as tables."""
-    p, cfg = run.profile, run.profile.agent
+    p, cfg = run.profile, agent.cfg
     replay = ReplayBuffer(min(p.replay_capacity, run.frames), env.obs_dim, env.action_dim,
                           schedule.meta.shape[0], env.physics_state().shape[0])
     curve, logged = [], []
