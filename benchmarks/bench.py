@@ -44,6 +44,10 @@ overrides; on cpu torch's thread count is used as it is):
    steady fps after the seed frames (the part with an update every `update_every` frames), with
    the share of that steady time spent inside agent.update. The evals and updates are timed by
    wrapping paperlib.training.evaluate and the agent class within this process only.
+   --quick shrinks every count and runs the loop at the small size only (--loop-sizes overrides).
+
+Each measurement also records how much CPU other processes and the hypervisor (steal) took
+meanwhile (other%); the report warns when that is high, since such timings are contended.
 
 Adding an optimisation path: one more entry in PATHS (AgentConfig fields to override on top of
 the profile's own AgentConfig). "plain" must reset every optimisation knob to its off value.
@@ -506,6 +510,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--quick", action="store_true", help="tiny everything: a smoke run in under a minute")
     ap.add_argument("--paths", default=",".join(PATHS), help=f"comma-separated subset of {', '.join(PATHS)}")
     ap.add_argument("--sizes", default=",".join(SIZES), help=f"comma-separated subset of {', '.join(SIZES)}")
+    ap.add_argument("--loop-sizes", default=None,
+                    help="sizes of the training-loop runs (default: --sizes; with --quick: small only)")
     ap.add_argument("--no-loop", action="store_true", help="skip the training-loop runs")
     ap.add_argument("--runs-dir", default=None, help="keep the loop runs' outputs here (default: a temp dir)")
     args = ap.parse_args(argv)
@@ -514,7 +520,11 @@ def main(argv=None) -> dict:
     for p in paths:
         if p not in PATHS:
             ap.error(f"unknown path {p!r}; valid: {', '.join(PATHS)}")
-    for s in sizes:
+    if args.loop_sizes is not None:
+        loop_sizes = [s for s in args.loop_sizes.split(",") if s]
+    else:
+        loop_sizes = ["small"] if args.quick and "small" in sizes else sizes
+    for s in sizes + loop_sizes:
         if s not in PROFILES:
             ap.error(f"unknown size {s!r}; valid: {', '.join(PROFILES)}")
     if REFERENCE_PATH not in paths:
@@ -530,7 +540,8 @@ def main(argv=None) -> dict:
     device = torch.device(training.resolve_device())
     result = dict(machine=machine_info(device), quick=args.quick,
                   paths={p: PATHS[p] for p in paths},
-                  configs={s: {p: dataclasses.asdict(path_config(s, p)) for p in paths} for s in sizes})
+                  configs={s: {p: dataclasses.asdict(path_config(s, p)) for p in paths}
+                           for s in dict.fromkeys(sizes + loop_sizes)})
     result["busy_elsewhere"] = {"start": cpu_busy_elsewhere()}
     print(f"[bench] matmul peak on {device} ...", flush=True)
     result["peak"] = measure_peak(device, peak_ns, peak_s, warmup=1 if args.quick else 3)
@@ -553,11 +564,12 @@ def main(argv=None) -> dict:
         with contextlib.ExitStack() as stack:
             work = Path(args.runs_dir) if args.runs_dir else Path(stack.enter_context(
                 tempfile.TemporaryDirectory(prefix="paperlib-bench-")))
-            for size in sizes:
+            for size in loop_sizes:
                 for path in paths:
-                    print(f"[bench] loop: {size} {path} (frames {loop_frames[size]}) ...", flush=True)
+                    frames = loop_frames.get(size, loop_frames["small"])
+                    print(f"[bench] loop: {size} {path} (frames pretrain, finetune, seed {frames}) ...", flush=True)
                     t0 = time.perf_counter()
-                    result["loops"] += bench_loop(size, path, loop_frames[size], device, work)
+                    result["loops"] += bench_loop(size, path, frames, device, work)
                     print(f"[bench]   {time.perf_counter() - t0:.0f} s", flush=True)
         for r in result["loops"]:
             ref = next(x for x in result["loops"] if x["size"] == r["size"] and x["phase"] == r["phase"]

@@ -62,6 +62,9 @@ class Profile:
     seeds: tuple[int, ...]
     orig_diayn_select_episodes: int  # episodes per skill when `orig_diayn` picks its skill
     bootstrap_reps: int  # rliable's stratified-bootstrap repetitions (figure 4.4)
+    # checkpoints of runs in progress, written at the first episode end past either interval
+    checkpoint_every_frames: int
+    checkpoint_every_seconds: float
     contrastive: ContrastiveConfig = ContrastiveConfig()
     description: str = ""
 
@@ -84,6 +87,8 @@ PROFILES: dict[str, Profile] = {
         seeds=(0,),
         orig_diayn_select_episodes=1,
         bootstrap_reps=50,
+        checkpoint_every_frames=1_000,
+        checkpoint_every_seconds=60,
         contrastive=ContrastiveConfig(z_dim=8, hidden_dim=32, batch_size=32, reward_samples=500),
         description="CI: every code path of the DAG in minutes on 2 CPU cores; numbers mean nothing",
     ),
@@ -101,6 +106,8 @@ PROFILES: dict[str, Profile] = {
         seeds=(0, 1),
         orig_diayn_select_episodes=1,
         bootstrap_reps=2_000,
+        checkpoint_every_frames=10_000,
+        checkpoint_every_seconds=300,
         contrastive=ContrastiveConfig(z_dim=32, hidden_dim=256, batch_size=256, reward_samples=5_000,
                                       precision="bf16"),
         description="laptop: real but smaller runs (2 cores, a few hours for every figure)",
@@ -119,6 +126,8 @@ PROFILES: dict[str, Profile] = {
         seeds=(0, 1, 2),
         orig_diayn_select_episodes=1,
         bootstrap_reps=50_000,
+        checkpoint_every_frames=50_000,
+        checkpoint_every_seconds=600,
         contrastive=ContrastiveConfig(precision="bf16"),
         description="thesis Table A.2 exactly; meant for a GPU",
     ),

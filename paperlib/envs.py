@@ -279,6 +279,17 @@ class TaskEnv(_Wrapper):
     def _reward(self, physics) -> float:
         return float(self._base.task.get_reward(physics))
 
+    def _random_state(self) -> np.random.RandomState:
+        """The generator episodes draw their initial states from (suite task or composer env)."""
+        return self._base.random_state if hasattr(self._base, "random_state") else self._base.task.random
+
+    def get_rng_state(self):
+        """Saved with checkpoints: with it, the next reset() is the one an uninterrupted run makes."""
+        return self._random_state().get_state()
+
+    def set_rng_state(self, state) -> None:
+        self._random_state().set_state(state)
+
     def physics_state(self) -> np.ndarray:
         """float64 copy of physics.get_state() (qpos, qvel, act): enough to recompute the reward."""
         return np.array(self.physics.get_state(), dtype=np.float64)

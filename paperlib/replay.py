@@ -119,3 +119,21 @@ class ReplayBuffer:
         """Next-states and their physics states, drawn uniformly from the buffer (ρ)."""
         g = self._sample_global(rng, n) % self.capacity
         return dict(next_obs=self.next_obs[g], physics=self.physics[g])
+
+    # -- checkpoints --------------------------------------------------------------------------------
+    _ARRAYS = ("obs", "next_obs", "action", "reward", "discount", "meta", "physics", "episode_start", "episode_end")
+
+    @property
+    def nbytes(self) -> int:
+        return sum(getattr(self, k).nbytes for k in self._ARRAYS)
+
+    def state_dict(self) -> dict:
+        n = len(self)  # only the filled slots
+        return dict(total=self.total, current_start=self._current_start, open=self._open,
+                    **{k: getattr(self, k)[:n].copy() for k in self._ARRAYS})
+
+    def load_state_dict(self, state: dict) -> None:
+        n = min(state["total"], self.capacity)
+        for k in self._ARRAYS:
+            getattr(self, k)[:n] = state[k]
+        self.total, self._current_start, self._open = state["total"], state["current_start"], state["open"]

@@ -12,10 +12,11 @@ import pandas as pd
 import torch
 from tqdm.auto import tqdm
 
-from . import envs
+from . import checkpoint, envs
 from .agents import DDPGAgent
 from .config import Profile, get_profile
 from .methods import Method, get_method
+from .checkpoint import Checkpointer, check_disk_space, check_writable
 from .replay import ReplayBuffer
 from .results import write_json, write_table, atomic_write
 
@@ -94,14 +95,38 @@ class Run:
         return dict(phase=self.phase, task=self.task, method=self.method, seed=self.seed, profile=self.profile.name)
 
 
-def train(run: Run, env, eval_env, agent: DDPGAgent, schedule: SkillSchedule, eval_schedule: SkillSchedule,
+class RunInterrupted(KeyboardInterrupt):
+    """A stop asked for by SIGTERM/SIGINT, after a checkpoint was written: re-run to resume."""
+
+
+def train(run: Run, env, eval_env, agent, schedule: SkillSchedule, eval_schedule: SkillSchedule,
           rng: np.random.Generator, on_snapshot=None, progress: bool = True):
-    """The loop both phases share. Returns (eval curve, training metrics) as tables."""
+    """The loop both phases share. Returns (eval curve, training metrics) as tables.
+
+    Resumes from the newest valid checkpoint in run.out_dir/checkpoints when there is one. Checkpoints
+    are taken at episode ends, before the reset: restoring every generator there makes the resumed run
+    draw exactly what the uninterrupted one would have.
+    """
     p, cfg = run.profile, agent.cfg
     replay = ReplayBuffer(min(p.replay_capacity, run.frames), env.obs_dim, env.action_dim,
                           schedule.meta.shape[0], env.physics_state().shape[0])
-    curve, logged = [], []
-    start = time.perf_counter()
+    ckpt = Checkpointer(run.out_dir / "checkpoints", p.checkpoint_every_frames, p.checkpoint_every_seconds)
+    # the replay buffer dominates a checkpoint; KEEP of them plus one being written
+    check_disk_space(run.out_dir, (checkpoint.KEEP + 1) * (replay.nbytes + 64 * 2**20))
+    curve, logged, frame, elapsed = [], [], 0, 0.0
+
+    state = ckpt.newest_valid(log=lambda m: print(m, flush=True))
+    if state is not None:
+        checkpoint.load_agent_state(agent, state["agent"])
+        replay.load_state_dict(state["replay"])
+        checkpoint.set_rng_state(rng, state["rng"])
+        checkpoint.set_rng_state(eval_schedule.rng, state["eval_rng"])
+        torch.set_rng_state(state["torch_rng"])
+        env.set_rng_state(state["env_rng"])
+        eval_env.set_rng_state(state["eval_env_rng"])
+        curve, logged, frame, elapsed = state["curve"], state["logged"], state["frame"], state["elapsed"]
+        run.info.update(state["info"])
+    start = time.perf_counter() - elapsed
 
     def record_eval(frame):
         returns = evaluate(eval_env, agent, eval_schedule, p.eval_episodes)
@@ -110,47 +135,60 @@ def train(run: Run, env, eval_env, agent: DDPGAgent, schedule: SkillSchedule, ev
                           wall_s=round(time.perf_counter() - start, 2)))
         return curve[-1]["episode_return"]
 
-    ts = env.reset()
-    meta = schedule.episode_start()
-    steps_in_episode, episode_return = 0, 0.0
-    bar = tqdm(total=run.frames, desc=f"{run.phase} {run.task} {run.method} s{run.seed}",
+    def save_checkpoint(frame):
+        ckpt.save(frame, dict(
+            complete=True, frame=frame, elapsed=time.perf_counter() - start, curve=curve, logged=logged,
+            info=run.info, agent=checkpoint.agent_state(agent), replay=replay.state_dict(),
+            rng=checkpoint.rng_state(rng), eval_rng=checkpoint.rng_state(eval_schedule.rng),
+            torch_rng=torch.get_rng_state(), env_rng=env.get_rng_state(), eval_env_rng=eval_env.get_rng_state()))
+
+    bar = tqdm(total=run.frames, initial=frame, desc=f"{run.phase} {run.task} {run.method} s{run.seed}",
                disable=not progress, mininterval=10, smoothing=0.05)
     # about 200 rows of training metrics per run, whatever its length
     log_every = max(1, (run.frames - p.seed_frames) // (200 * cfg.update_every))
-    for frame in range(run.frames):
-        if frame % p.eval_every == 0:
-            bar.set_postfix(eval_return=f"{record_eval(frame):.1f}")
-        obs = ts.observation
-        if frame < p.seed_frames:
-            action = rng.uniform(-1, 1, env.action_dim).astype(np.float32)
-        else:
-            action = agent.act(obs, meta, explore=True)
-        ts = env.step(action)
-        steps_in_episode += 1
-        episode_return += ts.reward
-        replay.add(obs, action, ts.reward, ts.discount, ts.observation, meta, env.physics_state(), last=ts.last())
+    ts = env.reset()
+    meta = schedule.episode_start()
+    steps_in_episode = 0
+    with ckpt:
+        while frame < run.frames:
+            if frame % p.eval_every == 0:
+                bar.set_postfix(eval_return=f"{record_eval(frame):.1f}")
+            obs = ts.observation
+            if frame < p.seed_frames:
+                action = rng.uniform(-1, 1, env.action_dim).astype(np.float32)
+            else:
+                action = agent.act(obs, meta, explore=True)
+            ts = env.step(action)
+            steps_in_episode += 1
+            replay.add(obs, action, ts.reward, ts.discount, ts.observation, meta, env.physics_state(),
+                       last=ts.last())
 
-        if frame >= p.seed_frames and frame % cfg.update_every == 0:
-            metrics = agent.learn(replay, rng)
-            if (frame // cfg.update_every) % log_every == 0:
-                row = {k: float(v) for k, v in metrics.items()}
-                bad = [k for k, v in row.items() if not math.isfinite(v)]
-                if bad:
-                    raise FloatingPointError(
-                        f"{run.phase} {run.task} {run.method} seed {run.seed}: non-finite {', '.join(bad)} at "
-                        f"frame {frame}; stopped. Outputs already written in {run.out_dir} are kept.")
-                logged.append(dict(frame=frame, fps=(frame + 1) / (time.perf_counter() - start), **row))
-
-        if ts.last():
-            ts = env.reset()
-            meta = schedule.episode_start()
-            steps_in_episode, episode_return = 0, 0.0
-        else:
-            meta = schedule.after_step(steps_in_episode)
-        if on_snapshot is not None and frame + 1 in run.snapshot_frames:
-            on_snapshot(frame + 1)
-        bar.update(1)
-    record_eval(run.frames)
+            if frame >= p.seed_frames and frame % cfg.update_every == 0:
+                metrics = agent.learn(replay, rng)
+                if (frame // cfg.update_every) % log_every == 0:
+                    row = {k: float(v) for k, v in metrics.items()}
+                    bad = [k for k, v in row.items() if not math.isfinite(v)]
+                    if bad:
+                        raise FloatingPointError(
+                            f"{run.phase} {run.task} {run.method} seed {run.seed}: non-finite {', '.join(bad)} "
+                            f"at frame {frame}; stopped. Outputs already written in {run.out_dir} are kept.")
+                    logged.append(dict(frame=frame, fps=(frame + 1) / (time.perf_counter() - start), **row))
+            frame += 1
+            bar.update(1)
+            if on_snapshot is not None and frame in run.snapshot_frames:
+                on_snapshot(frame)
+            if ts.last():
+                if frame < run.frames and ckpt.due(frame):
+                    save_checkpoint(frame)
+                    if ckpt.stop_requested:
+                        raise RunInterrupted(f"stopped by {ckpt.stop_requested} at frame {frame}; checkpoint "
+                                             f"written in {ckpt.folder}: run the same command again to resume")
+                ts = env.reset()
+                meta = schedule.episode_start()
+                steps_in_episode = 0
+            else:
+                meta = schedule.after_step(steps_in_episode)
+        record_eval(run.frames)
     bar.close()
     run.info["train_seconds"] = round(time.perf_counter() - start, 2)
     run.info["frames_per_second"] = round(run.frames / run.info["train_seconds"], 1)
@@ -163,11 +201,12 @@ def _seed_everything(seed: int) -> np.random.Generator:
 
 
 def _write_outputs(run: Run, curve: pd.DataFrame, logged: pd.DataFrame) -> None:
-    # eval.csv is written last: a run that has it finished
+    # eval.csv is written last: a run that has it finished; then its checkpoints are no longer needed
     write_table(logged, run.out_dir / "metrics.csv")
     write_json(dict(**run.tags(), frames=run.frames, profile_settings=run.profile.to_dict(), **run.info),
                run.out_dir / "run.json")
     write_table(curve, run.out_dir / "eval.csv")
+    Checkpointer(run.out_dir / "checkpoints", 0, 0).clear()
 
 
 def pretrain(domain: str, seed: int, profile: str | Profile, out_dir, progress: bool = True) -> pd.DataFrame:
@@ -177,7 +216,7 @@ def pretrain(domain: str, seed: int, profile: str | Profile, out_dir, progress: 
         raise ValueError(f"unknown domain {domain!r}; valid domains: {', '.join(envs.DOMAINS)}")
     task, cfg = envs.PRETRAIN_TASK[domain], profile.agent
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    check_writable(out_dir)
     rng = _seed_everything(seed)
     env, eval_env = envs.make_env(task, seed), envs.make_env(task, seed + 10_000)
     agent = DDPGAgent(env.obs_dim, env.action_dim, cfg, meta_dim=cfg.skill_dim, diayn=True, device=resolve_device())
@@ -231,7 +270,7 @@ def finetune(task: str, method: str, seed: int, profile: str | Profile, out_dir,
             raise ValueError(f"method {method!r} starts from a pretraining snapshot; pass snapshot=")
         snap = load_snapshot(snapshot, task, profile)
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    check_writable(out_dir)
 
     rng = _seed_everything(seed)
     env, eval_env = envs.make_env(task, seed), envs.make_env(task, seed + 10_000)

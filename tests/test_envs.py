@@ -246,3 +246,14 @@ def test_seed_determinism(task):
     first = rollout(11)
     np.testing.assert_array_equal(first, rollout(11))
     assert not np.array_equal(first[0], rollout(12)[0])
+
+
+@pytest.mark.parametrize("task", ["walker_run", "quadruped_jump", "jaco_reach_top_left"])
+def test_restored_rng_state_reproduces_the_next_reset(task):
+    env = envs.make_env(task, 3)
+    env.reset()
+    saved = env.get_rng_state()
+    first = env.reset().observation
+    other = envs.make_env(task, 99)  # a different seed, then the saved state
+    other.set_rng_state(saved)
+    assert np.array_equal(other.reset().observation, first)

@@ -1,0 +1,107 @@
+"""Interrupted runs resume exactly: SIGKILL and SIGTERM part-way, damaged checkpoints, unusable folders."""
+import signal
+import subprocess
+import sys
+import time
+from collections import namedtuple
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import torch
+
+from paperlib import checkpoint, training
+
+# A tiny pretraining run long enough to pass several episode ends (1000 frames each on walker).
+RUNNER = """
+import dataclasses, sys
+from paperlib import training
+from paperlib.config import get_profile
+p = dataclasses.replace(get_profile("tiny"), pretrain_frames=4000, snapshot_frames=(4000,), eval_every=1000,
+                        checkpoint_every_frames=1000, checkpoint_every_seconds=1e9)
+training.pretrain("walker", 0, p, sys.argv[1], progress=False)
+"""
+
+
+def start(out):
+    # one thread in every process: the same arithmetic, hence bit-identical curves
+    env = {"OMP_NUM_THREADS": "1", "PATH": "/usr/bin:/bin"}
+    return subprocess.Popen([sys.executable, "-c", RUNNER, str(out)], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+
+
+def wait_for_checkpoint(proc, folder, timeout=120):
+    t0 = time.time()
+    while not list(Path(folder).glob("ckpt_*.pt")):
+        assert proc.poll() is None, "run ended before its first checkpoint: " + proc.stdout.read()
+        assert time.time() - t0 < timeout
+        time.sleep(0.02)
+
+
+@pytest.fixture(scope="module")
+def straight_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("straight")
+    proc = start(out)
+    assert proc.wait(timeout=300) == 0, proc.stdout.read()
+    return pd.read_csv(out / "eval.csv")
+
+
+def test_sigkill_then_rerun_gives_the_uninterrupted_curve(tmp_path, straight_run):
+    proc = start(tmp_path)
+    wait_for_checkpoint(proc, tmp_path / "checkpoints")
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not (tmp_path / "eval.csv").exists()
+    again = start(tmp_path)
+    out = again.stdout.read()
+    assert again.wait(timeout=300) == 0, out
+    assert "resuming from" in out
+    resumed = pd.read_csv(tmp_path / "eval.csv")
+    assert resumed["frame"].tolist() == straight_run["frame"].tolist()
+    assert resumed["episode_return"].tolist() == straight_run["episode_return"].tolist()  # bit-identical
+    assert not (tmp_path / "checkpoints").exists()  # cleared once the run finished
+
+
+def test_sigterm_leaves_a_checkpoint_and_no_target(tmp_path):
+    proc = start(tmp_path)
+    wait_for_checkpoint(proc, tmp_path / "checkpoints")
+    proc.send_signal(signal.SIGTERM)
+    out = proc.stdout.read()
+    assert proc.wait(timeout=120) != 0
+    assert "stopped by SIGTERM" in out
+    assert list((tmp_path / "checkpoints").glob("ckpt_*.pt"))
+    assert not (tmp_path / "eval.csv").exists() and not list(tmp_path.rglob("*.tmp"))
+
+
+def test_damaged_checkpoint_is_skipped_with_a_message(tmp_path):
+    c = checkpoint.Checkpointer(tmp_path, 1, 1)
+    c.save(1000, dict(complete=True, frame=1000))
+    (tmp_path / "ckpt_000002000.pt").write_bytes(b"\x80\x02 this is not a checkpoint")
+    said = []
+    state = c.newest_valid(log=said.append)
+    assert state["frame"] == 1000
+    assert "skipping damaged checkpoint" in said[0] and "ckpt_000002000.pt" in said[0]
+    assert "resuming from" in said[1]
+
+
+def test_only_the_newest_checkpoints_are_kept(tmp_path):
+    c = checkpoint.Checkpointer(tmp_path, 1, 1)
+    for f in (1, 2, 3, 4):
+        c.save(f, dict(complete=True, frame=f))
+    assert len(list(tmp_path.glob("ckpt_*.pt"))) == checkpoint.KEEP
+    assert c.newest_valid(log=lambda m: None)["frame"] == 4
+
+
+def test_unwritable_output_folder_fails_before_training(tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    with pytest.raises(PermissionError, match="cannot be written"):
+        training.pretrain("walker", 0, "tiny", blocker / "run")
+
+
+def test_full_disk_fails_before_training(tmp_path, monkeypatch):
+    Usage = namedtuple("Usage", "total used free")
+    monkeypatch.setattr(checkpoint.shutil, "disk_usage", lambda p: Usage(10**9, 10**9, 1000))
+    with pytest.raises(OSError, match="not enough disk space.*GiB needed"):
+        training.pretrain("walker", 0, "tiny", tmp_path / "run", progress=False)
+    assert not (tmp_path / "run" / "eval.csv").exists()
