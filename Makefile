@@ -3,7 +3,8 @@
 #   make figure-4.2           one figure and just the runs it needs
 #   make test                 unit tests + the tiny DAG end to end in a temporary folder
 #   make lab                  JupyterLab with the environment's kernel
-# Variables: PROFILE (tiny | small | paper), BUILD (output folder), LAUNCH (prefix for each run).
+# Variables: PROFILE (tiny | small | paper), BUILD (output folder), LAUNCH (prefix for each run:
+# empty runs here; LAUNCH=slurm submits each run as a Slurm job with the resources its profile needs).
 
 PROFILE ?= small
 BUILD   ?= build
@@ -42,12 +43,23 @@ lock:
 	rm -rf .lock-venv
 
 # --- runs -----------------------------------------------------------------------------------
+# LAUNCH=slurm: each run is `srun` with the per-run SLURM_ARGS that dag.mk derives from the profile
+# (CPUs, memory, GPU, time limit); srun streams the job's output into the run's log and exits with
+# the job's status, so a failed job fails its target and nothing else. SRUN_EXTRA adds options
+# (partition, account, ...).
+ifeq ($(LAUNCH),slurm)
+override LAUNCH = srun --quiet --job-name=paperlib-$(PROFILE) $(SLURM_ARGS) $(SRUN_EXTRA)
+endif
+# Jupyter, IPython and matplotlib keep state under $HOME by default; a job must not need a shared home.
+RUN_ENV = OMP_NUM_THREADS=$(RUN_THREADS) JUPYTER_RUNTIME_DIR=$${TMPDIR:-/tmp}/paperlib-jupyter-$${USER:-user} \
+  IPYTHONDIR=$${TMPDIR:-/tmp}/paperlib-ipython-$${USER:-user} MPLCONFIGDIR=$${TMPDIR:-/tmp}/paperlib-mpl-$${USER:-user}
+
 # $(call notebook,NOTEBOOK,PARAMS): execute NOTEBOOK into the target $@. papermill writes the
 # output notebook even when a cell fails, so it writes a temporary file that is renamed onto
 # the target only on success: a failed or interrupted run never leaves a target that looks done.
 define notebook
 	@mkdir -p $(dir $@)
-	OMP_NUM_THREADS=$(RUN_THREADS) $(LAUNCH) $(PY) -m papermill --log-output --no-progress-bar -k python3 $(1) $@.tmp.ipynb \
+	$(RUN_ENV) $(LAUNCH) $(PY) -m papermill --log-output --no-progress-bar -k python3 $(1) $@.tmp.ipynb \
 	  -p profile $(PROFILE) -p build_dir $(BUILD) $(2) > $@.log 2>&1 || { tail -n 40 $@.log; rm -f $@.tmp.ipynb; exit 1; }
 	mv $@.tmp.ipynb $@
 endef
@@ -57,7 +69,7 @@ $(DAG_MK): $(VENV_STAMP) paperlib/dag.py paperlib/config.py paperlib/methods.py 
 	@mkdir -p $(dir $@)
 	$(PY) -m paperlib.dag --profile $(PROFILE) --build $(BUILD) > $@.tmp && mv $@.tmp $@
 
-NO_DAG_GOALS := lock clean help venv test unit lab
+NO_DAG_GOALS := lock clean help venv test unit lab bench
 ifneq ($(filter-out $(NO_DAG_GOALS),$(or $(MAKECMDGOALS),all)),)
 include $(DAG_MK)
 endif
@@ -74,7 +86,10 @@ publish: all
 	@echo "published $(PROFILE) figures into figures/"
 
 # --- tests and tools ------------------------------------------------------------------------
-.PHONY: test unit lab clean
+.PHONY: test unit lab clean bench
+bench: $(VENV_STAMP)
+	$(PY) benchmarks/bench.py --out $(BUILD)/bench.json
+
 test: $(VENV_STAMP)
 	$(PY) -m pytest -q tests
 

@@ -46,6 +46,21 @@ class ContrastiveConfig:
 
 
 @dataclass(frozen=True)
+class Resources:
+    """What one run of a profile asks a cluster for (LAUNCH=slurm); the time limit follows its frames."""
+
+    cpus: int = 1
+    mem_gb: int = 4
+    gpus: int = 0
+    frames_per_second: float = 100.0  # a cautious estimate of the run's speed on that hardware
+    min_minutes: int = 10
+
+    def time_limit_minutes(self, frames: int) -> int:
+        # twice the estimate (evaluation, start-up, a slow node), never under min_minutes
+        return max(self.min_minutes, int(2 * frames / self.frames_per_second / 60) + 1)
+
+
+@dataclass(frozen=True)
 class Profile:
     """How big the runs are. A profile changes numbers, never code paths."""
 
@@ -66,6 +81,7 @@ class Profile:
     checkpoint_every_frames: int
     checkpoint_every_seconds: float
     contrastive: ContrastiveConfig = ContrastiveConfig()
+    resources: Resources = Resources()
     description: str = ""
 
     def to_dict(self) -> dict:
@@ -90,6 +106,7 @@ PROFILES: dict[str, Profile] = {
         checkpoint_every_frames=1_000,
         checkpoint_every_seconds=60,
         contrastive=ContrastiveConfig(z_dim=8, hidden_dim=32, batch_size=32, reward_samples=500),
+        resources=Resources(cpus=1, mem_gb=2, frames_per_second=200),
         description="CI: every code path of the DAG in minutes on 2 CPU cores; numbers mean nothing",
     ),
     "small": Profile(
@@ -110,6 +127,7 @@ PROFILES: dict[str, Profile] = {
         checkpoint_every_seconds=300,
         contrastive=ContrastiveConfig(z_dim=32, hidden_dim=256, batch_size=256, reward_samples=5_000,
                                       precision="bf16"),
+        resources=Resources(cpus=1, mem_gb=4, frames_per_second=150),
         description="laptop: real but smaller runs (2 cores, a few hours for every figure)",
     ),
     "paper": Profile(
@@ -129,6 +147,7 @@ PROFILES: dict[str, Profile] = {
         checkpoint_every_frames=50_000,
         checkpoint_every_seconds=600,
         contrastive=ContrastiveConfig(precision="bf16"),
+        resources=Resources(cpus=4, mem_gb=32, gpus=1, frames_per_second=100),
         description="thesis Table A.2 exactly; meant for a GPU",
     ),
 }

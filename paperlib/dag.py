@@ -66,6 +66,12 @@ def eval_table(build, profile: Profile, run: FinetuneRun) -> Path:
     return paths.finetune_dir(build, profile.name, run.task, run.method, run.seed, run.frames) / "eval.csv"
 
 
+def slurm_args(profile: Profile, frames: int) -> str:
+    r = profile.resources
+    gpu = f" --gpus={r.gpus}" if r.gpus else ""
+    return f"--cpus-per-task={r.cpus} --mem={r.mem_gb}G --time={r.time_limit_minutes(frames)}{gpu}"
+
+
 def makefile(profile: Profile, build: str) -> str:
     """Rules for every run and figure of `profile`. Each target is an executed notebook, which the
     Makefile's `notebook` macro writes last and atomically; the run's tables sit beside it."""
@@ -81,16 +87,19 @@ def makefile(profile: Profile, build: str) -> str:
     finetunes = sorted({r for rs in runs.values() for r in rs}, key=lambda r: (r.task, r.method, r.frames, r.seed))
 
     for r in pretrains:
-        lines += [f"{pretrain_target(r)}: notebooks/pretrain.ipynb $(VENV_STAMP)",
+        lines += [f"{pretrain_target(r)}: SLURM_ARGS = {slurm_args(profile, profile.pretrain_frames)}",
+                  f"{pretrain_target(r)}: notebooks/pretrain.ipynb $(VENV_STAMP)",
                   f"\t$(call notebook,notebooks/pretrain.ipynb,-p domain {r.domain} -p seed {r.seed})", ""]
     for r in finetunes:
         dep = f" {pretrain_target(r.pretrain)}" if r.pretrain else ""
-        lines += [f"{finetune_target(r)}: notebooks/finetune.ipynb $(VENV_STAMP){dep}",
+        lines += [f"{finetune_target(r)}: SLURM_ARGS = {slurm_args(profile, r.frames)}",
+                  f"{finetune_target(r)}: notebooks/finetune.ipynb $(VENV_STAMP){dep}",
                   f"\t$(call notebook,notebooks/finetune.ipynb,-p task {r.task} -p method {r.method} "
                   f"-p seed {r.seed} -p frames {r.frames} -p pretrain_if_missing False)", ""]
     for f, rs in runs.items():
         deps = " ".join(str(finetune_target(r)) for r in rs)
-        lines += [f"{figure_target(f)}: notebooks/figures.ipynb $(VENV_STAMP) {deps}",
+        lines += [f"{figure_target(f)}: SLURM_ARGS = {slurm_args(profile, 0)}",
+                  f"{figure_target(f)}: notebooks/figures.ipynb $(VENV_STAMP) {deps}",
                   f"\t$(call notebook,notebooks/figures.ipynb,-p figure_id {f})", "",
                   f".PHONY: {f}", f"{f}: {figure_target(f)}", ""]
     domains = sorted({r.domain for r in pretrains})
