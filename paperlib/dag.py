@@ -14,56 +14,123 @@ from .methods import METHODS
 
 @dataclass(frozen=True)
 class PretrainRun:
+    """DIAYN pretraining of one domain and seed."""
+
     domain: str
     seed: int
+    notebook = "pretrain"
+
+    def folder(self, build, profile: Profile) -> Path:
+        return paths.pretrain_dir(build, profile.name, self.domain, self.seed)
+
+    def params(self) -> str:
+        return f"-p domain {self.domain} -p seed {self.seed}"
+
+    def frames(self, profile: Profile) -> int:
+        return profile.pretrain_frames
+
+    def needs(self):
+        return []
 
 
 @dataclass(frozen=True)
 class FinetuneRun:
+    """Fine-tuning of one method on one task for a frame budget; pretrained methods need their domain's run."""
+
     task: str
     method: str
     seed: int
-    frames: int
+    budget: int  # fine-tuning frames
+    notebook = "finetune"
 
-    @property
-    def pretrain(self) -> PretrainRun | None:
-        return PretrainRun(domain_of(self.task), self.seed) if METHODS[self.method].pretrained else None
+    def folder(self, build, profile: Profile) -> Path:
+        return paths.finetune_dir(build, profile.name, self.task, self.method, self.seed, self.budget)
+
+    def params(self) -> str:
+        return (f"-p task {self.task} -p method {self.method} -p seed {self.seed} -p frames {self.budget} "
+                f"-p pretrain_if_missing False")
+
+    def frames(self, profile: Profile) -> int:
+        return self.budget
+
+    def needs(self):
+        return [PretrainRun(domain_of(self.task), self.seed)] if METHODS[self.method].pretrained else []
+
+
+@dataclass(frozen=True)
+class ContrastiveRun:
+    """Method B: reward-free pretraining of one objective, then zero-shot evaluation on the domain's tasks."""
+
+    domain: str
+    objective: str
+    seed: int
+    notebook = "contrastive"
+
+    def folder(self, build, profile: Profile) -> Path:
+        return paths.contrastive_dir(build, profile.name, self.domain, self.objective, self.seed)
+
+    def params(self) -> str:
+        return f"-p domain {self.domain} -p objective {self.objective} -p seed {self.seed}"
+
+    def frames(self, profile: Profile) -> int:
+        return profile.pretrain_frames
+
+    def needs(self):
+        return []
+
+
+def target(run, build, profile: Profile) -> Path:
+    """The run's Make target: its executed notebook, written last."""
+    return run.folder(build, profile) / f"{run.notebook}.ipynb"
+
+
+def eval_table(build, profile: Profile, run: FinetuneRun) -> Path:
+    return run.folder(build, profile) / "eval.csv"
+
+
+def zero_shot_table(build, profile: Profile, run: ContrastiveRun) -> Path:
+    return run.folder(build, profile) / "zero_shot.csv"
 
 
 FIGURE_4_3_METHODS = ("same", "simple", "scratch_ctrl", "diayn_ctrl")
 TWELVE_TASK_METHODS = ("same", "urlb_diayn", "ddpg")  # ddpg from scratch is the floor
+CONTRASTIVE_OBJECTIVES = ("nce", "fb")
+CONTRASTIVE_DOMAIN = "walker"
 
 
-def _runs_4_2(p: Profile) -> list[FinetuneRun]:
+def _runs_4_2(p: Profile):
     return [FinetuneRun("walker_run", m, s, p.finetune_frames) for m in METHODS for s in p.seeds]
 
 
-def _runs_4_3(p: Profile) -> list[FinetuneRun]:
+def _runs_4_3(p: Profile):
     return [FinetuneRun("walker_run", m, s, p.long_finetune_frames) for m in FIGURE_4_3_METHODS for s in p.seeds]
 
 
-def _runs_12_tasks(p: Profile) -> list[FinetuneRun]:
+def _runs_12_tasks(p: Profile):
     return [FinetuneRun(t, m, s, p.finetune_frames) for t in TASKS for m in TWELVE_TASK_METHODS for s in p.seeds]
 
 
-# figure id -> the fine-tuning runs it is drawn from
+def _runs_contrastive(p: Profile):
+    tasks = [t for t, d in TASKS.items() if d == CONTRASTIVE_DOMAIN]
+    return ([ContrastiveRun(CONTRASTIVE_DOMAIN, o, s) for o in CONTRASTIVE_OBJECTIVES for s in p.seeds]
+            + [FinetuneRun(t, "same", s, p.finetune_frames) for t in tasks for s in p.seeds])
+
+
+# figure id -> the runs it is drawn from
 FIGURES = {
     "figure-4.2": _runs_4_2,
     "figure-4.3": _runs_4_3,
     "figure-4.4": _runs_12_tasks,
     "table-A.1": _runs_12_tasks,
     "table-3.1": lambda p: [],
+    "figure-contrastive": _runs_contrastive,
 }
 
 
-def get_figure_runs(figure_id: str, profile: Profile) -> list[FinetuneRun]:
+def get_figure_runs(figure_id: str, profile: Profile) -> list:
     if figure_id not in FIGURES:
         raise ValueError(f"unknown figure {figure_id!r}; valid figures: {', '.join(FIGURES)}")
     return FIGURES[figure_id](profile)
-
-
-def eval_table(build, profile: Profile, run: FinetuneRun) -> Path:
-    return paths.finetune_dir(build, profile.name, run.task, run.method, run.seed, run.frames) / "eval.csv"
 
 
 def slurm_args(profile: Profile, frames: int) -> str:
@@ -72,41 +139,48 @@ def slurm_args(profile: Profile, frames: int) -> str:
     return f"--cpus-per-task={r.cpus} --mem={r.mem_gb}G --time={r.time_limit_minutes(frames)}{gpu}"
 
 
+def all_runs(profile: Profile) -> list:
+    """Every run of every figure, each once, the runs they need included, in a stable order."""
+    seen, order = set(), []
+
+    def visit(run):
+        for need in run.needs():
+            visit(need)
+        if run not in seen:
+            seen.add(run)
+            order.append(run)
+
+    for f in FIGURES:
+        for r in get_figure_runs(f, profile):
+            visit(r)
+    return order
+
+
+def _rule(tgt: Path, notebook: str, params: str, deps: list[Path], slurm: str) -> list[str]:
+    return [f"{tgt}: SLURM_ARGS = {slurm}",
+            f"{tgt}: notebooks/{notebook}.ipynb $(VENV_STAMP)" + "".join(f" {d}" for d in deps),
+            f"\t$(call notebook,notebooks/{notebook}.ipynb,{params})", ""]
+
+
 def makefile(profile: Profile, build: str) -> str:
     """Rules for every run and figure of `profile`. Each target is an executed notebook, which the
     Makefile's `notebook` macro writes last and atomically; the run's tables sit beside it."""
-    name = profile.name
-    lines = [f"# generated by `python -m paperlib.dag --profile {name} --build {build}`; do not edit", ""]
-    pretrain_target = lambda r: paths.pretrain_dir(build, name, r.domain, r.seed) / "pretrain.ipynb"
-    finetune_target = lambda r: eval_table(build, profile, r).with_name("finetune.ipynb")
-    figure_target = lambda f: paths.figures_dir(build, name) / f"{f}.ipynb"
-
-    runs = {f: get_figure_runs(f, profile) for f in FIGURES}
-    pretrains = sorted({r.pretrain for rs in runs.values() for r in rs if r.pretrain},
-                       key=lambda r: (r.domain, r.seed))
-    finetunes = sorted({r for rs in runs.values() for r in rs}, key=lambda r: (r.task, r.method, r.frames, r.seed))
-
-    for r in pretrains:
-        lines += [f"{pretrain_target(r)}: SLURM_ARGS = {slurm_args(profile, profile.pretrain_frames)}",
-                  f"{pretrain_target(r)}: notebooks/pretrain.ipynb $(VENV_STAMP)",
-                  f"\t$(call notebook,notebooks/pretrain.ipynb,-p domain {r.domain} -p seed {r.seed})", ""]
-    for r in finetunes:
-        dep = f" {pretrain_target(r.pretrain)}" if r.pretrain else ""
-        lines += [f"{finetune_target(r)}: SLURM_ARGS = {slurm_args(profile, r.frames)}",
-                  f"{finetune_target(r)}: notebooks/finetune.ipynb $(VENV_STAMP){dep}",
-                  f"\t$(call notebook,notebooks/finetune.ipynb,-p task {r.task} -p method {r.method} "
-                  f"-p seed {r.seed} -p frames {r.frames} -p pretrain_if_missing False)", ""]
-    for f, rs in runs.items():
-        deps = " ".join(str(finetune_target(r)) for r in rs)
-        lines += [f"{figure_target(f)}: SLURM_ARGS = {slurm_args(profile, 0)}",
-                  f"{figure_target(f)}: notebooks/figures.ipynb $(VENV_STAMP) {deps}",
-                  f"\t$(call notebook,notebooks/figures.ipynb,-p figure_id {f})", "",
-                  f".PHONY: {f}", f"{f}: {figure_target(f)}", ""]
-    domains = sorted({r.domain for r in pretrains})
-    for d in domains:
-        deps = " ".join(str(pretrain_target(r)) for r in pretrains if r.domain == d)
+    lines = [f"# generated by `python -m paperlib.dag --profile {profile.name} --build {build}`; do not edit", ""]
+    runs = all_runs(profile)
+    for r in runs:
+        lines += _rule(target(r, build, profile), r.notebook, r.params(),
+                       [target(n, build, profile) for n in r.needs()], slurm_args(profile, r.frames(profile)))
+    figure_targets = []
+    for f in FIGURES:
+        tgt = paths.figures_dir(build, profile.name) / f"{f}.ipynb"
+        figure_targets.append(str(tgt))
+        lines += _rule(tgt, "figures", f"-p figure_id {f}",
+                       [target(r, build, profile) for r in get_figure_runs(f, profile)], slurm_args(profile, 0))
+        lines += [f".PHONY: {f}", f"{f}: {tgt}", ""]
+    for d in sorted({r.domain for r in runs if isinstance(r, PretrainRun)}):
+        deps = " ".join(str(target(r, build, profile)) for r in runs if isinstance(r, PretrainRun) and r.domain == d)
         lines += [f".PHONY: pretrain-{d}", f"pretrain-{d}: {deps}", ""]
-    lines += ["FIGURE_TARGETS := " + " ".join(str(figure_target(f)) for f in FIGURES), ""]
+    lines += ["FIGURE_TARGETS := " + " ".join(figure_targets), ""]
     return "\n".join(lines)
 
 

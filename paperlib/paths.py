@@ -19,3 +19,7 @@ def finetune_dir(build: str | Path, profile: str, task: str, method: str, seed: 
 
 def figures_dir(build: str | Path, profile: str) -> Path:
     return Path(build) / profile / "figures"
+
+
+def contrastive_dir(build: str | Path, profile: str, domain: str, objective: str, seed: int) -> Path:
+    return Path(build) / profile / "contrastive" / domain / objective / f"seed{seed}"

@@ -68,11 +68,12 @@ def _write_tables(t: pd.DataFrame, folder: Path, figure_id: str, caption: str, l
 
 
 def _describe(profile: Profile, runs) -> str:
-    return (f"profile={profile.name}, {max(r.frames for r in runs)} fine-tuning frames, "
+    budgets = sorted({r.budget for r in runs if isinstance(r, dag.FinetuneRun)})
+    return (f"profile={profile.name}, {'/'.join(map(str, budgets))} fine-tuning frames, "
             f"{profile.pretrain_frames} pretraining frames, seeds={sorted({r.seed for r in runs})}")
 
 
-def _curve_figure(figure_id, profile, runs, curves, folder):
+def _curve_figure(figure_id, profile, runs, curves, folder, build):
     what = {"figure-4.2": "fine-tuning on walker_run (thesis Fig. 4.2)",
             "figure-4.3": "long fine-tuning on walker_run (thesis Fig. 4.3)"}[figure_id]
     fig = return_curves(curves, f"{what}\n{_describe(profile, runs)}, mean ± s.e.")
@@ -81,7 +82,7 @@ def _curve_figure(figure_id, profile, runs, curves, folder):
             write_table(finals, _out(folder, figure_id, "_final.csv"))]
 
 
-def _table_a1(figure_id, profile, runs, curves, folder):
+def _table_a1(figure_id, profile, runs, curves, folder, build):
     paper = evaluation.paper_table()
     finals = final_returns(curves)
     t = evaluation.table_a1(finals, dag.TWELVE_TASK_METHODS, paper)
@@ -94,7 +95,7 @@ def _table_a1(figure_id, profile, runs, curves, folder):
             _write_text(_out(folder, figure_id, "_verdict.txt"), evaluation.verdict(evaluation.wins(t, paper)) + "\n")]
 
 
-def _figure_4_4(figure_id, profile, runs, curves, folder):
+def _figure_4_4(figure_id, profile, runs, curves, folder, build):
     methods = list(dag.TWELVE_TASK_METHODS)
     norm = evaluation.normalised_finals(final_returns(curves))
     scores = evaluation.score_matrix(norm, methods)
@@ -134,8 +135,29 @@ def _figure_4_4(figure_id, profile, runs, curves, folder):
             write_table(agg, _out(folder, figure_id, "_aggregates.csv"))]
 
 
+def _figure_contrastive(figure_id, profile, runs, curves, folder, build):
+    """Zero-shot return of method B per task, beside a random policy and `same` fine-tuned."""
+    zero = read_eval_curves([dag.zero_shot_table(build, profile, r) for r in runs
+                             if isinstance(r, dag.ContrastiveRun)])
+    tuned = final_returns(curves).assign(method=lambda d: "same, fine-tuned " + d["frame"].astype(str) + " frames")
+    rows = pd.concat([zero[["task", "method", "seed", "episode_return"]],
+                      tuned[["task", "method", "seed", "episode_return"]]], ignore_index=True)
+    # the random policy is evaluated in every contrastive run: keep one set per seed
+    rows = rows.drop_duplicates(["task", "method", "seed"])
+    fig, ax = plt.subplots(figsize=(8, 4.2))
+    sns.barplot(rows, x="task", y="episode_return", hue="method", errorbar="se", ax=ax,
+                order=sorted(rows["task"].unique()))
+    ax.set(xlabel="", ylabel="episode return",
+           title=f"Zero-shot adaptation of the contrastive representation (thesis Sec. 3.2)\n{_describe(profile, runs)}, "
+                 f"mean ± s.e. over seeds")
+    ax.legend(fontsize=7)
+    summary = rows.groupby(["task", "method"])["episode_return"].agg(["mean", "sem", "count"]).reset_index()
+    return [*_save(fig, folder, figure_id), write_table(rows, _out(folder, figure_id, "_returns.csv")),
+            write_table(summary, _out(folder, figure_id, "_summary.csv"))]
+
+
 _DRAW = {"figure-4.2": _curve_figure, "figure-4.3": _curve_figure, "figure-4.4": _figure_4_4,
-         "table-A.1": _table_a1}
+         "table-A.1": _table_a1, "figure-contrastive": _figure_contrastive}
 
 
 def make_figure(figure_id: str, profile: str | Profile, build: str | Path = "build") -> list[Path]:
@@ -147,8 +169,8 @@ def make_figure(figure_id: str, profile: str | Profile, build: str | Path = "bui
         return _write_tables(table_3_1(), folder, figure_id,
                              "Fine-tuning methods (thesis Table 3.1), generated from paperlib.methods.METHODS.",
                              "tab:methods")
-    curves = read_eval_curves([dag.eval_table(build, profile, r) for r in runs])
-    return _DRAW[figure_id](figure_id, profile, runs, curves, folder)
+    curves = read_eval_curves([dag.eval_table(build, profile, r) for r in runs if isinstance(r, dag.FinetuneRun)])
+    return _DRAW[figure_id](figure_id, profile, runs, curves, folder, build)
 
 
 def pretraining_diagnostics(metrics: pd.DataFrame, title: str = ""):

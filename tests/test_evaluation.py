@@ -57,7 +57,7 @@ def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path):
         f = dag.eval_table(tmp_path, profile, r)
         f.parent.mkdir(parents=True, exist_ok=True)
         pd.DataFrame([dict(phase="finetune", task=r.task, method=r.method, seed=r.seed, profile="tiny", frame=fr,
-                           episode_return=rng.uniform(0, 100)) for fr in (0, r.frames)]).to_csv(f, index=False)
+                           episode_return=rng.uniform(0, 100)) for fr in (0, r.budget)]).to_csv(f, index=False)
     table = plots.make_figure("table-A.1", profile, tmp_path)
     md = next(p for p in table if p.suffix == ".md").read_text()
     assert "profile=tiny" in md and "beats urlb_diayn on" in md and md.count("\n|") == 2 + 12  # header, rule, 12 rows
