@@ -13,6 +13,7 @@ from torch import nn
 
 from . import envs
 from .agents import Actor, clipped_noise_action, orthogonal_init
+from .checkpoint import check_writable
 from .config import ContrastiveConfig, Profile, get_profile
 from .results import atomic_write
 from .training import Run, SkillSchedule, _seed_everything, _write_outputs, evaluate, resolve_device, train
@@ -96,6 +97,12 @@ def nce_loss(log_psi: torch.Tensor, log_phi_pos: torch.Tensor, log_phi_neg: torc
     return loss, metrics
 
 
+def _offdiag_mean(x: torch.Tensor) -> torch.Tensor:
+    """Mean of the off-diagonal entries of the last two (square) dims, without a boolean mask."""
+    n = x.shape[-1]
+    return (x.sum((-2, -1)) - x.diagonal(dim1=-2, dim2=-1).sum(-1)) / (n * (n - 1))
+
+
 def fb_measure_loss(M: torch.Tensor, target_M: torch.Tensor, discount: torch.Tensor):
     """FB's measure loss, ½ mean_{i≠j}(M_ij - γ_i M̄_ij)² - mean_i M_ii, summed over the heads of M.
 
@@ -104,10 +111,8 @@ def fb_measure_loss(M: torch.Tensor, target_M: torch.Tensor, discount: torch.Ten
     """
     with _no_autocast(M):
         M, target_M = M.float(), target_M.float()
-        n = M.shape[-1]
-        off = ~torch.eye(n, dtype=torch.bool, device=M.device)
-        diff = M - discount.float()[:, None] * target_M
-        offdiag = 0.5 * diff[:, off].pow(2).mean(-1).sum()
+        diff2 = (M - discount.float()[:, None] * target_M).pow(2)
+        offdiag = 0.5 * _offdiag_mean(diff2).sum()
         diag = -M.diagonal(dim1=-2, dim2=-1).mean(-1).sum()
     return offdiag + diag, {"fb_offdiag": offdiag.detach(), "fb_diag": diag.detach()}
 
@@ -117,8 +122,7 @@ def ortho_loss(B: torch.Tensor) -> torch.Tensor:
     with _no_autocast(B):
         B = B.float()
         cov = B @ B.T
-        off = ~torch.eye(len(B), dtype=torch.bool, device=B.device)
-        return cov[off].pow(2).mean() - 2 * cov.diagonal().mean()
+        return _offdiag_mean(cov.pow(2)) - 2 * cov.diagonal().mean()
 
 
 def sphere_normalise(x: torch.Tensor) -> torch.Tensor:
@@ -344,6 +348,7 @@ class ContrastiveAgent(nn.Module):
                                                self.cfg.stddev_clip)
             Ft = self.forward_target(next_obs, next_action, z).float()  # [2, N, d]
             Bt = self.backward_target(next_obs).float()
+        with torch.no_grad():  # the N×N products in float32, outside autocast
             target_M = torch.einsum("hnd,md->hnm", Ft, Bt).min(0).values
         with self.autocast():
             Fo = self.forward_net(obs, action, z).float()
@@ -421,7 +426,7 @@ def pretrain_contrastive(domain: str, objective: str, seed: int, profile: str | 
     profile = dataclasses.replace(profile, contrastive=cfg)  # run.json records the objective used
     task, frames = envs.PRETRAIN_TASK[domain], profile.pretrain_frames
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    check_writable(out_dir)
 
     rng = _seed_everything(seed)
     env, eval_env = envs.make_env(task, seed), envs.make_env(task, seed + 10_000)
@@ -430,7 +435,11 @@ def pretrain_contrastive(domain: str, objective: str, seed: int, profile: str | 
     eval_schedule = SkillSchedule("sphere", cfg.z_dim, 0, np.random.default_rng(seed + 10_000))
     snapshot_frames = tuple(sorted({*profile.snapshot_frames, frames}))
     run = Run("pretrain", task, f"contrastive_{objective}", seed, profile, frames, out_dir, snapshot_frames)
-    rho_rng = np.random.default_rng(seed + 20_000)  # its own stream: snapshots do not perturb training
+
+    def rho_rng(frame: int) -> np.random.Generator:
+        # its own generator, a function of (seed, frame): snapshots leave the training draws alone,
+        # and a run resumed from a checkpoint writes the same snapshot as an uninterrupted one
+        return np.random.default_rng([seed, frame, 20_000])
 
     def save_snapshot(frame: int) -> None:
         if agent.last_replay is None:
@@ -438,7 +447,7 @@ def pretrain_contrastive(domain: str, objective: str, seed: int, profile: str | 
                                f"{profile.seed_frames}): no replay buffer to sample ρ from")
         snap = dict(domain=domain, task=task, objective=objective, obs_dim=env.obs_dim, action_dim=env.action_dim,
                     frame=frame, seed=seed, profile=profile.name, contrastive_config=dataclasses.asdict(cfg),
-                    rho=sample_rho(agent.last_replay, rho_rng, cfg.reward_samples), **agent.networks_state())
+                    rho=sample_rho(agent.last_replay, rho_rng(frame), cfg.reward_samples), **agent.networks_state())
         atomic_write(out_dir / f"snapshot_{frame}.pt", lambda tmp: torch.save(snap, tmp))
 
     curve, logged = train(run, env, eval_env, agent, schedule, eval_schedule, rng, save_snapshot, progress)
