@@ -59,9 +59,10 @@ RUN_ENV = OMP_NUM_THREADS=$(RUN_THREADS) JUPYTER_RUNTIME_DIR=$${TMPDIR:-/tmp}/pa
 # the target only on success: a failed or interrupted run never leaves a target that looks done.
 define notebook
 	@mkdir -p $(dir $@)
-	$(RUN_ENV) $(LAUNCH) $(PY) -m papermill --log-output --no-progress-bar -k python3 $(1) $@.tmp.ipynb \
+	@echo "run $(1) -> $@ ($(2))"
+	@$(RUN_ENV) $(LAUNCH) $(PY) -m papermill --log-output --no-progress-bar -k python3 $(1) $@.tmp.ipynb \
 	  -p profile $(PROFILE) -p build_dir $(BUILD) $(2) > $@.log 2>&1 || { tail -n 40 $@.log; rm -f $@.tmp.ipynb; exit 1; }
-	mv $@.tmp.ipynb $@
+	@mv $@.tmp.ipynb $@
 endef
 
 DAG_MK := $(BUILD)/$(PROFILE)/dag.mk

@@ -43,7 +43,10 @@ overrides; on cpu torch's thread count is used as it is):
    fps of run.json (frames / train_seconds, the evals included), fps without the evals, and the
    steady fps after the seed frames (the part with an update every `update_every` frames), with
    the share of that steady time spent inside agent.update. The evals and updates are timed by
-   wrapping paperlib.training.evaluate and the agent class within this process only.
+   wrapping paperlib.training.evaluate and the agent class within this process only (on cuda the
+   update share is host time: updates are not synchronised, as in the real loop).
+   A loop run whose estimate (from the update timings) would overshoot --budget is skipped and
+   reported; the cheapest sizes run first.
    --quick shrinks every count and runs the loop at the small size only (--loop-sizes overrides).
 
 Each measurement also records how much CPU other processes and the hypervisor (steal) took
@@ -72,7 +75,6 @@ try:
 except ImportError:  # run from a checkout without the editable install
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import numpy as np
 import torch
 from torch import nn
 
@@ -97,7 +99,7 @@ OBS_DIM, ACTION_DIM = 24, 6
 PRETRAIN_DOMAIN, FINETUNE_TASK, FINETUNE_METHOD = "walker", "walker_run", "same"
 
 # frames of the loop runs: (pretrain frames, finetune frames, seed frames), per size
-LOOP_FRAMES = {"paper": (800, 800, 400), "small": (3_000, 3_000, 500)}
+LOOP_FRAMES = {"paper": (700, 700, 400), "small": (3_000, 3_000, 500)}
 LOOP_FRAMES_QUICK = {"paper": (110, 110, 100), "small": (150, 150, 100)}
 BUSY_WARN = 0.15  # warn when other processes keep more than this fraction of the CPUs busy
 
@@ -351,7 +353,7 @@ def bench_updates(size: str, phase: str, paths: list[str], device, args) -> list
         s = statistics.median(times[p])
         out.append(dict(size=size, phase=phase, path=p, knobs=knobs(cfgs[p], size), hidden=cfgs[p].hidden_dim,
                         batch=B, updates_timed=n_of[p] * args.rounds, rounds=args.rounds,
-                        ms_per_update=round(s * 1e3, 3), ms_rounds=[round(t * 1e3, 3) for t in times[p]],
+                        ms_per_update=round(s * 1e3, 3), ms_min=round(min(times[p]) * 1e3, 3), ms_rounds=[round(t * 1e3, 3) for t in times[p]],
                         flops_per_update=flops["total"], flops_forward=flops["forward"],
                         flops_backward=flops["backward"], flops_passes=flops["passes"],
                         flops_hook_check=check["total"], flops_check_ok=check["total"] == flops["total"],
@@ -396,6 +398,18 @@ class _Timers:
             yield self
         finally:
             training.evaluate, training.DDPGAgent = orig_eval, orig_agent
+
+
+def estimate_loop_seconds(updates: list[dict], size: str, path: str, frames) -> float | None:
+    """Rough seconds of bench_loop(size, path): its updates at the measured speed, plus the frames
+    and the four 1000-step eval episodes at ~1 ms a step (env step + act)."""
+    pre, fine, seed = frames
+    ms = {r["phase"]: r["ms_per_update"] for r in updates if r["size"] == size and r["path"] == path}
+    if set(ms) != {"pretrain", "finetune"}:
+        return None
+    every = path_config(size, path).update_every
+    n_pre, n_fine = max(0, pre - seed) / every, max(0, fine - seed) / every
+    return (n_pre * ms["pretrain"] + n_fine * ms["finetune"]) / 1e3 + (pre + fine + 4 * 1000) * 1e-3 + 5
 
 
 def loop_profile(size: str, path: str, frames: tuple[int, int, int]) -> Profile:
@@ -485,6 +499,9 @@ def report(result: dict) -> str:
                 "them; fps(steady) = frames after the seed frames / their time (an update every "
                 "update_every frames); upd share = time in agent.update / steady time; speed-up on fps(steady).",
                 "other% = CPU time other processes (and steal) took during the measurement, % of all cores."]
+    for r in result.get("loops_skipped", []):
+        out.append(f"loop {r['size']} {r['path']} skipped: estimated {r['estimate_s']} s, {r['left_s']} s of the "
+                   "budget left (see --budget)")
     busy = result["busy_elsewhere"]
     out += ["", f"total {result['seconds']:.0f} s; CPU busy with other processes (fraction of all cores, "
             f"sampled while idle): " + ", ".join(f"{k} {v}" for k, v in busy.items())]
@@ -513,6 +530,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--loop-sizes", default=None,
                     help="sizes of the training-loop runs (default: --sizes; with --quick: small only)")
     ap.add_argument("--no-loop", action="store_true", help="skip the training-loop runs")
+    ap.add_argument("--budget", type=float, default=360.0,
+                    help="seconds for the whole run: a loop run whose estimate (from the update timings) "
+                         "would overshoot is skipped and reported as such; 0 = no limit (default 360)")
     ap.add_argument("--runs-dir", default=None, help="keep the loop runs' outputs here (default: a temp dir)")
     args = ap.parse_args(argv)
     paths = [p for p in args.paths.split(",") if p]
@@ -559,21 +579,36 @@ def main(argv=None) -> dict:
             result["updates"] += rows
 
     result["busy_elsewhere"]["after_updates"] = cpu_busy_elsewhere()
-    result["loops"] = []
+    result["loops"], result["loops_skipped"] = [], []
     if not args.no_loop:
         with contextlib.ExitStack() as stack:
             work = Path(args.runs_dir) if args.runs_dir else Path(stack.enter_context(
                 tempfile.TemporaryDirectory(prefix="paperlib-bench-")))
-            for size in loop_sizes:
+            def plain_cost(size):  # cheapest sizes first, so a tight budget still gets some
+                e = estimate_loop_seconds(result["updates"], size, REFERENCE_PATH,
+                                          loop_frames.get(size, loop_frames["small"]))
+                return math.inf if e is None else e
+            for size in sorted(loop_sizes, key=plain_cost):
                 for path in paths:
                     frames = loop_frames.get(size, loop_frames["small"])
-                    print(f"[bench] loop: {size} {path} (frames pretrain, finetune, seed {frames}) ...", flush=True)
+                    est = estimate_loop_seconds(result["updates"], size, path, frames)
+                    left = args.budget - (time.perf_counter() - t_start) if args.budget > 0 else math.inf
+                    if est is not None and est > left:
+                        print(f"[bench] loop: {size} {path} skipped: needs ~{est:.0f} s, {max(left, 0):.0f} s "
+                              f"of --budget {args.budget:.0f} s left", flush=True)
+                        result["loops_skipped"].append(dict(size=size, path=path, estimate_s=round(est),
+                                                            left_s=round(max(left, 0))))
+                        continue
+                    print(f"[bench] loop: {size} {path} (frames pretrain, finetune, seed {frames}; "
+                          f"~{est or 0:.0f} s) ...", flush=True)
                     t0 = time.perf_counter()
                     result["loops"] += bench_loop(size, path, frames, device, work)
                     print(f"[bench]   {time.perf_counter() - t0:.0f} s", flush=True)
         for r in result["loops"]:
-            ref = next(x for x in result["loops"] if x["size"] == r["size"] and x["phase"] == r["phase"]
-                       and x["path"] == REFERENCE_PATH)
+            ref = next((x for x in result["loops"] if x["size"] == r["size"] and x["phase"] == r["phase"]
+                        and x["path"] == REFERENCE_PATH), None)
+            if ref is None:
+                continue
             if r.get("fps_steady") and ref.get("fps_steady"):
                 r["speedup_steady"] = round(r["fps_steady"] / ref["fps_steady"], 3)
             r["speedup_excl_eval"] = round(r["fps_excl_eval"] / ref["fps_excl_eval"], 3)

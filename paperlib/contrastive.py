@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -15,7 +16,7 @@ from . import envs
 from .agents import Actor, clipped_noise_action, orthogonal_init
 from .checkpoint import check_writable
 from .config import ContrastiveConfig, Profile, get_profile
-from .results import atomic_write
+from .results import atomic_write, write_table
 from .training import Run, SkillSchedule, _seed_everything, _write_outputs, evaluate, resolve_device, train
 
 OBJECTIVES: tuple[str, ...] = ("nce", "fb")
@@ -207,7 +208,6 @@ class ContrastiveAgent(nn.Module):
             self.backward_target.requires_grad_(False)
         self.to(device)
         self.device = torch.device(device)
-        self.last_replay = None  # the buffer `learn` last read: pretrain_contrastive samples ρ from it
         self.build_optimisers()
 
     def build_optimisers(self) -> None:
@@ -295,7 +295,6 @@ class ContrastiveAgent(nn.Module):
     def learn(self, replay, rng) -> dict:
         """Sample the objective's batch plus ρ states from the replay buffer and update on it."""
         c = self.cfg
-        self.last_replay = replay
         if self.objective == "nce":
             batch = replay.sample_future(rng, c.batch_size, c.gamma)
             batch.pop("k")
@@ -441,13 +440,10 @@ def pretrain_contrastive(domain: str, objective: str, seed: int, profile: str | 
         # and a run resumed from a checkpoint writes the same snapshot as an uninterrupted one
         return np.random.default_rng([seed, frame, 20_000])
 
-    def save_snapshot(frame: int) -> None:
-        if agent.last_replay is None:
-            raise RuntimeError(f"snapshot at frame {frame} comes before the first update (seed frames "
-                               f"{profile.seed_frames}): no replay buffer to sample ρ from")
+    def save_snapshot(frame: int, replay) -> None:
         snap = dict(domain=domain, task=task, objective=objective, obs_dim=env.obs_dim, action_dim=env.action_dim,
                     frame=frame, seed=seed, profile=profile.name, contrastive_config=dataclasses.asdict(cfg),
-                    rho=sample_rho(agent.last_replay, rho_rng(frame), cfg.reward_samples), **agent.networks_state())
+                    rho=sample_rho(replay, rho_rng(frame), cfg.reward_samples), **agent.networks_state())
         atomic_write(out_dir / f"snapshot_{frame}.pt", lambda tmp: torch.save(snap, tmp))
 
     curve, logged = train(run, env, eval_env, agent, schedule, eval_schedule, rng, save_snapshot, progress)
@@ -512,3 +508,20 @@ def random_policy_returns(task: str, seed: int, episodes: int) -> dict:
     returns = evaluate(env, _UniformRandom(env.action_dim, np.random.default_rng(seed)),
                        SkillSchedule("none", 0, 0, None), episodes)
     return dict(task=task, returns=[float(r) for r in returns], mean=float(returns.mean()))
+
+
+def zero_shot_table(snapshot, domain: str, seed: int, episodes: int, out_path=None) -> pd.DataFrame:
+    """Zero-shot return on every task of `domain`, beside a random policy; written to out_path if given."""
+    snap = load_contrastive_snapshot(snapshot)
+    rows = []
+    for task in [t for t, d in envs.TASKS.items() if d == domain]:
+        zs = zero_shot(snap, task, seed, episodes)
+        rnd = random_policy_returns(task, seed, episodes)
+        for method, r in ((f"zero-shot {snap['objective']}", zs), ("random policy", rnd)):
+            rows.append(dict(task=task, method=method, seed=seed, episode_return=r["mean"],
+                             episodes=len(r["returns"]), z_norm=r.get("z_norm"),
+                             reward_samples=r.get("reward_samples")))
+    table = pd.DataFrame(rows)
+    if out_path is not None:
+        write_table(table, out_path)
+    return table

@@ -176,7 +176,7 @@ def train(run: Run, env, eval_env, agent, schedule: SkillSchedule, eval_schedule
             frame += 1
             bar.update(1)
             if on_snapshot is not None and frame in run.snapshot_frames:
-                on_snapshot(frame)
+                on_snapshot(frame, replay)
             if ts.last():
                 if frame < run.frames and ckpt.due(frame):
                     save_checkpoint(frame)
@@ -224,7 +224,7 @@ def pretrain(domain: str, seed: int, profile: str | Profile, out_dir, progress: 
     eval_schedule = SkillSchedule("resample", cfg.skill_dim, cfg.skill_every, np.random.default_rng(seed + 10_000))
     run = Run("pretrain", task, "diayn", seed, profile, profile.pretrain_frames, out_dir, profile.snapshot_frames)
 
-    def save_snapshot(frame: int) -> None:
+    def save_snapshot(frame: int, replay) -> None:
         snap = dict(domain=domain, task=task, obs_dim=env.obs_dim, action_dim=env.action_dim, frame=frame,
                     seed=seed, profile=profile.name, agent_config=profile.agent.__dict__,
                     actor=agent.actor.state_dict(), critic=agent.critic.state_dict(),

@@ -51,6 +51,25 @@ def test_figure_4_2_and_its_eval_tables(tiny_dag):
     assert long["frame"].max() == p.long_finetune_frames
 
 
+def test_twelve_task_table_and_figure(tiny_dag):
+    figs = tiny_dag / "figures"
+    table = pd.read_csv(figs / "table-A.1_full.csv")
+    assert len(table) == 12 and table["ours_same_seeds"].eq(1).all()
+    assert "beats urlb_diayn on" in (figs / "table-A.1_verdict.txt").read_text()
+    norm = pd.read_csv(figs / "figure-4.4_normalised.csv")
+    assert len(norm) == 12 * 3  # tasks x methods x 1 seed
+    assert (norm["normalised"] == norm["episode_return"] / norm["expert"]).all()
+    assert (figs / "figure-4.4.png").stat().st_size > 20_000
+
+
+def test_contrastive_zero_shot_figure(tiny_dag):
+    rows = pd.read_csv(tiny_dag / "figures" / "figure-contrastive_returns.csv")
+    assert set(rows["method"]) == {"zero-shot nce", "zero-shot fb", "random policy",
+                                   "same, fine-tuned 1000 frames"}
+    assert set(rows["task"]) == {"walker_flip", "walker_run", "walker_stand", "walker_walk"}
+    assert rows["episode_return"].notna().all()
+
+
 def test_table_3_1_lists_every_method(tiny_dag):
     md = (tiny_dag / "figures" / "table-3.1.md").read_text()
     assert all(m in md for m in METHODS)
