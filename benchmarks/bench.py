@@ -284,7 +284,7 @@ def count_update_flops(agent: DDPGAgent, B: int) -> dict:
     for name, module, backward, train_w, in_grad in passes:
         f, b = pass_flops(module, B, backward=backward, train_weights=train_w, input_grad=in_grad)
         if f or b:
-            rows.append(dict(pass_=name, forward=f, backward=b))
+            rows.append({"pass": name, "forward": f, "backward": b})
         total_f += f
         total_b += b
     return dict(forward=total_f, backward=total_b, total=total_f + total_b, passes=rows)
@@ -363,14 +363,20 @@ def bench_updates(size: str, phase: str, paths: list[str], device, args) -> list
 
 
 # ---- 5. the real loop --------------------------------------------------------------------------
+class _OutOfBudget(Exception):
+    """Raised from inside the loop's agent.update once the --budget deadline has passed."""
+
+
 class _Timers:
     """Wraps paperlib.training's evaluate and agent class in this process to time evals and updates."""
 
-    def __init__(self, device: torch.device):
+    def __init__(self, device: torch.device, deadline: float = math.inf):
         self.device = device
         self.evals: list[tuple[float, float]] = []
         self.update_seconds = 0.0
+        self.updates = 0
         self.first_update: float | None = None
+        self.deadline = deadline
 
     @contextlib.contextmanager
     def installed(self):
@@ -390,7 +396,11 @@ class _Timers:
                 if timers.first_update is None:
                     timers.first_update = t0
                 out = super().update(batch)
-                timers.update_seconds += time.perf_counter() - t0
+                t1 = time.perf_counter()
+                timers.update_seconds += t1 - t0
+                timers.updates += 1
+                if t1 > timers.deadline:
+                    raise _OutOfBudget
                 return out
 
         training.evaluate, training.DDPGAgent = evaluate, TimedAgent
@@ -439,22 +449,46 @@ def loop_row(size, path, phase, profile, frames, out_dir: Path, timers: _Timers)
     return row
 
 
-def bench_loop(size: str, path: str, frames, device, work: Path) -> list[dict]:
+def aborted_row(size, path, phase, profile, timers: _Timers) -> dict:
+    """What a run stopped at the budget deadline still tells: the steady fps of its updates so far."""
+    row = dict(size=size, path=path, phase=phase, knobs=knobs(profile.agent, size), aborted=True,
+               frames=profile.seed_frames + timers.updates * profile.agent.update_every,
+               seed_frames=profile.seed_frames, evals=len(timers.evals))
+    if timers.first_update is not None and timers.updates:
+        steady = time.perf_counter() - timers.first_update
+        row.update(steady_seconds=round(steady, 2),
+                   fps_steady=round(timers.updates * profile.agent.update_every / steady, 1),
+                   update_seconds=round(timers.update_seconds, 2),
+                   update_share=round(timers.update_seconds / steady, 3))
+    return row
+
+
+def bench_loop(size: str, path: str, frames, device, work: Path, deadline: float = math.inf) -> list[dict]:
+    """pretrain, then finetune from its snapshot; a run still going at `deadline` is stopped (and
+    reported as aborted, with what it measured so far), and a stopped pretrain skips the finetune."""
     profile = loop_profile(size, path, frames)
     pre_dir, fine_dir = work / f"{size}-{path}" / "pretrain", work / f"{size}-{path}" / "finetune"
+    runs = [
+        ("pretrain", profile.pretrain_frames, pre_dir,
+         lambda: training.pretrain(PRETRAIN_DOMAIN, 0, profile, pre_dir, progress=False)),
+        ("finetune", profile.finetune_frames, fine_dir,
+         lambda: training.finetune(FINETUNE_TASK, FINETUNE_METHOD, 0, profile, fine_dir,
+                                   snapshot=pre_dir / f"snapshot_{profile.pretrain_frames}.pt",
+                                   frames=profile.finetune_frames, progress=False)),
+    ]
     rows = []
-    timers = _Timers(device)
-    with timers.installed(), CpuMeter() as meter:
-        training.pretrain(PRETRAIN_DOMAIN, 0, profile, pre_dir, progress=False)
-    rows.append(loop_row(size, path, "pretrain", profile, profile.pretrain_frames, pre_dir, timers)
-                | dict(cpu_others=meter.others, cpu_steal=meter.steal))
-    timers = _Timers(device)
-    with timers.installed(), CpuMeter() as meter:
-        training.finetune(FINETUNE_TASK, FINETUNE_METHOD, 0, profile, fine_dir,
-                          snapshot=pre_dir / f"snapshot_{profile.pretrain_frames}.pt",
-                          frames=profile.finetune_frames, progress=False)
-    rows.append(loop_row(size, path, "finetune", profile, profile.finetune_frames, fine_dir, timers)
-                | dict(cpu_others=meter.others, cpu_steal=meter.steal))
+    for phase, n_frames, out_dir, run in runs:
+        timers = _Timers(device, deadline)
+        try:
+            with timers.installed(), CpuMeter() as meter:
+                run()
+        except _OutOfBudget:
+            rows.append(aborted_row(size, path, phase, profile, timers)
+                        | dict(cpu_others=meter.others, cpu_steal=meter.steal))
+            print(f"[bench]   {size} {path} {phase} stopped at the --budget deadline", flush=True)
+            break
+        rows.append(loop_row(size, path, phase, profile, n_frames, out_dir, timers)
+                    | dict(cpu_others=meter.others, cpu_steal=meter.steal))
     return rows
 
 
@@ -487,8 +521,9 @@ def report(result: dict) -> str:
             fmt_table(["size", "phase", "path", "knobs", "hid/B", "ms/upd", "GFLOP/upd", "GFLOP/s",
                        "%fp32pk", "%bf16pk", "speed-up", "flops chk", "other%"], rows)]
     if result["loops"]:
-        rows = [[r["size"], r["phase"], r["path"], r["frames"], r["seed_frames"], r["train_seconds"],
-                 r["eval_seconds"], r["fps_run_json"], r["fps_excl_eval"], r.get("fps_steady"),
+        rows = [[r["size"], r["phase"], r["path"] + (" (stopped)" if r.get("aborted") else ""), r["frames"],
+                 r["seed_frames"], r.get("train_seconds"), r.get("eval_seconds"), r.get("fps_run_json"),
+                 r.get("fps_excl_eval"), r.get("fps_steady"),
                  r.get("update_share"), f"{r['speedup_steady']:.2f}x" if r.get("speedup_steady") else None,
                  pct(r.get("cpu_others"))]
                 for r in result["loops"]]
@@ -498,7 +533,8 @@ def report(result: dict) -> str:
                 "fps(run.json) = frames / train_seconds (2 evals of 1 episode included); fps(-eval) excludes "
                 "them; fps(steady) = frames after the seed frames / their time (an update every "
                 "update_every frames); upd share = time in agent.update / steady time; speed-up on fps(steady).",
-                "other% = CPU time other processes (and steal) took during the measurement, % of all cores."]
+                "other% = CPU time other processes (and steal) took during the measurement, % of all cores; "
+                "(stopped) = cut at the --budget deadline: frames and fps(steady) are those done so far."]
     for r in result.get("loops_skipped", []):
         out.append(f"loop {r['size']} {r['path']} skipped: estimated {r['estimate_s']} s, {r['left_s']} s of the "
                    "budget left (see --budget)")
@@ -602,7 +638,8 @@ def main(argv=None) -> dict:
                     print(f"[bench] loop: {size} {path} (frames pretrain, finetune, seed {frames}; "
                           f"~{est or 0:.0f} s) ...", flush=True)
                     t0 = time.perf_counter()
-                    result["loops"] += bench_loop(size, path, frames, device, work)
+                    result["loops"] += bench_loop(size, path, frames, device, work,
+                                                  deadline=t_start + args.budget if args.budget > 0 else math.inf)
                     print(f"[bench]   {time.perf_counter() - t0:.0f} s", flush=True)
         for r in result["loops"]:
             ref = next((x for x in result["loops"] if x["size"] == r["size"] and x["phase"] == r["phase"]
@@ -611,7 +648,8 @@ def main(argv=None) -> dict:
                 continue
             if r.get("fps_steady") and ref.get("fps_steady"):
                 r["speedup_steady"] = round(r["fps_steady"] / ref["fps_steady"], 3)
-            r["speedup_excl_eval"] = round(r["fps_excl_eval"] / ref["fps_excl_eval"], 3)
+            if r.get("fps_excl_eval") and ref.get("fps_excl_eval"):
+                r["speedup_excl_eval"] = round(r["fps_excl_eval"] / ref["fps_excl_eval"], 3)
 
     result["busy_elsewhere"]["end"] = cpu_busy_elsewhere()
     result["seconds"] = round(time.perf_counter() - t_start, 1)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 
 import torch
@@ -99,13 +100,19 @@ class DDPGAgent(nn.Module):
         self.to(device)
         self.device = torch.device(device)
         self.build_optimisers()
+        if cfg.compile:
+            # each loss graph, forward and backward, compiled once per input shape
+            self._disc_loss = torch.compile(self._disc_loss, dynamic=False)
+            self._critic_loss = torch.compile(self._critic_loss, dynamic=False)
+            self._actor_loss = torch.compile(self._actor_loss, dynamic=False)
 
     def build_optimisers(self) -> None:
         """(Re)create the optimisers; call after loading pretrained weights or swapping the head."""
-        lr = self.cfg.lr
-        self.actor_opt = torch.optim.Adam([*self.actor.parameters(), *self.head.parameters()], lr=lr)
-        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=lr)
-        self.disc_opt = torch.optim.Adam(self.discriminator.parameters(), lr=lr) if self.discriminator else None
+        # fused: one kernel for all of an optimiser's tensors instead of a loop over them (same arithmetic)
+        adam = functools.partial(torch.optim.Adam, lr=self.cfg.lr, fused=self.cfg.fused_adam)
+        self.actor_opt = adam([*self.actor.parameters(), *self.head.parameters()])
+        self.critic_opt = adam(self.critic.parameters())
+        self.disc_opt = adam(self.discriminator.parameters()) if self.discriminator else None
         self._target_params = list(self.critic_target.parameters())
         self._online_params = list(self.critic.parameters())
 
@@ -153,11 +160,7 @@ class DDPGAgent(nn.Module):
         metrics = {}
 
         if self.discriminator is not None:
-            # Following URLB: the discriminator learns q(z_t | s_{t+n}) on the n-step next state, and
-            # the intrinsic reward at that state replaces the task reward of the n-step return.
-            with self.autocast():
-                logits = self.discriminator(next_obs).float()
-            disc_loss = F.cross_entropy(logits, meta.argmax(-1))
+            disc_loss, logits = self._disc_loss(next_obs, meta)
             self.disc_opt.zero_grad(set_to_none=True)
             disc_loss.backward()
             self.disc_opt.step()
@@ -172,7 +175,16 @@ class DDPGAgent(nn.Module):
         self.soft_update_target()
         return metrics
 
-    def update_critic(self, obs, action, reward, discount, next_obs, meta, next_meta) -> dict:
+    # The three losses are pure functions of the batch (no optimiser inside), so that cfg.compile can
+    # hand each one, forward and backward, to torch.compile.
+    def _disc_loss(self, next_obs, meta):
+        # Following URLB: the discriminator learns q(z_t | s_{t+n}) on the n-step next state, and
+        # the intrinsic reward at that state replaces the task reward of the n-step return.
+        with self.autocast():
+            logits = self.discriminator(next_obs).float()
+        return F.cross_entropy(logits, meta.argmax(-1)), logits
+
+    def _critic_loss(self, obs, action, reward, discount, next_obs, meta, next_meta):
         # The critic sees z̃ detached: z̃ is an input the policy chooses, not something the TD loss
         # should reshape (that would let the head chase easy-to-fit values instead of better actions).
         with torch.no_grad(), self.autocast():
@@ -185,22 +197,28 @@ class DDPGAgent(nn.Module):
         with self.autocast():
             z = self.head(obs, meta).detach()
             q1, q2 = self.critic(obs, z, action)
-        critic_loss = F.mse_loss(q1.float(), target) + F.mse_loss(q2.float(), target)
-        self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        self.critic_opt.step()
-        return {"critic_loss": critic_loss.detach(), "q": q1.detach().float().mean(),
-                "target_q": target.mean()}
+        loss = F.mse_loss(q1.float(), target) + F.mse_loss(q2.float(), target)
+        return loss, q1.detach().float().mean(), target.mean()
 
-    def update_actor(self, obs, meta) -> dict:
+    def _actor_loss(self, obs, meta):
         # The actor loss reaches the actor and the skill head: z̃ is part of the policy, so the
         # head (w of `simple`, g of the controllers) moves z̃ toward mixes the critic values more.
-        self.critic.requires_grad_(False)  # no weight gradients for the critic from this loss
         with self.autocast():
             z = self.head(obs, meta)
             action = clipped_noise_action(self.actor(obs, z).float(), self.cfg.stddev, self.cfg.stddev_clip)
             q1, q2 = self.critic(obs, z, action)
-        actor_loss = -torch.min(q1, q2).float().mean()
+        return -torch.min(q1, q2).float().mean()
+
+    def update_critic(self, obs, action, reward, discount, next_obs, meta, next_meta) -> dict:
+        critic_loss, q, target_q = self._critic_loss(obs, action, reward, discount, next_obs, meta, next_meta)
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_opt.step()
+        return {"critic_loss": critic_loss.detach(), "q": q, "target_q": target_q}
+
+    def update_actor(self, obs, meta) -> dict:
+        self.critic.requires_grad_(False)  # no weight gradients for the critic from this loss
+        actor_loss = self._actor_loss(obs, meta)
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
         self.actor_opt.step()

@@ -23,6 +23,8 @@ class AgentConfig:
     # "fp32": plain eager float32.  "bf16": matmuls under bfloat16 autocast (fast on CPUs with
     # AMX/AVX512-bf16 and on GPUs); parameters, optimiser state and losses stay float32.
     precision: str = "fp32"
+    fused_adam: bool = False  # Adam's fused kernel: fewer per-tensor operations
+    compile: bool = False  # torch.compile the three losses (forward and backward)
 
 
 @dataclass(frozen=True)
@@ -111,28 +113,27 @@ PROFILES: dict[str, Profile] = {
     ),
     "small": Profile(
         name="small",
-        agent=AgentConfig(hidden_dim=256, batch_size=256, precision="bf16"),
+        agent=AgentConfig(hidden_dim=256, batch_size=256, fused_adam=True),  # bf16 does not pay at 256 on CPU
         replay_capacity=200_000,
-        seed_frames=4_000,
-        pretrain_frames=100_000,
-        snapshot_frames=(50_000, 100_000),
-        finetune_frames=20_000,
-        long_finetune_frames=60_000,
-        eval_every=5_000,
+        seed_frames=2_000,
+        pretrain_frames=50_000,
+        snapshot_frames=(25_000, 50_000),
+        finetune_frames=10_000,
+        long_finetune_frames=30_000,
+        eval_every=2_000,
         eval_episodes=5,
         seeds=(0, 1),
         orig_diayn_select_episodes=1,
         bootstrap_reps=2_000,
         checkpoint_every_frames=10_000,
         checkpoint_every_seconds=300,
-        contrastive=ContrastiveConfig(z_dim=32, hidden_dim=256, batch_size=256, reward_samples=5_000,
-                                      precision="bf16"),
+        contrastive=ContrastiveConfig(z_dim=32, hidden_dim=256, batch_size=256, reward_samples=5_000),
         resources=Resources(cpus=1, mem_gb=4, frames_per_second=150),
         description="laptop: real but smaller runs (2 cores, a few hours for every figure)",
     ),
     "paper": Profile(
         name="paper",
-        agent=AgentConfig(precision="bf16"),
+        agent=AgentConfig(precision="bf16", fused_adam=True),
         replay_capacity=1_000_000,
         seed_frames=4_000,
         pretrain_frames=2_000_000,

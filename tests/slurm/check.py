@@ -9,6 +9,8 @@
   check.py notebooks BUILD PROFILE
       The number of executed notebooks under BUILD/PROFILE; asserts it equals the number of runs in
       BUILD/PROFILE/dag.mk and that no temporary notebook was left behind.
+  check.py samedag LOCAL SLURM PROFILE
+      The two builds' dag.mk equal but for the build folder (else the tree changed during the test).
   check.py compare LOCAL SLURM PROFILE
       Every eval.csv of the two builds equal on the columns frame and episode_return (as written,
       exactly), and the same set of files in the figures folders.
@@ -101,6 +103,12 @@ def cmd_notebooks(a) -> None:
     print(len(nbs))
 
 
+def cmd_samedag(a) -> None:
+    dags = [(Path(b) / a.profile / "dag.mk").read_text().replace(str(b), "BUILD") for b in (a.local, a.slurm)]
+    if dags[0] != dags[1]:
+        fail("the two builds have different DAGs (dag.mk): the code changed while the test ran?")
+
+
 def read_eval(path: Path) -> list[tuple[str, ...]]:
     with path.open(newline="") as f:
         rows = list(csv.DictReader(f))
@@ -151,12 +159,14 @@ def main() -> None:
     n = sub.add_parser("notebooks")
     n.add_argument("build")
     n.add_argument("profile")
-    c = sub.add_parser("compare")
-    c.add_argument("local")
-    c.add_argument("slurm")
-    c.add_argument("profile")
+    for name in ("samedag", "compare"):
+        c = sub.add_parser(name)
+        c.add_argument("local")
+        c.add_argument("slurm")
+        c.add_argument("profile")
     a = ap.parse_args()
-    {"jobs": cmd_jobs, "maxid": cmd_maxid, "notebooks": cmd_notebooks, "compare": cmd_compare}[a.cmd](a)
+    {"jobs": cmd_jobs, "maxid": cmd_maxid, "notebooks": cmd_notebooks, "samedag": cmd_samedag,
+     "compare": cmd_compare}[a.cmd](a)
 
 
 if __name__ == "__main__":

@@ -106,6 +106,7 @@ t0=$(now)
 run_make local -j "$JOBS" all PROFILE=$PROFILE BUILD="$TMP/local" ||
   { show_tail "$TMP/local.make.log"; die "the local DAG failed"; }
 t_local=$(secs "$t0" "$(now)")
+check samedag "$TMP/local" "$TMP/slurm" $PROFILE
 n_local=$(check notebooks "$TMP/local" $PROFILE)
 echo "done in ${t_local}s: $n_local executed notebooks"
 [ "$n_local" = "$n" ] || die "$n_local notebooks locally, $n through Slurm"
