@@ -112,17 +112,23 @@ def test_networks_start_orthogonal_with_zero_bias():
     assert torch.count_nonzero(agent.actor.policy[0].bias) == 0
 
 
-def test_bf16_path_matches_fp32_losses():
-    """The optimised (bf16 autocast) path gives the same losses as plain fp32 on a fixed batch.
-
-    Tolerance 5e-2 relative: bf16 keeps 8 bits of mantissa (~4e-3 per rounding), accumulated over
-    a few layers; a wrong path (e.g. a missing term) moves the losses by far more.
-    """
+@pytest.mark.parametrize("path, rel", [
+    # bf16 keeps 8 bits of mantissa (~4e-3 per rounding), accumulated over a few layers: 5e-2
+    (dict(precision="bf16"), 5e-2),
+    # the fused Adam kernel and the compiled losses do the same float32 arithmetic, reordered: 1e-4
+    (dict(fused_adam=True), 1e-4),
+    (dict(fused_adam=True, compile=True), 1e-4),
+])
+def test_optimised_paths_match_the_plain_losses(path, rel):
+    """The optimised paths give the plain fp32 path's losses on a fixed batch, over a few updates
+    (so that the optimiser steps are compared too). A wrong path (a missing term, a wrong target)
+    moves the losses by far more than these tolerances."""
     b = batch(64)
     losses = {}
-    for precision in ("fp32", "bf16"):
-        agent = make_agent(diayn=True, precision=precision, stddev=0.0)
-        m = agent.update(dict(b))
-        losses[precision] = {k: float(v) for k, v in m.items()}
+    for name, kw in (("plain", {}), ("optimised", path)):
+        agent = make_agent(diayn=True, stddev=0.0, **kw)
+        for _ in range(3):
+            m = agent.update(dict(b))
+        losses[name] = {k: float(v) for k, v in m.items()}
     for k in ("critic_loss", "actor_loss", "disc_loss"):
-        assert losses["bf16"][k] == pytest.approx(losses["fp32"][k], rel=5e-2, abs=1e-3), k
+        assert losses["optimised"][k] == pytest.approx(losses["plain"][k], rel=rel, abs=1e-4), k
