@@ -70,7 +70,7 @@ $(DAG_MK): $(VENV_STAMP) paperlib/dag.py paperlib/config.py paperlib/methods.py 
 	@mkdir -p $(dir $@)
 	$(PY) -m paperlib.dag --profile $(PROFILE) --build $(BUILD) > $@.tmp && mv $@.tmp $@
 
-NO_DAG_GOALS := lock clean help venv test unit lab bench
+NO_DAG_GOALS := lock clean help venv test unit lab bench test-slurm
 ifneq ($(filter-out $(NO_DAG_GOALS),$(or $(MAKECMDGOALS),all)),)
 include $(DAG_MK)
 endif
@@ -87,7 +87,13 @@ publish: all
 	@echo "published $(PROFILE) figures into figures/"
 
 # --- tests and tools ------------------------------------------------------------------------
-.PHONY: test unit lab clean bench
+.PHONY: test unit lab clean bench test-slurm
+# The tiny DAG through a throw-away one-node Slurm cluster (installs slurm-wlm and munge when
+# missing), compared with the same DAG run locally. SLURM_GOALS picks the part of the DAG.
+SLURM_GOALS ?= all
+test-slurm: $(VENV_STAMP)
+	DAG_GOALS="$(SLURM_GOALS)" bash tests/slurm/test_dag_through_slurm.sh
+
 bench: $(VENV_STAMP)
 	$(PY) benchmarks/bench.py --out $(BUILD)/bench.json
 

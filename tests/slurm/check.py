@@ -6,9 +6,9 @@
       final state, prints them and the most that ran at once, and asserts the expected counts.
   check.py maxid
       The highest job id in that log (0 when empty).
-  check.py notebooks BUILD PROFILE
-      The number of executed notebooks under BUILD/PROFILE; asserts it equals the number of runs in
-      BUILD/PROFILE/dag.mk and that no temporary notebook was left behind.
+  check.py notebooks [--whole] BUILD PROFILE
+      The number of executed notebooks under BUILD/PROFILE; asserts that no temporary notebook was
+      left behind and, with --whole (`make all`), that it equals the number of runs in dag.mk.
   check.py samedag LOCAL SLURM PROFILE
       The two builds' dag.mk equal but for the build folder (else the tree changed during the test).
   check.py compare LOCAL SLURM PROFILE
@@ -98,7 +98,9 @@ def cmd_notebooks(a) -> None:
     tmp = list(root.rglob("*.tmp.ipynb"))
     if tmp:
         fail(f"temporary notebooks left behind: {tmp[:5]}")
-    if len(nbs) != runs:
+    if not nbs:
+        fail(f"no executed notebook under {root}")
+    if a.whole and len(nbs) != runs:
         fail(f"{root}: {len(nbs)} executed notebooks but dag.mk has {runs} runs")
     print(len(nbs))
 
@@ -157,6 +159,7 @@ def main() -> None:
     j.add_argument("--expect-failed", type=int)
     sub.add_parser("maxid")
     n = sub.add_parser("notebooks")
+    n.add_argument("--whole", action="store_true")
     n.add_argument("build")
     n.add_argument("profile")
     for name in ("samedag", "compare"):

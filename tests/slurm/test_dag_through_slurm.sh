@@ -9,20 +9,23 @@
 #   4. both builds hold equal eval.csv tables (frame, episode_return) and the same figure files.
 # Prints the wall time of both DAGs. The cluster is always stopped (also on failure or Ctrl-C).
 #
-# Environment: JOBS (make -j, default 2), KEEP_TMP=1 keeps the temporary folder (kept anyway on
-# failure), SLURM_TEST_TMP (parent of the temporary folder, default ${TMPDIR:-/tmp}).
+# Environment: JOBS (make -j, default 2); DAG_GOALS (default all; e.g. DAG_GOALS=figure-4.2 for a
+# quicker check on part of the DAG); KEEP_TMP=1 keeps the temporary folder (kept anyway on failure);
+# SLURM_TEST_TMP (parent of the temporary folder, default ${TMPDIR:-/tmp}).
 set -euo pipefail
 
 HERE=$(cd "$(dirname "$0")" && pwd)
 ROOT=$(cd "$HERE/../.." && pwd)
 cd "$ROOT"
+# an outer make's flags and variables (make test-slurm LAUNCH=...), or an outer Slurm job's
+# variables, must not leak into what this test runs
+unset MAKEFLAGS MFLAGS MAKELEVEL MAKEOVERRIDES PROFILE BUILD LAUNCH SRUN_EXTRA SLURM_ARGS
+for v in $(compgen -e | grep '^SLURM_' || true); do unset "$v"; done
 PROFILE=tiny
 JOBS=${JOBS:-2}
+read -r -a GOALS <<<"${DAG_GOALS:-all}"
+if [ "${GOALS[*]}" = all ]; then whole=--whole; else whole=; fi
 NAME=paperlib-$PROFILE
-
-# an outer make's flags, or an outer Slurm job's variables, must not leak into what this test runs
-unset MAKEFLAGS MFLAGS MAKELEVEL MAKEOVERRIDES
-for v in $(compgen -e | grep '^SLURM_' || true); do unset "$v"; done
 
 TMP=$(mktemp -d "${SLURM_TEST_TMP:-${TMPDIR:-/tmp}}/paperlib-slurm-test.XXXXXX")
 chmod 755 "$TMP"  # munged wants its socket's folders searchable by all
@@ -56,8 +59,7 @@ show_tail() { echo "--- last lines of $1:" >&2; tail -n 60 "$1" >&2; }
 
 step "environment (.venv) ready, outside the timings"
 make --no-print-directory venv >"$TMP/venv.make.log" 2>&1 || { show_tail "$TMP/venv.make.log"; die "make venv failed"; }
-PY=$ROOT/.venv/bin/python
-check() { "$PY" "$HERE/check.py" "$@"; }
+check() { python3 "$HERE/check.py" "$@"; }
 
 step "one-node Slurm cluster in $CLUSTER"
 "$HERE/cluster.sh" start "$CLUSTER"
@@ -67,7 +69,8 @@ sinfo
 step "a failing job fails its target and nothing else"
 FAIL=$TMP/fail
 # a second pretraining run of the DAG, to run beside the failing one
-other=$("$PY" -m paperlib.dag --profile $PROFILE --build "$FAIL" | sed -n 's/^\.PHONY: pretrain-//p' | grep -vx walker | head -n 1)
+make --no-print-directory PROFILE=$PROFILE BUILD="$FAIL" "$FAIL/$PROFILE/dag.mk" >/dev/null
+other=$(sed -n 's/^\.PHONY: pretrain-//p' "$FAIL/$PROFILE/dag.mk" | grep -vx walker | head -n 1)
 [ -n "$other" ] || die "no pretraining run besides walker in the tiny DAG"
 bad_run=$FAIL/$PROFILE/pretrain/walker/seed0
 # only the walker job gets a device that does not exist (torch fails on it): a target-specific
@@ -90,24 +93,24 @@ state=$(sinfo -h -N -o %t)
 [ "$state" = idle ] || die "the node is '$state' after the failed job, not idle"
 echo "ok: make exit $rc, walker target absent (log names 'bogus'), $other target done, node $state"
 
-step "the tiny DAG through Slurm (make -j $JOBS, LAUNCH=slurm)"
+step "the tiny DAG through Slurm (make -j $JOBS ${GOALS[*]}, LAUNCH=slurm)"
 t0=$(now)
-run_make slurm -j "$JOBS" all PROFILE=$PROFILE BUILD="$TMP/slurm" LAUNCH=slurm SRUN_EXTRA=--quit-on-interrupt ||
+run_make slurm -j "$JOBS" "${GOALS[@]}" PROFILE=$PROFILE BUILD="$TMP/slurm" LAUNCH=slurm SRUN_EXTRA=--quit-on-interrupt ||
   { show_tail "$TMP/slurm.make.log"; die "the DAG through Slurm failed"; }
 t_slurm=$(secs "$t0" "$(now)")
-n=$(check notebooks "$TMP/slurm" $PROFILE)
+n=$(check notebooks $whole "$TMP/slurm" $PROFILE)
 echo "done in ${t_slurm}s: $n executed notebooks"
 check jobs --name "$NAME" --after "$(cat "$TMP/jobid.fail")" --expect-completed "$n" --expect-failed 0
 check maxid >"$TMP/jobid.slurm"
 [ -z "$(squeue -h)" ] || die "jobs still queued: $(squeue -h)"
 
-step "the tiny DAG locally (make -j $JOBS)"
+step "the tiny DAG locally (make -j $JOBS ${GOALS[*]})"
 t0=$(now)
-run_make local -j "$JOBS" all PROFILE=$PROFILE BUILD="$TMP/local" ||
+run_make local -j "$JOBS" "${GOALS[@]}" PROFILE=$PROFILE BUILD="$TMP/local" LAUNCH= ||
   { show_tail "$TMP/local.make.log"; die "the local DAG failed"; }
 t_local=$(secs "$t0" "$(now)")
 check samedag "$TMP/local" "$TMP/slurm" $PROFILE
-n_local=$(check notebooks "$TMP/local" $PROFILE)
+n_local=$(check notebooks $whole "$TMP/local" $PROFILE)
 echo "done in ${t_local}s: $n_local executed notebooks"
 [ "$n_local" = "$n" ] || die "$n_local notebooks locally, $n through Slurm"
 # nothing of the local run went through Slurm
@@ -118,4 +121,4 @@ check compare "$TMP/local" "$TMP/slurm" $PROFILE
 
 status=0
 step "PASS"
-echo "wall time, tiny DAG, make -j $JOBS, $n runs: slurm ${t_slurm}s, local ${t_local}s ($(nproc) CPUs)"
+echo "wall time, tiny DAG (${GOALS[*]}), make -j $JOBS, $n runs: slurm ${t_slurm}s, local ${t_local}s ($(nproc) CPUs)"
