@@ -13,7 +13,8 @@ overrides; on cpu torch's thread count is used as it is):
      pretrain: DDPGAgent(diayn=True), meta = one-hot skill: discriminator + critic + actor;
      finetune: method `same` (UniformMix head, meta_dim 0, no discriminator): critic + actor.
    The paths of one (size, phase) are timed side by side, in alternating rounds; the median
-   round is reported, and the speed-up is plain ms / path ms.
+   round is reported, and the speed-up is plain ms / path ms. The first update of each agent is
+   timed apart (first_update_s: one-time costs, torch.compile's compilation).
 3. FLOPs per update, counted from the nn.Linear shapes of the agent's networks (bias, LayerNorm,
    activations, losses and Adam are left out: they are O(B·width), the matmuls O(B·width²)).
    For an nn.Linear with in_features i, out_features o applied to a batch of B rows:
@@ -41,19 +42,23 @@ overrides; on cpu torch's thread count is used as it is):
    `same` on walker_run from that run's last snapshot), for each size and path, with short
    frame counts, few seed frames and one eval episode at frame 0 and at the end. Reported:
    fps of run.json (frames / train_seconds, the evals included), fps without the evals, and the
-   steady fps after the seed frames (the part with an update every `update_every` frames), with
-   the share of that steady time spent inside agent.update. The evals and updates are timed by
+   steady fps after the seed frames and the first WARM_UPDATES updates (the part with an update
+   every `update_every` frames; one-time costs such as torch.compile left out), with the share
+   of that steady time spent inside agent.update. The evals and updates are timed by
    wrapping paperlib.training.evaluate and the agent class within this process only (on cuda the
    update share is host time: updates are not synchronised, as in the real loop).
-   A loop run whose estimate (from the update timings) would overshoot --budget is skipped and
-   reported; the cheapest sizes run first.
+   A loop run whose estimate (from the update timings) would overshoot --budget is skipped, one
+   still going at the deadline is stopped (its fps so far kept); both are reported. The cheapest
+   sizes run first.
    --quick shrinks every count and runs the loop at the small size only (--loop-sizes overrides).
 
 Each measurement also records how much CPU other processes and the hypervisor (steal) took
 meanwhile (other%); the report warns when that is high, since such timings are contended.
 
 Adding an optimisation path: one more entry in PATHS (AgentConfig fields to override on top of
-the profile's own AgentConfig). "plain" must reset every optimisation knob to its off value.
+the profile's own AgentConfig), and in DEFAULT_PATHS to run it without --paths. "plain" sets every
+field of OPTIMISATION_KNOBS to its AgentConfig default (off); a new knob goes into that tuple (the
+script warns about AgentConfig fields it knows neither as knob nor as hyperparameter).
 """
 from __future__ import annotations
 
@@ -83,14 +88,26 @@ from paperlib.agents import DDPGAgent
 from paperlib.config import PROFILES, AgentConfig, Profile
 
 # ---- the table of what is compared -------------------------------------------------------------
-# Each path: AgentConfig fields set on top of the profile's AgentConfig.
-#   plain:     eager float32, every optimisation off: the reference of every speed-up.
-#              (When AgentConfig grows a knob, e.g. compile, add compile=False here.)
-#   optimised: the profile's AgentConfig exactly as the profile sets it.
+# AgentConfig fields that change how fast an update runs, not what it computes. Each one's
+# AgentConfig default is its "off" value; the plain path sets them all to that.
+OPTIMISATION_KNOBS: tuple[str, ...] = ("precision", "fused_adam", "compile")
+# every other AgentConfig field (checked at start-up, so a new knob cannot slip into "plain" unseen)
+HYPERPARAMETERS: tuple[str, ...] = ("hidden_dim", "batch_size", "lr", "gamma", "nstep", "tau", "stddev",
+                                    "stddev_clip", "update_every", "skill_dim", "skill_every")
+_DEFAULTS = {f.name: f.default for f in dataclasses.fields(AgentConfig)}
+
+# Each path: AgentConfig fields set on top of the profile's own AgentConfig.
+#   plain:      every optimisation knob off (eager float32): the reference of every speed-up;
+#   optimised:  the profile's AgentConfig exactly as the profile sets it;
+#   the others: one knob on top of the profile, to see what it adds (opt-in with --paths).
 PATHS: dict[str, dict] = {
-    "plain": dict(precision="fp32"),
-    "optimised": dict(),
+    "plain": {k: _DEFAULTS[k] for k in OPTIMISATION_KNOBS if k in _DEFAULTS},
+    "optimised": {},
+    "compiled": dict(compile=True),  # torch.compile: its compile time is excluded from the timings
+    "bf16": dict(precision="bf16"),
+    "fp32": dict(precision="fp32"),
 }
+DEFAULT_PATHS: tuple[str, ...] = ("plain", "optimised")
 REFERENCE_PATH = "plain"
 SIZES: tuple[str, ...] = ("paper", "small")  # profile names; their AgentConfig gives hidden and batch
 
@@ -101,6 +118,7 @@ PRETRAIN_DOMAIN, FINETUNE_TASK, FINETUNE_METHOD = "walker", "walker_run", "same"
 # frames of the loop runs: (pretrain frames, finetune frames, seed frames), per size
 LOOP_FRAMES = {"paper": (700, 700, 400), "small": (3_000, 3_000, 500)}
 LOOP_FRAMES_QUICK = {"paper": (110, 110, 100), "small": (150, 150, 100)}
+WARM_UPDATES = 3  # first updates of a loop run, left out of its steady fps (one-time costs, compile)
 BUSY_WARN = 0.15  # warn when other processes keep more than this fraction of the CPUs busy
 
 
@@ -337,9 +355,10 @@ def bench_updates(size: str, phase: str, paths: list[str], device, args) -> list
     batch = make_batch(agents[paths[0]], B, device)
     flops = count_update_flops(agents[paths[0]], B)
     check = hooked_update_flops(make_agent(path_config(size, REFERENCE_PATH), phase, device), batch)
-    n_of = {}
+    n_of, first_of = {}, {}
     for p, agent in agents.items():
-        for _ in range(args.warmup):
+        first_of[p] = time_updates(agent, batch, 1)  # one-time costs (and torch.compile) land here
+        for _ in range(args.warmup - 1):
             agent.update(batch)
         est = time_updates(agent, batch, 1)
         n_of[p] = max(2, min(10_000, round(args.round_seconds / max(est, 1e-6))))
@@ -352,7 +371,7 @@ def bench_updates(size: str, phase: str, paths: list[str], device, args) -> list
     for p in paths:
         s = statistics.median(times[p])
         out.append(dict(size=size, phase=phase, path=p, knobs=knobs(cfgs[p], size), hidden=cfgs[p].hidden_dim,
-                        batch=B, updates_timed=n_of[p] * args.rounds, rounds=args.rounds,
+                        batch=B, first_update_s=round(first_of[p], 3), updates_timed=n_of[p] * args.rounds, rounds=args.rounds,
                         ms_per_update=round(s * 1e3, 3), ms_min=round(min(times[p]) * 1e3, 3), ms_rounds=[round(t * 1e3, 3) for t in times[p]],
                         flops_per_update=flops["total"], flops_forward=flops["forward"],
                         flops_backward=flops["backward"], flops_passes=flops["passes"],
@@ -368,15 +387,20 @@ class _OutOfBudget(Exception):
 
 
 class _Timers:
-    """Wraps paperlib.training's evaluate and agent class in this process to time evals and updates."""
+    """Wraps paperlib.training's evaluate and agent class in this process to time evals and updates.
+
+    The first WARM_UPDATES updates of a run (one-time costs: allocator, kernels, torch.compile) are
+    timed apart; the steady window starts when they are done.
+    """
 
     def __init__(self, device: torch.device, deadline: float = math.inf):
         self.device = device
-        self.evals: list[tuple[float, float]] = []
-        self.update_seconds = 0.0
-        self.updates = 0
-        self.first_update: float | None = None
         self.deadline = deadline
+        self.evals: list[tuple[float, float]] = []
+        self.updates = 0
+        self.warm_seconds = 0.0  # in the first WARM_UPDATES updates
+        self.steady_update_seconds = 0.0  # in the updates after them
+        self.steady_start: float | None = None  # when the WARM_UPDATES-th update returned
 
     @contextlib.contextmanager
     def installed(self):
@@ -393,12 +417,15 @@ class _Timers:
         class TimedAgent(orig_agent):
             def update(self, batch):
                 t0 = time.perf_counter()
-                if timers.first_update is None:
-                    timers.first_update = t0
                 out = super().update(batch)
                 t1 = time.perf_counter()
-                timers.update_seconds += t1 - t0
                 timers.updates += 1
+                if timers.updates <= WARM_UPDATES:
+                    timers.warm_seconds += t1 - t0
+                    if timers.updates == WARM_UPDATES:
+                        timers.steady_start = t1
+                else:
+                    timers.steady_update_seconds += t1 - t0
                 if t1 > timers.deadline:
                     raise _OutOfBudget
                 return out
@@ -409,27 +436,43 @@ class _Timers:
         finally:
             training.evaluate, training.DDPGAgent = orig_eval, orig_agent
 
+    def steady(self, end: float, update_every: int) -> dict:
+        """fps and update share between the end of the warm updates and `end`."""
+        if self.steady_start is None or self.updates <= WARM_UPDATES:
+            return dict(warm_update_seconds=round(self.warm_seconds, 2))
+        seconds = end - self.steady_start - sum(b - a for a, b in self.evals if a >= self.steady_start and b <= end)
+        frames = (self.updates - WARM_UPDATES) * update_every
+        return dict(warm_update_seconds=round(self.warm_seconds, 2), steady_frames=frames,
+                    steady_seconds=round(seconds, 2), fps_steady=round(frames / seconds, 1),
+                    update_share=round(self.steady_update_seconds / seconds, 3))
+
 
 def estimate_loop_seconds(updates: list[dict], size: str, path: str, frames) -> float | None:
-    """Rough seconds of bench_loop(size, path): its updates at the measured speed, plus the frames
-    and the four 1000-step eval episodes at ~1 ms a step (env step + act)."""
+    """Rough seconds of bench_loop(size, path): its updates at the measured speed (and the first
+    updates' one-time cost, twice), plus the frames and the four 1000-step eval episodes at
+    ~1 ms a step (env step + act)."""
     pre, fine, seed = frames
-    ms = {r["phase"]: r["ms_per_update"] for r in updates if r["size"] == size and r["path"] == path}
-    if set(ms) != {"pretrain", "finetune"}:
+    rows = {r["phase"]: r for r in updates if r["size"] == size and r["path"] == path}
+    if set(rows) != {"pretrain", "finetune"}:
         return None
     every = path_config(size, path).update_every
     n_pre, n_fine = max(0, pre - seed) / every, max(0, fine - seed) / every
-    return (n_pre * ms["pretrain"] + n_fine * ms["finetune"]) / 1e3 + (pre + fine + 4 * 1000) * 1e-3 + 5
+    first = sum(r.get("first_update_s", 0.0) for r in rows.values())
+    return ((n_pre * rows["pretrain"]["ms_per_update"] + n_fine * rows["finetune"]["ms_per_update"]) / 1e3
+            + first + (pre + fine + 4 * 1000) * 1e-3 + 5)
 
 
 def loop_profile(size: str, path: str, frames: tuple[int, int, int]) -> Profile:
     pre, fine, seed = frames
-    base = PROFILES[size]
-    return dataclasses.replace(
-        base, name=f"bench-{size}-{path}", agent=path_config(size, path),
+    changes = dict(
+        name=f"bench-{size}-{path}", agent=path_config(size, path),
         replay_capacity=max(pre, fine), seed_frames=seed,
         pretrain_frames=pre, snapshot_frames=(pre,), finetune_frames=fine, long_finetune_frames=fine,
-        eval_every=max(pre, fine) + 1, eval_episodes=1, seeds=(0,))
+        eval_every=max(pre, fine) + 1, eval_episodes=1, seeds=(0,),
+        # no checkpoint I/O inside the measurement (nor a stale one to resume from in --runs-dir)
+        checkpoint_every_frames=10 ** 12, checkpoint_every_seconds=1e12)
+    have = {f.name for f in dataclasses.fields(Profile)}
+    return dataclasses.replace(PROFILES[size], **{k: v for k, v in changes.items() if k in have})
 
 
 def loop_row(size, path, phase, profile, frames, out_dir: Path, timers: _Timers) -> dict:
@@ -440,12 +483,8 @@ def loop_row(size, path, phase, profile, frames, out_dir: Path, timers: _Timers)
                seed_frames=profile.seed_frames, train_seconds=train_s, fps_run_json=run["frames_per_second"],
                eval_seconds=round(eval_s, 2), evals=len(timers.evals),
                fps_excl_eval=round(frames / max(train_s - eval_s, 1e-9), 1))
-    if timers.first_update is not None and len(timers.evals) >= 2:
-        steady = timers.evals[-1][0] - timers.first_update  # from the first update to the final eval
-        row.update(steady_seconds=round(steady, 2),
-                   fps_steady=round((frames - profile.seed_frames) / steady, 1),
-                   update_seconds=round(timers.update_seconds, 2),
-                   update_share=round(timers.update_seconds / steady, 3))
+    if timers.evals:  # the steady window ends where the final eval starts
+        row.update(timers.steady(timers.evals[-1][0], profile.agent.update_every))
     return row
 
 
@@ -454,12 +493,7 @@ def aborted_row(size, path, phase, profile, timers: _Timers) -> dict:
     row = dict(size=size, path=path, phase=phase, knobs=knobs(profile.agent, size), aborted=True,
                frames=profile.seed_frames + timers.updates * profile.agent.update_every,
                seed_frames=profile.seed_frames, evals=len(timers.evals))
-    if timers.first_update is not None and timers.updates:
-        steady = time.perf_counter() - timers.first_update
-        row.update(steady_seconds=round(steady, 2),
-                   fps_steady=round(timers.updates * profile.agent.update_every / steady, 1),
-                   update_seconds=round(timers.update_seconds, 2),
-                   update_share=round(timers.update_seconds / steady, 3))
+    row.update(timers.steady(time.perf_counter(), profile.agent.update_every))
     return row
 
 
@@ -512,13 +546,13 @@ def report(result: dict) -> str:
     rows = []
     for r in result["updates"]:
         rows.append([r["size"], r["phase"], r["path"], fmt_knobs(r["knobs"]), f"{r['hidden']}/{r['batch']}",
-                     f"{r['ms_per_update']:.2f}", f"{r['flops_per_update'] / 1e9:.3f}", f"{r['gflops_achieved']:.1f}",
+                     f"{r['first_update_s']:.2f}", f"{r['ms_per_update']:.2f}", f"{r['flops_per_update'] / 1e9:.3f}", f"{r['gflops_achieved']:.1f}",
                      f"{100 * r['gflops_achieved'] / peak['fp32']['peak_gflops']:.1f}",
                      f"{100 * r['gflops_achieved'] / peak['bf16']['peak_gflops']:.1f}",
                      f"{r['speedup']:.2f}x", "ok" if r["flops_check_ok"] else f"MISMATCH {r['flops_hook_check']}",
                      pct(r.get("cpu_others"))])
     out += ["", "One update on a fixed batch (median of rounds; speed-up = plain ms / path ms)",
-            fmt_table(["size", "phase", "path", "knobs", "hid/B", "ms/upd", "GFLOP/upd", "GFLOP/s",
+            fmt_table(["size", "phase", "path", "knobs", "hid/B", "1st upd s", "ms/upd", "GFLOP/upd", "GFLOP/s",
                        "%fp32pk", "%bf16pk", "speed-up", "flops chk", "other%"], rows)]
     if result["loops"]:
         rows = [[r["size"], r["phase"], r["path"] + (" (stopped)" if r.get("aborted") else ""), r["frames"],
@@ -531,8 +565,8 @@ def report(result: dict) -> str:
                 fmt_table(["size", "phase", "path", "frames", "seed", "train_s", "eval_s", "fps(run.json)",
                            "fps(-eval)", "fps(steady)", "upd share", "speed-up", "other%"], rows),
                 "fps(run.json) = frames / train_seconds (2 evals of 1 episode included); fps(-eval) excludes "
-                "them; fps(steady) = frames after the seed frames / their time (an update every "
-                "update_every frames); upd share = time in agent.update / steady time; speed-up on fps(steady).",
+                "them; fps(steady) = frames after the seed frames and the first 3 updates / their time, evals "
+                "excluded (an update every update_every frames); upd share = time in agent.update / steady time; speed-up on fps(steady).",
                 "other% = CPU time other processes (and steal) took during the measurement, % of all cores; "
                 "(stopped) = cut at the --budget deadline: frames and fps(steady) are those done so far."]
     for r in result.get("loops_skipped", []):
@@ -561,14 +595,16 @@ def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default="build/bench.json", help="JSON results (default build/bench.json)")
     ap.add_argument("--quick", action="store_true", help="tiny everything: a smoke run in under a minute")
-    ap.add_argument("--paths", default=",".join(PATHS), help=f"comma-separated subset of {', '.join(PATHS)}")
+    ap.add_argument("--paths", default=",".join(DEFAULT_PATHS),
+                    help=f"comma-separated, of {', '.join(PATHS)} (default {','.join(DEFAULT_PATHS)})")
     ap.add_argument("--sizes", default=",".join(SIZES), help=f"comma-separated subset of {', '.join(SIZES)}")
     ap.add_argument("--loop-sizes", default=None,
                     help="sizes of the training-loop runs (default: --sizes; with --quick: small only)")
     ap.add_argument("--no-loop", action="store_true", help="skip the training-loop runs")
-    ap.add_argument("--budget", type=float, default=360.0,
+    ap.add_argument("--budget", type=float, default=None,
                     help="seconds for the whole run: a loop run whose estimate (from the update timings) "
-                         "would overshoot is skipped and reported as such; 0 = no limit (default 360)")
+                         "would overshoot is skipped, one still going at the deadline is stopped; both are "
+                         "reported as such; 0 = no limit (default 360, with --quick 60)")
     ap.add_argument("--runs-dir", default=None, help="keep the loop runs' outputs here (default: a temp dir)")
     args = ap.parse_args(argv)
     paths = [p for p in args.paths.split(",") if p]
@@ -583,6 +619,8 @@ def main(argv=None) -> dict:
     for s in sizes + loop_sizes:
         if s not in PROFILES:
             ap.error(f"unknown size {s!r}; valid: {', '.join(PROFILES)}")
+    if args.budget is None:
+        args.budget = 60.0 if args.quick else 360.0
     if REFERENCE_PATH not in paths:
         paths.insert(0, REFERENCE_PATH)
     if args.quick:
@@ -591,6 +629,19 @@ def main(argv=None) -> dict:
     else:
         args.warmup, args.rounds, args.round_seconds = 3, 3, 1.0
         peak_ns, peak_s, loop_frames = (1024, 2048), 1.0, LOOP_FRAMES
+
+    unknown = [f for f in _DEFAULTS if f not in OPTIMISATION_KNOBS + HYPERPARAMETERS]
+    if unknown:
+        print(f"[bench] WARNING: AgentConfig has field(s) {', '.join(unknown)} that bench.py does not know: "
+              "if one is an optimisation knob, add it to OPTIMISATION_KNOBS so that `plain` turns it off",
+              flush=True)
+    missing = [k for k in OPTIMISATION_KNOBS if k not in _DEFAULTS]
+    if missing:
+        print(f"[bench] note: AgentConfig has no {', '.join(missing)}; those knobs are left out", flush=True)
+    for p in paths:
+        bad = [k for k in PATHS[p] if k not in _DEFAULTS]
+        if bad:
+            ap.error(f"path {p!r} sets {', '.join(bad)}, which AgentConfig does not have")
 
     t_start = time.perf_counter()
     device = torch.device(training.resolve_device())

@@ -127,8 +127,8 @@ class DDPGAgent(nn.Module):
     def act(self, obs, meta, explore: bool):
         obs_t = torch.as_tensor(obs, device=self.device).unsqueeze(0)
         meta_t = torch.as_tensor(meta, device=self.device).unsqueeze(0)
-        with self.autocast():
-            mean = self.actor(obs_t, self.head(obs_t, meta_t)).float()
+        # no autocast: at batch 1 the casts cost more than the matmuls save (3x slower measured)
+        mean = self.actor(obs_t, self.head(obs_t, meta_t))
         action = clipped_noise_action(mean, self.cfg.stddev, None) if explore else mean
         return action[0].cpu().numpy()
 
@@ -218,11 +218,13 @@ class DDPGAgent(nn.Module):
 
     def update_actor(self, obs, meta) -> dict:
         self.critic.requires_grad_(False)  # no weight gradients for the critic from this loss
-        actor_loss = self._actor_loss(obs, meta)
-        self.actor_opt.zero_grad(set_to_none=True)
-        actor_loss.backward()
-        self.actor_opt.step()
-        self.critic.requires_grad_(True)
+        try:
+            actor_loss = self._actor_loss(obs, meta)
+            self.actor_opt.zero_grad(set_to_none=True)
+            actor_loss.backward()
+            self.actor_opt.step()
+        finally:
+            self.critic.requires_grad_(True)
         return {"actor_loss": actor_loss.detach()}
 
     @torch.no_grad()

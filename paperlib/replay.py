@@ -94,8 +94,6 @@ class ReplayBuffer:
             next_obs=self.next_obs[last],
             meta=self.meta[i],
             next_meta=self.meta[last],
-            # the one-step next state, for DIAYN's discriminator q(z|s')
-            next_obs_1=self.next_obs[i],
         )
 
     def sample_future(self, rng: np.random.Generator, batch_size: int, gamma: float) -> dict:
