@@ -1,7 +1,12 @@
 """Shared fixtures: one tiny pretraining run that several tests fine-tune from."""
 import pytest
+import torch
 
 from paperlib import paths, training
+
+# One torch thread: the tests' networks are tiny, and two threads collapse (5-200x slower) whenever
+# another process holds a core, as the DAG tests' own runs do.
+torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="session")
