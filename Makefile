@@ -70,7 +70,7 @@ $(DAG_MK): $(VENV_STAMP) paperlib/dag.py paperlib/config.py paperlib/methods.py 
 	@mkdir -p $(dir $@)
 	$(PY) -m paperlib.dag --profile $(PROFILE) --build $(BUILD) > $@.tmp && mv $@.tmp $@
 
-NO_DAG_GOALS := lock clean help venv test unit lab bench test-slurm
+NO_DAG_GOALS := lock clean help venv test unit lab bench test-slurm publish
 ifneq ($(filter-out $(NO_DAG_GOALS),$(or $(MAKECMDGOALS),all)),)
 include $(DAG_MK)
 endif
@@ -78,9 +78,10 @@ endif
 .PHONY: all
 all: $(FIGURE_TARGETS)
 
-# Copy this profile's figures into figures/, the profile in each name (tiny is never published).
+# Copy the figures this profile has built into figures/, the profile in each name (tiny is never
+# published). Build first: `make all` or `make figure-4.2`.
 .PHONY: publish
-publish: all
+publish:
 	@if [ "$(PROFILE)" = tiny ]; then echo "error: the tiny profile is not published"; exit 1; fi
 	@for f in $(BUILD)/$(PROFILE)/figures/*.{png,pdf,md,tex,csv}; do \
 	  [ -e "$$f" ] || continue; b=$$(basename "$$f"); cp "$$f" "figures/$${b%.*}_$(PROFILE).$${b##*.}"; done
