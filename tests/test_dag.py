@@ -4,6 +4,7 @@ import os
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -58,7 +59,7 @@ def test_twelve_task_table_and_figure(tiny_dag):
     assert "beats urlb_diayn on" in (figs / "table-A.1_verdict.txt").read_text()
     norm = pd.read_csv(figs / "figure-4.4_normalised.csv")
     assert len(norm) == 12 * 3  # tasks x methods x 1 seed
-    assert (norm["normalised"] == norm["episode_return"] / norm["expert"]).all()
+    assert np.allclose(norm["normalised"], norm["episode_return"] / norm["expert"], rtol=1e-12)
     assert (figs / "figure-4.4.png").stat().st_size > 20_000
 
 
