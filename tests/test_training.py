@@ -49,7 +49,8 @@ def test_finetune_eval_curve(tiny_build, walker_snapshot, method):
     p = get_profile("tiny")
     assert curve["frame"].tolist() == list(range(0, p.finetune_frames + 1, p.eval_every))
     assert curve["episode_return"].between(0, 1000).all()
-    assert pd.read_csv(out / "eval.csv").equals(curve)
+    # CSV keeps 17 significant digits; the parser may differ from the written float in the last bit
+    pd.testing.assert_frame_equal(pd.read_csv(out / "eval.csv"), curve, check_exact=False, rtol=1e-12)
 
 
 def test_same_seed_same_curve(tiny_build, walker_snapshot):
