@@ -73,12 +73,10 @@ class Checkpointer:
                 or time.monotonic() - self.last_time >= self.every_seconds)
 
     def save(self, frame: int, state: dict) -> Path:
-        started = time.perf_counter()
         path = atomic_write(self.folder / f"ckpt_{frame:09d}.pt", lambda tmp: torch.save(state, tmp))
         for old in sorted(self.folder.glob("ckpt_*.pt"))[:-KEEP]:
             old.unlink()
         self.last_frame, self.last_time = frame, time.monotonic()
-        self.last_write_seconds = time.perf_counter() - started
         return path
 
     def newest_valid(self, log=print) -> dict | None:

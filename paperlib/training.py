@@ -260,7 +260,7 @@ def finetune(task: str, method: str, seed: int, profile: str | Profile, out_dir,
     """Fine-tune on `task`'s reward with a Table 3.1 method; returns the eval curve (also in out_dir/eval.csv)."""
     # every check that can fail comes before any work
     profile = get_profile(profile) if isinstance(profile, str) else profile
-    domain = envs.domain_of(task)
+    envs.domain_of(task)  # an unknown task fails here, before any work
     m: Method = get_method(method)
     cfg = profile.agent
     frames = profile.finetune_frames if frames is None else int(frames)
@@ -288,8 +288,7 @@ def finetune(task: str, method: str, seed: int, profile: str | Profile, out_dir,
         agent.critic_target.load_state_dict(agent.critic.state_dict())
         if m.name == "diayn_ctrl":
             agent.head.g.load_state_dict(snap["discriminator"])
-        agent.to(agent.device)
-        agent.build_optimisers()
+        agent.build_optimisers()  # fresh Adam state for the loaded weights
         run.info["snapshot"] = str(snapshot)
         run.info["snapshot_frame"] = snap["frame"]
 

@@ -1,5 +1,4 @@
 """DDPG + DIAYN: targets, losses, noise, soft updates and the intrinsic reward on hand-built batches."""
-import dataclasses
 import math
 
 import pytest
