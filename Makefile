@@ -70,7 +70,7 @@ $(DAG_MK): $(VENV_STAMP) paperlib/dag.py paperlib/config.py paperlib/methods.py 
 	@mkdir -p $(dir $@)
 	$(PY) -m paperlib.dag --profile $(PROFILE) --build $(BUILD) > $@.tmp && mv $@.tmp $@
 
-NO_DAG_GOALS := lock clean help venv test unit lab bench test-slurm publish
+NO_DAG_GOALS := lock clean help venv test unit lab bench bench-learning test-slurm publish
 ifneq ($(filter-out $(NO_DAG_GOALS),$(or $(MAKECMDGOALS),all)),)
 include $(DAG_MK)
 endif
@@ -88,7 +88,7 @@ publish:
 	@echo "published $(PROFILE) figures into figures/"
 
 # --- tests and tools ------------------------------------------------------------------------
-.PHONY: test unit lab clean bench test-slurm
+.PHONY: test unit lab clean bench bench-learning test-slurm
 # The tiny DAG through a throw-away one-node Slurm cluster (installs slurm-wlm and munge when
 # missing), compared with the same DAG run locally. SLURM_GOALS picks the part of the DAG.
 SLURM_GOALS ?= all
@@ -97,6 +97,11 @@ test-slurm: $(VENV_STAMP)
 
 bench: $(VENV_STAMP)
 	$(PY) benchmarks/bench.py --out $(BUILD)/bench.json
+
+# Same learning with every path: `same` fine-tuned on walker_run per path and seed (minutes; needs
+# the profile's walker pretraining: make pretrain-walker).
+bench-learning: $(VENV_STAMP)
+	$(PY) benchmarks/learning.py --profile $(PROFILE) --build $(BUILD)
 
 test: $(VENV_STAMP)
 	$(PY) -m pytest -q tests

@@ -1,0 +1,134 @@
+#!/usr/bin/env python
+"""Does the optimised path learn what the plain one learns? Fine-tune `same` with each path, same seeds, compare returns.
+
+Run from the repository root (after the profile's walker pretraining exists, `make pretrain-walker`):
+
+    python benchmarks/learning.py [--profile small] [--paths plain,optimised,bf16] [--seeds 0,1,2] [--jobs 2]
+
+Every run is paperlib.training.finetune of method `same` on walker_run from the same pretraining
+snapshot (the profile's last one, pretraining seed --snapshot-seed), with the profile's fine-tuning
+frames and evaluation; only the agent's optimisation knobs differ between paths (the paths of
+benchmarks/bench.py: `plain` = eager fp32, `optimised` = the profile's own settings, `bf16` = bf16
+autocast). A path "learns the same" when its mean final return is within two standard errors of the
+difference from plain's (Welch); with a handful of seeds this catches a broken path, not a 5% shift.
+Results go to --out (JSON) and are printed as a table. This is a benchmark, not a test: it takes
+minutes (about two per run and core at `small`).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing as mp
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench.py beside this file: its PATHS
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository's paperlib
+
+from bench import PATHS  # noqa: E402
+from paperlib import paths as P  # noqa: E402
+from paperlib.config import PROFILES, get_profile, with_agent  # noqa: E402
+
+TASK, METHOD, DOMAIN = "walker_run", "same", "walker"
+
+
+def _run(job: dict) -> dict:
+    """One fine-tuning run in a fresh process with one torch thread (as the DAG runs them)."""
+    import torch
+
+    torch.set_num_threads(1)
+    from paperlib import training
+
+    profile = with_agent(get_profile(job["profile"]), **PATHS[job["path"]])
+    t0 = time.perf_counter()
+    curve = training.finetune(TASK, METHOD, job["seed"], profile, job["out_dir"], snapshot=job["snapshot"],
+                              progress=False)
+    last = curve[curve["frame"] == curve["frame"].max()]["episode_return"].mean()
+    tail = curve.groupby("frame")["episode_return"].mean().iloc[-3:].mean()
+    return dict(path=job["path"], seed=job["seed"], final_return=float(last), last3_mean=float(tail),
+                seconds=round(time.perf_counter() - t0, 1))
+
+
+def _mean_se(xs: list[float]) -> tuple[float, float]:
+    n = len(xs)
+    mean = sum(xs) / n
+    if n < 2:
+        return mean, float("nan")
+    return mean, math.sqrt(sum((x - mean) ** 2 for x in xs) / (n - 1) / n)
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--profile", default="small", help=f"one of {', '.join(PROFILES)} (default small)")
+    ap.add_argument("--paths", default="plain,optimised,bf16", help=f"comma-separated, of {', '.join(PATHS)}")
+    ap.add_argument("--seeds", default="0,1,2", help="fine-tuning seeds, comma-separated (default 0,1,2)")
+    ap.add_argument("--snapshot-seed", type=int, default=0, help="pretraining seed of the snapshot (default 0)")
+    ap.add_argument("--build", default="build", help="the DAG's build folder (default build)")
+    ap.add_argument("--jobs", type=int, default=2, help="runs at a time, one core each (default 2)")
+    ap.add_argument("--out", default=None, help="JSON results (default <build>/bench_learning_<profile>.json)")
+    args = ap.parse_args(argv)
+
+    # every check before any run
+    profile = get_profile(args.profile)
+    paths = [p for p in args.paths.split(",") if p]
+    for p in paths:
+        if p not in PATHS:
+            ap.error(f"unknown path {p!r}; valid: {', '.join(PATHS)}")
+    if "plain" not in paths:
+        paths.insert(0, "plain")
+    try:
+        seeds = [int(s) for s in args.seeds.split(",") if s]
+    except ValueError:
+        ap.error(f"--seeds must be comma-separated integers; got {args.seeds!r}")
+    snapshot = P.snapshot_path(args.build, profile.name, DOMAIN, args.snapshot_seed, profile.snapshot_frames[-1])
+    if not snapshot.exists():
+        ap.error(f"pretraining snapshot {snapshot} does not exist; build it first: "
+                 f"make pretrain-{DOMAIN} PROFILE={profile.name}")
+    out = Path(args.out or Path(args.build) / f"bench_learning_{profile.name}.json")
+
+    with tempfile.TemporaryDirectory(prefix="paperlib-learning-") as work:
+        jobs = [dict(profile=profile.name, path=p, seed=s, snapshot=str(snapshot),
+                     out_dir=str(Path(work) / p / f"seed{s}")) for s in seeds for p in paths]
+        print(f"[learning] {len(jobs)} runs of {METHOD} on {TASK} ({profile.finetune_frames} frames, "
+              f"profile {profile.name}, snapshot {snapshot}), {args.jobs} at a time ...", flush=True)
+        t0 = time.perf_counter()
+        with mp.get_context("spawn").Pool(args.jobs) as pool:
+            rows = []
+            for r in pool.imap_unordered(_run, jobs):
+                print(f"[learning]   {r['path']:>10} seed {r['seed']}: final return {r['final_return']:.1f} "
+                      f"({r['seconds']:.0f} s)", flush=True)
+                rows.append(r)
+    rows.sort(key=lambda r: (paths.index(r["path"]), r["seed"]))
+
+    summary = {}
+    for p in paths:
+        mean, se = _mean_se([r["final_return"] for r in rows if r["path"] == p])
+        summary[p] = dict(mean=mean, se=se, n=len(seeds))
+    base = summary["plain"]
+    for p in paths:
+        s = summary[p]
+        s["diff_vs_plain"] = s["mean"] - base["mean"]
+        s["se_diff"] = math.sqrt(s["se"] ** 2 + base["se"] ** 2)
+        s["learns_the_same"] = bool(abs(s["diff_vs_plain"]) <= 2 * s["se_diff"]) if p != "plain" else None
+
+    print(f"\nfinal return of {METHOD} on {TASK}, profile {profile.name}, seeds {seeds}, mean ± s.e.:")
+    print(f"{'path':>10} | {'return':>14} | {'minus plain':>14} | same as plain (|diff| <= 2 s.e.)")
+    for p in paths:
+        s = summary[p]
+        same = "" if p == "plain" else ("yes" if s["learns_the_same"] else "NO")
+        diff = "" if p == "plain" else f"{s['diff_vs_plain']:+.1f} ± {s['se_diff']:.1f}"
+        print(f"{p:>10} | {s['mean']:7.1f} ± {s['se']:4.1f} | {diff:>14} | {same}")
+    result = dict(profile=profile.name, task=TASK, method=METHOD, frames=profile.finetune_frames, seeds=seeds,
+                  snapshot=str(snapshot), paths={p: PATHS[p] for p in paths}, runs=rows, summary=summary,
+                  seconds=round(time.perf_counter() - t0, 1))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2))
+    print(f"\nwrote {out}")
+    return result
+
+
+if __name__ == "__main__":
+    main()
