@@ -55,8 +55,6 @@ def _run(job: dict) -> dict:
 def _mean_se(xs: list[float]) -> tuple[float, float]:
     n = len(xs)
     mean = sum(xs) / n
-    if n < 2:
-        return mean, float("nan")
     return mean, math.sqrt(sum((x - mean) ** 2 for x in xs) / (n - 1) / n)
 
 
@@ -83,6 +81,8 @@ def main(argv=None) -> dict:
         seeds = [int(s) for s in args.seeds.split(",") if s]
     except ValueError:
         ap.error(f"--seeds must be comma-separated integers; got {args.seeds!r}")
+    if len(set(seeds)) < 2:
+        ap.error(f"--seeds needs at least two distinct seeds (a standard error needs two); got {args.seeds!r}")
     snapshot = P.snapshot_path(args.build, profile.name, DOMAIN, args.snapshot_seed, profile.snapshot_frames[-1])
     if not snapshot.exists():
         ap.error(f"pretraining snapshot {snapshot} does not exist; build it first: "
