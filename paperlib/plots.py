@@ -103,16 +103,17 @@ def _figure_4_4(figure_id, profile, runs, curves, folder, build):
     thresholds = np.linspace(0.0, 1.2, 61)
     prof, prof_ci = evaluation.performance_profile(scores, thresholds, profile.bootstrap_reps)
 
-    fig = plt.figure(figsize=(14, 7.5))
-    grid = fig.add_gridspec(2, 12)  # top: 3 domains x 4 columns; bottom: 4 panels x 3 columns
+    fig = plt.figure(figsize=(15, 8.5))
+    grid = fig.add_gridspec(2, 12, hspace=0.45, wspace=1.2)  # top: 3 domains x 4 columns; bottom: 4 x 3
     palette = dict(zip(methods, sns.color_palette("tab10", len(methods))))
     for i, domain in enumerate(("walker", "quadruped", "jaco")):
         ax = fig.add_subplot(grid[0, 4 * i:4 * i + 4])
         d = norm[norm["domain"] == domain]
+        tasks = sorted(d["task"].unique())
         sns.barplot(d, x="task", y="normalised", hue="method", hue_order=methods, errorbar="se", ax=ax,
-                    palette=palette, order=sorted(d["task"].unique()))
-        ax.set_xticks(ax.get_xticks(), [t.replace(domain + "_", "") for t in sorted(d["task"].unique())],
-                      rotation=20, fontsize=7)
+                    palette=palette, order=tasks)
+        ax.set_xticks(ax.get_xticks(), [t.replace(domain + "_", "").replace("reach_", "").replace("_", "\n")
+                                        for t in tasks], fontsize=8)
         ax.set(title=domain, xlabel="", ylabel="expert-normalised return" if i == 0 else "")
         if i:
             ax.get_legend().remove()
@@ -121,7 +122,9 @@ def _figure_4_4(figure_id, profile, runs, curves, folder, build):
         a = agg[agg["metric"] == metric]
         ax.barh(a["method"], a["value"], xerr=[a["value"] - a["ci_low"], a["ci_high"] - a["value"]],
                 color=[palette[m] for m in a["method"]])
-        ax.set(title=f"{metric} (95% stratified-bootstrap CI)", xlabel="expert-normalised score")
+        ax.set(title=metric, xlabel="expert-normalised score\n(95% stratified-bootstrap CI)")
+        if j:
+            ax.set_yticklabels([])
     ax = fig.add_subplot(grid[1, 9:12])
     for m in methods:
         ax.plot(thresholds, prof[m], color=palette[m], label=m)
@@ -130,7 +133,6 @@ def _figure_4_4(figure_id, profile, runs, curves, folder, build):
     ax.legend(fontsize=7)
     fig.suptitle(f"Expert-normalised return on the 12 URLB tasks (thesis Fig. 4.4); {_describe(profile, runs)}",
                  fontsize=10)
-    fig.tight_layout()
     return [*_save(fig, folder, figure_id), write_table(norm, _out(folder, figure_id, "_normalised.csv")),
             write_table(agg, _out(folder, figure_id, "_aggregates.csv"))]
 
