@@ -101,7 +101,7 @@ _DEFAULTS = {f.name: f.default for f in dataclasses.fields(AgentConfig)}
 #   optimised:  the profile's AgentConfig exactly as the profile sets it;
 #   the others: one knob on top of the profile, to see what it adds (opt-in with --paths).
 PATHS: dict[str, dict] = {
-    "plain": {k: _DEFAULTS[k] for k in OPTIMISATION_KNOBS if k in _DEFAULTS},
+    "plain": {k: _DEFAULTS[k] for k in OPTIMISATION_KNOBS},
     "optimised": {},
     "compiled": dict(compile=True),  # torch.compile: its compile time is excluded from the timings
     "bf16": dict(precision="bf16"),
@@ -464,15 +464,13 @@ def estimate_loop_seconds(updates: list[dict], size: str, path: str, frames) -> 
 
 def loop_profile(size: str, path: str, frames: tuple[int, int, int]) -> Profile:
     pre, fine, seed = frames
-    changes = dict(
-        name=f"bench-{size}-{path}", agent=path_config(size, path),
+    return dataclasses.replace(
+        PROFILES[size], name=f"bench-{size}-{path}", agent=path_config(size, path),
         replay_capacity=max(pre, fine), seed_frames=seed,
         pretrain_frames=pre, snapshot_frames=(pre,), finetune_frames=fine, long_finetune_frames=fine,
         eval_every=max(pre, fine) + 1, eval_episodes=1, seeds=(0,),
         # no checkpoint I/O inside the measurement (nor a stale one to resume from in --runs-dir)
         checkpoint_every_frames=10 ** 12, checkpoint_every_seconds=1e12)
-    have = {f.name for f in dataclasses.fields(Profile)}
-    return dataclasses.replace(PROFILES[size], **{k: v for k, v in changes.items() if k in have})
 
 
 def loop_row(size, path, phase, profile, frames, out_dir: Path, timers: _Timers) -> dict:
@@ -635,9 +633,6 @@ def main(argv=None) -> dict:
         print(f"[bench] WARNING: AgentConfig has field(s) {', '.join(unknown)} that bench.py does not know: "
               "if one is an optimisation knob, add it to OPTIMISATION_KNOBS so that `plain` turns it off",
               flush=True)
-    missing = [k for k in OPTIMISATION_KNOBS if k not in _DEFAULTS]
-    if missing:
-        print(f"[bench] note: AgentConfig has no {', '.join(missing)}; those knobs are left out", flush=True)
     for p in paths:
         bad = [k for k in PATHS[p] if k not in _DEFAULTS]
         if bad:

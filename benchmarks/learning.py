@@ -20,6 +20,7 @@ import argparse
 import json
 import math
 import multiprocessing as mp
+import statistics
 import sys
 import tempfile
 import time
@@ -31,6 +32,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository's
 from bench import PATHS  # noqa: E402
 from paperlib import paths as P  # noqa: E402
 from paperlib.config import PROFILES, get_profile, with_agent  # noqa: E402
+from paperlib.results import final_returns  # noqa: E402
+from paperlib.training import load_snapshot  # noqa: E402
 
 TASK, METHOD, DOMAIN = "walker_run", "same", "walker"
 
@@ -46,16 +49,8 @@ def _run(job: dict) -> dict:
     t0 = time.perf_counter()
     curve = training.finetune(TASK, METHOD, job["seed"], profile, job["out_dir"], snapshot=job["snapshot"],
                               progress=False)
-    last = curve[curve["frame"] == curve["frame"].max()]["episode_return"].mean()
-    tail = curve.groupby("frame")["episode_return"].mean().iloc[-3:].mean()
-    return dict(path=job["path"], seed=job["seed"], final_return=float(last), last3_mean=float(tail),
-                seconds=round(time.perf_counter() - t0, 1))
-
-
-def _mean_se(xs: list[float]) -> tuple[float, float]:
-    n = len(xs)
-    mean = sum(xs) / n
-    return mean, math.sqrt(sum((x - mean) ** 2 for x in xs) / (n - 1) / n)
+    final = float(final_returns(curve)["episode_return"].iloc[0])
+    return dict(path=job["path"], seed=job["seed"], final_return=final, seconds=round(time.perf_counter() - t0, 1))
 
 
 def main(argv=None) -> dict:
@@ -84,9 +79,10 @@ def main(argv=None) -> dict:
     if len(set(seeds)) < 2:
         ap.error(f"--seeds needs at least two distinct seeds (a standard error needs two); got {args.seeds!r}")
     snapshot = P.snapshot_path(args.build, profile.name, DOMAIN, args.snapshot_seed, profile.snapshot_frames[-1])
-    if not snapshot.exists():
-        ap.error(f"pretraining snapshot {snapshot} does not exist; build it first: "
-                 f"make pretrain-{DOMAIN} PROFILE={profile.name}")
+    try:  # the check fine-tuning itself makes (exists, domain, sizes), before any run starts
+        load_snapshot(snapshot, TASK, profile)
+    except (FileNotFoundError, ValueError) as e:
+        ap.error(str(e))
     out = Path(args.out or Path(args.build) / f"bench_learning_{profile.name}.json")
 
     with tempfile.TemporaryDirectory(prefix="paperlib-learning-") as work:
@@ -105,8 +101,9 @@ def main(argv=None) -> dict:
 
     summary = {}
     for p in paths:
-        mean, se = _mean_se([r["final_return"] for r in rows if r["path"] == p])
-        summary[p] = dict(mean=mean, se=se, n=len(seeds))
+        returns = [r["final_return"] for r in rows if r["path"] == p]
+        summary[p] = dict(mean=statistics.fmean(returns), se=statistics.stdev(returns) / math.sqrt(len(returns)),
+                          n=len(returns))
     base = summary["plain"]
     for p in paths:
         s = summary[p]
