@@ -13,8 +13,11 @@ overrides; on cpu torch's thread count is used as it is):
      pretrain: DDPGAgent(diayn=True), meta = one-hot skill: discriminator + critic + actor;
      finetune: method `same` (UniformMix head, meta_dim 0, no discriminator): critic + actor.
    The paths of one (size, phase) are timed side by side, in alternating rounds; the median
-   round is reported, and the speed-up is plain ms / path ms. The first update of each agent is
-   timed apart (first_update_s: one-time costs, torch.compile's compilation).
+   round and the best (fastest) round are reported, and the speed-up is plain ms / path ms of
+   either (on a shared VM the two differ a lot: the best round is the machine undisturbed). The
+   first update of each agent is timed apart (first_update_s: one-time costs, torch.compile's
+   compilation). Fixed cost: the same update at hidden = batch = FIXED_COST_WIDTH, whose
+   arithmetic is nearly nil, bounds what any path can gain at the small size.
 3. FLOPs per update, counted from the nn.Linear shapes of the agent's networks (bias, LayerNorm,
    activations, losses and Adam are left out: they are O(B·width), the matmuls O(B·width²)).
    For an nn.Linear with in_features i, out_features o applied to a batch of B rows:
@@ -118,6 +121,7 @@ PRETRAIN_DOMAIN, FINETUNE_TASK, FINETUNE_METHOD = "walker", "walker_run", "same"
 # frames of the loop runs: (pretrain frames, finetune frames, seed frames), per size
 LOOP_FRAMES = {"paper": (700, 700, 400), "small": (3_000, 3_000, 500)}
 LOOP_FRAMES_QUICK = {"paper": (110, 110, 100), "small": (150, 150, 100)}
+FIXED_COST_WIDTH = 8  # hidden and batch of the fixed-cost rows
 WARM_UPDATES = 3  # first updates of a loop run, left out of its steady fps (one-time costs, compile)
 BUSY_WARN = 0.15  # warn when other processes keep more than this fraction of the CPUs busy
 
@@ -225,8 +229,7 @@ def path_config(size: str, path: str) -> AgentConfig:
 def knobs(cfg: AgentConfig, size: str) -> dict:
     """The fields in which `cfg` differs from the plain path of its size (what the path turns on)."""
     plain = path_config(size, REFERENCE_PATH)
-    return {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)
-            if getattr(cfg, f.name) != getattr(plain, f.name)}
+    return {k: getattr(cfg, k) for k in OPTIMISATION_KNOBS if getattr(cfg, k) != getattr(plain, k)}
 
 
 def make_agent(cfg: AgentConfig, phase: str, device: torch.device, seed: int = 0) -> DDPGAgent:
@@ -348,13 +351,16 @@ def time_updates(agent: DDPGAgent, batch: dict, n: int) -> float:
     return (time.perf_counter() - t0) / n
 
 
-def bench_updates(size: str, phase: str, paths: list[str], device, args) -> list[dict]:
+def bench_updates(size: str, phase: str, paths: list[str], device, args, width: int | None = None) -> list[dict]:
+    """Time one update per path side by side; `width` overrides hidden and batch (the fixed-cost rows)."""
     cfgs = {p: path_config(size, p) for p in paths}
+    if width is not None:
+        cfgs = {p: dataclasses.replace(c, hidden_dim=width, batch_size=width) for p, c in cfgs.items()}
     B = cfgs[paths[0]].batch_size
     agents = {p: make_agent(cfgs[p], phase, device) for p in paths}
     batch = make_batch(agents[paths[0]], B, device)
     flops = count_update_flops(agents[paths[0]], B)
-    check = hooked_update_flops(make_agent(path_config(size, REFERENCE_PATH), phase, device), batch)
+    check = hooked_update_flops(make_agent(cfgs[REFERENCE_PATH], phase, device), batch)
     n_of, first_of = {}, {}
     for p, agent in agents.items():
         first_of[p] = time_updates(agent, batch, 1)  # one-time costs (and torch.compile) land here
@@ -372,7 +378,7 @@ def bench_updates(size: str, phase: str, paths: list[str], device, args) -> list
         s = statistics.median(times[p])
         out.append(dict(size=size, phase=phase, path=p, knobs=knobs(cfgs[p], size), hidden=cfgs[p].hidden_dim,
                         batch=B, first_update_s=round(first_of[p], 3), updates_timed=n_of[p] * args.rounds, rounds=args.rounds,
-                        ms_per_update=round(s * 1e3, 3), ms_min=round(min(times[p]) * 1e3, 3), ms_rounds=[round(t * 1e3, 3) for t in times[p]],
+                        ms_per_update=round(s * 1e3, 3), ms_best=round(min(times[p]) * 1e3, 3), ms_rounds=[round(t * 1e3, 3) for t in times[p]],
                         flops_per_update=flops["total"], flops_forward=flops["forward"],
                         flops_backward=flops["backward"], flops_passes=flops["passes"],
                         flops_hook_check=check["total"], flops_check_ok=check["total"] == flops["total"],
@@ -544,14 +550,29 @@ def report(result: dict) -> str:
     rows = []
     for r in result["updates"]:
         rows.append([r["size"], r["phase"], r["path"], fmt_knobs(r["knobs"]), f"{r['hidden']}/{r['batch']}",
-                     f"{r['first_update_s']:.2f}", f"{r['ms_per_update']:.2f}", f"{r['flops_per_update'] / 1e9:.3f}", f"{r['gflops_achieved']:.1f}",
+                     f"{r['first_update_s']:.2f}", f"{r['ms_per_update']:.2f}", f"{r['ms_best']:.2f}",
+                     f"{r['flops_per_update'] / 1e9:.3f}", f"{r['gflops_achieved']:.1f}",
                      f"{100 * r['gflops_achieved'] / peak['fp32']['peak_gflops']:.1f}",
                      f"{100 * r['gflops_achieved'] / peak['bf16']['peak_gflops']:.1f}",
-                     f"{r['speedup']:.2f}x", "ok" if r["flops_check_ok"] else f"MISMATCH {r['flops_hook_check']}",
+                     f"{r['speedup']:.2f}x", f"{r['speedup_best']:.2f}x", "ok" if r["flops_check_ok"] else f"MISMATCH {r['flops_hook_check']}",
                      pct(r.get("cpu_others"))])
-    out += ["", "One update on a fixed batch (median of rounds; speed-up = plain ms / path ms)",
-            fmt_table(["size", "phase", "path", "knobs", "hid/B", "1st upd s", "ms/upd", "GFLOP/upd", "GFLOP/s",
-                       "%fp32pk", "%bf16pk", "speed-up", "flops chk", "other%"], rows)]
+    out += ["", "One update on a fixed batch (ms/upd: median of alternating rounds, best: the fastest round; "
+            "speed-up = plain ms / path ms, of the medians and of the best rounds; GFLOP/s of the median)",
+            fmt_table(["size", "phase", "path", "knobs", "hid/B", "1st upd s", "ms/upd", "best", "GFLOP/upd",
+                       "GFLOP/s", "%fp32pk", "%bf16pk", "speed-up", "best", "flops chk", "other%"], rows)]
+    if result.get("fixed_cost"):
+        small = {(r["phase"], r["path"]): r["ms_per_update"] for r in result["updates"] if r["size"] == "small"}
+        rows = []
+        for r in result["fixed_cost"]:
+            here, plain = small.get((r["phase"], r["path"])), small.get((r["phase"], REFERENCE_PATH))
+            rows.append([r["phase"], r["path"], f"{r['ms_per_update']:.2f}", f"{r['ms_best']:.2f}",
+                         f"{100 * r['ms_per_update'] / here:.0f}" if here else "?",
+                         f"{plain / r['ms_per_update']:.2f}x" if plain else "?"])
+        out += ["", f"Fixed cost of one update: the same update at hidden = batch = {FIXED_COST_WIDTH}, whose "
+                "arithmetic is nearly nil (Python, dispatch, autograd, optimiser bookkeeping); % of small = share "
+                "of the small-size update; bound = small plain ms / this: the most a path with this fixed cost "
+                "can speed up the small update, however fast its arithmetic.",
+                fmt_table(["phase", "path", "ms/upd", "best", "% of small", "bound"], rows)]
     if result["loops"]:
         rows = [[r["size"], r["phase"], r["path"] + (" (stopped)" if r.get("aborted") else ""), r["frames"],
                  r["seed_frames"], r.get("train_seconds"), r.get("eval_seconds"), r.get("fps_run_json"),
@@ -625,7 +646,8 @@ def main(argv=None) -> dict:
         args.warmup, args.rounds, args.round_seconds = 1, 1, 0.1
         peak_ns, peak_s, loop_frames = (1024,), 0.1, LOOP_FRAMES_QUICK
     else:
-        args.warmup, args.rounds, args.round_seconds = 3, 3, 1.0
+        # many short alternating rounds: this class of machine drifts within seconds (see ms_best)
+        args.warmup, args.rounds, args.round_seconds = 3, 9, 0.4
         peak_ns, peak_s, loop_frames = (1024, 2048), 1.0, LOOP_FRAMES
 
     unknown = [f for f in _DEFAULTS if f not in OPTIMISATION_KNOBS + HYPERPARAMETERS]
@@ -656,9 +678,15 @@ def main(argv=None) -> dict:
             ref = next(r for r in rows if r["path"] == REFERENCE_PATH)
             for r in rows:
                 r["speedup"] = round(ref["ms_per_update"] / r["ms_per_update"], 3)
+                r["speedup_best"] = round(ref["ms_best"] / r["ms_best"], 3)
                 r["pct_fp32_peak"] = round(100 * r["gflops_achieved"] / result["peak"]["fp32"]["peak_gflops"], 2)
                 r["pct_bf16_peak"] = round(100 * r["gflops_achieved"] / result["peak"]["bf16"]["peak_gflops"], 2)
             result["updates"] += rows
+    result["fixed_cost"] = []
+    if "small" in sizes:  # what an update costs when its arithmetic is nearly nil
+        for phase in ("pretrain", "finetune"):
+            print(f"[bench] fixed cost: {phase} at hidden = batch = {FIXED_COST_WIDTH} ...", flush=True)
+            result["fixed_cost"] += bench_updates("small", phase, paths, device, args, width=FIXED_COST_WIDTH)
 
     result["busy_elsewhere"]["after_updates"] = cpu_busy_elsewhere()
     result["loops"], result["loops_skipped"] = [], []

@@ -34,6 +34,33 @@ class Actor(nn.Module):
         return torch.tanh(self.policy(self.trunk(torch.cat([obs, z], -1))))
 
 
+class TwinQHeads(nn.Module):
+    """Two Q heads hidden -> hidden -> ReLU -> 1 on the same input, computed as two matmuls, not four.
+
+    Head i is  q_i(h) = out_weight[i] · relu(W_i h + b_i) + out_bias[i]  with W_i, b_i its block
+    of `hidden` (rows i·hidden .. (i+1)·hidden). The hidden layers are one Linear(hidden, 2·hidden):
+    one wide matmul instead of two (fewer operations, and closer to the matmul peak under bf16);
+    the output layers one matmul with a block-diagonal (2, 2·hidden) weight, so that the backward
+    pass needs no slicing. Initialised as two separate heads would be: each block orthogonal.
+    """
+
+    def __init__(self, hidden: int):
+        super().__init__()
+        self.hidden = nn.Linear(hidden, 2 * hidden)
+        self.out_weight = nn.Parameter(torch.empty(2, hidden))
+        self.out_bias = nn.Parameter(torch.zeros(2))
+        with torch.no_grad():
+            for head in range(2):
+                nn.init.orthogonal_(self.hidden.weight[head * hidden:(head + 1) * hidden])
+                nn.init.orthogonal_(self.out_weight[head:head + 1])
+            nn.init.zeros_(self.hidden.bias)
+
+    def forward(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        out = torch.block_diag(self.out_weight[:1], self.out_weight[1:])  # (2, 2·hidden)
+        q = F.linear(F.relu(self.hidden(h)), out, self.out_bias)  # (B, 2)
+        return q[:, :1], q[:, 1:]
+
+
 class Critic(nn.Module):
     """Twin Q: a shared trunk (obs ‖ z ‖ a) -> hidden -> LayerNorm -> tanh, two heads hidden -> ReLU -> 1."""
 
@@ -42,13 +69,11 @@ class Critic(nn.Module):
         self.trunk = nn.Sequential(
             nn.Linear(obs_dim + skill_dim + action_dim, hidden), nn.LayerNorm(hidden), nn.Tanh()
         )
-        self.q1 = nn.Sequential(nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, 1))
-        self.q2 = nn.Sequential(nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, 1))
-        self.apply(orthogonal_init)
+        self.trunk.apply(orthogonal_init)
+        self.heads = TwinQHeads(hidden)
 
     def forward(self, obs, z, action):
-        h = self.trunk(torch.cat([obs, z, action], -1))
-        return self.q1(h), self.q2(h)
+        return self.heads(self.trunk(torch.cat([obs, z, action], -1)))
 
 
 class Discriminator(nn.Module):

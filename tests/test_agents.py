@@ -5,7 +5,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from paperlib.agents import ACTION_LIMIT, DDPGAgent, clipped_noise_action
+from paperlib.agents import ACTION_LIMIT, DDPGAgent, TwinQHeads, clipped_noise_action
 from paperlib.config import AgentConfig
 
 OBS, ACT, SKILLS = 5, 2, 4
@@ -102,6 +102,31 @@ def test_diayn_update_trains_discriminator_with_cross_entropy():
     for _ in range(50):
         m = agent.update(b)
     assert float(m["disc_loss"]) < float(want)
+
+
+def test_twin_q_heads_are_two_separate_heads():
+    """The fused heads compute q_i = out_weight[i] · relu(W_i h + b_i) + out_bias[i], with W_i, b_i
+    head i's block of the wide hidden layer; each head's loss reaches only its own block."""
+    torch.manual_seed(0)
+    H = 6
+    heads = TwinQHeads(H)
+    with torch.no_grad():  # non-zero biases, so that a mix-up of the blocks' biases shows too
+        heads.hidden.bias.normal_()
+        heads.out_bias.normal_()
+    h = torch.randn(5, H)
+    q = heads(h)
+    W, b = heads.hidden.weight, heads.hidden.bias
+    for i in range(2):
+        rows = slice(i * H, (i + 1) * H)
+        want = F.relu(h @ W[rows].T + b[rows]) @ heads.out_weight[i] + heads.out_bias[i]
+        assert q[i].shape == (5, 1)
+        assert torch.allclose(q[i][:, 0], want, atol=1e-6), i
+        # each block starts orthogonal, as a separate head's layer would
+        assert torch.allclose(W[rows] @ W[rows].T, torch.eye(H), atol=1e-5)
+        assert float(heads.out_weight[i].norm()) == pytest.approx(1.0, rel=1e-5)
+    q[0].sum().backward()
+    assert torch.count_nonzero(W.grad[H:]) == 0 and torch.count_nonzero(heads.out_weight.grad[1]) == 0
+    assert torch.count_nonzero(W.grad[:H]) > 0 and torch.count_nonzero(heads.out_weight.grad[0]) > 0
 
 
 def test_networks_start_orthogonal_with_zero_bias():

@@ -89,7 +89,7 @@ def test_pretrained_methods_start_from_the_same_weights(walker_snapshot, tmp_pat
         for k, v in agent.critic.trunk.state_dict().items():
             assert torch.equal(v, snap["critic"]["trunk." + k]), (m, k)
     # the Q heads start fresh, as in URLB
-    assert not torch.equal(agents["same"].critic.q1[0].weight, snap["critic"]["q1.0.weight"])
+    assert not torch.equal(agents["same"].critic.heads.hidden.weight, snap["critic"]["heads.hidden.weight"])
 
 
 class FakeEnv:
