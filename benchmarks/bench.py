@@ -56,7 +56,9 @@ overrides; on cpu torch's thread count is used as it is):
    --quick shrinks every count and runs the loop at the small size only (--loop-sizes overrides).
 
 Each measurement also records how much CPU other processes and the hypervisor (steal) took
-meanwhile (other%); the report warns when that is high, since such timings are contended.
+meanwhile (other%); the report warns when that is high, since such timings are contended. And
+each records a speed probe (bf16 GFLOP/s of a 0.2 s n=1024 matmul just before it): on a shared VM
+the machine's own speed drifts a lot with nothing else running, and the probe shows by how much.
 
 Adding an optimisation path: one more entry in PATHS (AgentConfig fields to override on top of
 the profile's own AgentConfig), and in DEFAULT_PATHS to run it without --paths. "plain" sets every
@@ -211,6 +213,11 @@ def matmul_gflops(n: int, dtype: torch.dtype, device: torch.device, seconds: flo
     sync(device)
     dt = time.perf_counter() - t0
     return 2 * n ** 3 * reps / dt / 1e9
+
+
+def speed_probe(device: torch.device) -> float:
+    """bf16 GFLOP/s of a short n=1024 matmul now: how fast this (shared) machine runs at this moment."""
+    return round(matmul_gflops(1024, torch.bfloat16, device, seconds=0.2, warmup=2), 1)
 
 
 def measure_peak(device, sizes, seconds, warmup) -> dict:
@@ -369,6 +376,7 @@ def bench_updates(size: str, phase: str, paths: list[str], device, args, width: 
         est = time_updates(agent, batch, 1)
         n_of[p] = max(2, min(10_000, round(args.round_seconds / max(est, 1e-6))))
     times = {p: [] for p in paths}
+    probe = speed_probe(device)
     with CpuMeter() as meter:
         for _ in range(args.rounds):  # alternate the paths so drifts (clock, neighbours) hit all alike
             for p in paths:
@@ -383,7 +391,7 @@ def bench_updates(size: str, phase: str, paths: list[str], device, args, width: 
                         flops_backward=flops["backward"], flops_passes=flops["passes"],
                         flops_hook_check=check["total"], flops_check_ok=check["total"] == flops["total"],
                         gflops_achieved=round(flops["total"] / s / 1e9, 2),
-                        cpu_others=meter.others, cpu_steal=meter.steal))
+                        cpu_others=meter.others, cpu_steal=meter.steal, probe_gflops=probe))
     return out
 
 
@@ -517,16 +525,17 @@ def bench_loop(size: str, path: str, frames, device, work: Path, deadline: float
     rows = []
     for phase, n_frames, out_dir, run in runs:
         timers = _Timers(device, deadline)
+        probe = speed_probe(device)
         try:
             with timers.installed(), CpuMeter() as meter:
                 run()
         except _OutOfBudget:
             rows.append(aborted_row(size, path, phase, profile, timers)
-                        | dict(cpu_others=meter.others, cpu_steal=meter.steal))
+                        | dict(cpu_others=meter.others, cpu_steal=meter.steal, probe_gflops=probe))
             print(f"[bench]   {size} {path} {phase} stopped at the --budget deadline", flush=True)
             break
         rows.append(loop_row(size, path, phase, profile, n_frames, out_dir, timers)
-                    | dict(cpu_others=meter.others, cpu_steal=meter.steal))
+                    | dict(cpu_others=meter.others, cpu_steal=meter.steal, probe_gflops=probe))
     return rows
 
 
@@ -555,11 +564,11 @@ def report(result: dict) -> str:
                      f"{100 * r['gflops_achieved'] / peak['fp32']['peak_gflops']:.1f}",
                      f"{100 * r['gflops_achieved'] / peak['bf16']['peak_gflops']:.1f}",
                      f"{r['speedup']:.2f}x", f"{r['speedup_best']:.2f}x", "ok" if r["flops_check_ok"] else f"MISMATCH {r['flops_hook_check']}",
-                     pct(r.get("cpu_others"))])
+                     pct(r.get("cpu_others")), r.get("probe_gflops")])
     out += ["", "One update on a fixed batch (ms/upd: median of alternating rounds, best: the fastest round; "
             "speed-up = plain ms / path ms, of the medians and of the best rounds; GFLOP/s of the median)",
             fmt_table(["size", "phase", "path", "knobs", "hid/B", "1st upd s", "ms/upd", "best", "GFLOP/upd",
-                       "GFLOP/s", "%fp32pk", "%bf16pk", "speed-up", "best", "flops chk", "other%"], rows)]
+                       "GFLOP/s", "%fp32pk", "%bf16pk", "speed-up", "best", "flops chk", "other%", "probe"], rows)]
     if result.get("fixed_cost"):
         small = {(r["phase"], r["path"]): r["ms_per_update"] for r in result["updates"] if r["size"] == "small"}
         rows = []
@@ -578,14 +587,17 @@ def report(result: dict) -> str:
                  r["seed_frames"], r.get("train_seconds"), r.get("eval_seconds"), r.get("fps_run_json"),
                  r.get("fps_excl_eval"), r.get("fps_steady"),
                  r.get("update_share"), f"{r['speedup_steady']:.2f}x" if r.get("speedup_steady") else None,
-                 pct(r.get("cpu_others"))]
+                 pct(r.get("cpu_others")), r.get("probe_gflops")]
                 for r in result["loops"]]
         out += ["", "Training loop, walker (pretrain: DIAYN on walker_stand; finetune: `same` on walker_run)",
                 fmt_table(["size", "phase", "path", "frames", "seed", "train_s", "eval_s", "fps(run.json)",
-                           "fps(-eval)", "fps(steady)", "upd share", "speed-up", "other%"], rows),
+                           "fps(-eval)", "fps(steady)", "upd share", "speed-up", "other%", "probe"], rows),
                 "fps(run.json) = frames / train_seconds (2 evals of 1 episode included); fps(-eval) excludes "
                 "them; fps(steady) = frames after the seed frames and the first 3 updates / their time, evals "
                 "excluded (an update every update_every frames); upd share = time in agent.update / steady time; speed-up on fps(steady).",
+                "probe = bf16 GFLOP/s of a short n=1024 matmul just before the row was measured: this VM's "
+                "speed drifts by 2x and more within minutes, with nothing else running, so compare rows of "
+                "similar probe (and the side-by-side update ratios over the sequential loop ratios).",
                 "other% = CPU time other processes (and steal) took during the measurement, % of all cores; "
                 "(stopped) = cut at the --budget deadline: frames and fps(steady) are those done so far."]
     for r in result.get("loops_skipped", []):
