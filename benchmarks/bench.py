@@ -19,7 +19,8 @@ overrides; on cpu torch's thread count is used as it is):
    compilation). Fixed cost: the same update at hidden = batch = FIXED_COST_WIDTH, whose
    arithmetic is nearly nil, bounds what any path can gain at the small size.
 3. FLOPs per update, counted from the nn.Linear shapes of the agent's networks (bias, LayerNorm,
-   activations, losses and Adam are left out: they are O(B·width), the matmuls O(B·width²)).
+   activations, losses and Adam are left out: they are O(B·width), the matmuls O(B·width²); so is
+   the twin Q heads' block-diagonal output matmul, not an nn.Linear, 2·B·width per head and pass).
    For an nn.Linear with in_features i, out_features o applied to a batch of B rows:
        forward                                       2·B·i·o
        backward, weight gradient  (weight trained)   2·B·i·o
@@ -221,10 +222,18 @@ def speed_probe(device: torch.device) -> float:
 
 
 def measure_peak(device, sizes, seconds, warmup) -> dict:
+    """{dtype: {str(n): GFLOP/s}} for the square matmuls of `sizes`."""
+    return {name: {str(n): round(matmul_gflops(n, dtype, device, seconds, warmup), 1) for n in sizes}
+            for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16))}
+
+
+def combine_peaks(start: dict, end: dict, probes: list[float]) -> dict:
+    """The peak of a dtype is the fastest matmul seen in the run: at its start, at its end, and
+    (bf16) in the speed probes. A peak measured in a slow minute would overstate every % of peak."""
     out = {}
-    for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
-        by_n = {str(n): round(matmul_gflops(n, dtype, device, seconds, warmup), 1) for n in sizes}
-        out[name] = dict(gflops_by_n=by_n, peak_gflops=max(by_n.values()))
+    for name in start:
+        seen = [*start[name].values(), *end[name].values(), *(probes if name == "bf16" else [])]
+        out[name] = dict(gflops_by_n_start=start[name], gflops_by_n_end=end[name], peak_gflops=max(seen))
     return out
 
 
@@ -552,10 +561,12 @@ def report(result: dict) -> str:
     out = [f"device {m['device']}" + (f" ({m.get('gpu')})" if m.get("gpu") else f" ({m.get('cpu_model', '?')})")
            + f", torch {m['torch']}, {m['threads']} threads, cpu capability {m.get('cpu_capability', '?')}"
            + f", flags {' '.join(m.get('cpu_flags', []))}"]
-    ns = list(peak["fp32"]["gflops_by_n"])
-    out += ["", "Matmul peak (GFLOP/s)",
-            fmt_table(["dtype", *[f"n={n}" for n in ns], "peak"],
-                      [[d, *peak[d]["gflops_by_n"].values(), peak[d]["peak_gflops"]] for d in ("fp32", "bf16")])]
+    ns = list(peak["fp32"]["gflops_by_n_start"])
+    out += ["", "Matmul peak (GFLOP/s of an n x n matmul, at the start and at the end of the run; peak = the "
+            "fastest seen, bf16 speed probes included)",
+            fmt_table(["dtype", *[f"start n={n}" for n in ns], *[f"end n={n}" for n in ns], "peak"],
+                      [[d, *peak[d]["gflops_by_n_start"].values(), *peak[d]["gflops_by_n_end"].values(),
+                        peak[d]["peak_gflops"]] for d in ("fp32", "bf16")])]
     rows = []
     for r in result["updates"]:
         rows.append([r["size"], r["phase"], r["path"], fmt_knobs(r["knobs"]), f"{r['hidden']}/{r['batch']}",
@@ -680,7 +691,7 @@ def main(argv=None) -> dict:
                            for s in dict.fromkeys(sizes + loop_sizes)})
     result["busy_elsewhere"] = {"start": cpu_busy_elsewhere()}
     print(f"[bench] matmul peak on {device} ...", flush=True)
-    result["peak"] = measure_peak(device, peak_ns, peak_s, warmup=1 if args.quick else 3)
+    peak_start = measure_peak(device, peak_ns, peak_s, warmup=1 if args.quick else 3)
 
     result["updates"] = []
     for size in sizes:
@@ -691,8 +702,6 @@ def main(argv=None) -> dict:
             for r in rows:
                 r["speedup"] = round(ref["ms_per_update"] / r["ms_per_update"], 3)
                 r["speedup_best"] = round(ref["ms_best"] / r["ms_best"], 3)
-                r["pct_fp32_peak"] = round(100 * r["gflops_achieved"] / result["peak"]["fp32"]["peak_gflops"], 2)
-                r["pct_bf16_peak"] = round(100 * r["gflops_achieved"] / result["peak"]["bf16"]["peak_gflops"], 2)
             result["updates"] += rows
     result["fixed_cost"] = []
     if "small" in sizes:  # what an update costs when its arithmetic is nearly nil
@@ -737,6 +746,13 @@ def main(argv=None) -> dict:
             if r.get("fps_excl_eval") and ref.get("fps_excl_eval"):
                 r["speedup_excl_eval"] = round(r["fps_excl_eval"] / ref["fps_excl_eval"], 3)
 
+    print("[bench] matmul peak again, at the end ...", flush=True)
+    peak_end = measure_peak(device, peak_ns, peak_s, warmup=1 if args.quick else 3)
+    probes = [r["probe_gflops"] for r in result["updates"] + result["fixed_cost"] + result["loops"]]
+    result["peak"] = combine_peaks(peak_start, peak_end, probes)
+    for r in result["updates"]:
+        r["pct_fp32_peak"] = round(100 * r["gflops_achieved"] / result["peak"]["fp32"]["peak_gflops"], 2)
+        r["pct_bf16_peak"] = round(100 * r["gflops_achieved"] / result["peak"]["bf16"]["peak_gflops"], 2)
     result["busy_elsewhere"]["end"] = cpu_busy_elsewhere()
     result["seconds"] = round(time.perf_counter() - t_start, 1)
     text = report(result)

@@ -41,3 +41,29 @@ def test_learning_compares_each_path_with_plain(tiny_build, tmp_path):
     assert all(runs["optimised", s] == runs["plain", s] for s in (0, 1))
     assert runs["plain", 0] != runs["plain", 1]  # the seeds do differ
     assert result["summary"]["optimised"]["learns_the_same"] is True
+
+
+def test_peak_is_the_fastest_matmul_seen_in_the_run():
+    """A peak measured in a slow minute would overstate every '% of peak': the start, the end and
+    (for bf16, the probes' dtype) the speed probes all count."""
+    start = {"fp32": {"1024": 300.0}, "bf16": {"1024": 700.0}}
+    end = {"fp32": {"1024": 310.0}, "bf16": {"1024": 650.0}}
+    peak = bench.combine_peaks(start, end, probes=[1200.0, 900.0])
+    assert peak["fp32"]["peak_gflops"] == 310.0
+    assert peak["bf16"]["peak_gflops"] == 1200.0
+    assert peak["bf16"]["gflops_by_n_start"] == {"1024": 700.0}
+
+
+def test_quick_bench_reports_every_figure(tmp_path):
+    out = tmp_path / "bench.json"
+    result = bench.main(["--quick", "--no-loop", "--sizes", "small", "--out", str(out)])
+    assert json.loads(out.read_text())["peak"] == result["peak"]
+    rows = {(r["phase"], r["path"]): r for r in result["updates"]}
+    assert set(rows) == {(ph, p) for ph in ("pretrain", "finetune") for p in ("plain", "optimised")}
+    for r in rows.values():
+        assert r["flops_check_ok"] and r["ms_best"] <= r["ms_per_update"] and r["probe_gflops"] > 0
+        assert r["pct_bf16_peak"] == pytest.approx(100 * r["gflops_achieved"] / result["peak"]["bf16"]["peak_gflops"],
+                                                   abs=0.01)
+    assert {(r["phase"], r["hidden"], r["batch"]) for r in result["fixed_cost"]} == {
+        ("pretrain", bench.FIXED_COST_WIDTH, bench.FIXED_COST_WIDTH), ("finetune", bench.FIXED_COST_WIDTH,
+                                                                     bench.FIXED_COST_WIDTH)}
