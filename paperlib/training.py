@@ -117,7 +117,14 @@ def train(run: Run, env, eval_env, agent, schedule: SkillSchedule, eval_schedule
 
     state = ckpt.newest_valid(log=lambda m: print(m, flush=True))
     if state is not None:
-        checkpoint.load_agent_state(agent, state["agent"])
+        try:
+            checkpoint.load_agent_state(agent, state["agent"])
+        except (RuntimeError, KeyError, ValueError) as e:  # other layer names or shapes
+            raise RuntimeError(
+                f"{run.phase} {run.task} {run.method} seed {run.seed}: the checkpoint in {ckpt.folder} (frame "
+                f"{state['frame']}) does not fit this agent: it was written by another version of paperlib or "
+                f"another config ({type(e).__name__}: {' '.join(str(e).split())[:300]}). It is left as it is; delete "
+                f"{ckpt.folder} to start this run afresh.") from e
         replay.load_state_dict(state["replay"])
         checkpoint.set_rng_state(rng, state["rng"])
         checkpoint.set_rng_state(eval_schedule.rng, state["eval_rng"])

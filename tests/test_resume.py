@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+import torch
 
 from paperlib import checkpoint, training
 
@@ -81,6 +82,16 @@ def test_damaged_checkpoint_is_skipped_with_a_message(tmp_path):
     assert state["frame"] == 1000
     assert "skipping damaged checkpoint" in said[0] and "ckpt_000002000.pt" in said[0]
     assert "resuming from" in said[1]
+
+
+def test_a_checkpoint_of_another_agent_layout_is_refused_and_kept(tmp_path):
+    """E.g. one written before the critic's twin heads became one layer: a clear error, nothing lost."""
+    old = dict(modules={"critic.q1.0.weight": torch.zeros(4, 4)}, optimisers={})
+    checkpoint.Checkpointer(tmp_path / "run" / "checkpoints", 1, 1).save(
+        1000, dict(complete=True, frame=1000, agent=old))
+    with pytest.raises(RuntimeError, match="does not fit this agent.*delete .*checkpoints to start this run afresh"):
+        training.pretrain("walker", 0, "tiny", tmp_path / "run", progress=False)
+    assert list((tmp_path / "run" / "checkpoints").glob("ckpt_*.pt"))
 
 
 def test_only_the_newest_checkpoints_are_kept(tmp_path):
