@@ -572,8 +572,7 @@ def report(result: dict) -> str:
         rows.append([r["size"], r["phase"], r["path"], fmt_knobs(r["knobs"]), f"{r['hidden']}/{r['batch']}",
                      f"{r['first_update_s']:.2f}", f"{r['ms_per_update']:.2f}", f"{r['ms_best']:.2f}",
                      f"{r['flops_per_update'] / 1e9:.3f}", f"{r['gflops_achieved']:.1f}",
-                     f"{100 * r['gflops_achieved'] / peak['fp32']['peak_gflops']:.1f}",
-                     f"{100 * r['gflops_achieved'] / peak['bf16']['peak_gflops']:.1f}",
+                     f"{r['pct_fp32_peak']:.1f}", f"{r['pct_bf16_peak']:.1f}",
                      f"{r['speedup']:.2f}x", f"{r['speedup_best']:.2f}x", "ok" if r["flops_check_ok"] else f"MISMATCH {r['flops_hook_check']}",
                      pct(r.get("cpu_others")), r.get("probe_gflops")])
     out += ["", "One update on a fixed batch (ms/upd: median of alternating rounds, best: the fastest round; "
@@ -667,11 +666,11 @@ def main(argv=None) -> dict:
         paths.insert(0, REFERENCE_PATH)
     if args.quick:
         args.warmup, args.rounds, args.round_seconds = 1, 1, 0.1
-        peak_ns, peak_s, loop_frames = (1024,), 0.1, LOOP_FRAMES_QUICK
+        peak_ns, peak_s, peak_warmup, loop_frames = (1024,), 0.1, 1, LOOP_FRAMES_QUICK
     else:
         # many short alternating rounds: this class of machine drifts within seconds (see ms_best)
         args.warmup, args.rounds, args.round_seconds = 3, 9, 0.4
-        peak_ns, peak_s, loop_frames = (1024, 2048), 1.0, LOOP_FRAMES
+        peak_ns, peak_s, peak_warmup, loop_frames = (1024, 2048), 1.0, 3, LOOP_FRAMES
 
     unknown = [f for f in _DEFAULTS if f not in OPTIMISATION_KNOBS + HYPERPARAMETERS]
     if unknown:
@@ -691,7 +690,7 @@ def main(argv=None) -> dict:
                            for s in dict.fromkeys(sizes + loop_sizes)})
     result["busy_elsewhere"] = {"start": cpu_busy_elsewhere()}
     print(f"[bench] matmul peak on {device} ...", flush=True)
-    peak_start = measure_peak(device, peak_ns, peak_s, warmup=1 if args.quick else 3)
+    peak_start = measure_peak(device, peak_ns, peak_s, peak_warmup)
 
     result["updates"] = []
     for size in sizes:
@@ -747,7 +746,7 @@ def main(argv=None) -> dict:
                 r["speedup_excl_eval"] = round(r["fps_excl_eval"] / ref["fps_excl_eval"], 3)
 
     print("[bench] matmul peak again, at the end ...", flush=True)
-    peak_end = measure_peak(device, peak_ns, peak_s, warmup=1 if args.quick else 3)
+    peak_end = measure_peak(device, peak_ns, peak_s, peak_warmup)
     probes = [r["probe_gflops"] for r in result["updates"] + result["fixed_cost"] + result["loops"]]
     result["peak"] = combine_peaks(peak_start, peak_end, probes)
     for r in result["updates"]:
