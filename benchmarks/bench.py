@@ -42,6 +42,11 @@ overrides; on cpu torch's thread count is used as it is):
    The count is checked against a second one taken by hooks on every nn.Linear during one real
    update (forward hooks for the calls, gradient hooks on their outputs for the backward part).
    Achieved GFLOP/s = FLOPs per update / seconds per update, also as % of the fp32 and bf16 peaks.
+   Matmul ceiling: the matmuls of one eager update are recorded at the dispatcher (forward and
+   backward; op, shapes, strides, dtypes) and replayed alone on random tensors, timed in the same
+   alternating rounds as the updates. FLOPs per update / their time = the ceiling GFLOP/s (and %
+   of peak) of an update whose non-matmul work took no time; plain ms / a path's matmul ms = the
+   ceiling of its speed-up. (The record also counts the block-diagonal output matmul, see above.)
 4. Frames per second of the real loop (paperlib.training.pretrain on walker, then finetune of
    `same` on walker_run from that run's last snapshot), for each size and path, with short
    frame counts, few seed frames and one eval episode at frame 0 and at the end. Reported:
@@ -88,6 +93,7 @@ except ImportError:  # run from a checkout without the editable install
 
 import torch
 from torch import nn
+from torch.utils._python_dispatch import TorchDispatchMode
 
 from paperlib import methods, training
 from paperlib.agents import DDPGAgent
@@ -96,7 +102,7 @@ from paperlib.config import PROFILES, AgentConfig, Profile
 # ---- the table of what is compared -------------------------------------------------------------
 # AgentConfig fields that change how fast an update runs, not what it computes. Each one's
 # AgentConfig default is its "off" value; the plain path sets them all to that.
-OPTIMISATION_KNOBS: tuple[str, ...] = ("precision", "fused_adam", "compile")
+OPTIMISATION_KNOBS: tuple[str, ...] = ("precision", "fused_adam", "compile", "cuda_graph")
 # every other AgentConfig field (checked at start-up, so a new knob cannot slip into "plain" unseen)
 HYPERPARAMETERS: tuple[str, ...] = ("hidden_dim", "batch_size", "lr", "gamma", "nstep", "tau", "stddev",
                                     "stddev_clip", "update_every", "skill_dim", "skill_every")
@@ -112,8 +118,10 @@ PATHS: dict[str, dict] = {
     "compiled": dict(compile=True),  # torch.compile: its compile time is excluded from the timings
     "bf16": dict(precision="bf16"),
     "fp32": dict(precision="fp32"),
+    "graphed": dict(cuda_graph=True),  # CUDA graph of the whole update (cuda only; on cpu = optimised)
 }
 DEFAULT_PATHS: tuple[str, ...] = ("plain", "optimised")
+CUDA_DEFAULT_PATHS: tuple[str, ...] = ("plain", "optimised", "graphed")
 REFERENCE_PATH = "plain"
 SIZES: tuple[str, ...] = ("paper", "small")  # profile names; their AgentConfig gives hidden and batch
 
@@ -358,6 +366,68 @@ def hooked_update_flops(agent: DDPGAgent, batch: dict) -> dict:
 
 
 # ---- 2. time per update ------------------------------------------------------------------------
+# ---- 3b. matmul ceiling ------------------------------------------------------------------------
+MATMUL_OPS = (torch.ops.aten.mm.default, torch.ops.aten.addmm.default, torch.ops.aten.bmm.default)
+
+
+class _MatmulRecorder(TorchDispatchMode):
+    """Records each matmul an update dispatches (forward and backward): the op, and the shape,
+    strides and dtype of each tensor argument, as autocast and autograd handed them to it."""
+
+    def __init__(self):
+        super().__init__()
+        self.calls: list[tuple] = []
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        if func in MATMUL_OPS:
+            self.calls.append((func, [(tuple(a.shape), a.stride(), a.dtype) if isinstance(a, torch.Tensor) else a
+                                      for a in args], dict(kwargs or {})))
+        return func(*args, **(kwargs or {}))
+
+
+def record_matmuls(cfg: AgentConfig, phase: str, batch: dict, device: torch.device) -> list[tuple]:
+    """The matmuls of one eager update of a fresh agent of `cfg` (same shapes with or without graphs/compile)."""
+    agent = make_agent(dataclasses.replace(cfg, cuda_graph=False, compile=False), phase, device)
+    with _MatmulRecorder() as rec:
+        agent.update(batch)
+    return rec.calls
+
+
+def dispatched_matmul_flops(calls: list[tuple]) -> int:
+    """2·m·k·n of every recorded matmul (addmm's bias add left out)."""
+    total = 0
+    for func, args, _ in calls:
+        a, b = (args[1], args[2]) if func is torch.ops.aten.addmm.default else (args[0], args[1])
+        batch = a[0][0] if func is torch.ops.aten.bmm.default else 1
+        (m, k), n = a[0][-2:], b[0][-1]
+        total += 2 * batch * m * k * n
+    return total
+
+
+def matmul_replay(calls: list[tuple], device: torch.device):
+    """A function that runs the recorded matmuls alone, on random tensors of the same shapes, strides
+    and dtypes: what the update's matmuls cost with nothing else around them."""
+    def tensor(shape, stride, dtype):
+        size = 1 + sum((n - 1) * st for n, st in zip(shape, stride))  # storage the strides reach
+        return torch.randn(size, device=device).to(dtype).as_strided(shape, stride)
+    prepared = [(func, [tensor(*a) if isinstance(a, tuple) and len(a) == 3 and isinstance(a[2], torch.dtype)
+                        else a for a in args], kwargs) for func, args, kwargs in calls]
+
+    def run():
+        for func, args, kwargs in prepared:
+            func(*args, **kwargs)
+    return run
+
+
+def time_calls(fn, n: int, device: torch.device) -> float:
+    sync(device)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        fn()
+    sync(device)
+    return (time.perf_counter() - t0) / n
+
+
 def time_updates(agent: DDPGAgent, batch: dict, n: int) -> float:
     sync(agent.device)
     t0 = time.perf_counter()
@@ -377,22 +447,29 @@ def bench_updates(size: str, phase: str, paths: list[str], device, args, width: 
     batch = make_batch(agents[paths[0]], B, device)
     flops = count_update_flops(agents[paths[0]], B)
     check = hooked_update_flops(make_agent(cfgs[REFERENCE_PATH], phase, device), batch)
-    n_of, first_of = {}, {}
+    matmuls = {p: record_matmuls(cfgs[p], phase, batch, device) for p in paths}
+    replays = {p: matmul_replay(matmuls[p], device) for p in paths}
+    n_of, first_of, n_mm = {}, {}, {}
     for p, agent in agents.items():
         first_of[p] = time_updates(agent, batch, 1)  # one-time costs (and torch.compile) land here
         for _ in range(args.warmup - 1):
             agent.update(batch)
         est = time_updates(agent, batch, 1)
         n_of[p] = max(2, min(10_000, round(args.round_seconds / max(est, 1e-6))))
+        replays[p]()  # warm-up
+        n_mm[p] = max(2, min(10_000, round(args.round_seconds / max(time_calls(replays[p], 1, device), 1e-6))))
     times = {p: [] for p in paths}
+    mm_times = {p: [] for p in paths}
     probe = speed_probe(device)
     with CpuMeter() as meter:
         for _ in range(args.rounds):  # alternate the paths so drifts (clock, neighbours) hit all alike
             for p in paths:
                 times[p].append(time_updates(agents[p], batch, n_of[p]))
+                mm_times[p].append(time_calls(replays[p], n_mm[p], device))
     out = []
     for p in paths:
         s = statistics.median(times[p])
+        mm = statistics.median(mm_times[p])
         out.append(dict(size=size, phase=phase, path=p, knobs=knobs(cfgs[p], size), hidden=cfgs[p].hidden_dim,
                         batch=B, first_update_s=round(first_of[p], 3), updates_timed=n_of[p] * args.rounds, rounds=args.rounds,
                         ms_per_update=round(s * 1e3, 3), ms_best=round(min(times[p]) * 1e3, 3), ms_rounds=[round(t * 1e3, 3) for t in times[p]],
@@ -400,6 +477,9 @@ def bench_updates(size: str, phase: str, paths: list[str], device, args, width: 
                         flops_backward=flops["backward"], flops_passes=flops["passes"],
                         flops_hook_check=check["total"], flops_check_ok=check["total"] == flops["total"],
                         gflops_achieved=round(flops["total"] / s / 1e9, 2),
+                        matmuls=len(matmuls[p]), flops_dispatched_matmuls=dispatched_matmul_flops(matmuls[p]),
+                        matmul_ms=round(mm * 1e3, 3), matmul_share=round(mm / s, 3),
+                        gflops_ceiling=round(flops["total"] / mm / 1e9, 2),
                         cpu_others=meter.others, cpu_steal=meter.steal, probe_gflops=probe))
     return out
 
@@ -579,6 +659,18 @@ def report(result: dict) -> str:
             "speed-up = plain ms / path ms, of the medians and of the best rounds; GFLOP/s of the median)",
             fmt_table(["size", "phase", "path", "knobs", "hid/B", "1st upd s", "ms/upd", "best", "GFLOP/upd",
                        "GFLOP/s", "%fp32pk", "%bf16pk", "speed-up", "best", "flops chk", "other%", "probe"], rows)]
+    rows = [[r["size"], r["phase"], r["path"], r["matmuls"], f"{r['flops_dispatched_matmuls'] / 1e9:.3f}",
+             f"{r['ms_per_update']:.2f}", f"{r['matmul_ms']:.2f}", f"{100 * r['matmul_share']:.0f}",
+             f"{r['gflops_ceiling']:.1f}", f"{r['pct_bf16_peak']:.1f}", f"{r['ceiling_pct_bf16_peak']:.1f}",
+             f"{r['speedup']:.2f}x", f"{r['speedup_ceiling']:.2f}x"]
+            for r in result["updates"]]
+    out += ["", "Matmul ceiling: the update's own matmuls (recorded in one update, forward and backward, with "
+            "their shapes, strides and dtypes) run alone, timed in the same alternating rounds. matmul ms / "
+            "update ms = their share of the update; ceiling = GFLOP/upd / matmul time: the GFLOP/s (and % of the "
+            "bf16 peak) this update would reach if everything but its matmuls took no time at all; ceiling speed-up = "
+            "plain ms/upd / this path's matmul ms: the most any path with these matmuls can gain over plain.",
+            fmt_table(["size", "phase", "path", "matmuls", "GFLOP(mm)", "ms/upd", "matmul ms", "share%",
+                       "ceiling GFLOP/s", "%bf16pk", "ceiling %bf16pk", "speed-up", "ceiling speed-up"], rows)]
     if result.get("fixed_cost"):
         small = {(r["phase"], r["path"]): r["ms_per_update"] for r in result["updates"] if r["size"] == "small"}
         rows = []
@@ -636,8 +728,9 @@ def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default="build/bench.json", help="JSON results (default build/bench.json)")
     ap.add_argument("--quick", action="store_true", help="tiny everything: a smoke run in under a minute")
-    ap.add_argument("--paths", default=",".join(DEFAULT_PATHS),
-                    help=f"comma-separated, of {', '.join(PATHS)} (default {','.join(DEFAULT_PATHS)})")
+    ap.add_argument("--paths", default=None,
+                    help=f"comma-separated, of {', '.join(PATHS)} (default {','.join(DEFAULT_PATHS)}; "
+                         f"on cuda {','.join(CUDA_DEFAULT_PATHS)})")
     ap.add_argument("--sizes", default=",".join(SIZES), help=f"comma-separated subset of {', '.join(SIZES)}")
     ap.add_argument("--loop-sizes", default=None,
                     help="sizes of the training-loop runs (default: --sizes; with --quick: small only)")
@@ -648,6 +741,9 @@ def main(argv=None) -> dict:
                          "reported as such; 0 = no limit (default 360, with --quick 60)")
     ap.add_argument("--runs-dir", default=None, help="keep the loop runs' outputs here (default: a temp dir)")
     args = ap.parse_args(argv)
+    device = torch.device(training.resolve_device())
+    if args.paths is None:
+        args.paths = ",".join(CUDA_DEFAULT_PATHS if device.type == "cuda" else DEFAULT_PATHS)
     paths = [p for p in args.paths.split(",") if p]
     sizes = [s for s in args.sizes.split(",") if s]
     for p in paths:
@@ -683,7 +779,6 @@ def main(argv=None) -> dict:
             ap.error(f"path {p!r} sets {', '.join(bad)}, which AgentConfig does not have")
 
     t_start = time.perf_counter()
-    device = torch.device(training.resolve_device())
     result = dict(machine=machine_info(device), quick=args.quick,
                   paths={p: PATHS[p] for p in paths},
                   configs={s: {p: dataclasses.asdict(path_config(s, p)) for p in paths}
@@ -701,6 +796,8 @@ def main(argv=None) -> dict:
             for r in rows:
                 r["speedup"] = round(ref["ms_per_update"] / r["ms_per_update"], 3)
                 r["speedup_best"] = round(ref["ms_best"] / r["ms_best"], 3)
+                # the speed-up this path would have if only its matmuls took time
+                r["speedup_ceiling"] = round(ref["ms_per_update"] / r["matmul_ms"], 3)
             result["updates"] += rows
     result["fixed_cost"] = []
     if "small" in sizes:  # what an update costs when its arithmetic is nearly nil
@@ -752,6 +849,7 @@ def main(argv=None) -> dict:
     for r in result["updates"]:
         r["pct_fp32_peak"] = round(100 * r["gflops_achieved"] / result["peak"]["fp32"]["peak_gflops"], 2)
         r["pct_bf16_peak"] = round(100 * r["gflops_achieved"] / result["peak"]["bf16"]["peak_gflops"], 2)
+        r["ceiling_pct_bf16_peak"] = round(100 * r["gflops_ceiling"] / result["peak"]["bf16"]["peak_gflops"], 2)
     result["busy_elsewhere"]["end"] = cpu_busy_elsewhere()
     result["seconds"] = round(time.perf_counter() - t_start, 1)
     text = report(result)

@@ -10,6 +10,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .config import AgentConfig
+from .cudagraph import GraphedStep
 from .fusion import SkillHead, PassThrough
 
 ACTION_LIMIT = 1.0 - 1e-6
@@ -133,18 +134,23 @@ class DDPGAgent(nn.Module):
 
     def build_optimisers(self) -> None:
         """(Re)create the optimisers; call after loading pretrained weights or swapping the head."""
-        # fused: one kernel for all of an optimiser's tensors instead of a loop over them (same arithmetic)
-        adam = functools.partial(torch.optim.Adam, lr=self.cfg.lr, fused=self.cfg.fused_adam)
+        # fused: one kernel for all of an optimiser's tensors instead of a loop over them (same arithmetic);
+        # capturable: its step count on the device, so that a CUDA graph can replay the step
+        graphed = self.cfg.cuda_graph and self.device.type == "cuda"
+        adam = functools.partial(torch.optim.Adam, lr=self.cfg.lr, fused=self.cfg.fused_adam, capturable=graphed)
         self.actor_opt = adam([*self.actor.parameters(), *self.head.parameters()])
         self.critic_opt = adam(self.critic.parameters())
         self.disc_opt = adam(self.discriminator.parameters()) if self.discriminator else None
         self._target_params = list(self.critic_target.parameters())
         self._online_params = list(self.critic.parameters())
+        # a captured graph holds the old optimisers' state: capture anew
+        self._graphed_update = GraphedStep(self._update) if graphed else None
 
     def autocast(self):
         """bf16 autocast for the forward passes when the config asks for it, else nothing."""
         if self.cfg.precision == "bf16":
-            return torch.autocast(self.device.type, dtype=torch.bfloat16)
+            # no cast cache: each weight is used once per loss, and a CUDA graph cannot hold the cache
+            return torch.autocast(self.device.type, dtype=torch.bfloat16, cache_enabled=False)
         return contextlib.nullcontext()
 
     # ---- acting -------------------------------------------------------------------------------
@@ -170,14 +176,18 @@ class DDPGAgent(nn.Module):
     def learn(self, replay, rng) -> dict:
         """Sample an n-step batch from the replay buffer and update on it (what the training loop calls)."""
         c = self.cfg
-        batch = replay.sample(rng, c.batch_size, c.nstep, c.gamma)
-        return self.update({k: torch.from_numpy(v).to(self.device, non_blocking=True) for k, v in batch.items()})
+        return self.update(replay.sample_tensors(rng, c.batch_size, c.nstep, c.gamma, self.device))
 
     def update(self, batch: dict) -> dict:
         """One gradient step of every learner on a batch of tensors; returns 0-d metric tensors.
 
         Metrics stay tensors so that a GPU run does not synchronise at every update.
         """
+        if self._graphed_update is not None:
+            return self._graphed_update(batch)
+        return self._update(batch)
+
+    def _update(self, batch: dict) -> dict:
         obs, action, next_obs = batch["obs"], batch["action"], batch["next_obs"]
         reward = batch["reward"].unsqueeze(-1)
         discount = batch["discount"].unsqueeze(-1)

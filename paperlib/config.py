@@ -25,6 +25,9 @@ class AgentConfig:
     precision: str = "fp32"
     fused_adam: bool = False  # Adam's fused kernel: fewer per-tensor operations
     compile: bool = False  # torch.compile the three losses (forward and backward)
+    # On a CUDA device: capture the whole update (losses, backward, Adam, target update) once as a
+    # CUDA graph and replay it (cudagraph.GraphedStep); ignored on CPU, which has no graphs.
+    cuda_graph: bool = False
 
 
 @dataclass(frozen=True)

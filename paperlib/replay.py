@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
+import torch
 
 
 class ReplayBuffer:
@@ -32,6 +33,7 @@ class ReplayBuffer:
         self.total = 0  # transitions ever added
         self._current_start = 0
         self._open = False  # an episode is being written
+        self._mirror: DeviceMirror | None = None  # the transitions' copy on a GPU, if one samples there
 
     def __len__(self) -> int:
         return min(self.total, self.capacity)
@@ -68,11 +70,11 @@ class ReplayBuffer:
         oldest = max(0, self.total - self.capacity)
         return rng.integers(oldest, self.total, size=n)
 
-    def sample(self, rng: np.random.Generator, batch_size: int, nstep: int, gamma: float) -> dict:
-        """A batch of n-step transitions as numpy arrays.
+    def _nstep_slots(self, rng: np.random.Generator, batch_size: int, nstep: int, gamma: float):
+        """Slots of s_t and of s_{t+m} for a uniform batch, with its n-step rewards and discounts.
 
         reward = sum_k gamma^k r_{t+k} (stopping at a terminal), discount = gamma^m * prod(discount)
-        over the m <= nstep steps actually taken within the episode; next_obs = s_{t+m}.
+        over the m <= nstep steps actually taken within the episode; s_{t+m} is next_obs of slot `last`.
         """
         g = self._sample_global(rng, batch_size)
         steps = np.minimum(nstep, self._last_of_episode(g) - g + 1)  # m, >= 1
@@ -84,17 +86,41 @@ class ReplayBuffer:
         alive_before = np.cumprod(np.concatenate([np.ones((batch_size, 1)), disc[:, :-1]], 1), 1)
         reward = (np.where(within, self.reward[slots], 0.0) * alive_before * gamma ** k).sum(1)
         discount = np.prod(disc, 1) * gamma ** steps
-        i = g % self.capacity
         last = slots[np.arange(batch_size), steps - 1]
-        return dict(
-            obs=self.obs[i],
-            action=self.action[i],
-            reward=reward.astype(np.float32),
-            discount=discount.astype(np.float32),
-            next_obs=self.next_obs[last],
-            meta=self.meta[i],
-            next_meta=self.meta[last],
-        )
+        return g % self.capacity, last, reward.astype(np.float32), discount.astype(np.float32)
+
+    def sample(self, rng: np.random.Generator, batch_size: int, nstep: int, gamma: float) -> dict:
+        """A batch of n-step transitions as numpy arrays (see `_nstep_slots`)."""
+        i, last, reward, discount = self._nstep_slots(rng, batch_size, nstep, gamma)
+        return dict(obs=self.obs[i], action=self.action[i], reward=reward, discount=discount,
+                    next_obs=self.next_obs[last], meta=self.meta[i], next_meta=self.meta[last])
+
+    def sample_tensors(self, rng: np.random.Generator, batch_size: int, nstep: int, gamma: float,
+                       device: torch.device) -> dict:
+        """The batch `sample` draws with the same rng, as torch tensors on `device`, gathered there.
+
+        Off the CPU the buffer keeps a copy of its transitions on the device, topped up with what
+        was added since the last batch (a few rows), so that per update only the slot numbers and
+        the n-step rewards and discounts (B numbers each) cross to the device, not the batch.
+        """
+        device = torch.device(device)
+        i, last, reward, discount = self._nstep_slots(rng, batch_size, nstep, gamma)
+        store = self._device_store(device)
+        i, last = (torch.from_numpy(x).to(device, non_blocking=True) for x in (i, last))
+        return dict(obs=store["obs"][i], action=store["action"][i],
+                    reward=torch.from_numpy(reward).to(device, non_blocking=True),
+                    discount=torch.from_numpy(discount).to(device, non_blocking=True),
+                    next_obs=store["next_obs"][last], meta=store["meta"][i], next_meta=store["meta"][last])
+
+    _GATHERED = ("obs", "next_obs", "action", "meta")  # what sample_tensors gathers on the device
+
+    def _device_store(self, device: torch.device) -> dict:
+        if device.type == "cpu":  # views of the numpy arrays themselves: nothing to copy
+            return {k: torch.from_numpy(getattr(self, k)) for k in self._GATHERED}
+        if self._mirror is None or self._mirror.device != device:
+            self._mirror = DeviceMirror(self, device)
+        self._mirror.top_up(self)
+        return self._mirror.arrays
 
     def sample_future(self, rng: np.random.Generator, batch_size: int, gamma: float) -> dict:
         """(s_t, a_t, meta_t, s_{t+k}) with k ~ Geometric(1 - gamma) >= 1 from the same episode.
@@ -135,3 +161,27 @@ class ReplayBuffer:
         for k in self._ARRAYS:
             getattr(self, k)[:n] = state[k]
         self.total, self._current_start, self._open = state["total"], state["current_start"], state["open"]
+        self._mirror = None  # rebuilt, whole, at the next device batch
+
+
+class DeviceMirror:
+    """A copy of a buffer's gathered arrays on a device, made whole once, then topped up row by row."""
+
+    def __init__(self, buffer: ReplayBuffer, device: torch.device):
+        self.device = device
+        self.arrays = {k: torch.empty(getattr(buffer, k).shape, dtype=torch.float32, device=device)
+                       for k in buffer._GATHERED}
+        self.copied = max(0, buffer.total - buffer.capacity)  # transitions (global numbers) already here
+
+    def top_up(self, buffer: ReplayBuffer) -> None:
+        """Copy the transitions added since the last call (only the newest `capacity` survive a wrap)."""
+        first = max(self.copied, buffer.total - buffer.capacity)
+        if first >= buffer.total:
+            return
+        a, b = first % buffer.capacity, (buffer.total - 1) % buffer.capacity + 1  # slots [a, b), or wrapped
+        ranges = [(a, b)] if a < b else [(a, buffer.capacity), (0, b)]
+        for k, dst in self.arrays.items():
+            src = getattr(buffer, k)
+            for lo, hi in ranges:
+                dst[lo:hi].copy_(torch.from_numpy(src[lo:hi]))
+        self.copied = buffer.total

@@ -156,3 +156,21 @@ def test_optimised_paths_match_the_plain_losses(path, rel):
         losses[name] = {k: float(v) for k, v in m.items()}
     for k in ("critic_loss", "actor_loss", "disc_loss"):
         assert losses["optimised"][k] == pytest.approx(losses["plain"][k], rel=rel, abs=1e-4), k
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA graphs need a CUDA device")
+def test_graphed_update_gives_the_eager_updates():
+    """Warm-up calls, the capturing call and replays each do exactly one update, the eager one."""
+    def agent(graphed):
+        torch.manual_seed(0)
+        c = AgentConfig(hidden_dim=16, batch_size=8, skill_dim=SKILLS, stddev=0.0, cuda_graph=graphed)
+        return DDPGAgent(OBS, ACT, c, meta_dim=SKILLS, diayn=True, device="cuda")
+    eager, graphed = agent(False), agent(True)
+    for step in range(7):  # 3 warm-up, 1 capture, 3 replays
+        b = {k: v.cuda() for k, v in batch().items()}
+        b["reward"] = b["reward"] + step
+        m_eager, m_graphed = eager.update(b), graphed.update(b)
+        for k in m_eager:
+            assert float(m_graphed[k]) == pytest.approx(float(m_eager[k]), rel=1e-4, abs=1e-6), (step, k)
+    for p, q in zip(eager.parameters(), graphed.parameters()):
+        torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-6)

@@ -64,6 +64,24 @@ def test_quick_bench_reports_every_figure(tmp_path):
         assert r["flops_check_ok"] and r["ms_best"] <= r["ms_per_update"] and r["probe_gflops"] > 0
         assert r["pct_bf16_peak"] == pytest.approx(100 * r["gflops_achieved"] / result["peak"]["bf16"]["peak_gflops"],
                                                    abs=0.01)
+        assert r["matmuls"] > 0 and 0 < r["matmul_ms"] and r["gflops_ceiling"] > 0 and r["speedup_ceiling"] > 0
+        assert r["matmul_share"] == pytest.approx(r["matmul_ms"] / r["ms_per_update"], abs=2e-3)
     assert {(r["phase"], r["hidden"], r["batch"]) for r in result["fixed_cost"]} == {
         ("pretrain", bench.FIXED_COST_WIDTH, bench.FIXED_COST_WIDTH), ("finetune", bench.FIXED_COST_WIDTH,
                                                                      bench.FIXED_COST_WIDTH)}
+
+
+@pytest.mark.parametrize("phase,matmuls", [("pretrain", 36), ("finetune", 28)])
+def test_recorded_matmuls_are_the_counted_linears_plus_the_block_diagonal_heads(phase, matmuls):
+    """The dispatch-level record of one update (what the matmul ceiling replays) and the count from
+    the nn.Linear shapes agree: they differ by the twin heads' block-diagonal output matmul alone,
+    2·B·(2H)·2 FLOPs per product, in 6 products (target forward; critic forward, weight and input
+    gradient; actor loss's critic forward and input gradient)."""
+    cfg = bench.dataclasses.replace(bench.path_config("small", "plain"), hidden_dim=32, batch_size=16)
+    agent = bench.make_agent(cfg, phase, bench.torch.device("cpu"))
+    batch = bench.make_batch(agent, 16, bench.torch.device("cpu"))
+    calls = bench.record_matmuls(cfg, phase, batch, bench.torch.device("cpu"))
+    assert len(calls) == matmuls
+    counted = bench.count_update_flops(agent, 16)["total"]
+    assert bench.dispatched_matmul_flops(calls) == counted + 6 * 2 * 16 * (2 * 32) * 2
+    bench.matmul_replay(calls, bench.torch.device("cpu"))()  # every recorded call replays

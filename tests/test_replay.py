@@ -2,7 +2,9 @@
 import numpy as np
 import pytest
 
-from paperlib.replay import ReplayBuffer
+import torch
+
+from paperlib.replay import DeviceMirror, ReplayBuffer
 
 GAMMA = 0.9
 
@@ -92,3 +94,62 @@ def test_meta_and_physics_travel_with_transitions():
 def test_empty_buffer_is_an_error():
     with pytest.raises(ValueError, match="empty"):
         ReplayBuffer(10, 2, 1, 1).sample(np.random.default_rng(0), 4, 3, GAMMA)
+
+
+def wrapped_buffer():
+    buf = ReplayBuffer(23, 2, 1, 1, 1)  # a capacity that no episode length divides
+    fill(buf, 4, 9, terminal_at=None)
+    fill(buf, 1, 9, terminal_at=4)
+    return buf
+
+
+def test_tensor_batch_is_the_numpy_batch():
+    """sample_tensors draws the same transitions from the same rng, value for value."""
+    buf = wrapped_buffer()
+    a = buf.sample(np.random.default_rng(3), 64, nstep=3, gamma=GAMMA)
+    b = buf.sample_tensors(np.random.default_rng(3), 64, nstep=3, gamma=GAMMA, device="cpu")
+    assert set(a) == set(b)
+    for k in a:
+        assert b[k].dtype == torch.float32 and b[k].device.type == "cpu"
+        np.testing.assert_array_equal(b[k].numpy(), a[k], err_msg=k)
+
+
+def test_device_mirror_tops_up_across_wraps_and_reloads():
+    """The device copy (here made on the CPU) equals the buffer after adds that wrap the ring, and
+    after a checkpoint reload; only the rows added since the last top-up are copied."""
+    buf = ReplayBuffer(23, 2, 1, 1, 1)
+    mirror = DeviceMirror(buf, torch.device("cpu"))
+
+    def same():
+        mirror.top_up(buf)
+        for k, t in mirror.arrays.items():
+            np.testing.assert_array_equal(t.numpy()[:len(buf)], getattr(buf, k)[:len(buf)], err_msg=k)
+
+    fill(buf, 1, 5)
+    same()
+    for _ in range(4):  # 4 x 9 rows: wraps the 23-slot ring more than once between top-ups
+        fill(buf, 1, 9)
+        same()
+    mirror.arrays["obs"][:] = -1  # rows already copied are not copied again
+    buf.add(obs=[7, 7], action=[0], reward=0, discount=1, next_obs=[7, 8], meta=[0], physics=[0], last=True)
+    mirror.top_up(buf)
+    newest = (buf.total - 1) % buf.capacity
+    assert (mirror.arrays["obs"][newest] == torch.tensor([7.0, 7.0])).all()
+    assert (mirror.arrays["obs"][(newest + 1) % buf.capacity] == -1).all()
+
+    copy = ReplayBuffer(23, 2, 1, 1, 1)
+    copy.load_state_dict(buf.state_dict())
+    mirror = DeviceMirror(copy, torch.device("cpu"))
+    buf = copy
+    same()
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_tensor_batch_on_cuda_is_the_numpy_batch():
+    buf = wrapped_buffer()
+    for draw in range(3):  # the device copy is topped up between batches
+        fill(buf, 1, 9)
+        a = buf.sample(np.random.default_rng(draw), 64, nstep=3, gamma=GAMMA)
+        b = buf.sample_tensors(np.random.default_rng(draw), 64, nstep=3, gamma=GAMMA, device="cuda")
+        for k in a:
+            np.testing.assert_array_equal(b[k].cpu().numpy(), a[k], err_msg=k)
