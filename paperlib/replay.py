@@ -34,6 +34,7 @@ class ReplayBuffer:
         self._current_start = 0
         self._open = False  # an episode is being written
         self._mirror: DeviceMirror | None = None  # the transitions' copy on a GPU, if one samples there
+        self._cpu_views: dict | None = None
 
     def __len__(self) -> int:
         return min(self.total, self.capacity)
@@ -115,8 +116,10 @@ class ReplayBuffer:
     _GATHERED = ("obs", "next_obs", "action", "meta")  # what sample_tensors gathers on the device
 
     def _device_store(self, device: torch.device) -> dict:
-        if device.type == "cpu":  # views of the numpy arrays themselves: nothing to copy
-            return {k: torch.from_numpy(getattr(self, k)) for k in self._GATHERED}
+        if device.type == "cpu":  # views of the numpy arrays themselves (made once): nothing to copy
+            if self._cpu_views is None:
+                self._cpu_views = {k: torch.from_numpy(getattr(self, k)) for k in self._GATHERED}
+            return self._cpu_views
         if self._mirror is None or self._mirror.device != device:
             self._mirror = DeviceMirror(self, device)
         self._mirror.top_up(self)

@@ -174,3 +174,22 @@ def test_graphed_update_gives_the_eager_updates():
             assert float(m_graphed[k]) == pytest.approx(float(m_eager[k]), rel=1e-4, abs=1e-6), (step, k)
     for p, q in zip(eager.parameters(), graphed.parameters()):
         torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-6)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+@pytest.mark.parametrize("graphed", [False, True])
+def test_an_update_does_not_wait_for_the_gpu(graphed):
+    """No .item(), no device-to-host copy: torch's sync debug mode turns any such wait into an error."""
+    torch.manual_seed(0)
+    c = AgentConfig(hidden_dim=16, batch_size=8, skill_dim=SKILLS, fused_adam=True, cuda_graph=graphed)
+    agent = DDPGAgent(OBS, ACT, c, meta_dim=SKILLS, diayn=True, device="cuda")
+    b = {k: v.cuda() for k, v in batch().items()}
+    # first-call set-up (optimiser state, cuBLAS handles) and the graph's capture may synchronise
+    for _ in range(agent._graphed_update.warmup + 1 if graphed else 1):
+        agent.update(b)
+    torch.cuda.set_sync_debug_mode("error")
+    try:
+        for _ in range(3):
+            agent.update(b)
+    finally:
+        torch.cuda.set_sync_debug_mode("default")
