@@ -95,8 +95,8 @@ import torch
 from torch import nn
 from torch.utils._python_dispatch import TorchDispatchMode
 
-from paperlib import methods, training
-from paperlib.agents import DDPGAgent
+from paperlib import methods
+from paperlib.agents import DDPGAgent, resolve_device
 from paperlib.config import PROFILES, AgentConfig, Profile
 
 # ---- the table of what is compared -------------------------------------------------------------
@@ -507,6 +507,7 @@ class _Timers:
 
     @contextlib.contextmanager
     def installed(self):
+        from paperlib import training  # here, not at the top: the update tables need no simulator
         timers = self
         orig_eval, orig_agent = training.evaluate, training.DDPGAgent
 
@@ -601,6 +602,7 @@ def aborted_row(size, path, phase, profile, timers: _Timers) -> dict:
 def bench_loop(size: str, path: str, frames, device, work: Path, deadline: float = math.inf) -> list[dict]:
     """pretrain, then finetune from its snapshot; a run still going at `deadline` is stopped (and
     reported as aborted, with what it measured so far), and a stopped pretrain skips the finetune."""
+    from paperlib import training
     profile = loop_profile(size, path, frames)
     pre_dir, fine_dir = work / f"{size}-{path}" / "pretrain", work / f"{size}-{path}" / "finetune"
     runs = [
@@ -741,7 +743,7 @@ def main(argv=None) -> dict:
                          "reported as such; 0 = no limit (default 360, with --quick 60)")
     ap.add_argument("--runs-dir", default=None, help="keep the loop runs' outputs here (default: a temp dir)")
     args = ap.parse_args(argv)
-    device = torch.device(training.resolve_device())
+    device = torch.device(resolve_device())
     if args.paths is None:
         args.paths = ",".join(CUDA_DEFAULT_PATHS if device.type == "cuda" else DEFAULT_PATHS)
     paths = [p for p in args.paths.split(",") if p]
@@ -756,6 +758,12 @@ def main(argv=None) -> dict:
     for s in sizes + loop_sizes:
         if s not in PROFILES:
             ap.error(f"unknown size {s!r}; valid: {', '.join(PROFILES)}")
+    if not args.no_loop:
+        try:
+            from paperlib import training  # noqa: F401  (the loop needs the simulator)
+        except ImportError as e:
+            ap.error(f"the training-loop runs need {e.name or e} (install the project's environment.lock), "
+                     "or pass --no-loop for the update tables alone")
     if args.budget is None:
         args.budget = 60.0 if args.quick else 360.0
     if REFERENCE_PATH not in paths:
@@ -765,7 +773,8 @@ def main(argv=None) -> dict:
         peak_ns, peak_s, peak_warmup, loop_frames = (1024,), 0.1, 1, LOOP_FRAMES_QUICK
     else:
         # many short alternating rounds: this class of machine drifts within seconds (see ms_best)
-        args.warmup, args.rounds, args.round_seconds = 3, 9, 0.4
+        # 5 warm-up updates: past a CUDA graph's 3 eager ones and its capture, so no timed round holds those
+        args.warmup, args.rounds, args.round_seconds = 5, 9, 0.4
         peak_ns, peak_s, peak_warmup, loop_frames = (1024, 2048), 1.0, 3, LOOP_FRAMES
 
     unknown = [f for f in _DEFAULTS if f not in OPTIMISATION_KNOBS + HYPERPARAMETERS]

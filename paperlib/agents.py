@@ -4,6 +4,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import math
+import os
 
 import torch
 import torch.nn.functional as F
@@ -14,6 +15,11 @@ from .cudagraph import GraphedStep
 from .fusion import SkillHead, PassThrough
 
 ACTION_LIMIT = 1.0 - 1e-6
+
+
+def resolve_device() -> str:
+    """cuda when there is one, else cpu; PAPERLIB_DEVICE overrides."""
+    return os.environ.get("PAPERLIB_DEVICE") or ("cuda" if torch.cuda.is_available() else "cpu")
 
 
 def orthogonal_init(module: nn.Module) -> None:

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import math
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -13,17 +12,12 @@ import torch
 from tqdm.auto import tqdm
 
 from . import checkpoint, envs
-from .agents import DDPGAgent
+from .agents import DDPGAgent, resolve_device
 from .config import Profile, get_profile
 from .methods import Method, get_method
 from .checkpoint import Checkpointer, check_disk_space, check_writable
 from .replay import ReplayBuffer
 from .results import write_json, write_table, atomic_write
-
-
-def resolve_device() -> str:
-    """cuda when there is one, else cpu; PAPERLIB_DEVICE overrides."""
-    return os.environ.get("PAPERLIB_DEVICE") or ("cuda" if torch.cuda.is_available() else "cpu")
 
 
 class SkillSchedule:

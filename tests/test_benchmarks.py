@@ -85,3 +85,16 @@ def test_recorded_matmuls_are_the_counted_linears_plus_the_block_diagonal_heads(
     counted = bench.count_update_flops(agent, 16)["total"]
     assert bench.dispatched_matmul_flops(calls) == counted + 6 * 2 * 16 * (2 * 32) * 2
     bench.matmul_replay(calls, bench.torch.device("cpu"))()  # every recorded call replays
+
+
+def test_the_loop_without_the_simulator_is_refused_up_front(monkeypatch, tmp_path, capsys):
+    """As on a GPU image without dm_control: the loop is refused before any timing, --no-loop named."""
+    import paperlib
+
+    monkeypatch.delattr(paperlib, "training", raising=False)
+    monkeypatch.setitem(sys.modules, "paperlib.training", None)
+    with pytest.raises(SystemExit):
+        bench.main(["--quick", "--out", str(tmp_path / "b.json")])
+    err = capsys.readouterr().err
+    assert "--no-loop" in err and "paperlib.training" in err
+    assert not (tmp_path / "b.json").exists()
