@@ -370,6 +370,14 @@ def hooked_update_flops(agent: DDPGAgent, batch: dict) -> dict:
 MATMUL_OPS = (torch.ops.aten.mm.default, torch.ops.aten.addmm.default, torch.ops.aten.bmm.default)
 
 
+@dataclasses.dataclass(frozen=True)
+class TensorSpec:
+    """What a matmul was handed, enough to hand it the same again: shape, strides, dtype."""
+    shape: tuple[int, ...]
+    stride: tuple[int, ...]
+    dtype: torch.dtype
+
+
 class _MatmulRecorder(TorchDispatchMode):
     """Records each matmul an update dispatches (forward and backward): the op, and the shape,
     strides and dtype of each tensor argument, as autocast and autograd handed them to it."""
@@ -380,8 +388,8 @@ class _MatmulRecorder(TorchDispatchMode):
 
     def __torch_dispatch__(self, func, types, args=(), kwargs=None):
         if func in MATMUL_OPS:
-            self.calls.append((func, [(tuple(a.shape), a.stride(), a.dtype) if isinstance(a, torch.Tensor) else a
-                                      for a in args], dict(kwargs or {})))
+            self.calls.append((func, [TensorSpec(tuple(a.shape), a.stride(), a.dtype) if isinstance(a, torch.Tensor)
+                                      else a for a in args], dict(kwargs or {})))
         return func(*args, **(kwargs or {}))
 
 
@@ -398,8 +406,8 @@ def dispatched_matmul_flops(calls: list[tuple]) -> int:
     total = 0
     for func, args, _ in calls:
         a, b = (args[1], args[2]) if func is torch.ops.aten.addmm.default else (args[0], args[1])
-        batch = a[0][0] if func is torch.ops.aten.bmm.default else 1
-        (m, k), n = a[0][-2:], b[0][-1]
+        batch = a.shape[0] if func is torch.ops.aten.bmm.default else 1
+        (m, k), n = a.shape[-2:], b.shape[-1]
         total += 2 * batch * m * k * n
     return total
 
@@ -407,11 +415,11 @@ def dispatched_matmul_flops(calls: list[tuple]) -> int:
 def matmul_replay(calls: list[tuple], device: torch.device):
     """A function that runs the recorded matmuls alone, on random tensors of the same shapes, strides
     and dtypes: what the update's matmuls cost with nothing else around them."""
-    def tensor(shape, stride, dtype):
-        size = 1 + sum((n - 1) * st for n, st in zip(shape, stride))  # storage the strides reach
-        return torch.randn(size, device=device).to(dtype).as_strided(shape, stride)
-    prepared = [(func, [tensor(*a) if isinstance(a, tuple) and len(a) == 3 and isinstance(a[2], torch.dtype)
-                        else a for a in args], kwargs) for func, args, kwargs in calls]
+    def tensor(spec: TensorSpec) -> torch.Tensor:
+        size = 1 + sum((n - 1) * st for n, st in zip(spec.shape, spec.stride))  # storage the strides reach
+        return torch.randn(size, device=device).to(spec.dtype).as_strided(spec.shape, spec.stride)
+    prepared = [(func, [tensor(a) if isinstance(a, TensorSpec) else a for a in args], kwargs)
+                for func, args, kwargs in calls]
 
     def run():
         for func, args, kwargs in prepared:
