@@ -437,12 +437,7 @@ def time_calls(fn, n: int, device: torch.device) -> float:
 
 
 def time_updates(agent: DDPGAgent, batch: dict, n: int) -> float:
-    sync(agent.device)
-    t0 = time.perf_counter()
-    for _ in range(n):
-        agent.update(batch)
-    sync(agent.device)
-    return (time.perf_counter() - t0) / n
+    return time_calls(lambda: agent.update(batch), n, agent.device)
 
 
 def bench_updates(size: str, phase: str, paths: list[str], device, args, width: int | None = None) -> list[dict]:
