@@ -20,7 +20,7 @@ overrides; on cpu torch's thread count is used as it is):
    arithmetic is nearly nil, bounds what any path can gain at the small size.
 3. FLOPs per update, counted from the nn.Linear shapes of the agent's networks (bias, LayerNorm,
    activations, losses and Adam are left out: they are O(B·width), the matmuls O(B·width²); so is
-   the twin Q heads' block-diagonal output matmul, not an nn.Linear, 2·B·width per head and pass).
+   the twin Q heads' block-diagonal output matmul, not an nn.Linear: 2·B·(2·width)·2 per product).
    For an nn.Linear with in_features i, out_features o applied to a batch of B rows:
        forward                                       2·B·i·o
        backward, weight gradient  (weight trained)   2·B·i·o
@@ -365,7 +365,6 @@ def hooked_update_flops(agent: DDPGAgent, batch: dict) -> dict:
     return counts
 
 
-# ---- 2. time per update ------------------------------------------------------------------------
 # ---- 3b. matmul ceiling ------------------------------------------------------------------------
 MATMUL_OPS = (torch.ops.aten.mm.default, torch.ops.aten.addmm.default, torch.ops.aten.bmm.default)
 
@@ -427,6 +426,7 @@ def matmul_replay(calls: list[tuple], device: torch.device):
     return run
 
 
+# ---- 2. time per update ------------------------------------------------------------------------
 def time_calls(fn, n: int, device: torch.device) -> float:
     sync(device)
     t0 = time.perf_counter()
@@ -440,8 +440,14 @@ def time_updates(agent: DDPGAgent, batch: dict, n: int) -> float:
     return time_calls(lambda: agent.update(batch), n, agent.device)
 
 
+def calls_per_round(fn, device: torch.device, round_seconds: float) -> int:
+    """How many calls of `fn` (already warm) fill a timed round, from one timed call."""
+    return max(2, min(10_000, round(round_seconds / max(time_calls(fn, 1, device), 1e-6))))
+
+
 def bench_updates(size: str, phase: str, paths: list[str], device, args, width: int | None = None) -> list[dict]:
-    """Time one update per path side by side; `width` overrides hidden and batch (the fixed-cost rows)."""
+    """Time one update per path side by side, with its matmul ceiling; `width` overrides hidden and batch
+    (the fixed-cost rows, which have no ceiling)."""
     cfgs = {p: path_config(size, p) for p in paths}
     if width is not None:
         cfgs = {p: dataclasses.replace(c, hidden_dim=width, batch_size=width) for p, c in cfgs.items()}
@@ -450,40 +456,44 @@ def bench_updates(size: str, phase: str, paths: list[str], device, args, width: 
     batch = make_batch(agents[paths[0]], B, device)
     flops = count_update_flops(agents[paths[0]], B)
     check = hooked_update_flops(make_agent(cfgs[REFERENCE_PATH], phase, device), batch)
-    matmuls = {p: record_matmuls(cfgs[p], phase, batch, device) for p in paths}
-    replays = {p: matmul_replay(matmuls[p], device) for p in paths}
+    # the matmul ceiling, for the network sizes (the fixed-cost rows' matmuls are nearly nil)
+    matmuls = {p: record_matmuls(cfgs[p], phase, batch, device) for p in paths} if width is None else {}
+    replays = {p: matmul_replay(calls, device) for p, calls in matmuls.items()}
     n_of, first_of, n_mm = {}, {}, {}
     for p, agent in agents.items():
         first_of[p] = time_updates(agent, batch, 1)  # one-time costs (and torch.compile) land here
         for _ in range(args.warmup - 1):
             agent.update(batch)
-        est = time_updates(agent, batch, 1)
-        n_of[p] = max(2, min(10_000, round(args.round_seconds / max(est, 1e-6))))
-        replays[p]()  # warm-up
-        n_mm[p] = max(2, min(10_000, round(args.round_seconds / max(time_calls(replays[p], 1, device), 1e-6))))
+        n_of[p] = calls_per_round(lambda: agent.update(batch), device, args.round_seconds)
+    for p, replay in replays.items():
+        replay()  # warm-up
+        n_mm[p] = calls_per_round(replay, device, args.round_seconds)
     times = {p: [] for p in paths}
-    mm_times = {p: [] for p in paths}
+    mm_times = {p: [] for p in replays}
     probe = speed_probe(device)
     with CpuMeter() as meter:
         for _ in range(args.rounds):  # alternate the paths so drifts (clock, neighbours) hit all alike
             for p in paths:
                 times[p].append(time_updates(agents[p], batch, n_of[p]))
-                mm_times[p].append(time_calls(replays[p], n_mm[p], device))
+                if p in replays:
+                    mm_times[p].append(time_calls(replays[p], n_mm[p], device))
     out = []
     for p in paths:
         s = statistics.median(times[p])
-        mm = statistics.median(mm_times[p])
-        out.append(dict(size=size, phase=phase, path=p, knobs=knobs(cfgs[p], size), hidden=cfgs[p].hidden_dim,
-                        batch=B, first_update_s=round(first_of[p], 3), updates_timed=n_of[p] * args.rounds, rounds=args.rounds,
-                        ms_per_update=round(s * 1e3, 3), ms_best=round(min(times[p]) * 1e3, 3), ms_rounds=[round(t * 1e3, 3) for t in times[p]],
-                        flops_per_update=flops["total"], flops_forward=flops["forward"],
-                        flops_backward=flops["backward"], flops_passes=flops["passes"],
-                        flops_hook_check=check["total"], flops_check_ok=check["total"] == flops["total"],
-                        gflops_achieved=round(flops["total"] / s / 1e9, 2),
-                        matmuls=len(matmuls[p]), flops_dispatched_matmuls=dispatched_matmul_flops(matmuls[p]),
-                        matmul_ms=round(mm * 1e3, 3), matmul_share=round(mm / s, 3),
-                        gflops_ceiling=round(flops["total"] / mm / 1e9, 2),
-                        cpu_others=meter.others, cpu_steal=meter.steal, probe_gflops=probe))
+        row = dict(size=size, phase=phase, path=p, knobs=knobs(cfgs[p], size), hidden=cfgs[p].hidden_dim,
+                   batch=B, first_update_s=round(first_of[p], 3), updates_timed=n_of[p] * args.rounds, rounds=args.rounds,
+                   ms_per_update=round(s * 1e3, 3), ms_best=round(min(times[p]) * 1e3, 3), ms_rounds=[round(t * 1e3, 3) for t in times[p]],
+                   flops_per_update=flops["total"], flops_forward=flops["forward"],
+                   flops_backward=flops["backward"], flops_passes=flops["passes"],
+                   flops_hook_check=check["total"], flops_check_ok=check["total"] == flops["total"],
+                   gflops_achieved=round(flops["total"] / s / 1e9, 2),
+                   cpu_others=meter.others, cpu_steal=meter.steal, probe_gflops=probe)
+        if p in replays:
+            mm = statistics.median(mm_times[p])
+            row.update(matmuls=len(matmuls[p]), flops_dispatched_matmuls=dispatched_matmul_flops(matmuls[p]),
+                       matmul_ms=round(mm * 1e3, 3), matmul_share=round(mm / s, 3),
+                       gflops_ceiling=round(flops["total"] / mm / 1e9, 2))
+        out.append(row)
     return out
 
 

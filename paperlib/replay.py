@@ -174,7 +174,7 @@ class DeviceMirror:
         self.device = device
         self.arrays = {k: torch.empty(getattr(buffer, k).shape, dtype=torch.float32, device=device)
                        for k in buffer._GATHERED}
-        self.copied = max(0, buffer.total - buffer.capacity)  # transitions (global numbers) already here
+        self.copied = 0  # transitions (global numbers) copied so far; top_up skips those a wrap overwrote
 
     def top_up(self, buffer: ReplayBuffer) -> None:
         """Copy the transitions added since the last call (only the newest `capacity` survive a wrap)."""
