@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
 import tempfile
 from pathlib import Path
 
@@ -30,6 +31,19 @@ def atomic_write(path: str | Path, write) -> Path:
             os.remove(tmp)
         raise
     return path
+
+
+def code_version() -> dict:
+    """The git commit of the paperlib that is running, and whether its tree had uncommitted changes."""
+    here = Path(__file__).resolve().parent
+    def git(*args):
+        return subprocess.run(["git", "-C", str(here), *args], capture_output=True, text=True).stdout.strip()
+    try:
+        commit = git("rev-parse", "HEAD")
+        dirty = bool(git("status", "--porcelain", "--untracked-files=no"))
+    except OSError:  # no git on this machine
+        return dict(commit="unknown", dirty=None)
+    return dict(commit=commit or "unknown", dirty=dirty if commit else None)
 
 
 def write_table(df: pd.DataFrame, path: str | Path) -> Path:

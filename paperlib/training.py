@@ -17,7 +17,7 @@ from .config import Profile, get_profile
 from .methods import Method, get_method
 from .checkpoint import Checkpointer, check_disk_space, check_writable
 from .replay import ReplayBuffer
-from .results import write_json, write_table, atomic_write
+from .results import code_version, write_json, write_table, atomic_write
 
 
 class SkillSchedule:
@@ -204,7 +204,8 @@ def _seed_everything(seed: int) -> np.random.Generator:
 def _write_outputs(run: Run, curve: pd.DataFrame, logged: pd.DataFrame) -> None:
     # eval.csv is written last: a run that has it finished; then its checkpoints are no longer needed
     write_table(logged, run.out_dir / "metrics.csv")
-    write_json(dict(**run.tags(), frames=run.frames, profile_settings=run.profile.to_dict(), **run.info),
+    write_json(dict(**run.tags(), frames=run.frames, code=code_version(), profile_settings=run.profile.to_dict(),
+                    **run.info),
                run.out_dir / "run.json")
     write_table(curve, run.out_dir / "eval.csv")
     Checkpointer(run.out_dir / "checkpoints", 0, 0).clear()
