@@ -51,26 +51,28 @@ ifeq ($(LAUNCH),slurm)
 override LAUNCH = srun --quiet --job-name=paperlib-$(PROFILE) $(SLURM_ARGS) $(SRUN_EXTRA)
 endif
 # Jupyter, IPython and matplotlib keep state under $HOME by default; a job must not need a shared home.
-RUN_ENV = OMP_NUM_THREADS=$(RUN_THREADS) JUPYTER_RUNTIME_DIR=$${TMPDIR:-/tmp}/paperlib-jupyter-$${USER:-user} \
+# PAPERLIB_PROGRESS=text: a run's progress bar as text lines in its log (tail -f), not a notebook widget.
+RUN_ENV = PAPERLIB_PROGRESS=text OMP_NUM_THREADS=$(RUN_THREADS) JUPYTER_RUNTIME_DIR=$${TMPDIR:-/tmp}/paperlib-jupyter-$${USER:-user} \
   IPYTHONDIR=$${TMPDIR:-/tmp}/paperlib-ipython-$${USER:-user} MPLCONFIGDIR=$${TMPDIR:-/tmp}/paperlib-mpl-$${USER:-user}
 
-# $(call notebook,NOTEBOOK,PARAMS): execute NOTEBOOK into the target $@. papermill writes the
-# output notebook even when a cell fails, so it writes a temporary file that is renamed onto
-# the target only on success: a failed or interrupted run never leaves a target that looks done.
+# $(call notebook,NOTEBOOK,PARAMS): execute NOTEBOOK into the target $@ (paperlib/launch.py). It locks the
+# run's folder (a second make reaching a run being written fails that target at once, naming the process),
+# prints one line as the run starts and one as it ends, and writes the output notebook to a temporary file
+# that is renamed onto the target only on success: a failed or interrupted run never looks done.
 define notebook
-	@mkdir -p $(dir $@)
-	@echo "run $(1) -> $@ ($(2))"
-	@$(RUN_ENV) $(LAUNCH) $(PY) -m papermill --log-output --no-progress-bar -k python3 $(1) $@.tmp.ipynb \
-	  -p profile $(PROFILE) -p build_dir $(BUILD) $(2) > $@.log 2>&1 || { tail -n 40 $@.log; rm -f $@.tmp.ipynb; exit 1; }
-	@mv $@.tmp.ipynb $@
+	@$(RUN_ENV) $(PY) -m paperlib.launch --target $@ --name "$(RUN_NAME)" --index "$(RUN_INDEX)" --launch "$(LAUNCH)" -- \
+	  $(PY) -m papermill --log-output --no-progress-bar -k paperlib $(1) $@.tmp.ipynb \
+	  -p profile $(PROFILE) -p build_dir $(BUILD) $(2)
 endef
 
+# Regenerated when any module changes; it also (re)writes each run's fingerprint file, whose change
+# (settings or training code) is what makes a finished run out of date.
 DAG_MK := $(BUILD)/$(PROFILE)/dag.mk
-$(DAG_MK): $(VENV_STAMP) paperlib/dag.py paperlib/config.py paperlib/methods.py paperlib/paths.py
+$(DAG_MK): $(VENV_STAMP) $(wildcard paperlib/*.py)
 	@mkdir -p $(dir $@)
-	$(PY) -m paperlib.dag --profile $(PROFILE) --build $(BUILD) > $@.tmp && mv $@.tmp $@
+	@$(PY) -m paperlib.dag --profile $(PROFILE) --build $(BUILD) > $@.tmp && mv $@.tmp $@
 
-NO_DAG_GOALS := lock clean help venv test unit lab bench bench-learning test-slurm publish
+NO_DAG_GOALS := lock clean help status venv test unit lab bench bench-learning test-slurm test-browser publish
 ifneq ($(filter-out $(NO_DAG_GOALS),$(or $(MAKECMDGOALS),all)),)
 include $(DAG_MK)
 endif
@@ -109,8 +111,19 @@ test: $(VENV_STAMP)
 unit: $(VENV_STAMP)
 	$(PY) -m pytest -q tests -m "not dag"
 
+# --allow-root only for root (most containers and CI), where JupyterLab refuses to start without it
 lab: $(VENV_STAMP)
-	$(VENV)/bin/jupyter lab notebooks
+	$(VENV)/bin/jupyter lab $(if $(filter 0,$(shell id -u)),--allow-root) notebooks
 
 clean:
 	rm -rf $(BUILD)/$(PROFILE)
+
+# Each run of the profile: done / running (its latest frame) / interrupted (a checkpoint, no lock) / stale / missing.
+.PHONY: status
+status: $(VENV_STAMP)
+	@$(PY) -m paperlib.status --profile $(PROFILE) --build $(BUILD)
+
+# The targets and variables, one line each, from the experiment registry (paperlib/experiments.py).
+.PHONY: help
+help: $(VENV_STAMP)
+	@$(PY) -m paperlib.dag --make-help

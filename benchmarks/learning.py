@@ -8,7 +8,7 @@ Run from the repository root (after the profile's walker pretraining exists, `ma
 Every run is paperlib.training.finetune of method `same` on walker_run from the same pretraining
 snapshot (the profile's last one, pretraining seed --snapshot-seed), with the profile's fine-tuning
 frames and evaluation; only the agent's optimisation knobs differ between paths (the paths of
-benchmarks/bench.py: `plain` = eager fp32, `optimised` = the profile's own settings, `bf16` = bf16
+benchmarks/paths.py: `plain` = eager fp32, `optimised` = the profile's own settings, `bf16` = bf16
 autocast). A path "learns the same" when its mean final return is within two standard errors of the
 difference from plain's (Welch); with a handful of seeds this catches a broken path, not a 5% shift.
 Results go to --out (JSON) and are printed as a table. This is a benchmark, not a test: it takes
@@ -26,10 +26,10 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench.py beside this file: its PATHS
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # paths.py beside this file: its PATHS
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository's paperlib
 
-from bench import PATHS  # noqa: E402
+from paths import PATHS  # noqa: E402
 from paperlib import paths as P  # noqa: E402
 from paperlib.config import PROFILES, get_profile, with_agent  # noqa: E402
 from paperlib.results import final_returns  # noqa: E402

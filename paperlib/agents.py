@@ -13,8 +13,7 @@ from torch import nn
 from .config import AgentConfig
 from .cudagraph import GraphedStep
 from .fusion import SkillHead, PassThrough
-
-ACTION_LIMIT = 1.0 - 1e-6
+from .networks import ACTION_LIMIT, Actor, Critic, Discriminator, TwinQHeads, clipped_noise_action  # noqa: F401
 
 
 def resolve_device() -> str:
@@ -22,93 +21,42 @@ def resolve_device() -> str:
     return os.environ.get("PAPERLIB_DEVICE") or ("cuda" if torch.cuda.is_available() else "cpu")
 
 
-def orthogonal_init(module: nn.Module) -> None:
-    if isinstance(module, nn.Linear):
-        nn.init.orthogonal_(module.weight)
-        nn.init.zeros_(module.bias)
+class ActorAgent(nn.Module):
+    """What every agent here shares: acting with its actor on (obs, skill input), bf16 autocast of the
+    forward passes when its config asks for it, and soft updates of its target networks.
 
-
-class Actor(nn.Module):
-    """(obs ‖ z) -> hidden -> LayerNorm -> tanh -> hidden -> ReLU -> action -> tanh: the mean action."""
-
-    def __init__(self, obs_dim: int, skill_dim: int, action_dim: int, hidden: int):
-        super().__init__()
-        self.trunk = nn.Sequential(nn.Linear(obs_dim + skill_dim, hidden), nn.LayerNorm(hidden), nn.Tanh())
-        self.policy = nn.Sequential(nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, action_dim))
-        self.apply(orthogonal_init)
-
-    def forward(self, obs: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(self.policy(self.trunk(torch.cat([obs, z], -1))))
-
-
-class TwinQHeads(nn.Module):
-    """Two Q heads hidden -> hidden -> ReLU -> 1 on the same input, computed as two matmuls, not four.
-
-    Head i is  q_i(h) = out_weight[i] · relu(W_i h + b_i) + out_bias[i]  with W_i, b_i its block
-    of `hidden` (rows i·hidden .. (i+1)·hidden). The hidden layers are one Linear(hidden, 2·hidden):
-    one wide matmul instead of two (fewer operations, and closer to the matmul peak under bf16);
-    the output layers one matmul with a block-diagonal (2, 2·hidden) weight, so that the backward
-    pass needs no slicing. Initialised as two separate heads would be: each block orthogonal.
+    Subclasses set `cfg` (precision, stddev, tau), `device`, `actor`, and `_target_params` /
+    `_online_params` (empty lists: no targets).
     """
 
-    def __init__(self, hidden: int):
-        super().__init__()
-        self.hidden = nn.Linear(hidden, 2 * hidden)
-        self.out_weight = nn.Parameter(torch.empty(2, hidden))
-        self.out_bias = nn.Parameter(torch.zeros(2))
-        with torch.no_grad():
-            for head in range(2):
-                nn.init.orthogonal_(self.hidden.weight[head * hidden:(head + 1) * hidden])
-                nn.init.orthogonal_(self.out_weight[head:head + 1])
-            nn.init.zeros_(self.hidden.bias)
+    def skill_input(self, obs: torch.Tensor, meta: torch.Tensor) -> torch.Tensor:
+        """What the actor sees beside the observation; the meta itself unless a skill head says otherwise."""
+        return meta
 
-    def forward(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        out = torch.block_diag(self.out_weight[:1], self.out_weight[1:])  # (2, 2·hidden)
-        q = F.linear(F.relu(self.hidden(h)), out, self.out_bias)  # (B, 2)
-        return q[:, :1], q[:, 1:]
+    def autocast(self):
+        """bf16 autocast for the forward passes when the config asks for it, else nothing."""
+        if self.cfg.precision == "bf16":
+            # no cast cache: each weight is used once per loss, and a CUDA graph cannot hold the cache
+            return torch.autocast(self.device.type, dtype=torch.bfloat16, cache_enabled=False)
+        return contextlib.nullcontext()
 
+    @torch.no_grad()
+    def act(self, obs, meta, explore: bool):
+        obs_t = torch.as_tensor(obs, device=self.device).unsqueeze(0)
+        meta_t = torch.as_tensor(meta, device=self.device).unsqueeze(0)
+        # no autocast: at batch 1 the casts cost more than the matmuls save (3x slower measured)
+        mean = self.actor(obs_t, self.skill_input(obs_t, meta_t))
+        action = clipped_noise_action(mean, self.cfg.stddev, None) if explore else mean
+        return action[0].cpu().numpy()
 
-class Critic(nn.Module):
-    """Twin Q: a shared trunk (obs ‖ z ‖ a) -> hidden -> LayerNorm -> tanh, two heads hidden -> ReLU -> 1."""
-
-    def __init__(self, obs_dim: int, skill_dim: int, action_dim: int, hidden: int):
-        super().__init__()
-        self.trunk = nn.Sequential(
-            nn.Linear(obs_dim + skill_dim + action_dim, hidden), nn.LayerNorm(hidden), nn.Tanh()
-        )
-        self.trunk.apply(orthogonal_init)
-        self.heads = TwinQHeads(hidden)
-
-    def forward(self, obs, z, action):
-        return self.heads(self.trunk(torch.cat([obs, z, action], -1)))
+    @torch.no_grad()
+    def soft_update_target(self) -> None:
+        # one fused call over all parameters instead of a Python loop per tensor
+        if self._target_params:
+            torch._foreach_lerp_(self._target_params, self._online_params, self.cfg.tau)
 
 
-class Discriminator(nn.Module):
-    """DIAYN's q(z | s): obs -> hidden -> ReLU -> hidden -> ReLU -> skill logits."""
-
-    def __init__(self, obs_dim: int, skill_dim: int, hidden: int):
-        super().__init__()
-        self.net = nn.Sequential(
-            nn.Linear(obs_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, skill_dim)
-        )
-        self.apply(orthogonal_init)
-
-    def forward(self, obs):
-        return self.net(obs)
-
-
-def clipped_noise_action(mean: torch.Tensor, std: float, clip: float | None) -> torch.Tensor:
-    """mean + N(0, std) noise (clipped to ±clip when given), clamped inside the action box.
-
-    The gradient flows through `mean` (as URLB's truncated normal does).
-    """
-    noise = torch.randn_like(mean) * std
-    if clip is not None:
-        noise = noise.clamp(-clip, clip)
-    return (mean + noise).clamp(-ACTION_LIMIT, ACTION_LIMIT)
-
-
-class DDPGAgent(nn.Module):
+class DDPGAgent(ActorAgent):
     """DDPG whose actor and critic take a skill input z̃ produced by a `SkillHead` from (obs, meta).
 
     The replay buffer stores `meta` (whatever the run fed as skill: a one-hot, or nothing); the
@@ -152,22 +100,8 @@ class DDPGAgent(nn.Module):
         # a captured graph holds the old optimisers' state: capture anew
         self._graphed_update = GraphedStep(self._update) if graphed else None
 
-    def autocast(self):
-        """bf16 autocast for the forward passes when the config asks for it, else nothing."""
-        if self.cfg.precision == "bf16":
-            # no cast cache: each weight is used once per loss, and a CUDA graph cannot hold the cache
-            return torch.autocast(self.device.type, dtype=torch.bfloat16, cache_enabled=False)
-        return contextlib.nullcontext()
-
-    # ---- acting -------------------------------------------------------------------------------
-    @torch.no_grad()
-    def act(self, obs, meta, explore: bool):
-        obs_t = torch.as_tensor(obs, device=self.device).unsqueeze(0)
-        meta_t = torch.as_tensor(meta, device=self.device).unsqueeze(0)
-        # no autocast: at batch 1 the casts cost more than the matmuls save (3x slower measured)
-        mean = self.actor(obs_t, self.head(obs_t, meta_t))
-        action = clipped_noise_action(mean, self.cfg.stddev, None) if explore else mean
-        return action[0].cpu().numpy()
+    def skill_input(self, obs, meta):
+        return self.head(obs, meta)
 
     # ---- learning -----------------------------------------------------------------------------
     @torch.no_grad()
@@ -267,8 +201,3 @@ class DDPGAgent(nn.Module):
         finally:
             self.critic.requires_grad_(True)
         return {"actor_loss": actor_loss.detach()}
-
-    @torch.no_grad()
-    def soft_update_target(self) -> None:
-        # one fused call over all parameters instead of a Python loop per tensor
-        torch._foreach_lerp_(self._target_params, self._online_params, self.cfg.tau)

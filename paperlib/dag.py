@@ -1,136 +1,90 @@
-"""The experiment plan: which runs each figure needs, written out as Makefile rules (`python -m paperlib.dag`)."""
+"""The DAG as Makefile rules, derived from the experiment registry (`python -m paperlib.dag`), with each
+target's fingerprint file: a run re-runs when the settings or code that shape its result change, and only then."""
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 
-from . import paths
-from .config import Profile, get_profile
-from .envs import TASKS, domain_of
-from .methods import METHODS
+from . import experiments, fingerprint, paths
+from .config import PROFILES, Profile, get_profile
+from .runs import PretrainRun, target
 
+# The code figures are drawn by (a change there redraws figures, never re-trains).
+FIGURE_CODE = ("experiments", "plots", "evaluation", "results")
 
-@dataclass(frozen=True)
-class PretrainRun:
-    """DIAYN pretraining of one domain and seed."""
-
-    domain: str
-    seed: int
-    notebook = "pretrain"
-
-    def folder(self, build, profile: Profile) -> Path:
-        return paths.pretrain_dir(build, profile.name, self.domain, self.seed)
-
-    def params(self) -> str:
-        return f"-p domain {self.domain} -p seed {self.seed}"
-
-    def frames(self, profile: Profile) -> int:
-        return profile.pretrain_frames
-
-    def needs(self):
-        return []
-
-
-@dataclass(frozen=True)
-class FinetuneRun:
-    """Fine-tuning of one method on one task for a frame budget; pretrained methods need their domain's run."""
-
-    task: str
-    method: str
-    seed: int
-    budget: int  # fine-tuning frames
-    notebook = "finetune"
-
-    def folder(self, build, profile: Profile) -> Path:
-        return paths.finetune_dir(build, profile.name, self.task, self.method, self.seed, self.budget)
-
-    def params(self) -> str:
-        return (f"-p task {self.task} -p method {self.method} -p seed {self.seed} -p frames {self.budget} "
-                f"-p pretrain_if_missing False")
-
-    def frames(self, profile: Profile) -> int:
-        return self.budget
-
-    def needs(self):
-        return [PretrainRun(domain_of(self.task), self.seed)] if METHODS[self.method].pretrained else []
-
-
-@dataclass(frozen=True)
-class ContrastiveRun:
-    """Method B: reward-free pretraining of one objective, then zero-shot evaluation on the domain's tasks."""
-
-    domain: str
-    objective: str
-    seed: int
-    notebook = "contrastive"
-
-    def folder(self, build, profile: Profile) -> Path:
-        return paths.contrastive_dir(build, profile.name, self.domain, self.objective, self.seed)
-
-    def params(self) -> str:
-        return f"-p domain {self.domain} -p objective {self.objective} -p seed {self.seed}"
-
-    def frames(self, profile: Profile) -> int:
-        return profile.pretrain_frames
-
-    def needs(self):
-        return []
-
-
-def target(run, build, profile: Profile) -> Path:
-    """The run's Make target: its executed notebook, written last."""
-    return run.folder(build, profile) / f"{run.notebook}.ipynb"
-
-
-def eval_table(build, profile: Profile, run: FinetuneRun) -> Path:
-    return run.folder(build, profile) / "eval.csv"
-
-
-def zero_shot_table(build, profile: Profile, run: ContrastiveRun) -> Path:
-    return run.folder(build, profile) / "zero_shot.csv"
-
-
-FIGURE_4_3_METHODS = ("same", "simple", "scratch_ctrl", "diayn_ctrl")
-TWELVE_TASK_METHODS = ("same", "urlb_diayn", "ddpg")  # ddpg from scratch is the floor
-CONTRASTIVE_OBJECTIVES = ("nce", "fb")
-CONTRASTIVE_DOMAIN = "walker"
-
-
-def _runs_4_2(p: Profile):
-    return [FinetuneRun("walker_run", m, s, p.finetune_frames) for m in METHODS for s in p.seeds]
-
-
-def _runs_4_3(p: Profile):
-    return [FinetuneRun("walker_run", m, s, p.long_finetune_frames) for m in FIGURE_4_3_METHODS for s in p.seeds]
-
-
-def _runs_12_tasks(p: Profile):
-    return [FinetuneRun(t, m, s, p.finetune_frames) for t in TASKS for m in TWELVE_TASK_METHODS for s in p.seeds]
-
-
-def _runs_contrastive(p: Profile):
-    tasks = [t for t, d in TASKS.items() if d == CONTRASTIVE_DOMAIN]
-    return ([ContrastiveRun(CONTRASTIVE_DOMAIN, o, s) for o in CONTRASTIVE_OBJECTIVES for s in p.seeds]
-            + [FinetuneRun(t, "same", s, p.finetune_frames) for t in tasks for s in p.seeds])
-
-
-# figure id -> the runs it is drawn from
-FIGURES = {
-    "figure-4.2": _runs_4_2,
-    "figure-4.3": _runs_4_3,
-    "figure-4.4": _runs_12_tasks,
-    "table-A.1": _runs_12_tasks,
-    "table-3.1": lambda p: [],
-    "figure-contrastive": _runs_contrastive,
+# `make help`: the variables (the targets come from the registry)
+VARIABLES = {
+    "PROFILE": f"which profile: {' | '.join(PROFILES)} (default small)",
+    "BUILD": "output folder (default build); results go to BUILD/PROFILE/",
+    "RUN_THREADS": "torch threads per run (default 1: runs go in parallel, one per core)",
+    "LAUNCH": "prefix for each run: empty runs here, LAUNCH=slurm submits each run with srun",
+    "SRUN_EXTRA": "extra srun options with LAUNCH=slurm (partition, account, ...)",
+}
+TOOLS = {
+    "all": "every figure and table of the profile",
+    "status": "the profile's runs: done / running / interrupted / missing, and the time left",
+    "report": "one HTML page with every figure and table of the profile and its provenance",
+    "publish": "copy the profile's figures, tables and report into figures/, the profile in each name",
+    "test": "unit tests + the tiny DAG end to end (the CI command)",
+    "test-browser": "JupyterLab in headless Chromium: the notebooks run and show their plots",
+    "lab": "JupyterLab with the kernel 'Python (paperlib)'",
+    "bench": "update and loop throughput (benchmarks/)",
+    "bench-learning": "the optimised paths learn what the plain one does",
+    "test-slurm": "the tiny DAG through a throw-away one-node Slurm cluster",
+    "lock": "regenerate environment.lock from requirements.in",
+    "clean": "delete BUILD/PROFILE",
 }
 
 
-def get_figure_runs(figure_id: str, profile: Profile) -> list:
-    if figure_id not in FIGURES:
-        raise ValueError(f"unknown figure {figure_id!r}; valid figures: {', '.join(FIGURES)}")
-    return FIGURES[figure_id](profile)
+def fingerprint_file(run, build, profile: Profile) -> Path:
+    return paths.fingerprint_file(run.folder(build, profile))
+
+
+def figure_fingerprint(fig: experiments.Figure, profile: Profile) -> dict:
+    settings = dict(figure=fig.id, bootstrap_reps=profile.bootstrap_reps, seeds=list(profile.seeds))
+    code = fingerprint.code(FIGURE_CODE)
+    return dict(digest=fingerprint.digest([settings, code["digest"]]), settings=settings, code=code)
+
+
+def write_fingerprint(path: Path, fp: dict, tgt: Path) -> bool:
+    """Write `fp` to `path` if it changed. A new or changed file makes `tgt` out of date for Make, except
+    when `tgt` was made with exactly this fingerprint: then the file is dated just before it. True if written."""
+    text = json.dumps(fp, indent=1, sort_keys=True) + "\n"
+    if path.exists() and path.read_text() == text:
+        return False
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+    made = paths.made_with_file(tgt.parent)
+    if tgt.exists() and made.exists():
+        try:
+            same = json.loads(made.read_text()).get("digest") == fp["digest"]
+        except ValueError:
+            same = False
+        if same:
+            t = tgt.stat().st_mtime - 1
+            os.utime(path, (t, t))
+    return True
+
+
+def write_fingerprints(profile: Profile, build: str) -> None:
+    for r in experiments.all_runs(profile):
+        write_fingerprint(fingerprint_file(r, build, profile), r.fingerprint(profile), target(r, build, profile))
+    for f in experiments.FIGURES.values():
+        tgt = figure_target(f, build, profile)
+        write_fingerprint(figure_fingerprint_file(f, build, profile), figure_fingerprint(f, profile), tgt)
+
+
+def figure_target(fig, build, profile: Profile) -> Path:
+    return paths.figures_dir(build, profile.name) / f"{fig.id}.ipynb"
+
+
+def figure_fingerprint_file(fig, build, profile: Profile) -> Path:
+    return paths.figures_dir(build, profile.name) / f"{fig.id}.fingerprint.json"
 
 
 def slurm_args(profile: Profile, frames: int) -> str:
@@ -139,61 +93,78 @@ def slurm_args(profile: Profile, frames: int) -> str:
     return f"--cpus-per-task={r.cpus} --mem={r.mem_gb}G --time={r.time_limit_minutes(frames)}{gpu}"
 
 
-def all_runs(profile: Profile) -> list:
-    """Every run of every figure, each once, the runs they need included, in a stable order."""
-    seen, order = set(), []
-
-    def visit(run):
-        for need in run.needs():
-            visit(need)
-        if run not in seen:
-            seen.add(run)
-            order.append(run)
-
-    for f in FIGURES:
-        for r in get_figure_runs(f, profile):
-            visit(r)
-    return order
-
-
-def _rule(tgt: Path, notebook: str, params: str, deps: list[Path], slurm: str) -> list[str]:
+def _rule(tgt: Path, notebook: str, params: str, deps: list[Path], slurm: str, name: str, index: str) -> list[str]:
     return [f"{tgt}: SLURM_ARGS = {slurm}",
+            f"{tgt}: RUN_NAME = {name}",
+            f"{tgt}: RUN_INDEX = {index}",
             f"{tgt}: notebooks/{notebook}.ipynb $(VENV_STAMP)" + "".join(f" {d}" for d in deps),
             f"\t$(call notebook,notebooks/{notebook}.ipynb,{params})", ""]
 
 
 def makefile(profile: Profile, build: str) -> str:
     """Rules for every run and figure of `profile`. Each target is an executed notebook, which the
-    Makefile's `notebook` macro writes last and atomically; the run's tables sit beside it."""
+    Makefile's `notebook` macro writes last and atomically; the run's tables sit beside it. Each target
+    also depends on its fingerprint file, which `write_fingerprints` rewrites only when it changes."""
     lines = [f"# generated by `python -m paperlib.dag --profile {profile.name} --build {build}`; do not edit", ""]
-    runs = all_runs(profile)
-    for r in runs:
+    runs = experiments.all_runs(profile)
+    fingerprints = []
+    for i, r in enumerate(runs, 1):
+        fp = fingerprint_file(r, build, profile)
+        fingerprints.append(str(fp))
         lines += _rule(target(r, build, profile), r.notebook, r.params(),
-                       [target(n, build, profile) for n in r.needs()], slurm_args(profile, r.frames(profile)))
+                       [fp, *[target(n, build, profile) for n in r.needs()]],
+                       slurm_args(profile, r.frames(profile)), r.name, f"{i}/{len(runs)}")
     figure_targets = []
-    for f in FIGURES:
-        tgt = paths.figures_dir(build, profile.name) / f"{f}.ipynb"
+    for f in experiments.FIGURES.values():
+        tgt = figure_target(f, build, profile)
+        fp = figure_fingerprint_file(f, build, profile)
+        fingerprints.append(str(fp))
         figure_targets.append(str(tgt))
-        lines += _rule(tgt, "figures", f"-p figure_id {f}",
-                       [target(r, build, profile) for r in get_figure_runs(f, profile)], slurm_args(profile, 0))
-        lines += [f".PHONY: {f}", f"{f}: {tgt}", ""]
+        lines += _rule(tgt, "figures", f"-p figure_id {f.id}",
+                       [fp, *[target(r, build, profile) for r in f.runs(profile)]], slurm_args(profile, 0),
+                       f"figure {f.id}", "")
+        lines += [f".PHONY: {f.id}", f"{f.id}: {tgt}", ""]
     for d in sorted({r.domain for r in runs if isinstance(r, PretrainRun)}):
         deps = " ".join(str(target(r, build, profile)) for r in runs if isinstance(r, PretrainRun) and r.domain == d)
         lines += [f".PHONY: pretrain-{d}", f"pretrain-{d}: {deps}", ""]
+    # a fingerprint file deleted with its run folder is written again (the run is then out of date)
+    lines += ["FINGERPRINTS := " + " ".join(fingerprints), "",
+              "$(FINGERPRINTS):",
+              f"\t$(PY) -m paperlib.dag --profile {profile.name} --build {build} --fingerprints-only", ""]
     lines += ["FIGURE_TARGETS := " + " ".join(figure_targets), ""]
     return "\n".join(lines)
 
 
+def make_help() -> str:
+    """`make help`: the targets and variables, one line each, from the registry."""
+    width = 22
+    out = ["Figures and tables (each builds just the runs it needs):"]
+    out += [f"  make {f.id:<{width - 5}} {f.title}" for f in experiments.FIGURES.values()]
+    out += [f"  make {'pretrain-<domain>':<{width - 5}} DIAYN pretraining of one domain (walker, quadruped, jaco)", "",
+            "Tools:"]
+    out += [f"  make {t:<{width - 5}} {what}" for t, what in TOOLS.items()]
+    out += ["", "Variables (make all PROFILE=medium, ...):"]
+    out += [f"  {v:<{width}} {what}" for v, what in VARIABLES.items()]
+    return "\n".join(out) + "\n"
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--profile", required=True)
+    ap.add_argument("--profile")
     ap.add_argument("--build", default="build")
+    ap.add_argument("--fingerprints-only", action="store_true", help="only (re)write the fingerprint files")
+    ap.add_argument("--make-help", action="store_true", help="print `make help`")
     args = ap.parse_args(argv)
+    if args.make_help:
+        sys.stdout.write(make_help())
+        return
     try:
-        profile = get_profile(args.profile)
+        profile = get_profile(args.profile or "")
     except ValueError as e:
         sys.exit(f"error: {e}")
-    sys.stdout.write(makefile(profile, args.build))
+    write_fingerprints(profile, args.build)
+    if not args.fingerprints_only:
+        sys.stdout.write(makefile(profile, args.build))
 
 
 if __name__ == "__main__":

@@ -1,21 +1,25 @@
 """What pretraining learned: one rollout per skill, body-coordinate trajectories and filmstrips."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import torch
 
 from . import envs
 from .agents import Actor
-from .training import SkillSchedule
+from .skills import one_hot
 
 
-def skill_rollouts(snapshot: dict, steps: int = 200, seed: int = 0, frames_per_skill: int = 0,
+def skill_rollouts(snapshot: dict | str | Path, steps: int = 200, seed: int = 0, frames_per_skill: int = 0,
                    render_size: int = 64) -> dict:
     """Run each skill for `steps` steps with the mean action; record qpos and, optionally, images.
 
     Returns {"joint_names": [...], "qpos": [skills, steps, nq], "images": [skills, frames, H, W, 3] or None}.
     Images need headless rendering (EGL); without it `images` is None and `render_error` says why.
     """
+    if not isinstance(snapshot, dict):
+        snapshot = torch.load(snapshot, map_location="cpu", weights_only=False)
     cfg = snapshot["agent_config"]
     k = cfg["skill_dim"]
     actor = Actor(snapshot["obs_dim"], k, snapshot["action_dim"], cfg["hidden_dim"])
@@ -25,7 +29,7 @@ def skill_rollouts(snapshot: dict, steps: int = 200, seed: int = 0, frames_per_s
     qpos, images, render_error = [], [], None
     shot_at = set(np.linspace(0, steps - 1, frames_per_skill).astype(int)) if frames_per_skill else set()
     for skill in range(k):
-        meta = SkillSchedule("best", k, 0, None, skill).episode_start()
+        meta = one_hot(skill, k)
         ts = env.reset()
         physics = env.physics  # composer tasks may rebuild the physics at reset
         traj, shots = [], []

@@ -1,6 +1,7 @@
 """The 12 URLB tasks (walker, quadruped, jaco) as flat-obs dm_env environments with recomputable rewards."""
 
 import collections
+import functools
 
 import dm_env
 import numpy as np
@@ -320,3 +321,10 @@ class TaskEnv(_Wrapper):
 def make_env(task: str, seed: int) -> TaskEnv:
     """Builds one of the 12 tasks, deterministic given `seed`."""
     return TaskEnv(task, seed)
+
+
+@functools.lru_cache(maxsize=None)
+def dims(task: str) -> tuple[int, int]:
+    """(observation size, action size) of a task."""
+    env = make_env(task, 0)
+    return env.obs_dim, env.action_dim

@@ -4,6 +4,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from .networks import Discriminator
+
 
 class SkillHead(nn.Module):
     """Maps (obs, meta) to the skill input z̃ of width `out_dim`.
@@ -61,8 +63,6 @@ class Controller(SkillHead):
 
     def __init__(self, obs_dim: int, skill_dim: int, hidden: int):
         super().__init__()
-        from .agents import Discriminator  # same network as q(z|s)
-
         self.out_dim = skill_dim
         self.g = Discriminator(obs_dim, skill_dim, hidden)
 

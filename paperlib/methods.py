@@ -1,7 +1,99 @@
-"""The fine-tuning methods of thesis Table 3.1: one registry that notebooks, the DAG and table-3.1 read."""
+"""The fine-tuning methods of thesis Table 3.1: each one object that carries all that differs between methods."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
+
+from . import skills
+
+# torch stays out of this module's imports (the DAG generator reads the registry): the heads are
+# built by functions that import paperlib.fusion when called.
+
+
+def _source_digest(obj) -> str:
+    import hashlib
+    import inspect
+
+    return hashlib.sha256(inspect.getsource(obj).encode()).hexdigest()[:12]
+
+
+def _fusion():
+    from . import fusion
+
+    return fusion
+
+
+# ---- how a run picks the meta it acts with (and stores in the replay buffer) ----------------------
+@dataclass(frozen=True)
+class NoSkill:
+    """No meta: the head makes z̃ from nothing (DDPG) or from its own parameters (fusion)."""
+
+    profile_settings = ()  # the profile's numbers this choice reads (part of its runs' fingerprints)
+
+    def meta_dim(self, skill_dim: int) -> int:
+        return 0
+
+    def schedules(self, skill_dim, every, rng, eval_rng, best_skill):
+        return skills.NoSkill(), skills.NoSkill()
+
+
+@dataclass(frozen=True)
+class ResampledSkill:
+    """URLB's DIAYN fine-tuning: a uniform one-hot, redrawn every `skill_every` steps and at episode start."""
+
+    profile_settings = ()  # skill_every is an agent setting, fingerprinted with the agent
+
+    def meta_dim(self, skill_dim: int) -> int:
+        return skill_dim
+
+    def schedules(self, skill_dim, every, rng, eval_rng, best_skill):
+        return skills.UniformOneHot(skill_dim, every, rng), skills.UniformOneHot(skill_dim, every, eval_rng)
+
+
+@dataclass(frozen=True)
+class BestSkill:
+    """Original DIAYN: the one-hot of the skill with the best task return, chosen once before training."""
+
+    profile_settings = ("orig_diayn_select_episodes",)
+
+    def meta_dim(self, skill_dim: int) -> int:
+        return skill_dim
+
+    def schedules(self, skill_dim, every, rng, eval_rng, best_skill):
+        z = skills.one_hot(best_skill(), skill_dim)
+        return skills.FixedSkill(z), skills.FixedSkill(z)
+
+
+# ---- the skill heads (z̃ from obs and meta; see fusion.py) -----------------------------------------
+def pass_through(obs_dim, skill_dim, hidden, meta_dim):
+    return _fusion().PassThrough(meta_dim)
+
+
+def uniform_mix(obs_dim, skill_dim, hidden, meta_dim):
+    return _fusion().UniformMix(skill_dim)
+
+
+def learned_mix(obs_dim, skill_dim, hidden, meta_dim):
+    return _fusion().LearnedMix(skill_dim)
+
+
+def controller(obs_dim, skill_dim, hidden, meta_dim):
+    return _fusion().Controller(obs_dim, skill_dim, hidden)
+
+
+# ---- which pretrained weights carry over --------------------------------------------------------
+def urlb_start(agent, snap: dict) -> None:
+    """As URLB: the pretrained actor and critic trunk carry over; the Q heads start fresh."""
+    agent.actor.load_state_dict(snap["actor"])
+    trunk = {k[len("trunk."):]: v for k, v in snap["critic"].items() if k.startswith("trunk.")}
+    agent.critic.trunk.load_state_dict(trunk)
+    agent.critic_target.load_state_dict(agent.critic.state_dict())
+
+
+def urlb_start_controller_from_discriminator(agent, snap: dict) -> None:
+    """URLB's start, and the controller g initialised from DIAYN's discriminator q(z|s)."""
+    urlb_start(agent, snap)
+    agent.head.g.load_state_dict(snap["discriminator"])
 
 
 @dataclass(frozen=True)
@@ -11,43 +103,58 @@ class Method:
     klass: str  # baseline / sequential / fusion
     skill_input: str  # what is fed as z̃
     trained: str  # what fine-tuning trains
-    pretrained: bool  # starts from the DIAYN snapshot
-    # How the training loop picks the stored meta when acting:
-    #   "none": no meta; "resample": one-hot ~ Uniform every skill_every steps and at episode start;
-    #   "best": the fixed one-hot chosen by evaluating every skill on the task first.
-    skill_schedule: str
-    head: str  # which fusion head maps (obs, meta) to z̃: pass / uniform / learned / controller
+    skills: NoSkill | ResampledSkill | BestSkill = NoSkill()
+    head: Callable = pass_through  # (obs_dim, skill_dim, hidden, meta_dim) -> fusion.SkillHead
+    start_from: Callable | None = None  # (agent, snapshot) -> None; None: trained from scratch
+
+    @property
+    def pretrained(self) -> bool:
+        """Starts from the DIAYN snapshot."""
+        return self.start_from is not None
 
     def meta_dim(self, skill_dim: int) -> int:
-        return skill_dim if self.skill_schedule in ("resample", "best") else 0
+        return self.skills.meta_dim(skill_dim)
 
     def make_head(self, obs_dim: int, skill_dim: int, hidden: int):
-        from . import fusion  # torch stays out of the DAG generator's imports
+        return self.head(obs_dim, skill_dim, hidden, self.meta_dim(skill_dim))
 
-        if self.head == "pass":
-            return fusion.PassThrough(self.meta_dim(skill_dim))
-        if self.head == "uniform":
-            return fusion.UniformMix(skill_dim)
-        if self.head == "learned":
-            return fusion.LearnedMix(skill_dim)
-        return fusion.Controller(obs_dim, skill_dim, hidden)
+    def definition(self) -> dict:
+        """What defines the method's behaviour: its parts by name and source (its runs' fingerprints hold it)."""
+        parts = dict(skills=type(self.skills), head=self.head, start_from=self.start_from)
+        return dict(name=self.name, **{k: None if v is None else f"{v.__name__}:{_source_digest(v)}"
+                                       for k, v in parts.items()}, method_class=_source_digest(Method))
 
 
-METHODS: dict[str, Method] = {m.name: m for m in [
-    Method("ddpg", "DDPG (scratch)", "baseline", "none", "actor, critic", False, "none", "pass"),
+METHODS: dict[str, Method] = {}
+
+
+def register(method: Method) -> Method:
+    """Add a method to the registry (the notebooks, the DAG, table 3.1 and the figures read it)."""
+    if method.name in METHODS:
+        raise ValueError(f"method {method.name!r} is already registered")
+    METHODS[method.name] = method
+    return method
+
+
+for _m in [
+    Method("ddpg", "DDPG (scratch)", "baseline", "none", "actor, critic"),
     Method("urlb_diayn", "DIAYN (URLB)", "sequential",
            "one-hot z ~ Uniform, resampled every 50 steps and at episode start", "actor, critic",
-           True, "resample", "pass"),
+           skills=ResampledSkill(), start_from=urlb_start),
     Method("orig_diayn", "DIAYN (orig.)", "sequential",
-           "one-hot z* fixed: the best skill on the task reward", "actor, critic", True, "best", "pass"),
-    Method("same", "Same (ours)", "fusion", "(1/16)·1, fixed", "actor, critic", True, "none", "uniform"),
+           "one-hot z* fixed: the best skill on the task reward", "actor, critic",
+           skills=BestSkill(), start_from=urlb_start),
+    Method("same", "Same (ours)", "fusion", "(1/16)·1, fixed", "actor, critic",
+           head=uniform_mix, start_from=urlb_start),
     Method("simple", "Simple (ours)", "fusion", "softmax(w), w init uniform", "w, actor, critic",
-           True, "none", "learned"),
+           head=learned_mix, start_from=urlb_start),
     Method("scratch_ctrl", "Scratch controller (ours)", "fusion", "softmax(g(s)), g new",
-           "g, actor, critic", True, "none", "controller"),
+           "g, actor, critic", head=controller, start_from=urlb_start),
     Method("diayn_ctrl", "DIAYN controller (ours)", "fusion",
-           "softmax(g(s)), g initialised from q(z|s)", "g, actor, critic", True, "none", "controller"),
-]}
+           "softmax(g(s)), g initialised from q(z|s)", "g, actor, critic",
+           head=controller, start_from=urlb_start_controller_from_discriminator),
+]:
+    register(_m)
 
 
 def get_method(name: str) -> Method:

@@ -9,7 +9,7 @@ def pretrain_dir(build: str | Path, profile: str, domain: str, seed: int) -> Pat
 
 
 def snapshot_path(build: str | Path, profile: str, domain: str, seed: int, frame: int) -> Path:
-    return pretrain_dir(build, profile, domain, seed) / f"snapshot_{frame}.pt"
+    return snapshot_path_in(pretrain_dir(build, profile, domain, seed), frame)
 
 
 def finetune_dir(build: str | Path, profile: str, task: str, method: str, seed: int, frames: int) -> Path:
@@ -23,3 +23,18 @@ def figures_dir(build: str | Path, profile: str) -> Path:
 
 def contrastive_dir(build: str | Path, profile: str, domain: str, objective: str, seed: int) -> Path:
     return Path(build) / profile / "contrastive" / domain / objective / f"seed{seed}"
+
+
+def snapshot_path_in(run_folder: str | Path, frame: int) -> Path:
+    """The one rule for a snapshot's file name, in its run's folder."""
+    return Path(run_folder) / f"snapshot_{frame}.pt"
+
+
+def fingerprint_file(folder: str | Path) -> Path:
+    """The DAG's record of what the run in `folder` should be made with (its Make target depends on it)."""
+    return Path(folder) / "settings.fingerprint.json"
+
+
+def made_with_file(folder: str | Path) -> Path:
+    """Written by a run when it finishes: the fingerprint of what made its result."""
+    return Path(folder) / "made_with.json"

@@ -3,18 +3,35 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")  # headless by default; notebooks show the saved files
+# No matplotlib.use() here: a notebook keeps its inline backend (so its plots show), and a script
+# without a display gets Agg from matplotlib's own fallback.
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 import seaborn as sns
 
-from . import dag, evaluation, paths
-from .config import Profile, get_profile
+from dataclasses import dataclass
+
+from . import evaluation
+from .config import Profile
 from .methods import METHODS
-from .results import aggregate_over_seeds, atomic_write, final_returns, read_eval_curves, write_table
+from .results import aggregate_over_seeds, atomic_write, final_returns, write_table
+
+# One colour per method in every figure, in the registry's order (a new method gets the next colour).
+METHOD_COLOURS: dict[str, tuple] = dict(zip(METHODS, sns.color_palette("tab10", max(10, len(METHODS)))))
+
+
+@dataclass
+class FigureInputs:
+    """What a figure is drawn from: the experiment registry's record and the runs' results, read for it."""
+
+    figure_id: str
+    title: str
+    profile: Profile
+    description: str  # profile, frames and seeds, for captions
+    curves: pd.DataFrame  # the fine-tuning runs' eval tables
+    zero_shot: pd.DataFrame  # the contrastive runs' zero-shot tables
+    methods: list  # the fine-tuning methods, in the order the figure's record lists them
 
 
 def _out(folder: Path, figure_id: str, suffix: str) -> Path:
@@ -35,7 +52,7 @@ def return_curves(curves: pd.DataFrame, title: str, ax=None):
     agg = aggregate_over_seeds(curves)
     if ax is None:
         _, ax = plt.subplots(figsize=(6.4, 4.2))
-    palette = dict(zip(METHODS, sns.color_palette("tab10", len(METHODS))))
+    palette = METHOD_COLOURS
     order = [m for m in METHODS if m in set(agg["method"])]  # registry order, as in Table 3.1
     for method in order:
         g = agg[agg["method"] == method]
@@ -67,45 +84,128 @@ def _write_tables(t: pd.DataFrame, folder: Path, figure_id: str, caption: str, l
             write_table(t, _out(folder, figure_id, ".csv"))]
 
 
-def _describe(profile: Profile, runs) -> str:
-    budgets = sorted({r.budget for r in runs if isinstance(r, dag.FinetuneRun)})
-    return (f"profile={profile.name}, {'/'.join(map(str, budgets))} fine-tuning frames, "
-            f"{profile.pretrain_frames} pretraining frames, seeds={sorted({r.seed for r in runs})}")
+def _compare(a: str, b: str, stats: pd.DataFrame) -> tuple[float, str]:
+    """(difference in combined standard errors, a phrase) of method a's final mean against b's."""
+    ma, sa = stats.loc[a, "mean"], stats.loc[a, "se"]
+    mb, sb = stats.loc[b, "mean"], stats.loc[b, "se"]
+    se = float(np.hypot(sa, sb))
+    z = (ma - mb) / se if se > 0 else float("inf") * np.sign(ma - mb)
+    return z, f"{a} {ma:.0f} ± {sa:.0f} vs {b} {mb:.0f} ± {sb:.0f}: {ma - mb:+.0f}, {z:+.1f} s.e."
 
 
-def _curve_figure(figure_id, profile, runs, curves, folder, build):
-    what = {"figure-4.2": "fine-tuning on walker_run (thesis Fig. 4.2)",
-            "figure-4.3": "long fine-tuning on walker_run (thesis Fig. 4.3)"}[figure_id]
-    fig = return_curves(curves, f"{what}\n{_describe(profile, runs)}, mean ± s.e.")
-    finals = final_returns(curves).groupby("method")["episode_return"].agg(["mean", "sem", "count"]).reset_index()
-    return [*_save(fig, folder, figure_id), write_table(curves, _out(folder, figure_id, "_curves.csv")),
-            write_table(finals, _out(folder, figure_id, "_final.csv"))]
+def _claim(a: str, b: str, stats: pd.DataFrame, z_needed: float = 2.0) -> str:
+    """The thesis says a > b: does the data agree (a ahead by > z_needed combined s.e.), disagree, or not tell?"""
+    if a not in stats.index or b not in stats.index:
+        return f"- {a} > {b}: not run"
+    z, phrase = _compare(a, b, stats)
+    word = "agrees" if z > z_needed else "disagrees" if z < -z_needed else "cannot tell"
+    return f"- {a} > {b}: **{word}** ({phrase})"
 
 
-def _table_a1(figure_id, profile, runs, curves, folder, build):
-    paper = evaluation.paper_table()
+def final_stats(curves: pd.DataFrame) -> pd.DataFrame:
+    """Per method: mean, s.e. and seeds of the return at the last evaluated frame."""
     finals = final_returns(curves)
-    t = evaluation.table_a1(finals, dag.TWELVE_TASK_METHODS, paper)
+    g = finals.groupby("method")
+    out = pd.DataFrame(dict(mean=g["episode_return"].mean(), se=g["episode_return"].sem().fillna(0.0),
+                            seeds=g["seed"].nunique(), frame=g["frame"].max()))
+    return out.sort_values("mean", ascending=False)
+
+
+def _scale_note(profile: Profile) -> str:
+    paper_pretrain, paper_hidden = 2_000_000, 1024
+    return (f"Scale against the thesis: pretraining {profile.pretrain_frames:,} frames "
+            f"({paper_pretrain / profile.pretrain_frames:.0f}x shorter than its 2M), networks of width "
+            f"{profile.agent.hidden_dim} ({paper_hidden / profile.agent.hidden_dim:.0f}x narrower than its 1024), "
+            f"{len(profile.seeds)} seeds (it: 3). With so few seeds a standard error is a rough guide: "
+            f"'agrees' needs a gap of more than 2 combined standard errors.")
+
+
+def verdict_4_2(stats: pd.DataFrame, profile: Profile) -> str:
+    """What figure 4.2's data shows, and the thesis's ordering (same ≈ simple > controllers ≈ orig_diayn >
+    ddpg > urlb_diayn at 100k frames) claim by claim."""
+    frame = int(stats["frame"].max())
+    lines = [f"**Final return at {frame:,} fine-tuning frames** (mean ± s.e. over seeds), best first: "
+             + "; ".join(f"{m} {r['mean']:.0f} ± {r['se']:.0f} (n={r['seeds']})" for m, r in stats.iterrows()) + ".", ""]
+    if "urlb_diayn" in stats.index:
+        for m in ("same", "simple"):
+            if m in stats.index:
+                z, phrase = _compare(m, "urlb_diayn", stats)
+                lines.append(f"- {m} {'beats' if z > 0 else 'does not beat'} urlb_diayn: {phrase}.")
+    if "ddpg" in stats.index:
+        for m in stats.index.drop("ddpg"):
+            z, phrase = _compare(m, "ddpg", stats)
+            where = "above" if z > 2 else "below" if z < -2 else "level with (within 2 s.e.)"
+            lines.append(f"- {m} is {where} DDPG from scratch: {phrase}.")
+    lines += ["", "**Against the thesis's figure 4.2** (same ≈ simple > controllers ≈ orig_diayn > ddpg > urlb_diayn):"]
+    claims = [("same", "urlb_diayn"), ("simple", "urlb_diayn"), ("same", "ddpg"), ("simple", "ddpg"),
+              ("ddpg", "urlb_diayn"), ("same", "scratch_ctrl"), ("same", "diayn_ctrl"), ("simple", "scratch_ctrl"),
+              ("simple", "diayn_ctrl"), ("orig_diayn", "ddpg"), ("scratch_ctrl", "ddpg"), ("diayn_ctrl", "ddpg")]
+    lines += [_claim(a, b, stats) for a, b in claims]
+    return "\n".join(lines + ["", _scale_note(profile)]) + "\n"
+
+
+def verdict_4_3(stats: pd.DataFrame, profile: Profile) -> str:
+    """Figure 4.3's claim: state-aware (controllers) overtake state-agnostic (same, simple) by 2M frames,
+    diayn_ctrl above scratch_ctrl; what this length can and cannot show."""
+    frame = int(stats["frame"].max())
+    lines = [f"**Final return at {frame:,} fine-tuning frames** (mean ± s.e.), best first: "
+             + "; ".join(f"{m} {r['mean']:.0f} ± {r['se']:.0f} (n={r['seeds']})" for m, r in stats.iterrows()) + ".", "",
+             f"**Against the thesis's figure 4.3** (2M frames: the state-aware controllers end above the "
+             f"state-agnostic mixes, diayn_ctrl above scratch_ctrl; at 100k the mixes lead). This run stops at "
+             f"{frame / 2_000_000:.1%} of the thesis's length, so whether the controllers overtake later cannot be "
+             f"seen here; what can be seen is the early phase, where the thesis has the mixes ahead:"]
+    lines += [_claim(a, b, stats) for a, b in [("same", "scratch_ctrl"), ("same", "diayn_ctrl"),
+                                              ("simple", "scratch_ctrl"), ("simple", "diayn_ctrl"),
+                                              ("diayn_ctrl", "scratch_ctrl")]]
+    return "\n".join(lines + ["", _scale_note(profile)]) + "\n"
+
+
+def _curve_figure(data: FigureInputs, folder: Path, verdict) -> list[Path]:
+    fig = return_curves(data.curves, f"{data.title}\n{data.description}, mean ± s.e.")
+    stats = final_stats(data.curves)
+    finals = stats.reset_index()[["method", "mean", "se", "seeds", "frame"]]
+    return [*_save(fig, folder, data.figure_id), write_table(data.curves, _out(folder, data.figure_id, "_curves.csv")),
+            write_table(finals, _out(folder, data.figure_id, "_final.csv")),
+            _write_text(_out(folder, data.figure_id, "_verdict.md"), verdict(stats, data.profile))]
+
+
+def figure_4_2(data: FigureInputs, folder: Path) -> list[Path]:
+    return _curve_figure(data, folder, verdict_4_2)
+
+
+def figure_4_3(data: FigureInputs, folder: Path) -> list[Path]:
+    return _curve_figure(data, folder, verdict_4_3)
+
+
+def table_3_1_files(data: FigureInputs, folder: Path) -> list[Path]:
+    return _write_tables(table_3_1(), folder, data.figure_id,
+                         "Fine-tuning methods (thesis Table 3.1), generated from paperlib.methods.METHODS.",
+                         "tab:methods")
+
+
+def table_a1(data: FigureInputs, folder: Path) -> list[Path]:
+    paper = evaluation.paper_table()
+    t = evaluation.table_a1(final_returns(data.curves), data.methods, paper)
     shown = [c for c in t.columns if not c.endswith(("_mean", "_se", "_seeds"))]
-    caption = (f"Table A.1 reproduced: return after fine-tuning ({_describe(profile, runs)}); paper values "
-               f"(1e5 fine-tuning frames after 2e6 pretraining, 3 seeds) beside ours, mean ± s.e. over seeds. "
-               + evaluation.verdict(evaluation.wins(t, paper)))
-    return [*_write_tables(t[shown], folder, figure_id, caption, "tab:twelve-tasks"),
-            write_table(t, _out(folder, figure_id, "_full.csv")),
-            _write_text(_out(folder, figure_id, "_verdict.txt"), evaluation.verdict(evaluation.wins(t, paper)) + "\n")]
+    verdict = evaluation.verdict(evaluation.wins(t, paper))
+    caption = (f"Table A.1 reproduced: return after fine-tuning ({data.description}); paper values "
+               f"(1e5 fine-tuning frames after 2e6 pretraining, 3 seeds) beside ours, mean ± s.e. over seeds. " + verdict)
+    return [*_write_tables(t[shown], folder, data.figure_id, caption, "tab:twelve-tasks"),
+            write_table(t, _out(folder, data.figure_id, "_full.csv")),
+            _write_text(_out(folder, data.figure_id, "_verdict.txt"), verdict + "\n")]
 
 
-def _figure_4_4(figure_id, profile, runs, curves, folder, build):
-    methods = list(dag.TWELVE_TASK_METHODS)
-    norm = evaluation.normalised_finals(final_returns(curves))
+def figure_4_4(data: FigureInputs, folder: Path) -> list[Path]:
+    methods, reps = data.methods, data.profile.bootstrap_reps
+    norm = evaluation.normalised_finals(final_returns(data.curves))
     scores = evaluation.score_matrix(norm, methods)
-    agg = evaluation.aggregates(scores, profile.bootstrap_reps)
+    agg = evaluation.aggregates(scores, reps)
     thresholds = np.linspace(0.0, 1.2, 61)
-    prof, prof_ci = evaluation.performance_profile(scores, thresholds, profile.bootstrap_reps)
+    prof, prof_ci = evaluation.performance_profile(scores, thresholds, reps)
 
     fig = plt.figure(figsize=(15, 8.5))
     grid = fig.add_gridspec(2, 12, hspace=0.45, wspace=1.2)  # top: 3 domains x 4 columns; bottom: 4 x 3
-    palette = dict(zip(methods, sns.color_palette("tab10", len(methods))))
+    palette = METHOD_COLOURS
     for i, domain in enumerate(("walker", "quadruped", "jaco")):
         ax = fig.add_subplot(grid[0, 4 * i:4 * i + 4])
         d = norm[norm["domain"] == domain]
@@ -131,48 +231,38 @@ def _figure_4_4(figure_id, profile, runs, curves, folder, build):
         ax.fill_between(thresholds, prof_ci[m][0], prof_ci[m][1], color=palette[m], alpha=0.2)
     ax.set(title="performance profile", xlabel="normalised score τ", ylabel="fraction of runs > τ")
     ax.legend(fontsize=7)
-    fig.suptitle(f"Expert-normalised return on the 12 URLB tasks (thesis Fig. 4.4); {_describe(profile, runs)}",
-                 fontsize=10)
-    return [*_save(fig, folder, figure_id), write_table(norm, _out(folder, figure_id, "_normalised.csv")),
-            write_table(agg, _out(folder, figure_id, "_aggregates.csv"))]
+    fig.suptitle(f"{data.title}; {data.description}", fontsize=10)
+    return [*_save(fig, folder, data.figure_id), write_table(norm, _out(folder, data.figure_id, "_normalised.csv")),
+            write_table(agg, _out(folder, data.figure_id, "_aggregates.csv"))]
 
 
-def _figure_contrastive(figure_id, profile, runs, curves, folder, build):
+def figure_contrastive(data: FigureInputs, folder: Path) -> list[Path]:
     """Zero-shot return of method B per task, beside a random policy and `same` fine-tuned."""
-    zero = read_eval_curves([dag.zero_shot_table(build, profile, r) for r in runs
-                             if isinstance(r, dag.ContrastiveRun)])
-    tuned = final_returns(curves).assign(method=lambda d: "same, fine-tuned " + d["frame"].astype(str) + " frames")
-    rows = pd.concat([zero[["task", "method", "seed", "episode_return"]],
-                      tuned[["task", "method", "seed", "episode_return"]]], ignore_index=True)
+    tuned = final_returns(data.curves).assign(
+        method=lambda d: "same, fine-tuned " + d["frame"].astype(str) + " frames")
+    cols = ["task", "method", "seed", "episode_return"]
+    rows = pd.concat([data.zero_shot[cols], tuned[cols]], ignore_index=True)
     # the random policy is evaluated in every contrastive run: keep one set per seed
     rows = rows.drop_duplicates(["task", "method", "seed"])
     fig, ax = plt.subplots(figsize=(8, 4.2))
     sns.barplot(rows, x="task", y="episode_return", hue="method", errorbar="se", ax=ax,
                 order=sorted(rows["task"].unique()))
-    ax.set(xlabel="", ylabel="episode return",
-           title=f"Zero-shot adaptation of the contrastive representation (thesis Sec. 3.2)\n{_describe(profile, runs)}, "
-                 f"mean ± s.e. over seeds")
+    ax.set(xlabel="", ylabel="episode return", title=f"{data.title}\n{data.description}, mean ± s.e. over seeds")
     ax.legend(fontsize=7)
     summary = rows.groupby(["task", "method"])["episode_return"].agg(["mean", "sem", "count"]).reset_index()
-    return [*_save(fig, folder, figure_id), write_table(rows, _out(folder, figure_id, "_returns.csv")),
-            write_table(summary, _out(folder, figure_id, "_summary.csv"))]
+    return [*_save(fig, folder, data.figure_id), write_table(rows, _out(folder, data.figure_id, "_returns.csv")),
+            write_table(summary, _out(folder, data.figure_id, "_summary.csv"))]
 
 
-_DRAW = {"figure-4.2": _curve_figure, "figure-4.3": _curve_figure, "figure-4.4": _figure_4_4,
-         "table-A.1": _table_a1, "figure-contrastive": _figure_contrastive}
+def show(files) -> None:
+    """Display a figure's written files in a notebook: its images and its markdown tables and verdicts."""
+    from IPython.display import Image, Markdown, display
 
-
-def make_figure(figure_id: str, profile: str | Profile, build: str | Path = "build") -> list[Path]:
-    """Draw `figure_id` for `profile` from its runs; returns the files written."""
-    profile = get_profile(profile) if isinstance(profile, str) else profile
-    runs = dag.get_figure_runs(figure_id, profile)
-    folder = paths.figures_dir(build, profile.name)
-    if figure_id == "table-3.1":
-        return _write_tables(table_3_1(), folder, figure_id,
-                             "Fine-tuning methods (thesis Table 3.1), generated from paperlib.methods.METHODS.",
-                             "tab:methods")
-    curves = read_eval_curves([dag.eval_table(build, profile, r) for r in runs if isinstance(r, dag.FinetuneRun)])
-    return _DRAW[figure_id](figure_id, profile, runs, curves, folder, build)
+    for f in map(Path, files):
+        print(f)
+        shown = {".png": lambda: Image(filename=str(f)), ".md": lambda: Markdown(f.read_text())}.get(f.suffix)
+        if shown is not None:
+            display(shown())
 
 
 def pretraining_diagnostics(metrics: pd.DataFrame, title: str = ""):
@@ -204,9 +294,10 @@ def skill_trajectories(rollouts: dict, coords=(0, 1), title: str = ""):
 
 
 def skill_filmstrip(rollouts: dict, title: str = ""):
-    """A row of frames per skill; None when rendering was not available."""
+    """A row of frames per skill; None (saying why) when rendering was not available."""
     images = rollouts["images"]
     if images is None:
+        print("no filmstrip: rendering unavailable here:", rollouts["render_error"])
         return None
     k, n = images.shape[:2]
     fig, axes = plt.subplots(k, n, figsize=(n * 0.9, k * 0.9), squeeze=False)

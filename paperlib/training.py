@@ -1,7 +1,9 @@
 """One training loop for both phases: reward-free DIAYN pretraining and fine-tuning on a task reward."""
 from __future__ import annotations
 
+import dataclasses
 import math
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -9,66 +11,16 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import torch
-from tqdm.auto import tqdm
 
-from . import checkpoint, envs
+from . import checkpoint, envs, fingerprint, paths
 from .agents import DDPGAgent, resolve_device
 from .config import Profile, get_profile
 from .methods import Method, get_method
 from .checkpoint import Checkpointer, check_disk_space, check_writable
 from .replay import ReplayBuffer
 from .results import code_version, write_json, write_table, atomic_write
-
-
-class SkillSchedule:
-    """The meta the agent acts with, by mode: "none"; "resample": a uniform one-hot, redrawn every `every`
-    steps and at episode start; "best": the one-hot of skill `fixed`; "fixed": the vector `fixed`; "sphere": z uniform on the sphere of radius
-    sqrt(dim), drawn at episode start (Algorithm 1 of the thesis, as FB normalises z)."""
-
-    def __init__(self, mode: str, skill_dim: int, every: int, rng: np.random.Generator | None, fixed=None):
-        self.mode, self.skill_dim, self.every, self.rng, self.fixed = mode, skill_dim, every, rng, fixed
-        self.meta = self._draw()
-
-    def _one_hot(self, k: int) -> np.ndarray:
-        z = np.zeros(self.skill_dim, np.float32)
-        z[k] = 1.0
-        return z
-
-    def _draw(self) -> np.ndarray:
-        if self.mode == "none":
-            return np.zeros(0, np.float32)
-        if self.mode == "best":
-            return self._one_hot(self.fixed)
-        if self.mode == "fixed":
-            return np.asarray(self.fixed, np.float32)
-        if self.mode == "sphere":
-            z = self.rng.standard_normal(self.skill_dim)
-            return (z * np.sqrt(self.skill_dim) / np.linalg.norm(z)).astype(np.float32)
-        return self._one_hot(int(self.rng.integers(self.skill_dim)))
-
-    def episode_start(self) -> np.ndarray:
-        self.meta = self._draw()
-        return self.meta
-
-    def after_step(self, steps_in_episode: int) -> np.ndarray:
-        if self.mode == "resample" and steps_in_episode % self.every == 0:
-            self.meta = self._draw()
-        return self.meta
-
-
-def evaluate(env, agent: DDPGAgent, schedule: SkillSchedule, episodes: int) -> np.ndarray:
-    """Returns of `episodes` episodes acting with the mean action (no exploration noise)."""
-    returns = []
-    for _ in range(episodes):
-        ts, total, t = env.reset(), 0.0, 0
-        meta = schedule.episode_start()
-        while not ts.last():
-            ts = env.step(agent.act(ts.observation, meta, explore=False))
-            total += ts.reward
-            t += 1
-            meta = schedule.after_step(t)
-        returns.append(total)
-    return np.asarray(returns)
+from .rollouts import eval_seed, evaluate
+from .skills import FixedSkill, Schedule, UniformOneHot, one_hot
 
 
 @dataclass
@@ -83,17 +35,27 @@ class Run:
     frames: int
     out_dir: Path
     snapshot_frames: tuple[int, ...] = ()
+    fingerprint: dict = field(default_factory=dict)  # run_fingerprint(): settings, code digest
     info: dict = field(default_factory=dict)
 
     def tags(self) -> dict:
         return dict(phase=self.phase, task=self.task, method=self.method, seed=self.seed, profile=self.profile.name)
 
 
+def progress_bar(**kwargs):
+    """A live widget in JupyterLab; text lines where PAPERLIB_PROGRESS=text (the DAG's logs, for tail -f)."""
+    if os.environ.get("PAPERLIB_PROGRESS") == "text":
+        from tqdm import tqdm
+    else:
+        from tqdm.auto import tqdm
+    return tqdm(**kwargs)
+
+
 class RunInterrupted(KeyboardInterrupt):
     """A stop asked for by SIGTERM/SIGINT, after a checkpoint was written: re-run to resume."""
 
 
-def train(run: Run, env, eval_env, agent, schedule: SkillSchedule, eval_schedule: SkillSchedule,
+def train(run: Run, env, eval_env, agent, schedule: Schedule, eval_schedule: Schedule,
           rng: np.random.Generator, on_snapshot=None, progress: bool = True):
     """The loop both phases share. Returns (eval curve, training metrics) as tables.
 
@@ -119,6 +81,16 @@ def train(run: Run, env, eval_env, agent, schedule: SkillSchedule, eval_schedule
                 f"{state['frame']}) does not fit this agent: it was written by another version of paperlib or "
                 f"another config ({type(e).__name__}: {' '.join(str(e).split())[:300]}). It is left as it is; delete "
                 f"{ckpt.folder} to start this run afresh.") from e
+        if run.fingerprint and state.get("fingerprint", {}).get("digest") != run.fingerprint["digest"]:
+            then = state.get("fingerprint") or {}
+            diff = fingerprint.differences(then.get("settings", {}), run.fingerprint["settings"])
+            changed = [m for m, d in run.fingerprint["code"]["modules"].items()
+                       if then.get("code", {}).get("modules", {}).get(m) != d]
+            raise RuntimeError(
+                f"{run.phase} {run.task} {run.method} seed {run.seed}: the checkpoint in {ckpt.folder} (frame "
+                f"{state['frame']}) was written under other settings or code, and resuming would mix two versions in "
+                f"one result. Settings: {'; '.join(diff) or 'the same'}. Code changed in: {', '.join(changed) or 'none'}"
+                f". It is left as it is; delete {ckpt.folder} to start this run afresh.")
         replay.load_state_dict(state["replay"])
         checkpoint.set_rng_state(rng, state["rng"])
         checkpoint.set_rng_state(eval_schedule.rng, state["eval_rng"])
@@ -139,11 +111,12 @@ def train(run: Run, env, eval_env, agent, schedule: SkillSchedule, eval_schedule
     def save_checkpoint(frame):
         ckpt.save(frame, dict(
             complete=True, frame=frame, elapsed=time.perf_counter() - start, curve=curve, logged=logged,
+            fingerprint=run.fingerprint,
             info=run.info, agent=checkpoint.agent_state(agent), replay=replay.state_dict(),
             rng=checkpoint.rng_state(rng), eval_rng=checkpoint.rng_state(eval_schedule.rng),
             torch_rng=torch.get_rng_state(), env_rng=env.get_rng_state(), eval_env_rng=eval_env.get_rng_state()))
 
-    bar = tqdm(total=run.frames, initial=frame, desc=f"{run.phase} {run.task} {run.method} s{run.seed}",
+    bar = progress_bar(total=run.frames, initial=frame, desc=f"{run.phase} {run.task} {run.method} s{run.seed}",
                disable=not progress, mininterval=10, smoothing=0.05)
     # about 200 rows of training metrics per run, whatever its length
     log_every = max(1, (run.frames - p.seed_frames) // (200 * cfg.update_every))
@@ -196,65 +169,159 @@ def train(run: Run, env, eval_env, agent, schedule: SkillSchedule, eval_schedule
     return pd.DataFrame(curve), pd.DataFrame(logged)
 
 
-def _seed_everything(seed: int) -> np.random.Generator:
+def seed_everything(seed: int) -> np.random.Generator:
     torch.manual_seed(seed)
     return np.random.default_rng(seed)
 
 
-def _write_outputs(run: Run, curve: pd.DataFrame, logged: pd.DataFrame) -> None:
+def write_outputs(run: Run, curve: pd.DataFrame, logged: pd.DataFrame) -> None:
     # eval.csv is written last: a run that has it finished; then its checkpoints are no longer needed
     write_table(logged, run.out_dir / "metrics.csv")
-    write_json(dict(**run.tags(), frames=run.frames, code=code_version(), profile_settings=run.profile.to_dict(),
-                    **run.info),
-               run.out_dir / "run.json")
+    write_json(dict(**run.tags(), frames=run.frames, code=code_version(), fingerprint=run.fingerprint,
+                    profile_settings=run.profile.to_dict(), **run.info), run.out_dir / "run.json")
     write_table(curve, run.out_dir / "eval.csv")
     Checkpointer(run.out_dir / "checkpoints", 0, 0).clear()
 
 
-def pretrain(domain: str, seed: int, profile: str | Profile, out_dir, progress: bool = True) -> pd.DataFrame:
-    """Reward-free DIAYN pretraining on the domain's pretraining env; snapshots at the profile's frames."""
-    profile = get_profile(profile) if isinstance(profile, str) else profile
+# ---- what a run reads: its settings, fingerprinted with its code -----------------------------------
+RUN_SETTINGS = ("replay_capacity", "seed_frames", "eval_every", "eval_episodes")
+
+
+def pretrain_settings(profile: Profile, algorithm) -> dict:
+    """The settings a pretraining run reads (the rest of the profile cannot change its result)."""
+    return dict(algorithm=algorithm.name, **algorithm.settings(profile),
+                **{k: getattr(profile, k) for k in RUN_SETTINGS},
+                pretrain_frames=profile.pretrain_frames, snapshot_frames=list(algorithm.snapshot_frames(profile)))
+
+
+def finetune_settings(profile: Profile, method: Method, frames: int) -> dict:
+    """The settings a fine-tuning run reads: the agent's, the run's, and its method's definition."""
+    return dict(agent=dataclasses.asdict(profile.agent), **{k: getattr(profile, k) for k in RUN_SETTINGS},
+                **{k: getattr(profile, k) for k in method.skills.profile_settings},
+                frames=frames, method=method.definition())
+
+
+def run_fingerprint(settings: dict, code_modules) -> dict:
+    """settings + the digest of the code that trains the run: what a checkpoint, snapshot and Make target carry."""
+    code = fingerprint.code(code_modules)
+    return dict(digest=fingerprint.digest([settings, code["digest"]]), settings=settings, code=code)
+
+
+# The code a DIAYN or fine-tuning run executes (the contrastive algorithm adds its own module).
+TRAINING_CODE = ("training",)
+
+
+# ---- pretraining: one entry point, the algorithm is what differs ----------------------------------
+class DIAYN:
+    """Reward-free DIAYN on a DDPG agent: a uniform one-hot skill, resampled every `skill_every` steps."""
+
+    name = "diayn"
+    code_modules = TRAINING_CODE
+
+    def adjust(self, profile: Profile) -> Profile:
+        return profile
+
+    def settings(self, profile: Profile) -> dict:
+        return dict(agent=dataclasses.asdict(profile.agent))
+
+    def snapshot_frames(self, profile: Profile) -> tuple[int, ...]:
+        return profile.snapshot_frames
+
+    def make_agent(self, env, profile: Profile):
+        cfg = profile.agent
+        return DDPGAgent(env.obs_dim, env.action_dim, cfg, meta_dim=cfg.skill_dim, diayn=True, device=resolve_device())
+
+    def schedules(self, profile: Profile, rng, eval_rng):
+        cfg = profile.agent
+        return UniformOneHot(cfg.skill_dim, cfg.skill_every, rng), UniformOneHot(cfg.skill_dim, cfg.skill_every, eval_rng)
+
+    def snapshot(self, agent, replay, frame: int, seed: int) -> dict:
+        return dict(agent_config=dataclasses.asdict(agent.cfg), actor=agent.actor.state_dict(),
+                    critic=agent.critic.state_dict(), discriminator=agent.discriminator.state_dict())
+
+
+def pretrain(domain: str, seed: int, profile: str | Profile, out_dir, progress: bool = True,
+             algorithm=None) -> pd.DataFrame:
+    """Reward-free pretraining on the domain's pretraining env (DIAYN by default, or a contrastive
+    objective: contrastive_agent.ContrastivePretraining); snapshots at the algorithm's snapshot frames.
+    Returns the training metrics table."""
+    algorithm = algorithm or DIAYN()
+    profile = algorithm.adjust(get_profile(profile) if isinstance(profile, str) else profile)
     if domain not in envs.DOMAINS:
         raise ValueError(f"unknown domain {domain!r}; valid domains: {', '.join(envs.DOMAINS)}")
-    task, cfg = envs.PRETRAIN_TASK[domain], profile.agent
+    task = envs.PRETRAIN_TASK[domain]
     out_dir = Path(out_dir)
     check_writable(out_dir)
-    rng = _seed_everything(seed)
-    env, eval_env = envs.make_env(task, seed), envs.make_env(task, seed + 10_000)
-    agent = DDPGAgent(env.obs_dim, env.action_dim, cfg, meta_dim=cfg.skill_dim, diayn=True, device=resolve_device())
-    schedule = SkillSchedule("resample", cfg.skill_dim, cfg.skill_every, rng)
-    eval_schedule = SkillSchedule("resample", cfg.skill_dim, cfg.skill_every, np.random.default_rng(seed + 10_000))
-    run = Run("pretrain", task, "diayn", seed, profile, profile.pretrain_frames, out_dir, profile.snapshot_frames)
+    fp = run_fingerprint(pretrain_settings(profile, algorithm), algorithm.code_modules)
+    rng = seed_everything(seed)
+    env, eval_env = envs.make_env(task, seed), envs.make_env(task, eval_seed(seed))
+    agent = algorithm.make_agent(env, profile)
+    schedule, eval_schedule = algorithm.schedules(profile, rng, np.random.default_rng(eval_seed(seed)))
+    run = Run("pretrain", task, algorithm.name, seed, profile, profile.pretrain_frames, out_dir,
+              algorithm.snapshot_frames(profile), fingerprint=fp)
 
     def save_snapshot(frame: int, replay) -> None:
         snap = dict(domain=domain, task=task, obs_dim=env.obs_dim, action_dim=env.action_dim, frame=frame,
-                    seed=seed, profile=profile.name, agent_config=profile.agent.__dict__,
-                    actor=agent.actor.state_dict(), critic=agent.critic.state_dict(),
-                    discriminator=agent.discriminator.state_dict())
-        atomic_write(out_dir / f"snapshot_{frame}.pt", lambda tmp: torch.save(snap, tmp))
+                    seed=seed, profile=profile.name, settings=fp["settings"], fingerprint=fp["digest"],
+                    **algorithm.snapshot(agent, replay, frame, seed))
+        atomic_write(paths.snapshot_path_in(out_dir, frame), lambda tmp: torch.save(snap, tmp))
 
     curve, logged = train(run, env, eval_env, agent, schedule, eval_schedule, rng, save_snapshot, progress)
-    _write_outputs(run, curve, logged)
+    write_outputs(run, curve, logged)
     return logged
 
 
-def load_snapshot(path, task: str, profile: Profile) -> dict:
-    """Load a pretraining snapshot and check it fits `task` and `profile`; errors say what is wrong."""
+# ---- fine-tuning ---------------------------------------------------------------------------------
+def load_snapshot(path, task: str, profile: Profile, algorithm=None) -> dict:
+    """Load a pretraining snapshot and check it fits `task` and `profile`; errors say what is wrong
+    and which `make` target rebuilds it."""
+    algorithm = algorithm or DIAYN()
     path = Path(path)
+    domain = envs.domain_of(task)
+    rebuild = f"`make pretrain-{domain} PROFILE={profile.name}`"
     if not path.exists():
         there = sorted(p.name for p in path.parent.glob("snapshot_*.pt")) if path.parent.exists() else []
         raise FileNotFoundError(
             f"pretraining snapshot {path} does not exist"
             + (f" (that folder has: {', '.join(there)})" if there else " (nor does any snapshot in its folder)")
-            + ". Build it first, e.g. `make pretrain-" + envs.domain_of(task) + f" PROFILE={profile.name}`.")
-    snap = torch.load(path, map_location="cpu", weights_only=False)
-    domain = envs.domain_of(task)
+            + f". Build it first, e.g. {rebuild}.")
+    try:
+        snap = torch.load(path, map_location="cpu", weights_only=False)
+        if not isinstance(snap, dict) or "domain" not in snap:
+            raise ValueError("not a pretraining snapshot")
+    except Exception as e:  # truncated, corrupted or foreign file
+        raise ValueError(f"pretraining snapshot {path} is damaged and cannot be read ({type(e).__name__}: "
+                         f"{' '.join(str(e).split())[:200]}). Delete it and rebuild it with {rebuild}.") from e
     if snap["domain"] != domain:
         raise ValueError(f"snapshot {path} is of domain {snap['domain']!r}, but task {task!r} is of domain {domain!r}")
-    if snap["agent_config"]["hidden_dim"] != profile.agent.hidden_dim:
-        raise ValueError(f"snapshot {path} has hidden size {snap['agent_config']['hidden_dim']}, profile "
-                         f"{profile.name!r} uses {profile.agent.hidden_dim}")
+    expected = pretrain_settings(profile, algorithm)
+    if "settings" not in snap:
+        raise ValueError(f"snapshot {path} records no settings (written by an older paperlib); rebuild it with {rebuild}")
+    diff = fingerprint.differences(snap["settings"], expected)
+    if diff:
+        raise ValueError(f"snapshot {path} was pretrained under other settings than profile {profile.name!r} "
+                         f"now has: {'; '.join(diff)}. Rebuild it with {rebuild}.")
     return snap
+
+
+def finetune_agent(task: str, method: str | Method, snapshot: dict | None, profile: str | Profile,
+                   device: str | None = None) -> DDPGAgent:
+    """The agent that fine-tunes `method` on `task`: its head, its meta width, and the weights it starts
+    from (`snapshot`, a loaded pretraining snapshot, for the pretrained methods; None otherwise)."""
+    profile = get_profile(profile) if isinstance(profile, str) else profile
+    m = get_method(method) if isinstance(method, str) else method
+    cfg = profile.agent
+    obs_dim, action_dim = envs.dims(task)
+    if m.pretrained and snapshot is None:
+        raise ValueError(f"method {m.name!r} starts from a pretraining snapshot; pass one")
+    if snapshot is not None and snapshot["obs_dim"] != obs_dim:
+        raise ValueError(f"the snapshot expects observations of size {snapshot['obs_dim']}, {task} gives {obs_dim}")
+    agent = DDPGAgent(obs_dim, action_dim, cfg, meta_dim=m.meta_dim(cfg.skill_dim),
+                      head=m.make_head(obs_dim, cfg.skill_dim, cfg.hidden_dim), device=device or resolve_device())
+    if m.pretrained:
+        m.start_from(agent, snapshot)
+        agent.build_optimisers()  # fresh Adam state for the loaded weights
+    return agent
 
 
 def finetune(task: str, method: str, seed: int, profile: str | Profile, out_dir, snapshot=None,
@@ -264,8 +331,7 @@ def finetune(task: str, method: str, seed: int, profile: str | Profile, out_dir,
     profile = get_profile(profile) if isinstance(profile, str) else profile
     envs.domain_of(task)  # an unknown task fails here, before any work
     m: Method = get_method(method)
-    cfg = profile.agent
-    frames = profile.finetune_frames if frames is None else int(frames)
+    frames = profile.finetune_frames if not frames else int(frames)
     snap = None
     if m.pretrained:
         if snapshot is None:
@@ -273,35 +339,24 @@ def finetune(task: str, method: str, seed: int, profile: str | Profile, out_dir,
         snap = load_snapshot(snapshot, task, profile)
     out_dir = Path(out_dir)
     check_writable(out_dir)
+    fp = run_fingerprint(finetune_settings(profile, m, frames), TRAINING_CODE)
 
-    rng = _seed_everything(seed)
-    env, eval_env = envs.make_env(task, seed), envs.make_env(task, seed + 10_000)
-    if snap is not None and snap["obs_dim"] != env.obs_dim:
-        raise ValueError(f"snapshot {snapshot} expects observations of size {snap['obs_dim']}, {task} gives {env.obs_dim}")
-    head = m.make_head(env.obs_dim, cfg.skill_dim, cfg.hidden_dim)
-    agent = DDPGAgent(env.obs_dim, env.action_dim, cfg, meta_dim=m.meta_dim(cfg.skill_dim), head=head,
-                      device=resolve_device())
-    run = Run("finetune", task, method, seed, profile, frames, out_dir)
+    rng = seed_everything(seed)
+    env, eval_env = envs.make_env(task, seed), envs.make_env(task, eval_seed(seed))
+    agent = finetune_agent(task, m, snap, profile)
+    run = Run("finetune", task, method, seed, profile, frames, out_dir, fingerprint=fp)
     if snap is not None:
-        # As URLB: the pretrained actor and critic trunk carry over; the Q heads start fresh.
-        agent.actor.load_state_dict(snap["actor"])
-        trunk = {k[len("trunk."):]: v for k, v in snap["critic"].items() if k.startswith("trunk.")}
-        agent.critic.trunk.load_state_dict(trunk)
-        agent.critic_target.load_state_dict(agent.critic.state_dict())
-        if m.name == "diayn_ctrl":
-            agent.head.g.load_state_dict(snap["discriminator"])
-        agent.build_optimisers()  # fresh Adam state for the loaded weights
         run.info["snapshot"] = str(snapshot)
         run.info["snapshot_frame"] = snap["frame"]
+        run.info["snapshot_fingerprint"] = snap.get("fingerprint")
 
-    fixed = None
-    if m.skill_schedule == "best":
-        fixed = select_best_skill(agent, eval_env, cfg.skill_dim, profile.orig_diayn_select_episodes, run)
-    schedule = SkillSchedule(m.skill_schedule, cfg.skill_dim, cfg.skill_every, rng, fixed)
-    eval_schedule = SkillSchedule(m.skill_schedule, cfg.skill_dim, cfg.skill_every,
-                                  np.random.default_rng(seed + 10_000), fixed)
+    def best_skill() -> int:
+        return select_best_skill(agent, eval_env, profile.agent.skill_dim, profile.orig_diayn_select_episodes, run)
+
+    schedule, eval_schedule = m.skills.schedules(profile.agent.skill_dim, profile.agent.skill_every, rng,
+                                                 np.random.default_rng(eval_seed(seed)), best_skill)
     curve, logged = train(run, env, eval_env, agent, schedule, eval_schedule, rng, progress=progress)
-    _write_outputs(run, curve, logged)
+    write_outputs(run, curve, logged)
     return curve
 
 
@@ -312,7 +367,7 @@ def select_best_skill(agent: DDPGAgent, env, skill_dim: int, episodes: int, run:
     """
     returns = []
     for k in range(skill_dim):
-        returns.append(float(evaluate(env, agent, SkillSchedule("best", skill_dim, 0, None, k), episodes).mean()))
+        returns.append(float(evaluate(env, agent, FixedSkill(one_hot(k, skill_dim)), episodes).mean()))
     best = int(np.argmax(returns))
     run.info["skill_selection"] = dict(returns=returns, best=best,
                                        uncounted_frames=skill_dim * episodes * env.episode_length)

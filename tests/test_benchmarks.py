@@ -1,13 +1,19 @@
 """The benchmark scripts refuse bad input up front, and learning.py's comparison runs end to end at tiny."""
+import dataclasses
 import json
 import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import bench  # noqa: E402
 import learning  # noqa: E402
+import matmul_ceiling  # noqa: E402
+import matmul_peak  # noqa: E402
+import paths  # noqa: E402
+import update_throughput  # noqa: E402
 
 
 @pytest.mark.parametrize("main, argv, says", [
@@ -48,7 +54,7 @@ def test_peak_is_the_fastest_matmul_seen_in_the_run():
     (for bf16, the probes' dtype) the speed probes all count."""
     start = {"fp32": {"1024": 300.0}, "bf16": {"1024": 700.0}}
     end = {"fp32": {"1024": 310.0}, "bf16": {"1024": 650.0}}
-    peak = bench.combine_peaks(start, end, probes=[1200.0, 900.0])
+    peak = matmul_peak.combine_peaks(start, end, probes=[1200.0, 900.0])
     assert peak["fp32"]["peak_gflops"] == 310.0
     assert peak["bf16"]["peak_gflops"] == 1200.0
     assert peak["bf16"]["gflops_by_n_start"] == {"1024": 700.0}
@@ -67,8 +73,8 @@ def test_quick_bench_reports_every_figure(tmp_path):
         assert r["matmuls"] > 0 and 0 < r["matmul_ms"] and r["gflops_ceiling"] > 0 and r["speedup_ceiling"] > 0
         assert r["matmul_share"] == pytest.approx(r["matmul_ms"] / r["ms_per_update"], abs=2e-3)
     assert {(r["phase"], r["hidden"], r["batch"]) for r in result["fixed_cost"]} == {
-        ("pretrain", bench.FIXED_COST_WIDTH, bench.FIXED_COST_WIDTH), ("finetune", bench.FIXED_COST_WIDTH,
-                                                                     bench.FIXED_COST_WIDTH)}
+        ("pretrain", update_throughput.FIXED_COST_WIDTH, update_throughput.FIXED_COST_WIDTH),
+        ("finetune", update_throughput.FIXED_COST_WIDTH, update_throughput.FIXED_COST_WIDTH)}
 
 
 @pytest.mark.parametrize("phase,matmuls", [("pretrain", 36), ("finetune", 28)])
@@ -77,14 +83,14 @@ def test_recorded_matmuls_are_the_counted_linears_plus_the_block_diagonal_heads(
     the nn.Linear shapes agree: they differ by the twin heads' block-diagonal output matmul alone,
     2·B·(2H)·2 FLOPs per product, in 6 products (target forward; critic forward, weight and input
     gradient; actor loss's critic forward and input gradient)."""
-    cfg = bench.dataclasses.replace(bench.path_config("small", "plain"), hidden_dim=32, batch_size=16)
-    agent = bench.make_agent(cfg, phase, bench.torch.device("cpu"))
-    batch = bench.make_batch(agent, 16, bench.torch.device("cpu"))
-    calls = bench.record_matmuls(cfg, phase, batch, bench.torch.device("cpu"))
+    cfg = dataclasses.replace(paths.path_config("small", "plain"), hidden_dim=32, batch_size=16)
+    agent = paths.make_agent(cfg, phase, torch.device("cpu"))
+    batch = paths.make_batch(agent, 16, torch.device("cpu"))
+    calls = matmul_ceiling.record_matmuls(cfg, phase, batch, torch.device("cpu"))
     assert len(calls) == matmuls
-    counted = bench.count_update_flops(agent, 16)["total"]
-    assert bench.dispatched_matmul_flops(calls) == counted + 6 * 2 * 16 * (2 * 32) * 2
-    bench.matmul_replay(calls, bench.torch.device("cpu"))()  # every recorded call replays
+    counted = update_throughput.count_update_flops(agent, 16)["total"]
+    assert matmul_ceiling.dispatched_matmul_flops(calls) == counted + 6 * 2 * 16 * (2 * 32) * 2
+    matmul_ceiling.matmul_replay(calls, torch.device("cpu"))()  # every recorded call replays
 
 
 def test_the_loop_without_the_simulator_is_refused_up_front(monkeypatch, tmp_path, capsys):

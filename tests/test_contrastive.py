@@ -6,7 +6,9 @@ import pytest
 import torch
 
 from paperlib import contrastive as C
-from paperlib import envs
+from paperlib import contrastive_agent as CA
+from paperlib import envs, networks, rollouts, training
+from paperlib import zero_shot as ZS
 from paperlib.config import ContrastiveConfig, get_profile
 from paperlib.replay import ReplayBuffer
 
@@ -111,10 +113,10 @@ def test_nce_agent_learns_p_over_rho_from_replay_trajectories():
     torch.manual_seed(0)
     z_dim, n, lr = 8, 20_000, 3e-3
     cfg = ContrastiveConfig(objective="nce", z_dim=z_dim, hidden_dim=32, batch_size=256, lr=lr, gamma=GAMMA)
-    agent = C.ContrastiveAgent(S, A, cfg)
+    agent = CA.ContrastiveAgent(S, A, cfg)
     buf = ReplayBuffer(n, S, A, z_dim)
     eye_s, eye_a = np.eye(S, dtype=np.float32), np.eye(A, dtype=np.float32)
-    z0 = C.sphere_normalise(torch.ones(1, z_dim))[0].numpy()
+    z0 = networks.sphere_normalise(torch.ones(1, z_dim))[0].numpy()
     s = 0
     for _ in range(n):  # one long episode: the cut at its end touches only the last few transitions
         a = rng.choice(A, p=pi[s])
@@ -205,9 +207,9 @@ def test_f_is_positive_and_log_f_finite():
         loss, _ = C.nce_loss(a, b[:1].expand(64, 8), b)
         loss.backward()
         assert torch.isfinite(loss) and torch.isfinite(a.grad).all()
-    agent = C.ContrastiveAgent(7, 3, ContrastiveConfig(z_dim=4, hidden_dim=16))
+    agent = CA.ContrastiveAgent(7, 3, ContrastiveConfig(z_dim=4, hidden_dim=16))
     obs, act = torch.randn(50, 7, generator=g) * 10, torch.rand(50, 3, generator=g) * 2 - 1
-    z = C.sphere_normalise(torch.randn(50, 4, generator=g))
+    z = networks.sphere_normalise(torch.randn(50, 4, generator=g))
     f = agent.ratio(obs, act, z, torch.randn(40, 7, generator=g) * 10)
     assert f.shape == (50, 40) and (f > 0).all() and torch.isfinite(torch.log(f)).all()
     assert (agent.phi(obs) > 0).all() and (agent.psi(obs, act, z) > 0).all()
@@ -215,7 +217,7 @@ def test_f_is_positive_and_log_f_finite():
 
 @pytest.mark.parametrize("objective", ["nce", "fb"])
 def test_z_r_is_linear_in_the_reward_and_normalised(objective):
-    agent = C.ContrastiveAgent(7, 3, ContrastiveConfig(objective=objective, z_dim=6, hidden_dim=16))
+    agent = CA.ContrastiveAgent(7, 3, ContrastiveConfig(objective=objective, z_dim=6, hidden_dim=16))
     rng = np.random.default_rng(0)
     states = rng.standard_normal((300, 7)).astype(np.float32)
     r1, r2, a, b = rng.random(300), rng.random(300), 2.5, -0.7
@@ -235,10 +237,10 @@ def test_z_r_is_linear_in_the_reward_and_normalised(objective):
 def test_nce_update_uses_the_stored_z_and_actor_leaves_psi_alone():
     torch.manual_seed(0)
     cfg = ContrastiveConfig(objective="nce", z_dim=4, hidden_dim=16, batch_size=8)
-    agent = C.ContrastiveAgent(5, 2, cfg)
+    agent = CA.ContrastiveAgent(5, 2, cfg)
     g = torch.Generator().manual_seed(1)
     batch = dict(obs=torch.randn(8, 5, generator=g), action=torch.rand(8, 2, generator=g) * 2 - 1,
-                 meta=C.sphere_normalise(torch.randn(8, 4, generator=g)), future_obs=torch.randn(8, 5, generator=g),
+                 meta=networks.sphere_normalise(torch.randn(8, 4, generator=g)), future_obs=torch.randn(8, 5, generator=g),
                  rho_obs=torch.randn(8, 5, generator=g))
     with torch.no_grad():
         want, _ = C.nce_loss(agent.log_psi(batch["obs"], batch["action"], batch["meta"])[0],
@@ -253,7 +255,7 @@ def test_nce_update_uses_the_stored_z_and_actor_leaves_psi_alone():
 
 def test_fb_targets_move_tau_of_the_way():
     torch.manual_seed(0)
-    agent = C.ContrastiveAgent(5, 2, ContrastiveConfig(objective="fb", z_dim=4, hidden_dim=16, batch_size=8))
+    agent = CA.ContrastiveAgent(5, 2, ContrastiveConfig(objective="fb", z_dim=4, hidden_dim=16, batch_size=8))
     with torch.no_grad():
         for p in agent.forward_net.parameters():
             p.add_(1.0)
@@ -280,7 +282,7 @@ def test_recomputed_rewards_of_rho_equal_the_env_rewards():
         action = rng.uniform(-1, 1, env.action_dim).astype(np.float32)
         ts = env.step(action)
         buf.add(obs, action, ts.reward, ts.discount, ts.observation, np.zeros(0), env.physics_state())
-    rho = C.sample_rho(buf, rng, 60)
+    rho = CA.sample_rho(buf, rng, 60)
     physics = rho["physics"].numpy()
     recomputed = envs.make_env("walker_run", 123).reward_of_states(physics)
     slots = [int(np.flatnonzero((buf.physics[:40] == p).all(1))[0]) for p in physics]
@@ -289,11 +291,15 @@ def test_recomputed_rewards_of_rho_equal_the_env_rewards():
     assert buf.reward[:40].std() > 0  # not a trivially constant reward
 
 
+def pretrain_contrastive(domain, objective, seed, profile, out_dir, progress):
+    return training.pretrain(domain, seed, profile, out_dir, progress, algorithm=CA.ContrastivePretraining(objective))
+
+
 @pytest.fixture(scope="module")
 def tiny_contrastive(tmp_path_factory):
     root = tmp_path_factory.mktemp("contrastive")
     for objective in C.OBJECTIVES:
-        C.pretrain_contrastive("walker", objective, 0, "tiny", root / objective, progress=False)
+        pretrain_contrastive("walker", objective, 0, "tiny", root / objective, progress=False)
     return root
 
 
@@ -319,7 +325,7 @@ def test_tiny_pretraining_and_zero_shot(tiny_contrastive, objective):
     assert {"nce_loss", "f_rho_mean"} <= set(metrics) if objective == "nce" else {"fb_loss", "ortho_loss"} <= set(metrics)
     assert json.loads((out / "run.json").read_text())["frames_per_second"] > 0
 
-    res = C.zero_shot(out / f"snapshot_{p.pretrain_frames}.pt", "walker_run", 0, episodes=1, reward_samples=200)
+    res = ZS.zero_shot(out / f"snapshot_{p.pretrain_frames}.pt", "walker_run", 0, episodes=1, reward_samples=200)
     assert res["task"] == "walker_run" and len(res["returns"]) == 1 and res["reward_samples"] == 200
     assert np.isfinite(res["mean"]) and 0 <= res["mean"] <= 1000 and res["z_norm"] > 0
 
@@ -327,22 +333,22 @@ def test_tiny_pretraining_and_zero_shot(tiny_contrastive, objective):
 def test_zero_shot_refuses_another_domain_and_too_many_samples(tiny_contrastive):
     path = tiny_contrastive / "nce" / f"snapshot_{get_profile('tiny').pretrain_frames}.pt"
     with pytest.raises(ValueError, match="walker.*quadruped"):
-        C.zero_shot(path, "quadruped_run", 0, episodes=1)
+        ZS.zero_shot(path, "quadruped_run", 0, episodes=1)
     with pytest.raises(ValueError, match="reward_samples"):
-        C.zero_shot(path, "walker_run", 0, episodes=1, reward_samples=10**6)
+        ZS.zero_shot(path, "walker_run", 0, episodes=1, reward_samples=10**6)
 
 
 def test_unknown_objective_refused_before_any_output(tmp_path):
     out = tmp_path / "never"
     with pytest.raises(ValueError, match="'nce', 'fb'|nce, fb"):
-        C.pretrain_contrastive("walker", "infonce", 0, "tiny", out, progress=False)
+        pretrain_contrastive("walker", "infonce", 0, "tiny", out, progress=False)
     assert not out.exists()
     with pytest.raises(ValueError, match="nce, fb"):
-        C.ContrastiveAgent(5, 2, ContrastiveConfig(objective="infonce"))
+        CA.ContrastiveAgent(5, 2, ContrastiveConfig(objective="infonce"))
 
 
 def test_random_policy_returns():
-    res = C.random_policy_returns("walker_run", 0, episodes=1)
+    res = rollouts.random_policy_returns("walker_run", 0, episodes=1)
     assert res["task"] == "walker_run" and len(res["returns"]) == 1 and 0 <= res["mean"] < 1000
 
 
@@ -350,12 +356,12 @@ def test_random_policy_returns():
 def test_bf16_updates_are_finite(objective):
     torch.manual_seed(0)
     cfg = ContrastiveConfig(objective=objective, z_dim=4, hidden_dim=16, batch_size=16, precision="bf16")
-    agent = C.ContrastiveAgent(5, 2, cfg)
+    agent = CA.ContrastiveAgent(5, 2, cfg)
     buf = ReplayBuffer(200, 5, 2, 4)
     rng = np.random.default_rng(0)
     for t in range(200):
         buf.add(rng.standard_normal(5), rng.uniform(-1, 1, 2), 0.0, 1.0, rng.standard_normal(5),
-                C.sphere_normalise(torch.randn(1, 4))[0].numpy(), last=t % 50 == 49)
+                networks.sphere_normalise(torch.randn(1, 4))[0].numpy(), last=t % 50 == 49)
     for _ in range(3):
         metrics = agent.learn(buf, rng)
     assert all(torch.isfinite(v) and v.dtype == torch.float32 for v in metrics.values())

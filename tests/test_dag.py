@@ -1,5 +1,6 @@
 """The tiny DAG end to end through make and papermill, into a temporary build folder."""
 import hashlib
+import json
 import os
 import subprocess
 from pathlib import Path
@@ -9,7 +10,7 @@ import pandas as pd
 import pytest
 
 from paperlib.config import get_profile
-from paperlib.dag import FIGURE_4_3_METHODS
+from paperlib.experiments import FIGURE_4_3_METHODS
 from paperlib.methods import METHODS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -83,6 +84,21 @@ def test_executed_notebooks_kept_per_run(tiny_dag):
     assert not list(tiny_dag.rglob("*.tmp.ipynb"))
 
 
+def _image_outputs(nb_path: Path) -> int:
+    cells = json.loads(nb_path.read_text())["cells"]
+    return sum("image/png" in o.get("data", {}) for c in cells for o in c.get("outputs", []))
+
+
+def test_executed_notebooks_carry_their_plots_and_the_project_kernel(tiny_dag):
+    # plots.py once forced the Agg backend on import, which left every executed notebook without images
+    pretrain_nb = tiny_dag / "pretrain" / "walker" / "seed0" / "pretrain.ipynb"
+    finetune_nb = tiny_dag / "finetune" / "walker_run" / "same" / "frames1000" / "seed0" / "finetune.ipynb"
+    assert _image_outputs(pretrain_nb) >= 2  # the training diagnostics and the per-skill trajectories
+    assert _image_outputs(finetune_nb) == 1  # the return curve
+    assert _image_outputs(tiny_dag / "figures" / "figure-4.2.ipynb") == 1
+    assert json.loads(pretrain_nb.read_text())["metadata"]["kernelspec"]["name"] == "paperlib"
+
+
 def test_second_make_does_nothing(tiny_dag):
     build = tiny_dag.parent
     r = make("-q", "figure-4.2", "PROFILE=tiny", f"BUILD={build}")
@@ -101,4 +117,4 @@ def test_failed_run_leaves_no_target(tmp_path):
 def test_unknown_profile_is_refused_with_the_valid_ones(tmp_path):
     r = make("all", "PROFILE=huge", f"BUILD={tmp_path}")
     assert r.returncode != 0
-    assert "unknown profile 'huge'" in r.stderr and "tiny, small, paper" in r.stderr
+    assert "unknown profile 'huge'" in r.stderr and "tiny, small, medium, paper" in r.stderr

@@ -3,14 +3,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from paperlib import dag, evaluation, plots
+from paperlib import evaluation, experiments
 from paperlib.config import get_profile
 from paperlib.envs import TASKS
 
 
 def fake_finals(value_of):
     rows = [dict(task=t, method=m, seed=s, frame=1000, episode_return=value_of(t, m, s))
-            for t in TASKS for m in dag.TWELVE_TASK_METHODS for s in (0, 1)]
+            for t in TASKS for m in experiments.TWELVE_TASK_METHODS for s in (0, 1)]
     return pd.DataFrame(rows)
 
 
@@ -25,7 +25,7 @@ def test_normalisation_divides_by_the_expert():
 def test_table_a1_rows_carry_the_paper_values_of_the_data_file():
     paper = evaluation.paper_table()
     finals = fake_finals(lambda t, m, s: {"same": 500.0, "urlb_diayn": 400.0, "ddpg": 100.0}[m] + 10 * s)
-    t = evaluation.table_a1(finals, dag.TWELVE_TASK_METHODS, paper)
+    t = evaluation.table_a1(finals, experiments.TWELVE_TASK_METHODS, paper)
     assert len(t) == 12 and set(t["task"]) == set(TASKS)
     for _, row in t.iterrows():
         p = paper[paper["task"] == row["task"]].iloc[0]
@@ -53,15 +53,15 @@ def test_rliable_aggregates_and_profile():
 def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path):
     profile = get_profile("tiny")
     rng = np.random.default_rng(0)
-    for r in dag.get_figure_runs("table-A.1", profile):
-        f = dag.eval_table(tmp_path, profile, r)
+    for r in experiments.get_figure_runs("table-A.1", profile):
+        f = r.eval_table(tmp_path, profile)
         f.parent.mkdir(parents=True, exist_ok=True)
         pd.DataFrame([dict(phase="finetune", task=r.task, method=r.method, seed=r.seed, profile="tiny", frame=fr,
                            episode_return=rng.uniform(0, 100)) for fr in (0, r.budget)]).to_csv(f, index=False)
-    table = plots.make_figure("table-A.1", profile, tmp_path)
+    table = experiments.make_figure("table-A.1", profile, tmp_path)
     md = next(p for p in table if p.suffix == ".md").read_text()
     assert "profile=tiny" in md and "beats urlb_diayn on" in md and md.count("\n|") == 2 + 12  # header, rule, 12 rows
-    fig = plots.make_figure("figure-4.4", profile, tmp_path)
+    fig = experiments.make_figure("figure-4.4", profile, tmp_path)
     png = next(p for p in fig if p.suffix == ".png")
     assert png.stat().st_size > 20_000
     agg = pd.read_csv(next(p for p in fig if p.name.endswith("_aggregates.csv")))

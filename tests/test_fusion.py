@@ -62,13 +62,9 @@ def test_sequential_methods_pass_the_sampled_skill_through():
     assert get_method("ddpg").meta_dim(K) == 0 and agent_for("ddpg").head.out_dim == 0
 
 
-def test_diayn_controller_starts_as_the_discriminator(walker_snapshot, tmp_path, monkeypatch):
-    captured = {}
-    monkeypatch.setattr(training, "train", lambda run, env, eval_env, agent, *a, **k: (
-        captured.setdefault("agent", agent), (training.pd.DataFrame(), training.pd.DataFrame()))[1])
-    training.finetune("walker_run", "diayn_ctrl", 0, "tiny", tmp_path, snapshot=walker_snapshot)
-    agent = captured["agent"]
-    snap = torch.load(walker_snapshot, weights_only=False)
+def test_diayn_controller_starts_as_the_discriminator(walker_snapshot):
+    snap = training.load_snapshot(walker_snapshot, "walker_run", get_profile("tiny"))
+    agent = training.finetune_agent("walker_run", "diayn_ctrl", snap, "tiny")
     disc = training.DDPGAgent(24, 6, get_profile("tiny").agent, 16, diayn=True).discriminator
     disc.load_state_dict(snap["discriminator"])
     obs = torch.randn(10, 24)
@@ -76,13 +72,9 @@ def test_diayn_controller_starts_as_the_discriminator(walker_snapshot, tmp_path,
         assert torch.allclose(agent.head(obs, None), torch.softmax(disc(obs), -1), atol=1e-6)
 
 
-def test_pretrained_methods_start_from_the_same_weights(walker_snapshot, tmp_path, monkeypatch):
-    agents = {}
-    monkeypatch.setattr(training, "train", lambda run, env, eval_env, agent, *a, **k: (
-        agents.setdefault(run.method, agent), (training.pd.DataFrame(), training.pd.DataFrame()))[1])
-    for m in ("same", "urlb_diayn"):
-        training.finetune("walker_run", m, 0, "tiny", tmp_path / m, snapshot=walker_snapshot)
-    snap = torch.load(walker_snapshot, weights_only=False)
+def test_pretrained_methods_start_from_the_same_weights(walker_snapshot):
+    snap = training.load_snapshot(walker_snapshot, "walker_run", get_profile("tiny"))
+    agents = {m: training.finetune_agent("walker_run", m, snap, "tiny") for m in ("same", "urlb_diayn")}
     for m, agent in agents.items():
         for k, v in agent.actor.state_dict().items():
             assert torch.equal(v, snap["actor"][k]), (m, k)
@@ -99,7 +91,7 @@ class FakeEnv:
 def test_orig_diayn_picks_the_skill_with_the_best_return(monkeypatch):
     returns = np.arange(16.0)
     returns[11] = 99.0  # skill 11 is best
-    monkeypatch.setattr(training, "evaluate", lambda env, agent, schedule, episodes: np.array([returns[schedule.fixed]]))
+    monkeypatch.setattr(training, "evaluate", lambda env, agent, schedule, episodes: np.array([returns[schedule.fixed.argmax()]]))
     run = training.Run("finetune", "walker_run", "orig_diayn", 0, get_profile("tiny"), 100, None)
     assert training.select_best_skill(None, FakeEnv(), 16, 2, run) == 11
     sel = run.info["skill_selection"]

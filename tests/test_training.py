@@ -8,11 +8,11 @@ import torch
 
 from paperlib import paths, training
 from paperlib.config import get_profile
-from paperlib.training import SkillSchedule
+from paperlib.skills import FixedSkill, NoSkill, UniformOneHot, one_hot
 
 
 def test_skill_resampled_every_50_steps_and_at_episode_start():
-    s = SkillSchedule("resample", 16, 50, np.random.default_rng(0))
+    s = UniformOneHot(16, 50, np.random.default_rng(0))
     metas = [s.episode_start()]
     for t in range(1, 200):
         metas.append(s.after_step(t))
@@ -21,9 +21,9 @@ def test_skill_resampled_every_50_steps_and_at_episode_start():
     assert all(m.sum() == 1 and m.shape == (16,) for m in metas)
     draws = {int(s.episode_start().argmax()) for _ in range(200)}
     assert len(draws) == 16  # uniform over all skills
-    fixed = SkillSchedule("best", 16, 50, None, fixed=3)
+    fixed = FixedSkill(one_hot(3, 16))
     assert fixed.episode_start().argmax() == 3 and fixed.after_step(50).argmax() == 3
-    assert SkillSchedule("none", 16, 50, None).episode_start().shape == (0,)
+    assert NoSkill().episode_start().shape == (0,)
 
 
 def test_pretraining_writes_snapshots_eval_rows_and_diagnostics(tiny_build):

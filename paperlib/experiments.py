@@ -1,0 +1,130 @@
+"""The experiment registry: each figure or table as one record (its runs, its drawing, its files), and what derives from it."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import pandas as pd
+
+from . import paths, plots
+from .config import Profile, get_profile
+from .envs import TASKS
+from .methods import METHODS
+from .results import read_eval_curves
+from .runs import ContrastiveRun, FinetuneRun, PretrainRun
+
+FIGURE_4_3_METHODS = ("same", "simple", "scratch_ctrl", "diayn_ctrl")
+TWELVE_TASK_METHODS = ("same", "urlb_diayn", "ddpg")  # ddpg from scratch is the floor
+CONTRASTIVE_OBJECTIVES = ("nce", "fb")
+CONTRASTIVE_DOMAIN = "walker"
+
+
+@dataclass(frozen=True)
+class Figure:
+    """One figure or table of the thesis: the runs it is drawn from and the function that draws it."""
+
+    id: str
+    title: str  # its caption's first line; also `make help`'s and the README's line for it
+    runs: Callable[[Profile], list]
+    draw: Callable[[plots.FigureInputs, Path], list]  # writes its files into the folder, returns them
+    outputs: tuple[str, ...]  # the files it writes, as suffixes of its id
+    thesis: str = ""  # what the thesis reports there, for the report page
+
+    def files(self, build, profile: Profile) -> list[Path]:
+        folder = paths.figures_dir(build, profile.name)
+        return [folder / f"{self.id}{suffix}" for suffix in self.outputs]
+
+
+def _runs_4_2(p: Profile):
+    return [FinetuneRun("walker_run", m, s, p.finetune_frames) for m in METHODS for s in p.seeds]
+
+
+def _runs_4_3(p: Profile):
+    return [FinetuneRun("walker_run", m, s, p.long_finetune_frames) for m in FIGURE_4_3_METHODS for s in p.seeds]
+
+
+def _runs_12_tasks(p: Profile):
+    return [FinetuneRun(t, m, s, p.finetune_frames) for t in TASKS for m in TWELVE_TASK_METHODS for s in p.seeds]
+
+
+def _runs_contrastive(p: Profile):
+    tasks = [t for t, d in TASKS.items() if d == CONTRASTIVE_DOMAIN]
+    return ([ContrastiveRun(CONTRASTIVE_DOMAIN, o, s) for o in CONTRASTIVE_OBJECTIVES for s in p.seeds]
+            + [FinetuneRun(t, "same", s, p.finetune_frames) for t in tasks for s in p.seeds])
+
+
+_CURVES = (".png", ".pdf", "_curves.csv", "_final.csv", "_verdict.md")
+_TABLE = (".md", ".tex", ".csv")
+FIGURES: dict[str, Figure] = {f.id: f for f in [
+    Figure("figure-4.2", "Fine-tuning on walker_run, all 7 methods (thesis Fig. 4.2)", _runs_4_2, plots.figure_4_2,
+           _CURVES, "100k frames after 2M pretraining: same ≈ simple > controllers ≈ orig_diayn > ddpg > urlb_diayn"),
+    Figure("figure-4.3", "Long fine-tuning on walker_run, state-agnostic vs state-aware mixes (thesis Fig. 4.3)",
+           _runs_4_3, plots.figure_4_3, _CURVES,
+           "2M frames: the controllers end above same and simple; diayn_ctrl above scratch_ctrl"),
+    Figure("figure-4.4", "Expert-normalised return on the 12 URLB tasks (thesis Fig. 4.4)", _runs_12_tasks,
+           plots.figure_4_4, (".png", ".pdf", "_normalised.csv", "_aggregates.csv"),
+           "same above URLB's DIAYN on all 12 tasks"),
+    Figure("table-A.1", "Return after fine-tuning on the 12 tasks, beside the paper's (thesis Table A.1)",
+           _runs_12_tasks, plots.table_a1, (*_TABLE, "_full.csv", "_verdict.txt"),
+           "same beats URLB's DIAYN on 12 of 12 tasks, URLB's best other method on 9"),
+    Figure("table-3.1", "The fine-tuning methods (thesis Table 3.1), from the method registry", lambda p: [],
+           plots.table_3_1_files, _TABLE),
+    Figure("figure-contrastive", "Zero-shot adaptation of the contrastive representation (thesis Sec. 3.2)",
+           _runs_contrastive, plots.figure_contrastive,
+           (".png", ".pdf", "_returns.csv", "_summary.csv"), "not evaluated in the thesis"),
+]}
+
+
+def get_figure(figure_id: str) -> Figure:
+    try:
+        return FIGURES[figure_id]
+    except KeyError:
+        raise ValueError(f"unknown figure {figure_id!r}; valid figures: {', '.join(FIGURES)}") from None
+
+
+def get_figure_runs(figure_id: str, profile: Profile) -> list:
+    return get_figure(figure_id).runs(profile)
+
+
+def all_runs(profile: Profile) -> list:
+    """Every run of every figure, each once, the runs they need included, in a stable order."""
+    seen, order = set(), []
+
+    def visit(run):
+        for need in run.needs():
+            visit(need)
+        if run not in seen:
+            seen.add(run)
+            order.append(run)
+
+    for f in FIGURES.values():
+        for r in f.runs(profile):
+            visit(r)
+    return order
+
+
+def describe(profile: Profile, runs) -> str:
+    budgets = sorted({r.budget for r in runs if isinstance(r, FinetuneRun)})
+    return (f"profile={profile.name}, {'/'.join(map(str, budgets))} fine-tuning frames, "
+            f"{profile.pretrain_frames} pretraining frames, seeds={sorted({r.seed for r in runs})}")
+
+
+def figure_inputs(figure_id: str, profile: str | Profile, build: str | Path = "build") -> plots.FigureInputs:
+    """The figure's record and its runs' results (a missing result is an error naming its file)."""
+    profile = get_profile(profile) if isinstance(profile, str) else profile
+    fig = get_figure(figure_id)
+    runs = fig.runs(profile)
+    tuned = [r for r in runs if isinstance(r, FinetuneRun)]
+    zero = [r for r in runs if isinstance(r, ContrastiveRun)]
+    return plots.FigureInputs(
+        figure_id=fig.id, title=fig.title, profile=profile, description=describe(profile, runs),
+        curves=read_eval_curves([r.eval_table(build, profile) for r in tuned]) if tuned else pd.DataFrame(),
+        zero_shot=read_eval_curves([r.zero_shot_table(build, profile) for r in zero]) if zero else pd.DataFrame(),
+        methods=list(dict.fromkeys(r.method for r in tuned)))  # in the order the record lists its runs
+
+
+def make_figure(figure_id: str, profile: str | Profile, build: str | Path = "build") -> list[Path]:
+    """Draw `figure_id` for `profile` from its runs' results; returns the files written."""
+    data = figure_inputs(figure_id, profile, build)
+    return get_figure(figure_id).draw(data, paths.figures_dir(build, data.profile.name))

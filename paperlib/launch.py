@@ -1,0 +1,109 @@
+"""One DAG run as Make calls it: a lock on its folder, its notebook executed into a temporary file and renamed
+onto the target only on success, and one line as it starts and one as it ends (`python -m paperlib.launch`)."""
+from __future__ import annotations
+
+import argparse
+import fcntl
+import json
+import os
+import shlex
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+LOCK_NAME = ".run.lock"
+
+
+def lock_path(folder: Path) -> Path:
+    return Path(folder) / LOCK_NAME
+
+
+def holder(folder: Path) -> str | None:
+    """The process holding the run's lock ("pid 123 on host, since ..."), or None if nobody holds it."""
+    path = lock_path(folder)
+    if not path.exists():
+        return None
+    with open(path, "a+") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            return f.read().strip() or "another process"
+        fcntl.flock(f, fcntl.LOCK_UN)
+    return None
+
+
+def say(line: str, stream=None) -> None:
+    """One line in one write, so that lines of runs side by side never interleave."""
+    stream = stream or sys.stdout
+    stream.write(line + "\n")
+    stream.flush()
+
+
+def _minutes(seconds: float) -> str:
+    m, s = divmod(int(round(seconds)), 60)
+    return f"{m} m {s:02d} s" if m else f"{s} s"
+
+
+def summary(folder: Path, wall: float) -> str:
+    """'2 m 41 s, 280 fps, final return 312' from the run's own records (what of it exists)."""
+    parts = [_minutes(wall)]
+    run_json = folder / "run.json"
+    if run_json.exists():
+        fps = json.loads(run_json.read_text()).get("frames_per_second")
+        if fps:
+            parts.append(f"{fps:.0f} fps")
+    for table, column in (("eval.csv", "episode_return"),):
+        path = folder / table
+        if path.exists() and "finetune" in folder.parts:
+            import csv
+
+            rows = list(csv.DictReader(path.open()))
+            if rows:
+                parts.append(f"final return {float(rows[-1][column]):.0f}")
+    return ", ".join(parts)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--target", required=True, type=Path)
+    ap.add_argument("--name", required=True)
+    ap.add_argument("--index", default="")
+    ap.add_argument("--launch", default="", help="prefix for the command (e.g. srun ...)")
+    ap.add_argument("command", nargs=argparse.REMAINDER, help="-- the papermill command, writing TARGET.tmp.ipynb")
+    args = ap.parse_args(argv)
+    target, folder = args.target, args.target.parent
+    command = [c for c in args.command if c != "--"] if args.command[:1] == ["--"] else args.command
+    tmp, log = Path(f"{target}.tmp.ipynb"), Path(f"{target}.log")
+    tag = f"[{args.index}] {args.name}" if args.index else args.name
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(lock_path(folder), "a+") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            lock.seek(0)
+            who = lock.read().strip() or "another process"
+            say(f"error: {tag}: {folder} is being written by {who}; that run is left alone "
+                f"(wait for it, or stop it and run make again)", sys.stderr)
+            return 1
+        lock.truncate(0)
+        lock.write(f"pid {os.getpid()} on {os.uname().nodename}, since {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
+        lock.flush()
+        say(f"{tag}: started (log: {log})")
+        start = time.perf_counter()
+        with open(log, "w") as out:
+            rc = subprocess.call(shlex.split(args.launch) + command, stdout=out, stderr=subprocess.STDOUT)
+        wall = time.perf_counter() - start
+        if rc != 0:
+            tmp.unlink(missing_ok=True)
+            tail = log.read_text(errors="replace").splitlines()[-40:]
+            say("\n".join(tail + [f"{tag}: FAILED after {_minutes(wall)} (exit {rc}); the whole log: {log}"]))
+            return 1
+        os.replace(tmp, target)
+        say(f"{tag}: {summary(folder, wall)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,194 @@
+"""The run kinds of the DAG: where each writes, the settings and code that shape its result, and how it runs."""
+from __future__ import annotations
+
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+from . import paths
+from .config import Profile, get_profile
+from .results import write_json
+from .envs import DOMAINS, domain_of
+from .methods import METHODS, get_method
+
+# training (torch, the simulator) is imported inside the functions that need it: the DAG generator
+# reads the run kinds' paths without it.
+
+
+def _profile(profile: str | Profile) -> Profile:
+    return get_profile(profile) if isinstance(profile, str) else profile
+
+
+def _training():
+    from . import training
+
+    return training
+
+
+@dataclass(frozen=True)
+class PretrainRun:
+    """DIAYN pretraining of one domain and seed."""
+
+    domain: str
+    seed: int
+    notebook = "pretrain"
+
+    @property
+    def name(self) -> str:
+        return f"pretrain {self.domain} seed {self.seed}"
+
+    def folder(self, build, profile: str | Profile) -> Path:
+        return paths.pretrain_dir(build, _profile(profile).name, self.domain, self.seed)
+
+    def snapshot(self, build, profile: str | Profile) -> Path:
+        """The snapshot fine-tuning loads: the one at the end of pretraining."""
+        return paths.snapshot_path(build, _profile(profile).name, self.domain, self.seed, _profile(profile).pretrain_frames)
+
+    def params(self) -> str:
+        return f"-p domain {self.domain} -p seed {self.seed}"
+
+    def frames(self, profile: str | Profile) -> int:
+        return _profile(profile).pretrain_frames
+
+    def needs(self):
+        return []
+
+    def __post_init__(self):
+        if self.domain not in DOMAINS:
+            raise ValueError(f"unknown domain {self.domain!r}; valid domains: {', '.join(DOMAINS)}")
+
+    def fingerprint(self, profile: str | Profile) -> dict:
+        t, profile = _training(), _profile(profile)
+        algorithm = t.DIAYN()
+        return t.run_fingerprint(t.pretrain_settings(profile, algorithm), algorithm.code_modules)
+
+    def execute(self, profile: str | Profile, build, progress: bool = True):
+        """Pretrain; returns the training metrics."""
+        profile = _profile(profile)
+        with _recording(self, profile, build):
+            return _training().pretrain(self.domain, self.seed, profile, self.folder(build, profile), progress)
+
+
+@dataclass(frozen=True)
+class FinetuneRun:
+    """Fine-tuning of one method on one task for a frame budget; pretrained methods need their domain's run."""
+
+    task: str
+    method: str
+    seed: int
+    budget: int  # fine-tuning frames
+    notebook = "finetune"
+
+    @property
+    def name(self) -> str:
+        return f"finetune {self.task} {self.method} seed {self.seed} ({self.budget} frames)"
+
+    def folder(self, build, profile: str | Profile) -> Path:
+        return paths.finetune_dir(build, _profile(profile).name, self.task, self.method, self.seed, self.budget)
+
+    def eval_table(self, build, profile: str | Profile) -> Path:
+        return self.folder(build, profile) / "eval.csv"
+
+    def params(self) -> str:
+        return (f"-p task {self.task} -p method {self.method} -p seed {self.seed} -p frames {self.budget} "
+                f"-p pretrain_if_missing False")
+
+    def frames(self, profile: str | Profile) -> int:
+        return self.budget
+
+    def __post_init__(self):
+        domain_of(self.task), get_method(self.method)  # unknown names fail here, listing the valid ones
+
+    @classmethod
+    def of(cls, task: str, method: str, seed: int, profile: str | Profile, frames: int = 0) -> "FinetuneRun":
+        """The run with `frames` fine-tuning frames (0: the profile's)."""
+        return cls(task, method, seed, int(frames) or _profile(profile).finetune_frames)
+
+    def pretraining(self) -> PretrainRun | None:
+        return PretrainRun(domain_of(self.task), self.seed) if METHODS[self.method].pretrained else None
+
+    def needs(self):
+        return [r for r in [self.pretraining()] if r is not None]
+
+    def fingerprint(self, profile: str | Profile) -> dict:
+        t, profile = _training(), _profile(profile)
+        return t.run_fingerprint(t.finetune_settings(profile, METHODS[self.method], self.budget), t.TRAINING_CODE)
+
+    def execute(self, profile: str | Profile, build, progress: bool = True, pretrain_if_missing: bool = False):
+        """Fine-tune (after pretraining first, if asked and its snapshot is missing); returns the eval curve."""
+        profile = _profile(profile)
+        pre = self.pretraining()
+        snapshot = pre.snapshot(build, profile) if pre else None
+        if pre and pretrain_if_missing and not snapshot.exists():
+            pre.execute(profile, build, progress)
+        with _recording(self, profile, build):
+            return _training().finetune(self.task, self.method, self.seed, profile, self.folder(build, profile),
+                                        snapshot=snapshot, frames=self.budget, progress=progress)
+
+
+@dataclass(frozen=True)
+class ContrastiveRun:
+    """Method B: reward-free pretraining of one objective, then zero-shot evaluation on the domain's tasks."""
+
+    domain: str
+    objective: str
+    seed: int
+    notebook = "contrastive"
+
+    @property
+    def name(self) -> str:
+        return f"contrastive {self.domain} {self.objective} seed {self.seed}"
+
+    def folder(self, build, profile: str | Profile) -> Path:
+        return paths.contrastive_dir(build, _profile(profile).name, self.domain, self.objective, self.seed)
+
+    def snapshot(self, build, profile: str | Profile) -> Path:
+        return paths.snapshot_path_in(self.folder(build, profile), _profile(profile).pretrain_frames)
+
+    def zero_shot_table(self, build, profile: str | Profile) -> Path:
+        return self.folder(build, profile) / "zero_shot.csv"
+
+    def params(self) -> str:
+        return f"-p domain {self.domain} -p objective {self.objective} -p seed {self.seed}"
+
+    def frames(self, profile: str | Profile) -> int:
+        return _profile(profile).pretrain_frames
+
+    def needs(self):
+        return []
+
+    def _algorithm(self):
+        from .contrastive_agent import ContrastivePretraining
+
+        return ContrastivePretraining(self.objective)
+
+    def fingerprint(self, profile: str | Profile) -> dict:
+        t, algorithm, profile = _training(), self._algorithm(), _profile(profile)
+        settings = dict(**t.pretrain_settings(algorithm.adjust(profile), algorithm), zero_shot_episodes=profile.eval_episodes)
+        return t.run_fingerprint(settings, (*algorithm.code_modules, "zero_shot"))
+
+    def execute(self, profile: str | Profile, build, progress: bool = True):
+        """Pretrain, then the zero-shot table on every task of the domain; returns the table."""
+        profile = _profile(profile)
+        from . import zero_shot
+
+        out = self.folder(build, profile)
+        with _recording(self, profile, build):
+            _training().pretrain(self.domain, self.seed, profile, out, progress, algorithm=self._algorithm())
+            return zero_shot.zero_shot_table(self.snapshot(build, profile), self.domain, self.seed,
+                                             profile.eval_episodes, self.zero_shot_table(build, profile))
+
+
+@contextmanager
+def _recording(run, profile: Profile, build):
+    """Around a run: its fingerprint, taken before it starts, is written to made_with.json once it succeeded."""
+    fp = run.fingerprint(profile)
+    made = paths.made_with_file(run.folder(build, profile))
+    made.unlink(missing_ok=True)  # a result being remade is not yet made with anything
+    yield
+    write_json(fp, made)
+
+
+def target(run, build, profile: str | Profile) -> Path:
+    """The run's Make target: its executed notebook, written last."""
+    return run.folder(build, profile) / f"{run.notebook}.ipynb"

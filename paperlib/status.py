@@ -1,0 +1,108 @@
+"""`make status`: each run of a profile as done / running / interrupted / stale / missing, and the time left."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import statistics
+import sys
+from pathlib import Path
+
+from . import experiments, paths
+from .config import get_profile
+from .launch import holder
+from .runs import target
+
+_PROGRESS = re.compile(r"(\d+)/(\d+) \[")
+
+
+def latest_frame(folder: Path, tgt: Path) -> int | None:
+    """The newest frame a run in progress reports: its log's progress bar, else its newest checkpoint."""
+    log = Path(f"{tgt}.log")
+    if log.exists():
+        found = _PROGRESS.findall(log.read_text(errors="replace")[-20_000:])
+        if found:
+            return int(found[-1][0])
+    ckpts = sorted((folder / "checkpoints").glob("ckpt_*.pt"))
+    return int(ckpts[-1].stem.split("_")[1]) if ckpts else None
+
+
+def run_state(run, build, profile) -> dict:
+    folder, tgt = run.folder(build, profile), target(run, build, profile)
+    row = dict(run=run.name, kind=type(run).__name__, frames=run.frames(profile), folder=str(folder))
+    who = holder(folder)
+    made = paths.made_with_file(folder)
+    if who is not None:
+        row.update(state="running", by=who, frame=latest_frame(folder, tgt))
+    elif tgt.exists():
+        current = run.fingerprint(profile)["digest"]
+        recorded = json.loads(made.read_text()).get("digest") if made.exists() else None
+        row.update(state="done" if recorded == current else "stale")
+        run_json = folder / "run.json"
+        if run_json.exists():
+            info = json.loads(run_json.read_text())
+            row.update(fps=info.get("frames_per_second"), train_s=info.get("train_seconds"))
+            # the notebook's own time (papermill records it): start-up, evaluation tables, plots
+            nb_seconds = json.loads(tgt.read_text()).get("metadata", {}).get("papermill", {}).get("duration")
+            if nb_seconds and row["train_s"]:
+                row["overhead_s"] = max(0.0, nb_seconds - row["train_s"])
+    elif (folder / "checkpoints").exists() and any((folder / "checkpoints").glob("ckpt_*.pt")):
+        row.update(state="interrupted", frame=latest_frame(folder, tgt))
+    else:
+        row.update(state="missing")
+    return row
+
+
+def _duration(seconds: float) -> str:
+    h, rem = divmod(int(seconds), 3600)
+    return f"{h} h {rem // 60:02d} min" if h else f"{rem // 60} min"
+
+
+def status(profile_name: str, build: str, jobs: int | None = None) -> tuple[list[dict], str]:
+    """Every run of the profile with its state, and a one-paragraph summary with the estimated time left."""
+    profile = get_profile(profile_name)
+    rows = [run_state(r, build, profile) for r in experiments.all_runs(profile)]
+    counts = {s: sum(r["state"] == s for r in rows) for s in ("done", "running", "interrupted", "stale", "missing")}
+    jobs = jobs or os.cpu_count() or 1
+    fps, overhead = {}, {}
+    for kind in {r["kind"] for r in rows}:
+        seen = [r["fps"] for r in rows if r["kind"] == kind and r.get("fps")]
+        fps[kind] = statistics.median(seen) if seen else profile.resources.frames_per_second
+        extra = [r["overhead_s"] for r in rows if r["kind"] == kind and "overhead_s" in r]
+        overhead[kind] = statistics.median(extra) if extra else 0.0
+    left = sum((r["frames"] - (r.get("frame") or 0)) / fps[r["kind"]] + overhead[r["kind"]]
+               for r in rows if r["state"] != "done")
+    measured = any(r.get("fps") for r in rows)
+    summary = (f"{profile.name}: {len(rows)} runs: " + ", ".join(f"{n} {s}" for s, n in counts.items() if n)
+               + (f". About {_duration(left / jobs)} left at {jobs} runs at a time, from the frames per second of the "
+                  f"runs done" + ("" if measured else " (none yet: the profile's estimate)") + "." if left else "."))
+    return rows, summary
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--profile", required=True)
+    ap.add_argument("--build", default="build")
+    ap.add_argument("--jobs", type=int, default=None, help="runs at a time (default: the cores)")
+    args = ap.parse_args(argv)
+    try:
+        rows, summary = status(args.profile, args.build, args.jobs)
+    except ValueError as e:
+        sys.exit(f"error: {e}")
+    for r in rows:
+        extra = ""
+        if r["state"] in ("running", "interrupted") and r.get("frame") is not None:
+            extra = f"  frame {r['frame']:,}/{r['frames']:,}"
+        if r["state"] == "running":
+            extra += f"  ({r['by']})"
+        if r["state"] == "done" and r.get("fps"):
+            extra = f"  {r['fps']:.0f} fps"
+        if r["state"] == "stale":
+            extra = "  (made with other settings or code: make re-runs it)"
+        print(f"{r['state']:<12} {r['run']}{extra}")
+    print(summary)
+
+
+if __name__ == "__main__":
+    main()
