@@ -90,7 +90,7 @@ publish:
 	@echo "published $(PROFILE) figures into figures/"
 
 # --- tests and tools ------------------------------------------------------------------------
-.PHONY: test unit lab clean bench bench-learning test-slurm
+.PHONY: test unit lab clean bench bench-learning test-slurm test-browser
 # The tiny DAG through a throw-away one-node Slurm cluster (installs slurm-wlm and munge when
 # missing), compared with the same DAG run locally. SLURM_GOALS picks the part of the DAG.
 SLURM_GOALS ?= all
@@ -109,7 +109,11 @@ test: $(VENV_STAMP)
 	$(PY) -m pytest -q tests
 
 unit: $(VENV_STAMP)
-	$(PY) -m pytest -q tests -m "not dag"
+	$(PY) -m pytest -q tests -m "not dag and not browser"
+
+# The notebooks as a reader runs them: JupyterLab in headless Chromium (apt-get install chromium chromium-driver).
+test-browser: $(VENV_STAMP)
+	PAPERLIB_REQUIRE_BROWSER=1 $(PY) -m pytest -q tests/test_browser.py
 
 # --allow-root only for root (most containers and CI), where JupyterLab refuses to start without it
 lab: $(VENV_STAMP)

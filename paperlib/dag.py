@@ -8,12 +8,9 @@ import os
 import sys
 from pathlib import Path
 
-from . import experiments, fingerprint, paths
+from . import experiments, paths
 from .config import PROFILES, Profile, get_profile
 from .runs import PretrainRun, target
-
-# The code figures are drawn by (a change there redraws figures, never re-trains).
-FIGURE_CODE = ("experiments", "plots", "evaluation", "results")
 
 # `make help`: the variables (the targets come from the registry)
 VARIABLES = {
@@ -43,15 +40,10 @@ def fingerprint_file(run, build, profile: Profile) -> Path:
     return paths.fingerprint_file(run.folder(build, profile))
 
 
-def figure_fingerprint(fig: experiments.Figure, profile: Profile) -> dict:
-    settings = dict(figure=fig.id, bootstrap_reps=profile.bootstrap_reps, seeds=list(profile.seeds))
-    code = fingerprint.code(FIGURE_CODE)
-    return dict(digest=fingerprint.digest([settings, code["digest"]]), settings=settings, code=code)
-
-
-def write_fingerprint(path: Path, fp: dict, tgt: Path) -> bool:
+def write_fingerprint(path: Path, fp: dict, tgt: Path, made: Path) -> bool:
     """Write `fp` to `path` if it changed. A new or changed file makes `tgt` out of date for Make, except
-    when `tgt` was made with exactly this fingerprint: then the file is dated just before it. True if written."""
+    when `tgt` was made with exactly this fingerprint (its `made` record says so): then the file is dated
+    just before it. True if written."""
     text = json.dumps(fp, indent=1, sort_keys=True) + "\n"
     if path.exists() and path.read_text() == text:
         return False
@@ -59,7 +51,6 @@ def write_fingerprint(path: Path, fp: dict, tgt: Path) -> bool:
     tmp = path.with_suffix(".tmp")
     tmp.write_text(text)
     os.replace(tmp, path)
-    made = paths.made_with_file(tgt.parent)
     if tgt.exists() and made.exists():
         try:
             same = json.loads(made.read_text()).get("digest") == fp["digest"]
@@ -73,10 +64,11 @@ def write_fingerprint(path: Path, fp: dict, tgt: Path) -> bool:
 
 def write_fingerprints(profile: Profile, build: str) -> None:
     for r in experiments.all_runs(profile):
-        write_fingerprint(fingerprint_file(r, build, profile), r.fingerprint(profile), target(r, build, profile))
+        write_fingerprint(fingerprint_file(r, build, profile), r.fingerprint(profile), target(r, build, profile),
+                          paths.made_with_file(r.folder(build, profile)))
     for f in experiments.FIGURES.values():
-        tgt = figure_target(f, build, profile)
-        write_fingerprint(figure_fingerprint_file(f, build, profile), figure_fingerprint(f, profile), tgt)
+        write_fingerprint(figure_fingerprint_file(f, build, profile), f.fingerprint(profile),
+                          figure_target(f, build, profile), f.made_with_file(build, profile))
 
 
 def figure_target(fig, build, profile: Profile) -> Path:

@@ -7,12 +7,15 @@ from typing import Callable
 
 import pandas as pd
 
-from . import paths, plots
+from . import fingerprint, paths, plots
 from .config import Profile, get_profile
 from .envs import TASKS
 from .methods import METHODS
-from .results import read_eval_curves
+from .results import read_eval_curves, write_json
 from .runs import ContrastiveRun, FinetuneRun, PretrainRun
+
+# The code figures are drawn by (a change there redraws figures, never re-trains).
+FIGURE_CODE = ("experiments", "plots", "evaluation", "results")
 
 FIGURE_4_3_METHODS = ("same", "simple", "scratch_ctrl", "diayn_ctrl")
 TWELVE_TASK_METHODS = ("same", "urlb_diayn", "ddpg")  # ddpg from scratch is the floor
@@ -30,6 +33,15 @@ class Figure:
     draw: Callable[[plots.FigureInputs, Path], list]  # writes its files into the folder, returns them
     outputs: tuple[str, ...]  # the files it writes, as suffixes of its id
     thesis: str = ""  # what the thesis reports there, for the report page
+
+    def fingerprint(self, profile: Profile) -> dict:
+        """What shapes the drawing: the profile numbers it reads and the plotting code (never the training code)."""
+        settings = dict(figure=self.id, bootstrap_reps=profile.bootstrap_reps, seeds=list(profile.seeds))
+        code = fingerprint.code(FIGURE_CODE)
+        return dict(digest=fingerprint.digest([settings, code["digest"]]), settings=settings, code=code)
+
+    def made_with_file(self, build, profile: Profile) -> Path:
+        return paths.figures_dir(build, profile.name) / f"{self.id}.made_with.json"
 
     def files(self, build, profile: Profile) -> list[Path]:
         folder = paths.figures_dir(build, profile.name)
@@ -126,5 +138,10 @@ def figure_inputs(figure_id: str, profile: str | Profile, build: str | Path = "b
 
 def make_figure(figure_id: str, profile: str | Profile, build: str | Path = "build") -> list[Path]:
     """Draw `figure_id` for `profile` from its runs' results; returns the files written."""
-    data = figure_inputs(figure_id, profile, build)
-    return get_figure(figure_id).draw(data, paths.figures_dir(build, data.profile.name))
+    data, fig = figure_inputs(figure_id, profile, build), get_figure(figure_id)
+    made = fig.made_with_file(build, data.profile)
+    made.unlink(missing_ok=True)
+    fp = fig.fingerprint(data.profile)
+    written = fig.draw(data, paths.figures_dir(build, data.profile.name))
+    write_json(fp, made)
+    return written

@@ -1,0 +1,158 @@
+"""Where things live: no import circles, a method is one registry entry, and results know when they are stale."""
+import ast
+import dataclasses
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from paperlib import checkpoint, envs, experiments, fingerprint, methods, paths, runs, training
+from paperlib.config import get_profile
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_paperlib_has_no_import_circle():
+    graph = {p.stem: fingerprint.local_imports(p.stem) for p in (ROOT / "paperlib").glob("*.py")}
+    assert "networks" in graph and not graph["networks"], "the shared networks import no other module"
+
+    def visit(m, path):
+        assert m not in path, "import circle: " + " -> ".join([*path[path.index(m):], m])
+        for n in sorted(graph.get(m, ())):
+            visit(n, [*path, m])
+
+    for m in graph:
+        visit(m, [])
+
+
+def test_a_new_method_is_one_registry_entry_and_fine_tunes(walker_snapshot, tmp_path):
+    # a throw-away method: the sequential DIAYN skill choice with the `same` head
+    m = methods.Method("half_same", "Half (test)", "fusion", "test", "actor, critic",
+                       skills=methods.ResampledSkill(), head=methods.uniform_mix, start_from=methods.urlb_start)
+    methods.register(m)
+    try:
+        with pytest.raises(ValueError, match="already registered"):
+            methods.register(m)
+        curve = training.finetune("walker_run", "half_same", 0, "tiny", tmp_path, snapshot=walker_snapshot,
+                                  frames=400, progress=False)
+        assert curve["frame"].tolist() == [0, 400] and curve["episode_return"].notna().all()
+        run = json.loads((tmp_path / "run.json").read_text())
+        assert run["fingerprint"]["settings"]["method"]["name"] == "half_same"
+    finally:
+        del methods.METHODS["half_same"]
+
+
+def test_a_snapshot_from_other_settings_is_refused_before_training(walker_snapshot, tmp_path):
+    snap = torch.load(walker_snapshot, weights_only=False)
+    snap["settings"]["agent"]["lr"] = 3e-4
+    other = tmp_path / "pre" / "snapshot_1000.pt"
+    other.parent.mkdir()
+    torch.save(snap, other)
+    with pytest.raises(ValueError, match=r"other settings.*agent\.lr: 0\.0003 then, 0\.0001 now.*make pretrain-walker"):
+        training.finetune("walker_run", "same", 0, "tiny", tmp_path / "ft", snapshot=other, progress=False)
+    assert not (tmp_path / "ft" / "eval.csv").exists()
+
+
+def test_a_damaged_snapshot_names_its_file_and_the_target_that_rebuilds_it(walker_snapshot, tmp_path):
+    broken = tmp_path / "snapshot_1000.pt"
+    broken.write_bytes(walker_snapshot.read_bytes()[:1000])
+    with pytest.raises(ValueError, match=r"snapshot_1000\.pt is damaged.*make pretrain-walker PROFILE=tiny"):
+        training.finetune("walker_run", "same", 0, "tiny", tmp_path / "ft", snapshot=broken, progress=False)
+
+
+def test_a_checkpoint_from_other_settings_is_refused_and_kept(tmp_path):
+    p = get_profile("tiny")
+    algorithm = training.DIAYN()
+    agent = algorithm.make_agent(envs.make_env("walker_stand", 0), p)
+    fp = training.run_fingerprint(training.pretrain_settings(dataclasses.replace(p, seed_frames=100), algorithm),
+                                  algorithm.code_modules)
+    folder = tmp_path / "run" / "checkpoints"
+    checkpoint.Checkpointer(folder, 1, 1).save(1000, dict(complete=True, frame=1000, fingerprint=fp,
+                                                          agent=checkpoint.agent_state(agent)))
+    with pytest.raises(RuntimeError, match=r"other settings or code.*seed_frames: 100 then, 200 now.*delete"):
+        training.pretrain("walker", 0, p, tmp_path / "run", progress=False)
+    assert list(folder.glob("ckpt_*.pt"))
+
+
+# ---- make -q knows what is stale -------------------------------------------------------------
+def _copy_of_the_repository(dst: Path) -> Path:
+    for name in ("Makefile", "pyproject.toml", "environment.lock"):
+        shutil.copy2(ROOT / name, dst / name)
+    for name in ("pyproject.toml", "environment.lock"):  # older than the environment they built
+        os.utime(dst / name, (0, 0))
+    for name in ("paperlib", "notebooks"):
+        shutil.copytree(ROOT / name, dst / name, ignore=shutil.ignore_patterns("__pycache__"))
+    return dst
+
+
+def _make(repo: Path, *args):
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MAKE")}
+    venv = Path(sys.executable).parent.parent
+    return subprocess.run(["make", "--no-print-directory", f"VENV={venv}", "PROFILE=tiny", f"BUILD={repo / 'build'}",
+                           *args], cwd=repo, capture_output=True, text=True, env=env, timeout=300)
+
+
+def _fake_finished_build(repo: Path) -> None:
+    """Every run and figure of the tiny profile as if made with the copy's current settings and code."""
+    script = """
+import json
+from paperlib import experiments, paths, runs
+from paperlib.config import get_profile
+p, build = get_profile("tiny"), "build"
+for r in experiments.all_runs(p):
+    t = runs.target(r, build, p)
+    t.parent.mkdir(parents=True, exist_ok=True)
+    t.write_text("{}")
+    paths.made_with_file(t.parent).write_text(json.dumps(r.fingerprint(p)))
+for f in experiments.FIGURES.values():
+    t = paths.figures_dir(build, p.name) / f"{f.id}.ipynb"
+    t.parent.mkdir(parents=True, exist_ok=True)
+    t.write_text("{}")
+    f.made_with_file(build, p).write_text(json.dumps(f.fingerprint(p)))
+"""
+    subprocess.run([sys.executable, "-c", script], cwd=repo, check=True, timeout=120)
+
+
+def _would_run(repo: Path) -> set[str]:
+    r = _make(repo, "-n", "all")
+    assert r.returncode == 0, r.stdout + r.stderr
+    out = set()
+    for line in r.stdout.splitlines():
+        if "paperlib.launch --target" in line:
+            tgt = Path(line.split("--target", 1)[1].split()[0])
+            out.add(str(tgt.relative_to(repo / "build" / "tiny")))
+    return out
+
+
+def test_make_reports_exactly_the_runs_a_change_makes_stale(tmp_path):
+    repo = _copy_of_the_repository(tmp_path)
+    _fake_finished_build(repo)
+    assert _make(repo, "-q", "all").returncode == 0, "a build made with the current settings is up to date"
+    assert _would_run(repo) == set()
+
+    # a profile setting only orig_diayn reads: its runs, and the figures drawn from them, and nothing else
+    config = repo / "paperlib" / "config.py"
+    text = config.read_text()
+    tiny = text.index('"tiny": Profile(')
+    edited = text[:tiny] + text[tiny:].replace("orig_diayn_select_episodes=1,", "orig_diayn_select_episodes=2,", 1)
+    config.write_text(edited)
+    assert _make(repo, "-q", "all").returncode != 0
+    assert _would_run(repo) == {"finetune/walker_run/orig_diayn/frames1000/seed0/finetune.ipynb",
+                                "figures/figure-4.2.ipynb"}
+    config.write_text(text)  # reverting the edit makes the build current again
+    assert _would_run(repo) == set()
+
+    # plotting code: every figure is redrawn, no run re-trains
+    plots = repo / "paperlib" / "plots.py"
+    plots.write_text(plots.read_text() + "\n\ndef _a_new_helper():\n    return 1\n")
+    assert _would_run(repo) == {f"figures/{f}.ipynb" for f in experiments.FIGURES}
+    # a comment in the training code is no change
+    plots.write_text(plots.read_text().replace("\n\ndef _a_new_helper():\n    return 1\n", ""))
+    training_py = repo / "paperlib" / "training.py"
+    training_py.write_text(training_py.read_text() + "\n# a comment\n")
+    assert _would_run(repo) == set()
