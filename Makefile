@@ -16,6 +16,12 @@ VENV    ?= .venv
 PY      := $(VENV)/bin/python
 VENV_STAMP := $(VENV)/.installed
 
+# One run per core by default (`make all` as typed uses the machine); -j N on the command line wins.
+NPROC := $(shell nproc 2>/dev/null || echo 1)
+ifeq ($(filter -j%,$(MAKEFLAGS)),)
+MAKEFLAGS += -j$(NPROC)
+endif
+
 SHELL := bash
 .SHELLFLAGS := -eu -o pipefail -c
 .DELETE_ON_ERROR:
@@ -72,13 +78,24 @@ $(DAG_MK): $(VENV_STAMP) $(wildcard paperlib/*.py)
 	@mkdir -p $(dir $@)
 	@$(PY) -m paperlib.dag --profile $(PROFILE) --build $(BUILD) > $@.tmp && mv $@.tmp $@
 
-NO_DAG_GOALS := lock clean help status venv test unit lab bench bench-learning test-slurm test-browser publish
+NO_DAG_GOALS := lock clean help status report venv test unit lab bench bench-learning test-slurm test-browser publish
 ifneq ($(filter-out $(NO_DAG_GOALS),$(or $(MAKECMDGOALS),all)),)
 include $(DAG_MK)
 endif
 
 .PHONY: all
 all: $(FIGURE_TARGETS)
+
+# One self-contained page (images embedded) from the figures and runs already built; trains nothing.
+# nbconvert of the executed report notebook: the same tool chain as every run, no new dependency.
+REPORT := $(BUILD)/$(PROFILE)/report/index.html
+.PHONY: report
+report: $(VENV_STAMP)
+	@mkdir -p $(dir $(REPORT))
+	@$(RUN_ENV) $(PY) -m papermill --no-progress-bar -k paperlib notebooks/report.ipynb $(dir $(REPORT))report.ipynb \
+	  -p profile $(PROFILE) -p build_dir $(BUILD) > $(dir $(REPORT))report.log 2>&1 || { tail -n 30 $(dir $(REPORT))report.log; exit 1; }
+	@$(VENV)/bin/jupyter nbconvert --to html --no-input --log-level WARN $(dir $(REPORT))report.ipynb --output index.html
+	@echo "report: $(REPORT)"
 
 # Copy the figures this profile has built into figures/, the profile in each name (tiny is never
 # published). Build first: `make all` or `make figure-4.2`.
@@ -87,6 +104,7 @@ publish:
 	@if [ "$(PROFILE)" = tiny ]; then echo "error: the tiny profile is not published"; exit 1; fi
 	@for f in $(BUILD)/$(PROFILE)/figures/*.{png,pdf,md,tex,csv}; do \
 	  [ -e "$$f" ] || continue; b=$$(basename "$$f"); cp "$$f" "figures/$${b%.*}_$(PROFILE).$${b##*.}"; done
+	@if [ -e $(REPORT) ]; then cp $(REPORT) figures/report_$(PROFILE).html; fi
 	@echo "published $(PROFILE) figures into figures/"
 
 # --- tests and tools ------------------------------------------------------------------------

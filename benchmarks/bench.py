@@ -18,7 +18,7 @@ overrides; on cpu torch's thread count is used as it is), each in its own module
    walker_run), within --budget.
    --quick shrinks every count and runs the loop at the small size only (--loop-sizes overrides).
 
-paths.py holds what is compared (PATHS, the sizes, the agent and batch of each); timing.py what all
+optimisation_paths.py holds what is compared (PATHS, the sizes, the agent and batch of each); timing.py what all
 share (the CPU meter, timed calls, alternating rounds, tables, the JSON record). This file parses
 the command line, runs the measurements in order and writes the report and the JSON (--out).
 """
@@ -42,7 +42,7 @@ from matmul_ceiling import report_ceiling
 from matmul_peak import combine_peaks, measure_peak, report_peak
 from paperlib.agents import resolve_device
 from paperlib.config import PROFILES
-from paths import (AGENT_DEFAULTS, CUDA_DEFAULT_PATHS, DEFAULT_PATHS, HYPERPARAMETERS, OPTIMISATION_KNOBS, PATHS,
+from optimisation_paths import (AGENT_DEFAULTS, CUDA_DEFAULT_PATHS, DEFAULT_PATHS, HYPERPARAMETERS, OPTIMISATION_KNOBS, PATHS,
                    REFERENCE_PATH, SIZES, path_config)
 from timing import cpu_busy_elsewhere, machine_info, report_busy, report_machine, write_record
 from update_throughput import (add_peak_shares, fixed_cost_rows, report_fixed_cost, report_updates,

@@ -8,7 +8,7 @@ Run from the repository root (after the profile's walker pretraining exists, `ma
 Every run is paperlib.training.finetune of method `same` on walker_run from the same pretraining
 snapshot (the profile's last one, pretraining seed --snapshot-seed), with the profile's fine-tuning
 frames and evaluation; only the agent's optimisation knobs differ between paths (the paths of
-benchmarks/paths.py: `plain` = eager fp32, `optimised` = the profile's own settings, `bf16` = bf16
+benchmarks/optimisation_paths.py: `plain` = eager fp32, `optimised` = the profile's own settings, `bf16` = bf16
 autocast). A path "learns the same" when its mean final return is within two standard errors of the
 difference from plain's (Welch); with a handful of seeds this catches a broken path, not a 5% shift.
 Results go to --out (JSON) and are printed as a table. This is a benchmark, not a test: it takes
@@ -26,11 +26,11 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # paths.py beside this file: its PATHS
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # optimisation_paths.py beside this file: its PATHS
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository's paperlib
 
-from paths import PATHS  # noqa: E402
-from paperlib import paths as P  # noqa: E402
+from optimisation_paths import PATHS  # noqa: E402
+from paperlib.runs import PretrainRun  # noqa: E402
 from paperlib.config import PROFILES, get_profile, with_agent  # noqa: E402
 from paperlib.results import final_returns  # noqa: E402
 from paperlib.training import load_snapshot  # noqa: E402
@@ -78,7 +78,7 @@ def main(argv=None) -> dict:
         ap.error(f"--seeds must be comma-separated integers; got {args.seeds!r}")
     if len(set(seeds)) < 2:
         ap.error(f"--seeds needs at least two distinct seeds (a standard error needs two); got {args.seeds!r}")
-    snapshot = P.snapshot_path(args.build, profile.name, DOMAIN, args.snapshot_seed, profile.snapshot_frames[-1])
+    snapshot = PretrainRun(DOMAIN, args.snapshot_seed).snapshot(args.build, profile)  # the one fine-tuning loads
     try:  # the check fine-tuning itself makes (exists, domain, sizes), before any run starts
         load_snapshot(snapshot, TASK, profile)
     except (FileNotFoundError, ValueError) as e:

@@ -28,7 +28,7 @@ import torch
 
 from matmul_peak import speed_probe
 from paperlib.config import PROFILES, Profile
-from paths import FINETUNE_METHOD, FINETUNE_TASK, PRETRAIN_DOMAIN, REFERENCE_PATH, knobs, path_config
+from optimisation_paths import FINETUNE_METHOD, FINETUNE_TASK, PRETRAIN_DOMAIN, REFERENCE_PATH, knobs, path_config
 from timing import CpuMeter, fmt_table, pct
 
 # frames of the loop runs: (pretrain frames, finetune frames, seed frames), per size

@@ -19,7 +19,7 @@ import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
 from paperlib.config import AgentConfig
-from paths import make_agent
+from optimisation_paths import make_agent
 from timing import fmt_table
 
 MATMUL_OPS = (torch.ops.aten.mm.default, torch.ops.aten.addmm.default, torch.ops.aten.bmm.default)

@@ -1,6 +1,6 @@
 """Update throughput: the cost of one update, path by path, with its FLOPs and what bounds it.
 
-Cost of one update, for each network size (paths.SIZES) and each path (paths.PATHS), on a fixed
+Cost of one update, for each network size (optimisation_paths.SIZES) and each path (optimisation_paths.PATHS), on a fixed
 random batch with walker's sizes (obs 24, action 6, skills 16):
   pretrain: DDPGAgent(diayn=True), meta = one-hot skill: discriminator + critic + actor;
   finetune: method `same` (UniformMix head, meta_dim 0, no discriminator): critic + actor.
@@ -50,7 +50,7 @@ from torch import nn
 from matmul_ceiling import ceiling_fields, matmul_replay, record_matmuls
 from matmul_peak import speed_probe
 from paperlib.agents import DDPGAgent
-from paths import REFERENCE_PATH, fmt_knobs, knobs, make_agent, make_batch, path_config
+from optimisation_paths import REFERENCE_PATH, fmt_knobs, knobs, make_agent, make_batch, path_config
 from timing import CpuMeter, alternating_rounds, calls_per_round, fmt_table, pct, time_calls
 
 FIXED_COST_WIDTH = 8  # hidden and batch of the fixed-cost rows

@@ -129,7 +129,7 @@ def makefile(profile: Profile, build: str) -> str:
 
 def make_help() -> str:
     """`make help`: the targets and variables, one line each, from the registry."""
-    width = 22
+    width = 5 + max(len(n) for n in [*experiments.FIGURES, *TOOLS, *VARIABLES, "pretrain-<domain>"]) + 1
     out = ["Figures and tables (each builds just the runs it needs):"]
     out += [f"  make {f.id:<{width - 5}} {f.title}" for f in experiments.FIGURES.values()]
     out += [f"  make {'pretrain-<domain>':<{width - 5}} DIAYN pretraining of one domain (walker, quadruped, jaco)", "",
@@ -140,15 +140,29 @@ def make_help() -> str:
     return "\n".join(out) + "\n"
 
 
+README_BLOCK = ("<!-- make help -->\n```\n", "```\n<!-- /make help -->")
+
+
+def readme_with_help(readme: str) -> str:
+    """The README with its list of targets replaced by `make help`'s (so the two never drift)."""
+    start, end = README_BLOCK
+    head, rest = readme.split(start, 1)
+    return head + start + make_help() + end + rest.split(end, 1)[1]
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--profile")
     ap.add_argument("--build", default="build")
     ap.add_argument("--fingerprints-only", action="store_true", help="only (re)write the fingerprint files")
     ap.add_argument("--make-help", action="store_true", help="print `make help`")
+    ap.add_argument("--update-readme", type=Path, help="rewrite the list of targets in this README")
     args = ap.parse_args(argv)
     if args.make_help:
         sys.stdout.write(make_help())
+        return
+    if args.update_readme:
+        args.update_readme.write_text(readme_with_help(args.update_readme.read_text()))
         return
     try:
         profile = get_profile(args.profile or "")

@@ -12,7 +12,7 @@ import bench  # noqa: E402
 import learning  # noqa: E402
 import matmul_ceiling  # noqa: E402
 import matmul_peak  # noqa: E402
-import paths  # noqa: E402
+import optimisation_paths  # noqa: E402
 import update_throughput  # noqa: E402
 
 
@@ -83,9 +83,9 @@ def test_recorded_matmuls_are_the_counted_linears_plus_the_block_diagonal_heads(
     the nn.Linear shapes agree: they differ by the twin heads' block-diagonal output matmul alone,
     2·B·(2H)·2 FLOPs per product, in 6 products (target forward; critic forward, weight and input
     gradient; actor loss's critic forward and input gradient)."""
-    cfg = dataclasses.replace(paths.path_config("small", "plain"), hidden_dim=32, batch_size=16)
-    agent = paths.make_agent(cfg, phase, torch.device("cpu"))
-    batch = paths.make_batch(agent, 16, torch.device("cpu"))
+    cfg = dataclasses.replace(optimisation_paths.path_config("small", "plain"), hidden_dim=32, batch_size=16)
+    agent = optimisation_paths.make_agent(cfg, phase, torch.device("cpu"))
+    batch = optimisation_paths.make_batch(agent, 16, torch.device("cpu"))
     calls = matmul_ceiling.record_matmuls(cfg, phase, batch, torch.device("cpu"))
     assert len(calls) == matmuls
     counted = update_throughput.count_update_flops(agent, 16)["total"]

@@ -422,3 +422,37 @@ def test_finetune_notebook_runs_and_plots(reader, lab):
 def test_pretrain_notebook_runs_and_plots(reader):
     state = reader("pretrain.ipynb")
     assert len(_rendered(state)) >= 2, f"fewer than two diagnostics plots rendered: images {state['images']}"
+
+
+def test_report_page_shows_every_figure(browser, tmp_path):
+    """The report of a profile's results, opened from disk (no server): every figure's image loaded."""
+    import numpy as np
+    import pandas as pd
+    from selenium.webdriver.common.by import By
+
+    from paperlib import experiments
+    from paperlib.config import get_profile
+
+    # results of the figure-4.2 runs (made up: the page is what is tested), then the figures and the report
+    build, p, rng = tmp_path / "build", get_profile("tiny"), np.random.default_rng(0)
+    for r in experiments.get_figure_runs("figure-4.2", p):
+        f = r.eval_table(build, p)
+        f.parent.mkdir(parents=True, exist_ok=True)
+        pd.DataFrame([dict(phase="finetune", task=r.task, method=r.method, seed=r.seed, profile="tiny", frame=fr,
+                           episode_return=rng.uniform(0, 100)) for fr in (0, r.budget)]).to_csv(f, index=False)
+    pngs = [f for fid in ("figure-4.2", "table-3.1") for f in experiments.make_figure(fid, p, build) if f.suffix == ".png"]
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MAKE")}
+    r = subprocess.run(["make", "--no-print-directory", "report", "PROFILE=tiny", f"BUILD={build}",
+                        f"VENV={Path(sys.executable).parent.parent}"], cwd=REPO, env=env, capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    page = build / "tiny" / "report" / "index.html"
+    browser.get(page.as_uri())
+    images = browser.execute_script(
+        "return [...document.images].map(i => [i.complete, i.naturalWidth, i.naturalHeight]);")
+    browser.save_screenshot(str(tmp_path / "report.png"))
+    print(f"\nreport: {page}, screenshot {tmp_path / 'report.png'}, images {images}")
+    assert len(images) == len(pngs) == 1
+    assert all(done and w > 0 and h > 0 for done, w, h in images), images
+    text = browser.find_element(By.TAG_NAME, "body").text
+    assert "figure-4.2" in text and "Provenance of every run" in text and "Not built for this profile" in text

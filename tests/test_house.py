@@ -79,6 +79,14 @@ def test_a_checkpoint_from_other_settings_is_refused_and_kept(tmp_path):
     assert list(folder.glob("ckpt_*.pt"))
 
 
+def test_the_readme_lists_the_targets_of_the_registry():
+    from paperlib import dag
+
+    readme = (ROOT / "README.md").read_text()
+    assert dag.readme_with_help(readme) == readme, "run `python -m paperlib.dag --update-readme README.md`"
+    assert all(f"make {f}" in readme for f in experiments.FIGURES)
+
+
 # ---- make -q knows what is stale -------------------------------------------------------------
 def _copy_of_the_repository(dst: Path) -> Path:
     for name in ("Makefile", "pyproject.toml", "environment.lock"):

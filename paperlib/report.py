@@ -1,0 +1,67 @@
+"""One page per profile: every figure and table with its caption, the thesis beside it, and each run's provenance."""
+from __future__ import annotations
+
+import datetime as dt
+import json
+from pathlib import Path
+
+import pandas as pd
+
+from . import evaluation, experiments, paths
+from .config import Profile, get_profile
+from .runs import target
+
+
+def provenance(profile: str | Profile, build) -> pd.DataFrame:
+    """One row per run of the profile: what made it (commit, settings digest) and how it went (frames, fps, wall time)."""
+    profile = get_profile(profile) if isinstance(profile, str) else profile
+    rows = []
+    for r in experiments.all_runs(profile):
+        folder = r.folder(build, profile)
+        run_json, tgt = folder / "run.json", target(r, build, profile)
+        row = dict(run=r.name, state="done" if tgt.exists() else "not built")
+        if run_json.exists():
+            info = json.loads(run_json.read_text())
+            code = info.get("code") or {}
+            row.update(seed=info.get("seed"), frames=info.get("frames"), wall_min=round(info.get("train_seconds", 0) / 60, 1),
+                       fps=info.get("frames_per_second"), commit=(code.get("commit") or "?")[:10] + ("+dirty" if code.get("dirty") else ""),
+                       finished=dt.datetime.fromtimestamp(run_json.stat().st_mtime).strftime("%Y-%m-%d %H:%M"),
+                       settings=(info.get("fingerprint") or {}).get("digest", "not recorded"))
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _paper_walker_run() -> str:
+    t = evaluation.paper_table().set_index("task").loc["walker_run"]
+    return (f"The thesis, Table A.1, walker_run after 100k fine-tuning frames (2M pretraining, 3 seeds): "
+            f"same {t.same_mean} ± {t.same_se}, URLB's DIAYN {t.urlb_diayn_mean} ± {t.urlb_diayn_se}, URLB's best "
+            f"other method {t.other_best_mean} ± {t.other_best_se}; the expert scores {t.expert}.")
+
+
+def show(profile: str | Profile, build) -> None:
+    """Display the whole report in the notebook (nbconvert turns it into the page)."""
+    from IPython.display import HTML, Image, Markdown, display
+
+    profile = get_profile(profile) if isinstance(profile, str) else profile
+    prov = provenance(profile, build)
+    done = prov[prov["state"] == "done"]
+    display(Markdown(
+        f"# Results of the `{profile.name}` profile\n\n{profile.description}. Built "
+        f"{dt.datetime.now().strftime('%Y-%m-%d %H:%M')} from {build}/{profile.name}: {len(done)} of {len(prov)} runs done. "
+        f"Pretraining {profile.pretrain_frames:,} frames, fine-tuning {profile.finetune_frames:,} frames, seeds "
+        f"{list(profile.seeds)}, networks of width {profile.agent.hidden_dim}."))
+    for fig in experiments.FIGURES.values():
+        display(Markdown(f"## {fig.id}: {fig.title}" + (f"\n\n*The thesis:* {fig.thesis}." if fig.thesis else "")))
+        if fig.id in ("figure-4.2", "figure-4.3"):
+            display(Markdown(_paper_walker_run()))
+        files = [f for f in fig.files(build, profile) if f.exists()]
+        if not files:
+            display(Markdown(f"*Not built for this profile* (`make {fig.id} PROFILE={profile.name}`)."))
+        for f in files:
+            if f.suffix == ".png":
+                display(Image(filename=str(f)))
+            elif f.suffix == ".md":
+                display(Markdown(f.read_text()))
+    display(Markdown("## Provenance of every run\n\ncommit: the code that trained it; settings: the digest of the "
+                     "settings and code that shape its result (a changed digest means `make` re-runs it)."))
+    display(HTML(prov.to_html(index=False, na_rep="")))

@@ -1,0 +1,76 @@
+"""A long make as its user sees it: one line per run, a lock per run folder, and `make status`."""
+import fcntl
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from paperlib import experiments, launch, paths, runs, status
+from paperlib.config import get_profile
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _make(*args, **kw):
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MAKE")}
+    return subprocess.Popen(["make", "--no-print-directory", *args], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, **kw)
+
+
+def test_two_makes_never_write_the_same_run(tmp_path):
+    p = get_profile("tiny")
+    run = runs.PretrainRun("walker", 0)
+    folder = run.folder(tmp_path, p)
+    first = _make("pretrain-walker", "PROFILE=tiny", f"BUILD={tmp_path}")
+    deadline = time.monotonic() + 120
+    while launch.holder(folder) is None:
+        assert first.poll() is None and time.monotonic() < deadline, "the first make never took the run's lock"
+        time.sleep(0.2)
+    second = _make("pretrain-walker", "PROFILE=tiny", f"BUILD={tmp_path}")
+    out2, _ = second.communicate(timeout=120)
+    assert second.returncode != 0
+    assert "pretrain walker seed 0" in out2 and "is being written by pid" in out2 and "left alone" in out2
+    assert launch.holder(folder) is not None, "the running one is untouched"
+    out1, _ = first.communicate(timeout=600)
+    assert first.returncode == 0, out1
+    assert "[2/49] pretrain walker seed 0: started" in out1 and "fps" in out1.splitlines()[-1]
+    assert runs.target(run, tmp_path, p).exists() and launch.holder(folder) is None
+
+
+def test_status_tells_done_running_interrupted_and_missing(tmp_path):
+    p = get_profile("tiny")
+    done, running, interrupted = [r for r in experiments.all_runs(p) if isinstance(r, runs.FinetuneRun)][:3]
+    # done: the executed notebook, its run.json and what made it
+    f = done.folder(tmp_path, p)
+    f.mkdir(parents=True)
+    runs.target(done, tmp_path, p).write_text(json.dumps({"metadata": {"papermill": {"duration": 30.0}}}))
+    (f / "run.json").write_text(json.dumps({"frames_per_second": 100.0, "train_seconds": 10.0}))
+    paths.made_with_file(f).write_text(json.dumps(done.fingerprint(p)))
+    # running: its lock held, its log's progress bar at frame 600
+    f = running.folder(tmp_path, p)
+    f.mkdir(parents=True)
+    Path(f"{runs.target(running, tmp_path, p)}.log").write_text("finetune:  60%|██   | 600/1000 [00:06<00:04]\n")
+    lock = open(launch.lock_path(f), "a+")
+    fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    lock.write("pid 4242 on here\n")
+    lock.flush()
+    # interrupted: a checkpoint and no lock
+    f = interrupted.folder(tmp_path, p) / "checkpoints"
+    f.mkdir(parents=True)
+    (f / "ckpt_000000500.pt").write_bytes(b"")
+    try:
+        rows, summary = status.status("tiny", str(tmp_path), jobs=2)
+    finally:
+        lock.close()
+    by_name = {r["run"]: r for r in rows}
+    assert by_name[done.name]["state"] == "done"
+    assert by_name[running.name]["state"] == "running" and by_name[running.name]["frame"] == 600
+    assert "pid 4242" in by_name[running.name]["by"]
+    assert by_name[interrupted.name]["state"] == "interrupted" and by_name[interrupted.name]["frame"] == 500
+    assert sum(r["state"] == "missing" for r in rows) == len(rows) - 3
+    assert "1 done, 1 running, 1 interrupted" in summary and "left at 2 runs at a time" in summary
+    # the run done with other settings is stale
+    paths.made_with_file(done.folder(tmp_path, p)).write_text(json.dumps({"digest": "other"}))
+    assert {r["run"]: r for r in status.status("tiny", str(tmp_path))[0]}[done.name]["state"] == "stale"
