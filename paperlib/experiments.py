@@ -1,6 +1,8 @@
 """The experiment registry: each figure or table as one record (its runs, its drawing, its files), and what derives from it."""
 from __future__ import annotations
 
+import datetime as dt
+import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -12,7 +14,7 @@ from .config import Profile, get_profile
 from .envs import TASKS
 from .methods import METHODS
 from .results import read_eval_curves, write_json
-from .runs import ContrastiveRun, FinetuneRun, PretrainRun
+from .runs import ContrastiveRun, FinetuneRun, PretrainRun, target
 
 # The code figures are drawn by (a change there redraws figures, never re-trains).
 FIGURE_CODE = ("experiments", "plots", "evaluation", "results")
@@ -66,7 +68,7 @@ def _runs_contrastive(p: Profile):
             + [FinetuneRun(t, "same", s, p.finetune_frames) for t in tasks for s in p.seeds])
 
 
-_CURVES = (".png", ".pdf", "_curves.csv", "_final.csv", "_verdict.md")
+_CURVES = (".png", ".pdf", "_curves.csv", "_final.csv", "_verdict.md", "_provenance.csv")
 _TABLE = (".md", ".tex", ".csv")
 FIGURES: dict[str, Figure] = {f.id: f for f in [
     Figure("figure-4.2", "Fine-tuning on walker_run, all 7 methods (thesis Fig. 4.2)", _runs_4_2, plots.figure_4_2,
@@ -122,6 +124,25 @@ def describe(profile: Profile, runs) -> str:
             f"{profile.pretrain_frames} pretraining frames, seeds={sorted({r.seed for r in runs})}")
 
 
+def provenance_of(runs, build, profile: Profile) -> pd.DataFrame:
+    """One row per run: what made it (commit, settings digest) and how it went (seed, frames, wall time, fps, date)."""
+    rows = []
+    for r in runs:
+        folder = r.folder(build, profile)
+        run_json = folder / "run.json"
+        row = dict(run=r.name, state="done" if target(r, build, profile).exists() else "not built")
+        if run_json.exists():
+            info = json.loads(run_json.read_text())
+            code = info.get("code") or {}
+            row.update(seed=info.get("seed"), frames=info.get("frames"),
+                       wall_min=round(info.get("train_seconds", 0) / 60, 1), fps=info.get("frames_per_second"),
+                       commit=(code.get("commit") or "?")[:10] + ("+dirty" if code.get("dirty") else ""),
+                       finished=dt.datetime.fromtimestamp(run_json.stat().st_mtime).strftime("%Y-%m-%d %H:%M"),
+                       settings=(info.get("fingerprint") or {}).get("digest", "not recorded"))
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
 def figure_inputs(figure_id: str, profile: str | Profile, build: str | Path = "build") -> plots.FigureInputs:
     """The figure's record and its runs' results (a missing result is an error naming its file)."""
     profile = get_profile(profile) if isinstance(profile, str) else profile
@@ -133,7 +154,8 @@ def figure_inputs(figure_id: str, profile: str | Profile, build: str | Path = "b
         figure_id=fig.id, title=fig.title, profile=profile, description=describe(profile, runs),
         curves=read_eval_curves([r.eval_table(build, profile) for r in tuned]) if tuned else pd.DataFrame(),
         zero_shot=read_eval_curves([r.zero_shot_table(build, profile) for r in zero]) if zero else pd.DataFrame(),
-        methods=list(dict.fromkeys(r.method for r in tuned)))  # in the order the record lists its runs
+        methods=list(dict.fromkeys(r.method for r in tuned)),  # in the order the record lists its runs
+        provenance=provenance_of(runs, build, profile))
 
 
 def make_figure(figure_id: str, profile: str | Profile, build: str | Path = "build") -> list[Path]:

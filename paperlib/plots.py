@@ -32,6 +32,7 @@ class FigureInputs:
     curves: pd.DataFrame  # the fine-tuning runs' eval tables
     zero_shot: pd.DataFrame  # the contrastive runs' zero-shot tables
     methods: list  # the fine-tuning methods, in the order the figure's record lists them
+    provenance: pd.DataFrame  # one row per run: commit, seed, frames, wall time, fps, date
 
 
 def _out(folder: Path, figure_id: str, suffix: str) -> Path:
@@ -84,20 +85,22 @@ def _write_tables(t: pd.DataFrame, folder: Path, figure_id: str, caption: str, l
             write_table(t, _out(folder, figure_id, ".csv"))]
 
 
-def _compare(a: str, b: str, stats: pd.DataFrame) -> tuple[float, str]:
-    """(difference in combined standard errors, a phrase) of method a's final mean against b's."""
+def _compare(a: str, b: str, stats: pd.DataFrame) -> tuple[float, float, str]:
+    """(difference, difference in combined standard errors (nan without seeds to estimate one), a phrase)
+    of method a's final mean against b's."""
     ma, sa = stats.loc[a, "mean"], stats.loc[a, "se"]
     mb, sb = stats.loc[b, "mean"], stats.loc[b, "se"]
     se = float(np.hypot(sa, sb))
-    z = (ma - mb) / se if se > 0 else float("inf") * np.sign(ma - mb)
-    return z, f"{a} {ma:.0f} ± {sa:.0f} vs {b} {mb:.0f} ± {sb:.0f}: {ma - mb:+.0f}, {z:+.1f} s.e."
+    z = (ma - mb) / se if se > 0 else float("nan")
+    spread = f"{z:+.1f} s.e." if se > 0 else "no s.e. from one seed"
+    return ma - mb, z, f"{a} {ma:.0f} ± {sa:.0f} vs {b} {mb:.0f} ± {sb:.0f}: {ma - mb:+.0f}, {spread}"
 
 
 def _claim(a: str, b: str, stats: pd.DataFrame, z_needed: float = 2.0) -> str:
     """The thesis says a > b: does the data agree (a ahead by > z_needed combined s.e.), disagree, or not tell?"""
     if a not in stats.index or b not in stats.index:
         return f"- {a} > {b}: not run"
-    z, phrase = _compare(a, b, stats)
+    _, z, phrase = _compare(a, b, stats)
     word = "agrees" if z > z_needed else "disagrees" if z < -z_needed else "cannot tell"
     return f"- {a} > {b}: **{word}** ({phrase})"
 
@@ -125,16 +128,17 @@ def verdict_4_2(stats: pd.DataFrame, profile: Profile) -> str:
     ddpg > urlb_diayn at 100k frames) claim by claim."""
     frame = int(stats["frame"].max())
     lines = [f"**Final return at {frame:,} fine-tuning frames** (mean ± s.e. over seeds), best first: "
-             + "; ".join(f"{m} {r['mean']:.0f} ± {r['se']:.0f} (n={r['seeds']})" for m, r in stats.iterrows()) + ".", ""]
+             + "; ".join(f"{m} {r['mean']:.0f} ± {r['se']:.0f} (n={int(r['seeds'])})" for m, r in stats.iterrows()) + ".", ""]
     if "urlb_diayn" in stats.index:
         for m in ("same", "simple"):
             if m in stats.index:
-                z, phrase = _compare(m, "urlb_diayn", stats)
-                lines.append(f"- {m} {'beats' if z > 0 else 'does not beat'} urlb_diayn: {phrase}.")
+                diff, _, phrase = _compare(m, "urlb_diayn", stats)
+                lines.append(f"- {m} {'is above' if diff > 0 else 'is not above'} urlb_diayn: {phrase}.")
     if "ddpg" in stats.index:
         for m in stats.index.drop("ddpg"):
-            z, phrase = _compare(m, "ddpg", stats)
-            where = "above" if z > 2 else "below" if z < -2 else "level with (within 2 s.e.)"
+            _, z, phrase = _compare(m, "ddpg", stats)
+            where = ("not comparable without seeds to estimate an s.e. with" if np.isnan(z) else
+                     "above" if z > 2 else "below" if z < -2 else "level with (within 2 s.e.)")
             lines.append(f"- {m} is {where} DDPG from scratch: {phrase}.")
     lines += ["", "**Against the thesis's figure 4.2** (same ≈ simple > controllers ≈ orig_diayn > ddpg > urlb_diayn):"]
     claims = [("same", "urlb_diayn"), ("simple", "urlb_diayn"), ("same", "ddpg"), ("simple", "ddpg"),
@@ -149,7 +153,7 @@ def verdict_4_3(stats: pd.DataFrame, profile: Profile) -> str:
     diayn_ctrl above scratch_ctrl; what this length can and cannot show."""
     frame = int(stats["frame"].max())
     lines = [f"**Final return at {frame:,} fine-tuning frames** (mean ± s.e.), best first: "
-             + "; ".join(f"{m} {r['mean']:.0f} ± {r['se']:.0f} (n={r['seeds']})" for m, r in stats.iterrows()) + ".", "",
+             + "; ".join(f"{m} {r['mean']:.0f} ± {r['se']:.0f} (n={int(r['seeds'])})" for m, r in stats.iterrows()) + ".", "",
              f"**Against the thesis's figure 4.3** (2M frames: the state-aware controllers end above the "
              f"state-agnostic mixes, diayn_ctrl above scratch_ctrl; at 100k the mixes lead). This run stops at "
              f"{frame / 2_000_000:.1%} of the thesis's length, so whether the controllers overtake later cannot be "
@@ -166,6 +170,7 @@ def _curve_figure(data: FigureInputs, folder: Path, verdict) -> list[Path]:
     finals = stats.reset_index()[["method", "mean", "se", "seeds", "frame"]]
     return [*_save(fig, folder, data.figure_id), write_table(data.curves, _out(folder, data.figure_id, "_curves.csv")),
             write_table(finals, _out(folder, data.figure_id, "_final.csv")),
+            write_table(data.provenance, _out(folder, data.figure_id, "_provenance.csv")),
             _write_text(_out(folder, data.figure_id, "_verdict.md"), verdict(stats, data.profile))]
 
 
@@ -245,7 +250,11 @@ def figure_contrastive(data: FigureInputs, folder: Path) -> list[Path]:
     # the random policy is evaluated in every contrastive run: keep one set per seed
     rows = rows.drop_duplicates(["task", "method", "seed"])
     fig, ax = plt.subplots(figsize=(8, 4.2))
-    sns.barplot(rows, x="task", y="episode_return", hue="method", errorbar="se", ax=ax,
+    labels = list(dict.fromkeys(rows["method"]))
+    others = iter(sns.color_palette("Set2", len(labels)))
+    # `same` keeps its colour of every other figure; the zero-shot and random bars get colours of their own
+    palette = {m: METHOD_COLOURS["same"] if m.startswith("same") else next(others) for m in labels}
+    sns.barplot(rows, x="task", y="episode_return", hue="method", errorbar="se", ax=ax, palette=palette,
                 order=sorted(rows["task"].unique()))
     ax.set(xlabel="", ylabel="episode return", title=f"{data.title}\n{data.description}, mean ± s.e. over seeds")
     ax.legend(fontsize=7)

@@ -2,33 +2,17 @@
 from __future__ import annotations
 
 import datetime as dt
-import json
-from pathlib import Path
 
 import pandas as pd
 
-from . import evaluation, experiments, paths
+from . import evaluation, experiments
 from .config import Profile, get_profile
-from .runs import target
 
 
 def provenance(profile: str | Profile, build) -> pd.DataFrame:
-    """One row per run of the profile: what made it (commit, settings digest) and how it went (frames, fps, wall time)."""
+    """One row per run of the profile: what made it and how it went (see experiments.provenance_of)."""
     profile = get_profile(profile) if isinstance(profile, str) else profile
-    rows = []
-    for r in experiments.all_runs(profile):
-        folder = r.folder(build, profile)
-        run_json, tgt = folder / "run.json", target(r, build, profile)
-        row = dict(run=r.name, state="done" if tgt.exists() else "not built")
-        if run_json.exists():
-            info = json.loads(run_json.read_text())
-            code = info.get("code") or {}
-            row.update(seed=info.get("seed"), frames=info.get("frames"), wall_min=round(info.get("train_seconds", 0) / 60, 1),
-                       fps=info.get("frames_per_second"), commit=(code.get("commit") or "?")[:10] + ("+dirty" if code.get("dirty") else ""),
-                       finished=dt.datetime.fromtimestamp(run_json.stat().st_mtime).strftime("%Y-%m-%d %H:%M"),
-                       settings=(info.get("fingerprint") or {}).get("digest", "not recorded"))
-        rows.append(row)
-    return pd.DataFrame(rows)
+    return experiments.provenance_of(experiments.all_runs(profile), build, profile)
 
 
 def _paper_walker_run() -> str:

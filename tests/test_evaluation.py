@@ -66,3 +66,19 @@ def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path):
     assert png.stat().st_size > 20_000
     agg = pd.read_csv(next(p for p in fig if p.name.endswith("_aggregates.csv")))
     assert set(agg["metric"]) == {"IQM", "mean", "optimality gap"}
+
+
+def test_figure_4_2_verdict_weighs_each_claim_of_the_thesis():
+    from paperlib import plots
+
+    returns = {"same": (500, 510), "simple": (300, 700), "urlb_diayn": (200, 210), "ddpg": (250, 262)}
+    curves = pd.DataFrame([dict(task="walker_run", method=m, seed=s, frame=f, episode_return=v if f else 0.0)
+                           for m, vs in returns.items() for s, v in enumerate(vs) for f in (0, 100)])
+    text = plots.verdict_4_2(plots.final_stats(curves), get_profile("small"))
+    assert text.index("same 505 ± 5") < text.index("simple 500 ± 200") < text.index("ddpg 256 ± 6")
+    assert "- same > urlb_diayn: **agrees**" in text  # 300 apart, s.e. about 7
+    assert "- simple > urlb_diayn: **cannot tell**" in text  # s.e. 200
+    assert "- ddpg > urlb_diayn: **agrees**" in text
+    assert "- same > scratch_ctrl: not run" in text
+    assert "urlb_diayn is below DDPG from scratch" in text
+    assert "40x shorter" in text and "4x narrower" in text
