@@ -154,7 +154,7 @@ def aborted_row(size, path, phase, profile, timers: _Timers) -> dict:
 def bench_loop(size: str, path: str, frames, device, work: Path, deadline: float = math.inf) -> list[dict]:
     """pretrain, then finetune from its snapshot; a run still going at `deadline` is stopped (and
     reported as aborted, with what it measured so far), and a stopped pretrain skips the finetune."""
-    from paperlib import training
+    from paperlib import paths, training
     profile = loop_profile(size, path, frames)
     pre_dir, fine_dir = work / f"{size}-{path}" / "pretrain", work / f"{size}-{path}" / "finetune"
     runs = [
@@ -162,7 +162,7 @@ def bench_loop(size: str, path: str, frames, device, work: Path, deadline: float
          lambda: training.pretrain(PRETRAIN_DOMAIN, 0, profile, pre_dir, progress=False)),
         ("finetune", profile.finetune_frames, fine_dir,
          lambda: training.finetune(FINETUNE_TASK, FINETUNE_METHOD, 0, profile, fine_dir,
-                                   snapshot=pre_dir / f"snapshot_{profile.pretrain_frames}.pt",
+                                   snapshot=paths.snapshot_path_in(pre_dir, profile.pretrain_frames),
                                    frames=profile.finetune_frames, progress=False)),
     ]
     rows = []
