@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from . import experiments, paths
+from .results import atomic_write
 from .config import PROFILES, Profile, get_profile
 from .runs import PretrainRun, target
 
@@ -47,10 +48,7 @@ def write_fingerprint(path: Path, fp: dict, tgt: Path, made: Path) -> bool:
     text = json.dumps(fp, indent=1, sort_keys=True) + "\n"
     if path.exists() and path.read_text() == text:
         return False
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    atomic_write(path, lambda tmp: Path(tmp).write_text(text))
     if tgt.exists() and made.exists():
         try:
             same = json.loads(made.read_text()).get("digest") == fp["digest"]
@@ -121,7 +119,7 @@ def makefile(profile: Profile, build: str) -> str:
         lines += [f".PHONY: pretrain-{d}", f"pretrain-{d}: {deps}", ""]
     # a fingerprint file deleted with its run folder is written again (the run is then out of date)
     lines += ["FINGERPRINTS := " + " ".join(fingerprints), "",
-              "$(FINGERPRINTS):",
+              "$(FINGERPRINTS) &:",  # grouped: one recipe writes them all
               f"\t$(PY) -m paperlib.dag --profile {profile.name} --build {build} --fingerprints-only", ""]
     lines += ["FIGURE_TARGETS := " + " ".join(figure_targets), ""]
     return "\n".join(lines)
