@@ -55,3 +55,18 @@ def skill_rollouts(snapshot: dict | str | Path, steps: int = 200, seed: int = 0,
     have_images = frames_per_skill and render_error is None
     return dict(joint_names=names, qpos=np.stack([q[:n] for q in qpos]),
                 images=np.asarray(images) if have_images else None, render_error=render_error)
+
+
+def skill_distinctness(rollouts: dict, metrics=None) -> dict:
+    """How different the skills are: the spread over skills of each body coordinate at the rollouts' last
+    step (walker: rootz = height, rootx = forward position), their mean pairwise distance in joint space,
+    and, given the run's metrics table, the discriminator's accuracy over the last tenth of training."""
+    last = rollouts["qpos"][:, -1, :]  # [skills, nq]
+    out = {f"spread_{n}": float(last[:, i].std()) for i, n in enumerate(rollouts["joint_names"])}
+    diffs = last[:, None, :] - last[None, :, :]
+    k = len(last)
+    out["mean_pairwise_distance"] = float(np.sqrt((diffs ** 2).sum(-1)).sum() / (k * (k - 1)))
+    if metrics is not None and len(metrics):
+        tail = metrics[metrics["frame"] >= metrics["frame"].max() * 0.9]
+        out["disc_acc_last_tenth"] = float(tail["disc_acc"].mean())
+    return out

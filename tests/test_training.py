@@ -102,3 +102,15 @@ def test_nan_loss_stops_with_a_clear_error(tiny_build, walker_snapshot, monkeypa
     with pytest.raises(FloatingPointError, match="non-finite critic_loss"):
         training.finetune("walker_run", "same", 0, "tiny", tmp_path / "nan", snapshot=walker_snapshot, progress=False)
     assert not (tmp_path / "nan" / "eval.csv").exists()
+
+
+def test_skill_distinctness_measures_the_spread_of_the_skills_end_states():
+    from paperlib import diagnostics
+
+    qpos = np.zeros((2, 5, 2))
+    qpos[1, -1] = [3.0, 4.0]  # skill 1 ends 5 away from skill 0
+    metrics = pd.DataFrame(dict(frame=[10, 95, 100], disc_acc=[0.0, 0.5, 0.7]))
+    d = diagnostics.skill_distinctness(dict(qpos=qpos, joint_names=["rootz", "rootx"]), metrics)
+    assert d["spread_rootz"] == pytest.approx(1.5) and d["spread_rootx"] == pytest.approx(2.0)
+    assert d["mean_pairwise_distance"] == pytest.approx(5.0)
+    assert d["disc_acc_last_tenth"] == pytest.approx(0.6)
