@@ -12,16 +12,15 @@ import sys
 import time
 from pathlib import Path
 
-LOCK_NAME = ".run.lock"
+def lock_path(target: Path) -> Path:
+    """The lock of the run that writes `target` (one per target: the figures share a folder)."""
+    target = Path(target)
+    return target.parent / f".{target.name}.lock"
 
 
-def lock_path(folder: Path) -> Path:
-    return Path(folder) / LOCK_NAME
-
-
-def holder(folder: Path) -> str | None:
-    """The process holding the run's lock ("pid 123 on host, since ..."), or None if nobody holds it."""
-    path = lock_path(folder)
+def holder(target: Path) -> str | None:
+    """The process holding the lock of the run that writes `target` ("pid 123 on host, since ..."), or None."""
+    path = lock_path(target)
     if not path.exists():
         return None
     with open(path, "a+") as f:
@@ -78,13 +77,13 @@ def main(argv=None) -> int:
     tmp, log = Path(f"{target}.tmp.ipynb"), Path(f"{target}.log")
     tag = f"[{args.index}] {args.name}" if args.index else args.name
     folder.mkdir(parents=True, exist_ok=True)
-    with open(lock_path(folder), "a+") as lock:
+    with open(lock_path(target), "a+") as lock:
         try:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             lock.seek(0)
             who = lock.read().strip() or "another process"
-            say(f"error: {tag}: {folder} is being written by {who}; that run is left alone "
+            say(f"error: {tag}: {target} is being written by {who}; that run is left alone "
                 f"(wait for it, or stop it and run make again)", sys.stderr)
             return 1
         lock.truncate(0)

@@ -31,7 +31,7 @@ def latest_frame(folder: Path, tgt: Path) -> int | None:
 def run_state(run, build, profile) -> dict:
     folder, tgt = run.folder(build, profile), target(run, build, profile)
     row = dict(run=run.name, kind=type(run).__name__, frames=run.frames(profile), folder=str(folder))
-    who = holder(folder)
+    who = holder(tgt)
     made = paths.made_with_file(folder)
     if who is not None:
         row.update(state="running", by=who, frame=latest_frame(folder, tgt))

@@ -1,4 +1,4 @@
-"""One training loop for both phases: reward-free DIAYN pretraining and fine-tuning on a task reward."""
+"""One training loop for both phases: reward-free pretraining (DIAYN, or a contrastive objective) and fine-tuning on a task reward."""
 from __future__ import annotations
 
 import dataclasses

@@ -25,18 +25,18 @@ def test_two_makes_never_write_the_same_run(tmp_path):
     folder = run.folder(tmp_path, p)
     first = _make("pretrain-walker", "PROFILE=tiny", f"BUILD={tmp_path}")
     deadline = time.monotonic() + 120
-    while launch.holder(folder) is None:
+    while launch.holder(runs.target(run, tmp_path, p)) is None:
         assert first.poll() is None and time.monotonic() < deadline, "the first make never took the run's lock"
         time.sleep(0.2)
     second = _make("pretrain-walker", "PROFILE=tiny", f"BUILD={tmp_path}")
     out2, _ = second.communicate(timeout=120)
     assert second.returncode != 0
     assert "pretrain walker seed 0" in out2 and "is being written by pid" in out2 and "left alone" in out2
-    assert launch.holder(folder) is not None, "the running one is untouched"
+    assert launch.holder(runs.target(run, tmp_path, p)) is not None, "the running one is untouched"
     out1, _ = first.communicate(timeout=600)
     assert first.returncode == 0, out1
     assert "[2/49] pretrain walker seed 0: started" in out1 and "fps" in out1.splitlines()[-1]
-    assert runs.target(run, tmp_path, p).exists() and launch.holder(folder) is None
+    assert runs.target(run, tmp_path, p).exists() and launch.holder(runs.target(run, tmp_path, p)) is None
 
 
 def test_status_tells_done_running_interrupted_and_missing(tmp_path):
@@ -52,7 +52,7 @@ def test_status_tells_done_running_interrupted_and_missing(tmp_path):
     f = running.folder(tmp_path, p)
     f.mkdir(parents=True)
     Path(f"{runs.target(running, tmp_path, p)}.log").write_text("finetune:  60%|██   | 600/1000 [00:06<00:04]\n")
-    lock = open(launch.lock_path(f), "a+")
+    lock = open(launch.lock_path(runs.target(running, tmp_path, p)), "a+")
     fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
     lock.write("pid 4242 on here\n")
     lock.flush()

@@ -64,7 +64,7 @@ def test_same_seed_same_curve(tiny_build, walker_snapshot):
 @pytest.mark.parametrize("kwargs, match", [
     (dict(task="walker_sprint"), "unknown task 'walker_sprint'.*walker_run"),
     (dict(method="diayn_plus"), "unknown method 'diayn_plus'.*urlb_diayn"),
-    (dict(profile="huge"), "unknown profile 'huge'.*tiny, small, paper"),
+    (dict(profile="huge"), "unknown profile 'huge'.*tiny, small, medium, paper"),
 ])
 def test_bad_input_fails_before_any_work(tmp_path, kwargs, match):
     args = dict(task="walker_run", method="urlb_diayn", seed=0, profile="tiny", out_dir=tmp_path / "out",
