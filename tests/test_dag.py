@@ -118,3 +118,16 @@ def test_unknown_profile_is_refused_with_the_valid_ones(tmp_path):
     r = make("all", "PROFILE=huge", f"BUILD={tmp_path}")
     assert r.returncode != 0
     assert "unknown profile 'huge'" in r.stderr and "tiny, small, medium, paper" in r.stderr
+
+
+def test_report_page_from_the_finished_runs(tiny_dag):
+    before = {p: p.stat().st_mtime for p in tiny_dag.rglob("eval.csv")}
+    r = make("report", "PROFILE=tiny", f"BUILD={tiny_dag.parent}")
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    page = (tiny_dag / "report" / "index.html").read_text()
+    pngs = list((tiny_dag / "figures").glob("*.png"))
+    assert page.count('src="data:image/png;base64,') == len(pngs) == 4  # images embedded: readable without a server
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout[:10]
+    assert page.count("<tr>") >= 1 + 49 and head in page  # a provenance row per run, naming the commit
+    assert "Not built for this profile" not in page and "same 537 ± 22" in page
+    assert {p: p.stat().st_mtime for p in tiny_dag.rglob("eval.csv")} == before, "the report trains nothing"
