@@ -74,3 +74,18 @@ def test_status_tells_done_running_interrupted_and_missing(tmp_path):
     # the run done with other settings is stale
     paths.made_with_file(done.folder(tmp_path, p)).write_text(json.dumps({"digest": "other"}))
     assert {r["run"]: r for r in status.status("tiny", str(tmp_path))[0]}[done.name]["state"] == "stale"
+
+
+def test_make_lab_starts_for_root_too():
+    out, _ = _make("-n", "lab").communicate(timeout=60)
+    line = next(l for l in out.splitlines() if "jupyter lab" in l)
+    assert ("--allow-root" in line) == (os.geteuid() == 0), line
+
+
+def test_make_runs_one_run_per_core_unless_told(tmp_path):
+    mk = tmp_path / "probe.mk"
+    mk.write_text("include Makefile\nprobe:\n\t@echo 'flags: $(MAKEFLAGS)'\n")
+    out, _ = _make("-f", str(mk), "probe", "PROFILE=tiny", f"BUILD={tmp_path}").communicate(timeout=120)
+    assert f"-j{os.cpu_count()}" in out, out
+    out, _ = _make("-f", str(mk), "-j1", "probe", "PROFILE=tiny", f"BUILD={tmp_path}").communicate(timeout=120)
+    assert f"-j{os.cpu_count()}" not in out or os.cpu_count() == 1, out
