@@ -1,4 +1,4 @@
-"""Every hyperparameter in one place: the agent's settings and the three run profiles, as data."""
+"""Every hyperparameter in one place: the agent's settings and the run profiles, as data."""
 from __future__ import annotations
 
 import dataclasses
@@ -67,7 +67,7 @@ class Resources:
 
 @dataclass(frozen=True)
 class Profile:
-    """How big the runs are. A profile changes numbers, never code paths."""
+    """How big the runs are. A profile changes numbers; its agent's fused_adam and precision also switch code paths."""
 
     name: str
     agent: AgentConfig

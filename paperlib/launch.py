@@ -1,4 +1,4 @@
-"""One DAG run as Make calls it: a lock on its folder, its notebook executed into a temporary file and renamed
+"""One DAG run as Make calls it: a lock on its target, its notebook executed into a temporary file and renamed
 onto the target only on success, and one line as it starts and one as it ends (`python -m paperlib.launch`)."""
 from __future__ import annotations
 
