@@ -155,7 +155,7 @@ def figure_inputs(figure_id: str, profile: str | Profile, build: str | Path = "b
         curves=read_eval_curves([r.eval_table(build, profile) for r in tuned]) if tuned else pd.DataFrame(),
         zero_shot=read_eval_curves([r.zero_shot_table(build, profile) for r in zero]) if zero else pd.DataFrame(),
         methods=list(dict.fromkeys(r.method for r in tuned)),  # in the order the record lists its runs
-        provenance=provenance_of(runs, build, profile))
+        provenance=provenance_of(list(dict.fromkeys([n for r in runs for n in r.needs()] + runs)), build, profile))
 
 
 def make_figure(figure_id: str, profile: str | Profile, build: str | Path = "build") -> list[Path]:
