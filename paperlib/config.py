@@ -134,26 +134,6 @@ PROFILES: dict[str, Profile] = {
         resources=Resources(cpus=1, mem_gb=4, frames_per_second=150),
         description="laptop: real but smaller runs (2 cores, a few hours for every figure)",
     ),
-    "medium": Profile(
-        name="medium",
-        agent=AgentConfig(hidden_dim=256, batch_size=256, fused_adam=True),  # the small networks
-        replay_capacity=1_000_000,  # URLB's; a run never holds more than its own frames
-        seed_frames=4_000,  # URLB's fine-tuning protocol: seed frames, 100k frames, eval every 10k x 10
-        pretrain_frames=300_000,
-        snapshot_frames=(100_000, 300_000),
-        finetune_frames=100_000,
-        long_finetune_frames=100_000,  # figure 4.3 at medium is not sized; its runs are the 100k ones
-        eval_every=10_000,
-        eval_episodes=10,
-        seeds=(0, 1),
-        orig_diayn_select_episodes=1,
-        bootstrap_reps=2_000,
-        checkpoint_every_frames=50_000,
-        checkpoint_every_seconds=600,
-        contrastive=ContrastiveConfig(z_dim=32, hidden_dim=256, batch_size=256, reward_samples=5_000),
-        resources=Resources(cpus=1, mem_gb=6, frames_per_second=150),
-        description="laptop: URLB's fine-tuning protocol (100k frames) with the small networks, for walker",
-    ),
     "paper": Profile(
         name="paper",
         agent=AgentConfig(precision="bf16", fused_adam=True),
@@ -175,6 +155,27 @@ PROFILES: dict[str, Profile] = {
         description="thesis Table A.2 exactly; meant for a GPU",
     ),
 }
+
+
+# `medium`: URLB's fine-tuning protocol (seed frames, 100k frames, eval every 10k x 10) with the `small`
+# networks (and the rest of `small`), for the walker experiment on a laptop.
+PROFILES["medium"] = dataclasses.replace(
+    PROFILES["small"],
+    name="medium",
+    replay_capacity=1_000_000,  # URLB's; a run never holds more than its own frames
+    seed_frames=4_000,
+    pretrain_frames=300_000,
+    snapshot_frames=(100_000, 300_000),
+    finetune_frames=100_000,
+    long_finetune_frames=100_000,  # figure 4.3 at medium is not sized; its runs are the 100k ones
+    eval_every=10_000,
+    eval_episodes=10,
+    checkpoint_every_frames=50_000,
+    checkpoint_every_seconds=600,
+    resources=Resources(cpus=1, mem_gb=6, frames_per_second=150),
+    description="laptop: URLB's fine-tuning protocol (100k frames) with the small networks, for walker",
+)
+PROFILES = {k: PROFILES[k] for k in ("tiny", "small", "medium", "paper")}  # the order the errors list them
 
 
 def get_profile(name: str) -> Profile:

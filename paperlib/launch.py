@@ -3,6 +3,7 @@ onto the target only on success, and one line as it starts and one as it ends (`
 from __future__ import annotations
 
 import argparse
+import csv
 import fcntl
 import json
 import os
@@ -53,14 +54,11 @@ def summary(folder: Path, wall: float) -> str:
         fps = json.loads(run_json.read_text()).get("frames_per_second")
         if fps:
             parts.append(f"{fps:.0f} fps")
-    for table, column in (("eval.csv", "episode_return"),):
-        path = folder / table
-        if path.exists() and "finetune" in folder.parts:
-            import csv
-
-            rows = list(csv.DictReader(path.open()))
-            if rows:
-                parts.append(f"final return {float(rows[-1][column]):.0f}")
+    evals = folder / "eval.csv"
+    if evals.exists() and "finetune" in folder.parts:  # a pretraining run's return is of no task
+        rows = list(csv.DictReader(evals.open()))
+        if rows:
+            parts.append(f"final return {float(rows[-1]['episode_return']):.0f}")
     return ", ".join(parts)
 
 
@@ -73,7 +71,7 @@ def main(argv=None) -> int:
     ap.add_argument("command", nargs=argparse.REMAINDER, help="-- the papermill command, writing TARGET.tmp.ipynb")
     args = ap.parse_args(argv)
     target, folder = args.target, args.target.parent
-    command = [c for c in args.command if c != "--"] if args.command[:1] == ["--"] else args.command
+    command = args.command[1:] if args.command[:1] == ["--"] else args.command  # only the separator
     tmp, log = Path(f"{target}.tmp.ipynb"), Path(f"{target}.log")
     tag = f"[{args.index}] {args.name}" if args.index else args.name
     folder.mkdir(parents=True, exist_ok=True)
