@@ -67,7 +67,7 @@ RUN_ENV = PAPERLIB_PROGRESS=text OMP_NUM_THREADS=$(RUN_THREADS) JUPYTER_RUNTIME_
 # that is renamed onto the target only on success: a failed or interrupted run never looks done.
 define notebook
 	@$(RUN_ENV) $(PY) -m paperlib.launch --target $@ --name "$(RUN_NAME)" --index "$(RUN_INDEX)" --launch "$(LAUNCH)" -- \
-	  $(PY) -m papermill --log-output --no-progress-bar -k paperlib $(1) $@.tmp.ipynb \
+	  $(PY) -m papermill --engine paperlib --log-output --no-progress-bar -k paperlib $(1) $@.tmp.ipynb \
 	  -p profile $(PROFILE) -p build_dir $(BUILD) $(2)
 endef
 
@@ -78,7 +78,8 @@ $(DAG_MK): $(VENV_STAMP) $(wildcard paperlib/*.py)
 	@mkdir -p $(dir $@)
 	@$(PY) -m paperlib.dag --profile $(PROFILE) --build $(BUILD) > $@.tmp && mv $@.tmp $@
 
-NO_DAG_GOALS := lock clean help status report venv test unit lab bench bench-learning test-slurm test-browser publish
+NO_DAG_GOALS := lock clean help status report venv test unit lab bench bench-learning test-slurm test-browser publish \
+  soak-kernels soak-round
 ifneq ($(filter-out $(NO_DAG_GOALS),$(or $(MAKECMDGOALS),all)),)
 include $(DAG_MK)
 endif
@@ -92,7 +93,7 @@ REPORT := $(BUILD)/$(PROFILE)/report/index.html
 .PHONY: report
 report: $(VENV_STAMP)
 	@mkdir -p $(dir $(REPORT))
-	@$(RUN_ENV) $(PY) -m papermill --no-progress-bar -k paperlib notebooks/report.ipynb $(dir $(REPORT))report.ipynb \
+	@$(RUN_ENV) $(PY) -m papermill --engine paperlib --no-progress-bar -k paperlib notebooks/report.ipynb $(dir $(REPORT))report.ipynb \
 	  -p profile $(PROFILE) -p build_dir $(BUILD) > $(dir $(REPORT))report.log 2>&1 || { tail -n 30 $(dir $(REPORT))report.log; exit 1; }
 	@$(VENV)/bin/jupyter nbconvert --to html --no-input --log-level WARN $(dir $(REPORT))report.ipynb --output index.html
 	@echo "report: $(REPORT)"
@@ -106,6 +107,28 @@ publish:
 	  [ -e "$$f" ] || continue; b=$$(basename "$$f"); cp "$$f" "figures/$${b%.*}_$(PROFILE).$${b##*.}"; done
 	@if [ -e $(REPORT) ]; then cp $(REPORT) figures/report_$(PROFILE).html; fi
 	@echo "published $(PROFILE) figures into figures/"
+
+# --- kernels --------------------------------------------------------------------------------
+# SOAK_KERNELS trivial notebooks started at once through the DAG's launcher and variables (LAUNCH,
+# RUN_ENV), SOAK_ROUNDS times: kernels started side by side must never collide. Exits 1 on any failure.
+SOAK_KERNELS ?= 16
+SOAK_ROUNDS  ?= 10
+SOAK_DIR      = $(BUILD)/soak-kernels
+.PHONY: soak-kernels soak-round
+soak-kernels: $(VENV_STAMP)
+	@rm -rf $(SOAK_DIR); mkdir -p $(SOAK_DIR); failed=0; \
+	for r in $$(seq $(SOAK_ROUNDS)); do \
+	  $(MAKE) --no-print-directory -k -j$(SOAK_KERNELS) soak-round SOAK_ROUND=$$r > $(SOAK_DIR)/round$$r.log 2>&1 || true; \
+	  made=$$(find $(SOAK_DIR)/round$$r -name soak.ipynb 2>/dev/null | wc -l); failed=$$((failed + $(SOAK_KERNELS) - made)); \
+	  grep -h "FAILED" $(SOAK_DIR)/round$$r.log || true; \
+	done; \
+	echo "$(SOAK_KERNELS) kernels x $(SOAK_ROUNDS) rounds: $$failed failed (logs: $(SOAK_DIR))"; [ $$failed -eq 0 ]
+
+soak-round: $(foreach k,$(shell seq $(SOAK_KERNELS)),$(SOAK_DIR)/round$(SOAK_ROUND)/kernel$(k)/soak.ipynb)
+$(SOAK_DIR)/%/soak.ipynb: RUN_NAME = soak $*
+$(SOAK_DIR)/%/soak.ipynb: SLURM_ARGS = --cpus-per-task=1 --mem=1G --time=10
+$(SOAK_DIR)/%/soak.ipynb: tests/kernel_soak.ipynb $(VENV_STAMP)
+	$(call notebook,tests/kernel_soak.ipynb,)
 
 # --- tests and tools ------------------------------------------------------------------------
 .PHONY: test unit lab clean bench bench-learning test-slurm test-browser

@@ -1,5 +1,6 @@
 """One DAG run as Make calls it: a lock on its target, its notebook executed into a temporary file and renamed
-onto the target only on success, and one line as it starts and one as it ends (`python -m paperlib.launch`)."""
+onto the target only on success, a stop passed on to it, and one line as it starts and one as it ends
+(`python -m paperlib.launch`)."""
 from __future__ import annotations
 
 import argparse
@@ -8,6 +9,7 @@ import fcntl
 import json
 import os
 import shlex
+import signal
 import subprocess
 import sys
 import time
@@ -62,6 +64,36 @@ def summary(folder: Path, wall: float) -> str:
     return ", ".join(parts)
 
 
+def stopped_at(folder: Path) -> str:
+    """Where a stopped run can continue from: its newest checkpoint's frame, if it has one."""
+    ckpts = sorted((folder / "checkpoints").glob("ckpt_*.pt"))
+    if not ckpts:
+        return "no checkpoint (it restarts from the beginning)"
+    return f"checkpoint at frame {int(ckpts[-1].stem.split('_')[1])}"
+
+
+def run_passing_on_stops(command: list[str], out, lock) -> tuple[int, str | None]:
+    """Run `command` in a session of its own; the first SIGTERM/SIGINT here is passed on to it as SIGTERM
+    (srun forwards SIGTERM to its job; papermill passes it to the kernel) and the command is waited for.
+    The lock's file is handed down, so a command that outlives this process still holds the run."""
+    stop: list[str] = []
+
+    def pass_on(signum, _frame):
+        if not stop:
+            stop.append(signal.Signals(signum).name)
+            proc.send_signal(signal.SIGTERM)
+
+    proc = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT, start_new_session=True,
+                            pass_fds=(lock.fileno(),))
+    previous = {s: signal.signal(s, pass_on) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        rc = proc.wait()
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+    return rc, (stop[0] if stop else None)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--target", required=True, type=Path)
@@ -90,8 +122,13 @@ def main(argv=None) -> int:
         say(f"{tag}: started (log: {log})")
         start = time.perf_counter()
         with open(log, "w") as out:
-            rc = subprocess.call(shlex.split(args.launch) + command, stdout=out, stderr=subprocess.STDOUT)
+            rc, stop = run_passing_on_stops(shlex.split(args.launch) + command, out, lock)
         wall = time.perf_counter() - start
+        if stop is not None and rc != 0:
+            tmp.unlink(missing_ok=True)
+            say(f"{tag}: stopped by {stop} after {_minutes(wall)}, {stopped_at(folder)}; "
+                f"the same make continues it (log: {log})")
+            return 128 + signal.Signals[stop].value
         if rc != 0:
             tmp.unlink(missing_ok=True)
             tail = log.read_text(errors="replace").splitlines()[-40:]
