@@ -79,7 +79,7 @@ $(DAG_MK): $(VENV_STAMP) $(wildcard paperlib/*.py)
 	@$(PY) -m paperlib.dag --profile $(PROFILE) --build $(BUILD) > $@.tmp && mv $@.tmp $@
 
 NO_DAG_GOALS := lock clean help status report venv test unit lab bench bench-learning test-slurm test-browser publish \
-  soak-kernels soak-round
+  soak-kernels soak-round lint
 ifneq ($(filter-out $(NO_DAG_GOALS),$(or $(MAKECMDGOALS),all)),)
 include $(DAG_MK)
 endif
@@ -131,7 +131,18 @@ $(SOAK_DIR)/%/soak.ipynb: tests/kernel_soak.ipynb $(VENV_STAMP)
 	$(call notebook,tests/kernel_soak.ipynb,)
 
 # --- tests and tools ------------------------------------------------------------------------
-.PHONY: test unit lab clean bench bench-learning test-slurm test-browser
+.PHONY: test unit lab clean bench bench-learning test-slurm test-browser lint
+# Style (ruff: linter and formatter, settings in pyproject.toml) and CITATION.cff. cffconvert pins
+# jsonschema < 4, which Jupyter cannot use, so it lives in a small environment of its own.
+CFFCONVERT := .tools/cffconvert/bin/cffconvert
+$(CFFCONVERT):
+	$(PYTHON) -m venv .tools/cffconvert
+	.tools/cffconvert/bin/pip install --quiet --disable-pip-version-check cffconvert==2.0.0
+lint: $(VENV_STAMP) $(CFFCONVERT)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+	$(CFFCONVERT) --validate -i CITATION.cff
+
 # The tiny DAG through a throw-away one-node Slurm cluster (installs slurm-wlm and munge when
 # missing), compared with the same DAG run locally. SLURM_GOALS picks the part of the DAG.
 SLURM_GOALS ?= all

@@ -22,6 +22,7 @@ optimisation_paths.py holds what is compared (PATHS, the sizes, the agent and ba
 share (the CPU meter, timed calls, alternating rounds, tables, the JSON record). This file parses
 the command line, runs the measurements in order and writes the report and the JSON (--out).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -36,17 +37,25 @@ except ImportError:  # run from a checkout without the editable install
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import torch
-
 from loop_fps import LOOP_FRAMES, LOOP_FRAMES_QUICK, report_loops, run_loops
 from matmul_ceiling import report_ceiling
 from matmul_peak import combine_peaks, measure_peak, report_peak
+from optimisation_paths import (
+    AGENT_DEFAULTS,
+    CUDA_DEFAULT_PATHS,
+    DEFAULT_PATHS,
+    HYPERPARAMETERS,
+    OPTIMISATION_KNOBS,
+    PATHS,
+    REFERENCE_PATH,
+    SIZES,
+    path_config,
+)
+from timing import cpu_busy_elsewhere, machine_info, report_busy, report_machine, write_record
+from update_throughput import add_peak_shares, fixed_cost_rows, report_fixed_cost, report_updates, update_rows
+
 from paperlib.agents import resolve_device
 from paperlib.config import PROFILES
-from optimisation_paths import (AGENT_DEFAULTS, CUDA_DEFAULT_PATHS, DEFAULT_PATHS, HYPERPARAMETERS, OPTIMISATION_KNOBS, PATHS,
-                   REFERENCE_PATH, SIZES, path_config)
-from timing import cpu_busy_elsewhere, machine_info, report_busy, report_machine, write_record
-from update_throughput import (add_peak_shares, fixed_cost_rows, report_fixed_cost, report_updates,
-                               update_rows)
 
 
 def report(result: dict) -> str:
@@ -63,17 +72,27 @@ def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default="build/bench.json", help="JSON results (default build/bench.json)")
     ap.add_argument("--quick", action="store_true", help="tiny everything: a smoke run in under a minute")
-    ap.add_argument("--paths", default=None,
-                    help=f"comma-separated, of {', '.join(PATHS)} (default {','.join(DEFAULT_PATHS)}; "
-                         f"on cuda {','.join(CUDA_DEFAULT_PATHS)})")
+    ap.add_argument(
+        "--paths",
+        default=None,
+        help=f"comma-separated, of {', '.join(PATHS)} (default {','.join(DEFAULT_PATHS)}; "
+        f"on cuda {','.join(CUDA_DEFAULT_PATHS)})",
+    )
     ap.add_argument("--sizes", default=",".join(SIZES), help=f"comma-separated subset of {', '.join(SIZES)}")
-    ap.add_argument("--loop-sizes", default=None,
-                    help="sizes of the training-loop runs (default: --sizes; with --quick: small only)")
+    ap.add_argument(
+        "--loop-sizes",
+        default=None,
+        help="sizes of the training-loop runs (default: --sizes; with --quick: small only)",
+    )
     ap.add_argument("--no-loop", action="store_true", help="skip the training-loop runs")
-    ap.add_argument("--budget", type=float, default=None,
-                    help="seconds for the whole run: a loop run whose estimate (from the update timings) "
-                         "would overshoot is skipped, one still going at the deadline is stopped; both are "
-                         "reported as such; 0 = no limit (default 360, with --quick 60)")
+    ap.add_argument(
+        "--budget",
+        type=float,
+        default=None,
+        help="seconds for the whole run: a loop run whose estimate (from the update timings) "
+        "would overshoot is skipped, one still going at the deadline is stopped; both are "
+        "reported as such; 0 = no limit (default 360, with --quick 60)",
+    )
     ap.add_argument("--runs-dir", default=None, help="keep the loop runs' outputs here (default: a temp dir)")
     args = ap.parse_args(argv)
     device = torch.device(resolve_device())
@@ -95,8 +114,10 @@ def main(argv=None) -> dict:
         try:
             from paperlib import training  # noqa: F401  (the loop needs the simulator)
         except ImportError as e:
-            ap.error(f"the training-loop runs need {e.name or e} (install the project's environment.lock), "
-                     "or pass --no-loop for the update tables alone")
+            ap.error(
+                f"the training-loop runs need {e.name or e} (install the project's environment.lock), "
+                "or pass --no-loop for the update tables alone"
+            )
     if args.budget is None:
         args.budget = 60.0 if args.quick else 360.0
     if REFERENCE_PATH not in paths:
@@ -112,19 +133,25 @@ def main(argv=None) -> dict:
 
     unknown = [f for f in AGENT_DEFAULTS if f not in OPTIMISATION_KNOBS + HYPERPARAMETERS]
     if unknown:
-        print(f"[bench] WARNING: AgentConfig has field(s) {', '.join(unknown)} that bench.py does not know: "
-              "if one is an optimisation knob, add it to OPTIMISATION_KNOBS so that `plain` turns it off",
-              flush=True)
+        print(
+            f"[bench] WARNING: AgentConfig has field(s) {', '.join(unknown)} that bench.py does not know: "
+            "if one is an optimisation knob, add it to OPTIMISATION_KNOBS so that `plain` turns it off",
+            flush=True,
+        )
     for p in paths:
         bad = [k for k in PATHS[p] if k not in AGENT_DEFAULTS]
         if bad:
             ap.error(f"path {p!r} sets {', '.join(bad)}, which AgentConfig does not have")
 
     t_start = time.perf_counter()
-    result = dict(machine=machine_info(device), quick=args.quick,
-                  paths={p: PATHS[p] for p in paths},
-                  configs={s: {p: dataclasses.asdict(path_config(s, p)) for p in paths}
-                           for s in dict.fromkeys(sizes + loop_sizes)})
+    result = dict(
+        machine=machine_info(device),
+        quick=args.quick,
+        paths={p: PATHS[p] for p in paths},
+        configs={
+            s: {p: dataclasses.asdict(path_config(s, p)) for p in paths} for s in dict.fromkeys(sizes + loop_sizes)
+        },
+    )
     result["busy_elsewhere"] = {"start": cpu_busy_elsewhere()}
     print(f"[bench] matmul peak on {device} ...", flush=True)
     peak_start = measure_peak(device, peak_ns, peak_s, peak_warmup)
@@ -135,8 +162,9 @@ def main(argv=None) -> dict:
     result["busy_elsewhere"]["after_updates"] = cpu_busy_elsewhere()
     result["loops"], result["loops_skipped"] = [], []
     if not args.no_loop:
-        result["loops"], result["loops_skipped"] = run_loops(result["updates"], loop_sizes, paths, loop_frames,
-                                                             device, args, t_start)
+        result["loops"], result["loops_skipped"] = run_loops(
+            result["updates"], loop_sizes, paths, loop_frames, device, args, t_start
+        )
 
     print("[bench] matmul peak again, at the end ...", flush=True)
     peak_end = measure_peak(device, peak_ns, peak_s, peak_warmup)

@@ -6,6 +6,7 @@ Each snapshot's 16 skills run 200 steps with the mean action (diagnostics.skill_
 the discriminator's accuracy over the last tenth of training up to the snapshot (chance 1/16) and the
 spread over skills of the end states (forward position, height, joint-space distance).
 """
+
 import sys
 
 import pandas as pd
@@ -19,12 +20,21 @@ for profile, frames in (("small", 50_000), ("medium", 100_000), ("medium", 300_0
         folder = paths.pretrain_dir(B, profile, "walker", seed)
         snap = paths.snapshot_path_in(folder, frames)
         if not snap.exists():
-            print("missing", snap); continue
+            print("missing", snap)
+            continue
         metrics = pd.read_csv(folder / "metrics.csv")
         metrics = metrics[metrics["frame"] <= frames]
         d = diagnostics.skill_distinctness(diagnostics.skill_rollouts(snap, steps=200), metrics)
         rows.append(dict(profile=profile, seed=seed, pretrain_frames=frames, **{k: round(v, 3) for k, v in d.items()}))
 t = pd.DataFrame(rows)
-keep = ["profile", "seed", "pretrain_frames", "disc_acc_last_tenth", "spread_rootx", "spread_rootz", "mean_pairwise_distance"]
+keep = [
+    "profile",
+    "seed",
+    "pretrain_frames",
+    "disc_acc_last_tenth",
+    "spread_rootx",
+    "spread_rootz",
+    "mean_pairwise_distance",
+]
 t[keep].to_csv(sys.argv[2], index=False)
 print(t[keep].to_string(index=False))

@@ -14,6 +14,7 @@ difference from plain's (Welch); with a handful of seeds this catches a broken p
 Results go to --out (JSON) and are printed as a table. This is a benchmark, not a test: it takes
 minutes (about two per run and core at `small`).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -30,9 +31,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # optimisation_paths.p
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository's paperlib
 
 from optimisation_paths import PATHS  # noqa: E402
-from paperlib.runs import PretrainRun  # noqa: E402
+
 from paperlib.config import PROFILES, get_profile, with_agent  # noqa: E402
 from paperlib.results import final_returns  # noqa: E402
+from paperlib.runs import PretrainRun  # noqa: E402
 from paperlib.training import load_snapshot  # noqa: E402
 
 TASK, METHOD, DOMAIN = "walker_run", "same", "walker"
@@ -47,8 +49,9 @@ def _run(job: dict) -> dict:
 
     profile = with_agent(get_profile(job["profile"]), **PATHS[job["path"]])
     t0 = time.perf_counter()
-    curve = training.finetune(TASK, METHOD, job["seed"], profile, job["out_dir"], snapshot=job["snapshot"],
-                              progress=False)
+    curve = training.finetune(
+        TASK, METHOD, job["seed"], profile, job["out_dir"], snapshot=job["snapshot"], progress=False
+    )
     final = float(final_returns(curve)["episode_return"].iloc[0])
     return dict(path=job["path"], seed=job["seed"], final_return=final, seconds=round(time.perf_counter() - t0, 1))
 
@@ -86,24 +89,34 @@ def main(argv=None) -> dict:
     out = Path(args.out or Path(args.build) / f"bench_learning_{profile.name}.json")
 
     with tempfile.TemporaryDirectory(prefix="paperlib-learning-") as work:
-        jobs = [dict(profile=profile.name, path=p, seed=s, snapshot=str(snapshot),
-                     out_dir=str(Path(work) / p / f"seed{s}")) for s in seeds for p in paths]
-        print(f"[learning] {len(jobs)} runs of {METHOD} on {TASK} ({profile.finetune_frames} frames, "
-              f"profile {profile.name}, snapshot {snapshot}), {args.jobs} at a time ...", flush=True)
+        jobs = [
+            dict(profile=profile.name, path=p, seed=s, snapshot=str(snapshot), out_dir=str(Path(work) / p / f"seed{s}"))
+            for s in seeds
+            for p in paths
+        ]
+        print(
+            f"[learning] {len(jobs)} runs of {METHOD} on {TASK} ({profile.finetune_frames} frames, "
+            f"profile {profile.name}, snapshot {snapshot}), {args.jobs} at a time ...",
+            flush=True,
+        )
         t0 = time.perf_counter()
         with mp.get_context("spawn").Pool(args.jobs) as pool:
             rows = []
             for r in pool.imap_unordered(_run, jobs):
-                print(f"[learning]   {r['path']:>10} seed {r['seed']}: final return {r['final_return']:.1f} "
-                      f"({r['seconds']:.0f} s)", flush=True)
+                print(
+                    f"[learning]   {r['path']:>10} seed {r['seed']}: final return {r['final_return']:.1f} "
+                    f"({r['seconds']:.0f} s)",
+                    flush=True,
+                )
                 rows.append(r)
     rows.sort(key=lambda r: (paths.index(r["path"]), r["seed"]))
 
     summary = {}
     for p in paths:
         returns = [r["final_return"] for r in rows if r["path"] == p]
-        summary[p] = dict(mean=statistics.fmean(returns), se=statistics.stdev(returns) / math.sqrt(len(returns)),
-                          n=len(returns))
+        summary[p] = dict(
+            mean=statistics.fmean(returns), se=statistics.stdev(returns) / math.sqrt(len(returns)), n=len(returns)
+        )
     base = summary["plain"]
     for p in paths:
         s = summary[p]
@@ -118,9 +131,18 @@ def main(argv=None) -> dict:
         same = "" if p == "plain" else ("yes" if s["learns_the_same"] else "NO")
         diff = "" if p == "plain" else f"{s['diff_vs_plain']:+.1f} ± {s['se_diff']:.1f}"
         print(f"{p:>10} | {s['mean']:7.1f} ± {s['se']:4.1f} | {diff:>14} | {same}")
-    result = dict(profile=profile.name, task=TASK, method=METHOD, frames=profile.finetune_frames, seeds=seeds,
-                  snapshot=str(snapshot), paths={p: PATHS[p] for p in paths}, runs=rows, summary=summary,
-                  seconds=round(time.perf_counter() - t0, 1))
+    result = dict(
+        profile=profile.name,
+        task=TASK,
+        method=METHOD,
+        frames=profile.finetune_frames,
+        seeds=seeds,
+        snapshot=str(snapshot),
+        paths={p: PATHS[p] for p in paths},
+        runs=rows,
+        summary=summary,
+        seconds=round(time.perf_counter() - t0, 1),
+    )
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2))
     print(f"\nwrote {out}")

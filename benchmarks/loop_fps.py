@@ -14,6 +14,7 @@ A loop run whose estimate (from the update timings) would overshoot --budget is 
 going at the deadline is stopped (its fps so far kept); both are reported. The cheapest sizes run
 first. The simulator (paperlib.training) is imported only here, and only when a loop runs.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -25,11 +26,11 @@ import time
 from pathlib import Path
 
 import torch
-
 from matmul_peak import speed_probe
-from paperlib.config import PROFILES, Profile
 from optimisation_paths import FINETUNE_METHOD, FINETUNE_TASK, PRETRAIN_DOMAIN, REFERENCE_PATH, knobs, path_config
 from timing import CpuMeter, fmt_table, pct
+
+from paperlib.config import PROFILES, Profile
 
 # frames of the loop runs: (pretrain frames, finetune frames, seed frames), per size
 LOOP_FRAMES = {"paper": (700, 700, 400), "small": (3_000, 3_000, 500)}
@@ -60,6 +61,7 @@ class _Timers:
     @contextlib.contextmanager
     def installed(self):
         from paperlib import training  # here, not at the top: the update tables need no simulator
+
         timers = self
         orig_eval, orig_agent = training.evaluate, training.DDPGAgent
 
@@ -98,9 +100,13 @@ class _Timers:
             return dict(warm_update_seconds=round(self.warm_seconds, 2))
         seconds = end - self.steady_start - sum(b - a for a, b in self.evals if a >= self.steady_start and b <= end)
         frames = (self.updates - WARM_UPDATES) * update_every
-        return dict(warm_update_seconds=round(self.warm_seconds, 2), steady_frames=frames,
-                    steady_seconds=round(seconds, 2), fps_steady=round(frames / seconds, 1),
-                    update_share=round(self.steady_update_seconds / seconds, 3))
+        return dict(
+            warm_update_seconds=round(self.warm_seconds, 2),
+            steady_frames=frames,
+            steady_seconds=round(seconds, 2),
+            fps_steady=round(frames / seconds, 1),
+            update_share=round(self.steady_update_seconds / seconds, 3),
+        )
 
 
 def estimate_loop_seconds(updates: list[dict], size: str, path: str, frames) -> float | None:
@@ -114,29 +120,52 @@ def estimate_loop_seconds(updates: list[dict], size: str, path: str, frames) -> 
     every = path_config(size, path).update_every
     n_pre, n_fine = max(0, pre - seed) / every, max(0, fine - seed) / every
     first = sum(r.get("first_update_s", 0.0) for r in rows.values())
-    return ((n_pre * rows["pretrain"]["ms_per_update"] + n_fine * rows["finetune"]["ms_per_update"]) / 1e3
-            + first + (pre + fine + 4 * 1000) * 1e-3 + 5)
+    return (
+        (n_pre * rows["pretrain"]["ms_per_update"] + n_fine * rows["finetune"]["ms_per_update"]) / 1e3
+        + first
+        + (pre + fine + 4 * 1000) * 1e-3
+        + 5
+    )
 
 
 def loop_profile(size: str, path: str, frames: tuple[int, int, int]) -> Profile:
     pre, fine, seed = frames
     return dataclasses.replace(
-        PROFILES[size], name=f"bench-{size}-{path}", agent=path_config(size, path),
-        replay_capacity=max(pre, fine), seed_frames=seed,
-        pretrain_frames=pre, snapshot_frames=(pre,), finetune_frames=fine, long_finetune_frames=fine,
-        eval_every=max(pre, fine) + 1, eval_episodes=1, seeds=(0,),
+        PROFILES[size],
+        name=f"bench-{size}-{path}",
+        agent=path_config(size, path),
+        replay_capacity=max(pre, fine),
+        seed_frames=seed,
+        pretrain_frames=pre,
+        snapshot_frames=(pre,),
+        finetune_frames=fine,
+        long_finetune_frames=fine,
+        eval_every=max(pre, fine) + 1,
+        eval_episodes=1,
+        seeds=(0,),
         # no checkpoint I/O inside the measurement (nor a stale one to resume from in --runs-dir)
-        checkpoint_every_frames=10 ** 12, checkpoint_every_seconds=1e12)
+        checkpoint_every_frames=10**12,
+        checkpoint_every_seconds=1e12,
+    )
 
 
 def loop_row(size, path, phase, profile, frames, out_dir: Path, timers: _Timers) -> dict:
     run = json.loads((out_dir / "run.json").read_text())
     train_s = float(run["train_seconds"])
     eval_s = sum(b - a for a, b in timers.evals)
-    row = dict(size=size, path=path, phase=phase, knobs=knobs(profile.agent, size), frames=frames,
-               seed_frames=profile.seed_frames, train_seconds=train_s, fps_run_json=run["frames_per_second"],
-               eval_seconds=round(eval_s, 2), evals=len(timers.evals),
-               fps_excl_eval=round(frames / max(train_s - eval_s, 1e-9), 1))
+    row = dict(
+        size=size,
+        path=path,
+        phase=phase,
+        knobs=knobs(profile.agent, size),
+        frames=frames,
+        seed_frames=profile.seed_frames,
+        train_seconds=train_s,
+        fps_run_json=run["frames_per_second"],
+        eval_seconds=round(eval_s, 2),
+        evals=len(timers.evals),
+        fps_excl_eval=round(frames / max(train_s - eval_s, 1e-9), 1),
+    )
     if timers.evals:  # the steady window ends where the final eval starts
         row.update(timers.steady(timers.evals[-1][0], profile.agent.update_every))
     return row
@@ -144,9 +173,16 @@ def loop_row(size, path, phase, profile, frames, out_dir: Path, timers: _Timers)
 
 def aborted_row(size, path, phase, profile, timers: _Timers) -> dict:
     """What a run stopped at the budget deadline still tells: the steady fps of its updates so far."""
-    row = dict(size=size, path=path, phase=phase, knobs=knobs(profile.agent, size), aborted=True,
-               frames=profile.seed_frames + timers.updates * profile.agent.update_every,
-               seed_frames=profile.seed_frames, evals=len(timers.evals))
+    row = dict(
+        size=size,
+        path=path,
+        phase=phase,
+        knobs=knobs(profile.agent, size),
+        aborted=True,
+        frames=profile.seed_frames + timers.updates * profile.agent.update_every,
+        seed_frames=profile.seed_frames,
+        evals=len(timers.evals),
+    )
     row.update(timers.steady(time.perf_counter(), profile.agent.update_every))
     return row
 
@@ -155,15 +191,31 @@ def bench_loop(size: str, path: str, frames, device, work: Path, deadline: float
     """pretrain, then finetune from its snapshot; a run still going at `deadline` is stopped (and
     reported as aborted, with what it measured so far), and a stopped pretrain skips the finetune."""
     from paperlib import paths, training
+
     profile = loop_profile(size, path, frames)
     pre_dir, fine_dir = work / f"{size}-{path}" / "pretrain", work / f"{size}-{path}" / "finetune"
     runs = [
-        ("pretrain", profile.pretrain_frames, pre_dir,
-         lambda: training.pretrain(PRETRAIN_DOMAIN, 0, profile, pre_dir, progress=False)),
-        ("finetune", profile.finetune_frames, fine_dir,
-         lambda: training.finetune(FINETUNE_TASK, FINETUNE_METHOD, 0, profile, fine_dir,
-                                   snapshot=paths.snapshot_path_in(pre_dir, profile.pretrain_frames),
-                                   frames=profile.finetune_frames, progress=False)),
+        (
+            "pretrain",
+            profile.pretrain_frames,
+            pre_dir,
+            lambda: training.pretrain(PRETRAIN_DOMAIN, 0, profile, pre_dir, progress=False),
+        ),
+        (
+            "finetune",
+            profile.finetune_frames,
+            fine_dir,
+            lambda: training.finetune(
+                FINETUNE_TASK,
+                FINETUNE_METHOD,
+                0,
+                profile,
+                fine_dir,
+                snapshot=paths.snapshot_path_in(pre_dir, profile.pretrain_frames),
+                frames=profile.finetune_frames,
+                progress=False,
+            ),
+        ),
     ]
     rows = []
     for phase, n_frames, out_dir, run in runs:
@@ -173,48 +225,64 @@ def bench_loop(size: str, path: str, frames, device, work: Path, deadline: float
             with timers.installed(), CpuMeter() as meter:
                 run()
         except _OutOfBudget:
-            rows.append(aborted_row(size, path, phase, profile, timers)
-                        | dict(cpu_others=meter.others, cpu_steal=meter.steal, probe_gflops=probe))
+            rows.append(
+                aborted_row(size, path, phase, profile, timers)
+                | dict(cpu_others=meter.others, cpu_steal=meter.steal, probe_gflops=probe)
+            )
             print(f"[bench]   {size} {path} {phase} stopped at the --budget deadline", flush=True)
             break
-        rows.append(loop_row(size, path, phase, profile, n_frames, out_dir, timers)
-                    | dict(cpu_others=meter.others, cpu_steal=meter.steal, probe_gflops=probe))
+        rows.append(
+            loop_row(size, path, phase, profile, n_frames, out_dir, timers)
+            | dict(cpu_others=meter.others, cpu_steal=meter.steal, probe_gflops=probe)
+        )
     return rows
 
 
-def run_loops(updates: list[dict], loop_sizes: list[str], paths: list[str], loop_frames: dict, device, args,
-              t_start: float) -> tuple[list[dict], list[dict]]:
+def run_loops(
+    updates: list[dict], loop_sizes: list[str], paths: list[str], loop_frames: dict, device, args, t_start: float
+) -> tuple[list[dict], list[dict]]:
     """(loop rows, skipped runs): bench_loop of every loop size (cheapest first, by the plain path's
     estimate from the update rows) and path, within --budget from `t_start`; then each row's
     speed-ups over plain."""
     loops, loops_skipped = [], []
     with contextlib.ExitStack() as stack:
-        work = Path(args.runs_dir) if args.runs_dir else Path(stack.enter_context(
-            tempfile.TemporaryDirectory(prefix="paperlib-bench-")))
+        work = (
+            Path(args.runs_dir)
+            if args.runs_dir
+            else Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="paperlib-bench-")))
+        )
+
         def plain_cost(size):  # cheapest sizes first, so a tight budget still gets some
-            e = estimate_loop_seconds(updates, size, REFERENCE_PATH,
-                                      loop_frames.get(size, loop_frames["small"]))
+            e = estimate_loop_seconds(updates, size, REFERENCE_PATH, loop_frames.get(size, loop_frames["small"]))
             return math.inf if e is None else e
+
         for size in sorted(loop_sizes, key=plain_cost):
             for path in paths:
                 frames = loop_frames.get(size, loop_frames["small"])
                 est = estimate_loop_seconds(updates, size, path, frames)
                 left = args.budget - (time.perf_counter() - t_start) if args.budget > 0 else math.inf
                 if est is not None and est > left:
-                    print(f"[bench] loop: {size} {path} skipped: needs ~{est:.0f} s, {max(left, 0):.0f} s "
-                          f"of --budget {args.budget:.0f} s left", flush=True)
-                    loops_skipped.append(dict(size=size, path=path, estimate_s=round(est),
-                                              left_s=round(max(left, 0))))
+                    print(
+                        f"[bench] loop: {size} {path} skipped: needs ~{est:.0f} s, {max(left, 0):.0f} s "
+                        f"of --budget {args.budget:.0f} s left",
+                        flush=True,
+                    )
+                    loops_skipped.append(dict(size=size, path=path, estimate_s=round(est), left_s=round(max(left, 0))))
                     continue
-                print(f"[bench] loop: {size} {path} (frames pretrain, finetune, seed {frames}; "
-                      f"~{est or 0:.0f} s) ...", flush=True)
+                print(
+                    f"[bench] loop: {size} {path} (frames pretrain, finetune, seed {frames}; ~{est or 0:.0f} s) ...",
+                    flush=True,
+                )
                 t0 = time.perf_counter()
-                loops += bench_loop(size, path, frames, device, work,
-                                    deadline=t_start + args.budget if args.budget > 0 else math.inf)
+                loops += bench_loop(
+                    size, path, frames, device, work, deadline=t_start + args.budget if args.budget > 0 else math.inf
+                )
                 print(f"[bench]   {time.perf_counter() - t0:.0f} s", flush=True)
     for r in loops:
-        ref = next((x for x in loops if x["size"] == r["size"] and x["phase"] == r["phase"]
-                    and x["path"] == REFERENCE_PATH), None)
+        ref = next(
+            (x for x in loops if x["size"] == r["size"] and x["phase"] == r["phase"] and x["path"] == REFERENCE_PATH),
+            None,
+        )
         if ref is None:
             continue
         if r.get("fps_steady") and ref.get("fps_steady"):
@@ -228,24 +296,59 @@ def report_loops(loops: list[dict], loops_skipped: list[dict]) -> list[str]:
     """The training-loop table (when any loop ran) and a line per skipped run."""
     out = []
     if loops:
-        rows = [[r["size"], r["phase"], r["path"] + (" (stopped)" if r.get("aborted") else ""), r["frames"],
-                 r["seed_frames"], r.get("train_seconds"), r.get("eval_seconds"), r.get("fps_run_json"),
-                 r.get("fps_excl_eval"), r.get("fps_steady"),
-                 r.get("update_share"), f"{r['speedup_steady']:.2f}x" if r.get("speedup_steady") else None,
-                 pct(r.get("cpu_others")), r.get("probe_gflops")]
-                for r in loops]
-        out += ["", "Training loop, walker (pretrain: DIAYN on walker_stand; finetune: `same` on walker_run)",
-                fmt_table(["size", "phase", "path", "frames", "seed", "train_s", "eval_s", "fps(run.json)",
-                           "fps(-eval)", "fps(steady)", "upd share", "speed-up", "other%", "probe"], rows),
-                "fps(run.json) = frames / train_seconds (2 evals of 1 episode included); fps(-eval) excludes "
-                "them; fps(steady) = frames after the seed frames and the first 3 updates / their time, evals "
-                "excluded (an update every update_every frames); upd share = time in agent.update / steady time; speed-up on fps(steady).",
-                "probe = bf16 GFLOP/s of a short n=1024 matmul just before the row was measured: this VM's "
-                "speed drifts by 2x and more within minutes, with nothing else running, so compare rows of "
-                "similar probe (and the side-by-side update ratios over the sequential loop ratios).",
-                "other% = CPU time other processes (and steal) took during the measurement, % of all cores; "
-                "(stopped) = cut at the --budget deadline: frames and fps(steady) are those done so far."]
+        rows = [
+            [
+                r["size"],
+                r["phase"],
+                r["path"] + (" (stopped)" if r.get("aborted") else ""),
+                r["frames"],
+                r["seed_frames"],
+                r.get("train_seconds"),
+                r.get("eval_seconds"),
+                r.get("fps_run_json"),
+                r.get("fps_excl_eval"),
+                r.get("fps_steady"),
+                r.get("update_share"),
+                f"{r['speedup_steady']:.2f}x" if r.get("speedup_steady") else None,
+                pct(r.get("cpu_others")),
+                r.get("probe_gflops"),
+            ]
+            for r in loops
+        ]
+        out += [
+            "",
+            "Training loop, walker (pretrain: DIAYN on walker_stand; finetune: `same` on walker_run)",
+            fmt_table(
+                [
+                    "size",
+                    "phase",
+                    "path",
+                    "frames",
+                    "seed",
+                    "train_s",
+                    "eval_s",
+                    "fps(run.json)",
+                    "fps(-eval)",
+                    "fps(steady)",
+                    "upd share",
+                    "speed-up",
+                    "other%",
+                    "probe",
+                ],
+                rows,
+            ),
+            "fps(run.json) = frames / train_seconds (2 evals of 1 episode included); fps(-eval) excludes "
+            "them; fps(steady) = frames after the seed frames and the first 3 updates / their time, evals "
+            "excluded (an update every update_every frames); upd share = time in agent.update / steady time; speed-up on fps(steady).",
+            "probe = bf16 GFLOP/s of a short n=1024 matmul just before the row was measured: this VM's "
+            "speed drifts by 2x and more within minutes, with nothing else running, so compare rows of "
+            "similar probe (and the side-by-side update ratios over the sequential loop ratios).",
+            "other% = CPU time other processes (and steal) took during the measurement, % of all cores; "
+            "(stopped) = cut at the --budget deadline: frames and fps(steady) are those done so far.",
+        ]
     for r in loops_skipped:
-        out.append(f"loop {r['size']} {r['path']} skipped: estimated {r['estimate_s']} s, {r['left_s']} s of the "
-                   "budget left (see --budget)")
+        out.append(
+            f"loop {r['size']} {r['path']} skipped: estimated {r['estimate_s']} s, {r['left_s']} s of the "
+            "budget left (see --budget)"
+        )
     return out

@@ -10,17 +10,18 @@ ceiling_pct_bf16_peak are filled in with the other speed-ups and % of peak, in u
 The record also counts the twin Q heads' block-diagonal output matmul, which is not an nn.Linear
 and so not in the FLOPs count: 2·B·(2·width)·2 FLOPs per product.
 """
+
 from __future__ import annotations
 
 import dataclasses
 import statistics
 
 import torch
+from optimisation_paths import make_agent
+from timing import fmt_table
 from torch.utils._python_dispatch import TorchDispatchMode
 
 from paperlib.config import AgentConfig
-from optimisation_paths import make_agent
-from timing import fmt_table
 
 MATMUL_OPS = (torch.ops.aten.mm.default, torch.ops.aten.addmm.default, torch.ops.aten.bmm.default)
 
@@ -28,6 +29,7 @@ MATMUL_OPS = (torch.ops.aten.mm.default, torch.ops.aten.addmm.default, torch.ops
 @dataclasses.dataclass(frozen=True)
 class TensorSpec:
     """What a matmul was handed, enough to hand it the same again: shape, strides, dtype."""
+
     shape: tuple[int, ...]
     stride: tuple[int, ...]
     dtype: torch.dtype
@@ -43,8 +45,16 @@ class _MatmulRecorder(TorchDispatchMode):
 
     def __torch_dispatch__(self, func, types, args=(), kwargs=None):
         if func in MATMUL_OPS:
-            self.calls.append((func, [TensorSpec(tuple(a.shape), a.stride(), a.dtype) if isinstance(a, torch.Tensor)
-                                      else a for a in args], dict(kwargs or {})))
+            self.calls.append(
+                (
+                    func,
+                    [
+                        TensorSpec(tuple(a.shape), a.stride(), a.dtype) if isinstance(a, torch.Tensor) else a
+                        for a in args
+                    ],
+                    dict(kwargs or {}),
+                )
+            )
         return func(*args, **(kwargs or {}))
 
 
@@ -70,15 +80,19 @@ def dispatched_matmul_flops(calls: list[tuple]) -> int:
 def matmul_replay(calls: list[tuple], device: torch.device):
     """A function that runs the recorded matmuls alone, on random tensors of the same shapes, strides
     and dtypes: what the update's matmuls cost with nothing else around them."""
+
     def tensor(spec: TensorSpec) -> torch.Tensor:
         size = 1 + sum((n - 1) * st for n, st in zip(spec.shape, spec.stride))  # storage the strides reach
         return torch.randn(size, device=device).to(spec.dtype).as_strided(spec.shape, spec.stride)
-    prepared = [(func, [tensor(a) if isinstance(a, TensorSpec) else a for a in args], kwargs)
-                for func, args, kwargs in calls]
+
+    prepared = [
+        (func, [tensor(a) if isinstance(a, TensorSpec) else a for a in args], kwargs) for func, args, kwargs in calls
+    ]
 
     def run():
         for func, args, kwargs in prepared:
             func(*args, **kwargs)
+
     return run
 
 
@@ -86,22 +100,58 @@ def ceiling_fields(calls: list[tuple], mm_times: list[float], s: float, flops: i
     """The ceiling columns of an update row: its recorded `calls`, their replay's round times
     `mm_times`, the update's median seconds `s` and its FLOPs per update `flops`."""
     mm = statistics.median(mm_times)
-    return dict(matmuls=len(calls), flops_dispatched_matmuls=dispatched_matmul_flops(calls),
-                matmul_ms=round(mm * 1e3, 3), matmul_share=round(mm / s, 3),
-                gflops_ceiling=round(flops / mm / 1e9, 2))
+    return dict(
+        matmuls=len(calls),
+        flops_dispatched_matmuls=dispatched_matmul_flops(calls),
+        matmul_ms=round(mm * 1e3, 3),
+        matmul_share=round(mm / s, 3),
+        gflops_ceiling=round(flops / mm / 1e9, 2),
+    )
 
 
 def report_ceiling(updates: list[dict]) -> list[str]:
     """The matmul ceiling table of the update rows."""
-    rows = [[r["size"], r["phase"], r["path"], r["matmuls"], f"{r['flops_dispatched_matmuls'] / 1e9:.3f}",
-             f"{r['ms_per_update']:.2f}", f"{r['matmul_ms']:.2f}", f"{100 * r['matmul_share']:.0f}",
-             f"{r['gflops_ceiling']:.1f}", f"{r['pct_bf16_peak']:.1f}", f"{r['ceiling_pct_bf16_peak']:.1f}",
-             f"{r['speedup']:.2f}x", f"{r['speedup_ceiling']:.2f}x"]
-            for r in updates]
-    return ["", "Matmul ceiling: the update's own matmuls (recorded in one update, forward and backward, with "
-            "their shapes, strides and dtypes) run alone, timed in the same alternating rounds. matmul ms / "
-            "update ms = their share of the update; ceiling = GFLOP/upd / matmul time: the GFLOP/s (and % of the "
-            "bf16 peak) this update would reach if everything but its matmuls took no time at all; ceiling speed-up = "
-            "plain ms/upd / this path's matmul ms: the most any path with these matmuls can gain over plain.",
-            fmt_table(["size", "phase", "path", "matmuls", "GFLOP(mm)", "ms/upd", "matmul ms", "share%",
-                       "ceiling GFLOP/s", "%bf16pk", "ceiling %bf16pk", "speed-up", "ceiling speed-up"], rows)]
+    rows = [
+        [
+            r["size"],
+            r["phase"],
+            r["path"],
+            r["matmuls"],
+            f"{r['flops_dispatched_matmuls'] / 1e9:.3f}",
+            f"{r['ms_per_update']:.2f}",
+            f"{r['matmul_ms']:.2f}",
+            f"{100 * r['matmul_share']:.0f}",
+            f"{r['gflops_ceiling']:.1f}",
+            f"{r['pct_bf16_peak']:.1f}",
+            f"{r['ceiling_pct_bf16_peak']:.1f}",
+            f"{r['speedup']:.2f}x",
+            f"{r['speedup_ceiling']:.2f}x",
+        ]
+        for r in updates
+    ]
+    return [
+        "",
+        "Matmul ceiling: the update's own matmuls (recorded in one update, forward and backward, with "
+        "their shapes, strides and dtypes) run alone, timed in the same alternating rounds. matmul ms / "
+        "update ms = their share of the update; ceiling = GFLOP/upd / matmul time: the GFLOP/s (and % of the "
+        "bf16 peak) this update would reach if everything but its matmuls took no time at all; ceiling speed-up = "
+        "plain ms/upd / this path's matmul ms: the most any path with these matmuls can gain over plain.",
+        fmt_table(
+            [
+                "size",
+                "phase",
+                "path",
+                "matmuls",
+                "GFLOP(mm)",
+                "ms/upd",
+                "matmul ms",
+                "share%",
+                "ceiling GFLOP/s",
+                "%bf16pk",
+                "ceiling %bf16pk",
+                "speed-up",
+                "ceiling speed-up",
+            ],
+            rows,
+        ),
+    ]

@@ -9,13 +9,13 @@ Speed probe (`probe`): bf16 GFLOP/s of a 0.2 s n=1024 matmul, taken just before 
 on a shared VM the machine's own speed drifts a lot with nothing else running, and the probe shows
 by how much.
 """
+
 from __future__ import annotations
 
 import math
 import time
 
 import torch
-
 from timing import fmt_table, sync
 
 
@@ -35,7 +35,7 @@ def matmul_gflops(n: int, dtype: torch.dtype, device: torch.device, seconds: flo
         torch.mm(a, b)
     sync(device)
     dt = time.perf_counter() - t0
-    return 2 * n ** 3 * reps / dt / 1e9
+    return 2 * n**3 * reps / dt / 1e9
 
 
 def speed_probe(device: torch.device) -> float:
@@ -45,8 +45,10 @@ def speed_probe(device: torch.device) -> float:
 
 def measure_peak(device, sizes, seconds, warmup) -> dict:
     """{dtype: {str(n): GFLOP/s}} for the square matmuls of `sizes`."""
-    return {name: {str(n): round(matmul_gflops(n, dtype, device, seconds, warmup), 1) for n in sizes}
-            for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16))}
+    return {
+        name: {str(n): round(matmul_gflops(n, dtype, device, seconds, warmup), 1) for n in sizes}
+        for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16))
+    }
 
 
 def combine_peaks(start: dict, end: dict, probes: list[float]) -> dict:
@@ -62,8 +64,20 @@ def combine_peaks(start: dict, end: dict, probes: list[float]) -> dict:
 def report_peak(peak: dict) -> list[str]:
     """The matmul peak table of combine_peaks' result."""
     ns = list(peak["fp32"]["gflops_by_n_start"])
-    return ["", "Matmul peak (GFLOP/s of an n x n matmul, at the start and at the end of the run; peak = the "
-            "fastest seen, bf16 speed probes included)",
-            fmt_table(["dtype", *[f"start n={n}" for n in ns], *[f"end n={n}" for n in ns], "peak"],
-                      [[d, *peak[d]["gflops_by_n_start"].values(), *peak[d]["gflops_by_n_end"].values(),
-                        peak[d]["peak_gflops"]] for d in ("fp32", "bf16")])]
+    return [
+        "",
+        "Matmul peak (GFLOP/s of an n x n matmul, at the start and at the end of the run; peak = the "
+        "fastest seen, bf16 speed probes included)",
+        fmt_table(
+            ["dtype", *[f"start n={n}" for n in ns], *[f"end n={n}" for n in ns], "peak"],
+            [
+                [
+                    d,
+                    *peak[d]["gflops_by_n_start"].values(),
+                    *peak[d]["gflops_by_n_end"].values(),
+                    peak[d]["peak_gflops"],
+                ]
+                for d in ("fp32", "bf16")
+            ],
+        ),
+    ]

@@ -6,6 +6,7 @@ without --paths. "plain" sets every field of OPTIMISATION_KNOBS to its AgentConf
 new knob goes into that tuple (bench.py warns about AgentConfig fields it knows neither as knob nor
 as hyperparameter).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -20,8 +21,19 @@ from paperlib.config import PROFILES, AgentConfig
 # AgentConfig default is its "off" value; the plain path sets them all to that.
 OPTIMISATION_KNOBS: tuple[str, ...] = ("precision", "fused_adam", "compile", "cuda_graph")
 # every other AgentConfig field (checked at start-up, so a new knob cannot slip into "plain" unseen)
-HYPERPARAMETERS: tuple[str, ...] = ("hidden_dim", "batch_size", "lr", "gamma", "nstep", "tau", "stddev",
-                                    "stddev_clip", "update_every", "skill_dim", "skill_every")
+HYPERPARAMETERS: tuple[str, ...] = (
+    "hidden_dim",
+    "batch_size",
+    "lr",
+    "gamma",
+    "nstep",
+    "tau",
+    "stddev",
+    "stddev_clip",
+    "update_every",
+    "skill_dim",
+    "skill_every",
+)
 AGENT_DEFAULTS = {f.name: f.default for f in dataclasses.fields(AgentConfig)}
 
 # Each path: AgentConfig fields set on top of the profile's own AgentConfig.
@@ -66,8 +78,7 @@ def make_agent(cfg: AgentConfig, phase: str, device: torch.device, seed: int = 0
         return DDPGAgent(OBS_DIM, ACTION_DIM, cfg, meta_dim=cfg.skill_dim, diayn=True, device=str(device))
     m = methods.METHODS[FINETUNE_METHOD]
     head = m.make_head(OBS_DIM, cfg.skill_dim, cfg.hidden_dim)
-    return DDPGAgent(OBS_DIM, ACTION_DIM, cfg, meta_dim=m.meta_dim(cfg.skill_dim), head=head,
-                     device=str(device))
+    return DDPGAgent(OBS_DIM, ACTION_DIM, cfg, meta_dim=m.meta_dim(cfg.skill_dim), head=head, device=str(device))
 
 
 def make_batch(agent: DDPGAgent, batch_size: int, device: torch.device, seed: int = 0) -> dict:
@@ -81,7 +92,7 @@ def make_batch(agent: DDPGAgent, batch_size: int, device: torch.device, seed: in
         obs=torch.randn(B, OBS_DIM, generator=g),
         action=torch.rand(B, ACTION_DIM, generator=g) * 2 - 1,
         reward=torch.rand(B, generator=g),
-        discount=torch.full((B,), cfg.gamma ** cfg.nstep),
+        discount=torch.full((B,), cfg.gamma**cfg.nstep),
         next_obs=torch.randn(B, OBS_DIM, generator=g),
         meta=meta,
         next_meta=meta.clone(),

@@ -5,6 +5,7 @@ Each measurement records how much CPU other processes and the hypervisor (steal)
 (`CpuMeter`, other%); the report warns when that is high (`BUSY_WARN`), since such timings are
 contended.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -26,8 +27,14 @@ def sync(device: torch.device) -> None:
 
 
 def machine_info(device: torch.device) -> dict:
-    info = dict(device=str(device), torch=torch.__version__, python=platform.python_version(),
-                threads=torch.get_num_threads(), cpu_count=os.cpu_count(), platform=platform.platform())
+    info = dict(
+        device=str(device),
+        torch=torch.__version__,
+        python=platform.python_version(),
+        threads=torch.get_num_threads(),
+        cpu_count=os.cpu_count(),
+        platform=platform.platform(),
+    )
     try:
         info["cpu_capability"] = torch.backends.cpu.get_cpu_capability()
     except Exception:  # older torch
@@ -36,8 +43,9 @@ def machine_info(device: torch.device) -> dict:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):
                 info["cpu_model"] = line.split(":", 1)[1].strip()
-                flags = next((ln for ln in Path("/proc/cpuinfo").read_text().splitlines()
-                              if ln.startswith("flags")), "")
+                flags = next(
+                    (ln for ln in Path("/proc/cpuinfo").read_text().splitlines() if ln.startswith("flags")), ""
+                )
                 info["cpu_flags"] = sorted(f for f in flags.split() if f.startswith(("amx", "avx512_bf16", "avx512f")))
                 break
     if device.type == "cuda":
@@ -116,7 +124,10 @@ def alternating_rounds(timed: dict, rounds: int) -> dict[object, list[float]]:
 def fmt_table(header: list[str], rows: list[list]) -> str:
     cells = [header] + [["" if c is None else str(c) for c in r] for r in rows]
     width = [max(len(r[i]) for r in cells) for i in range(len(header))]
-    line = lambda r: "  ".join(c.rjust(w) if k else c.ljust(w) for k, (c, w) in enumerate(zip(r, width)))
+
+    def line(r):
+        return "  ".join(c.rjust(w) if k else c.ljust(w) for k, (c, w) in enumerate(zip(r, width)))
+
     return "\n".join([line(cells[0]), line(["-" * w for w in width])] + [line(r) for r in cells[1:]])
 
 
@@ -126,20 +137,28 @@ def pct(x) -> str:
 
 def report_machine(m: dict) -> list[str]:
     """The report's first line: the machine of machine_info."""
-    return [f"device {m['device']}" + (f" ({m.get('gpu')})" if m.get("gpu") else f" ({m.get('cpu_model', '?')})")
-            + f", torch {m['torch']}, {m['threads']} threads, cpu capability {m.get('cpu_capability', '?')}"
-            + f", flags {' '.join(m.get('cpu_flags', []))}"]
+    return [
+        f"device {m['device']}"
+        + (f" ({m.get('gpu')})" if m.get("gpu") else f" ({m.get('cpu_model', '?')})")
+        + f", torch {m['torch']}, {m['threads']} threads, cpu capability {m.get('cpu_capability', '?')}"
+        + f", flags {' '.join(m.get('cpu_flags', []))}"
+    ]
 
 
 def report_busy(seconds: float, busy: dict, rows: list[dict]) -> list[str]:
     """The report's last lines: the run's time, the CPU others took while it idled (`busy`), and a
     warning when that or any row's other% is above BUSY_WARN."""
-    out = ["", f"total {seconds:.0f} s; CPU busy with other processes (fraction of all cores, "
-           f"sampled while idle): " + ", ".join(f"{k} {v}" for k, v in busy.items())]
+    out = [
+        "",
+        f"total {seconds:.0f} s; CPU busy with other processes (fraction of all cores, "
+        f"sampled while idle): " + ", ".join(f"{k} {v}" for k, v in busy.items()),
+    ]
     meters = list(busy.values()) + [r.get("cpu_others") for r in rows]
     if any(v is not None and v > BUSY_WARN for v in meters):
-        out.append(f"WARNING: other processes used more than {BUSY_WARN:.0%} of the CPUs around this run; "
-                   "rows with a high other% are contended and not representative of this machine.")
+        out.append(
+            f"WARNING: other processes used more than {BUSY_WARN:.0%} of the CPUs around this run; "
+            "rows with a high other% are contended and not representative of this machine."
+        )
     return out
 
 

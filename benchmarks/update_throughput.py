@@ -38,6 +38,7 @@ The count is checked against a second one taken by hooks on every nn.Linear duri
 Achieved GFLOP/s = FLOPs per update / seconds per update, also as % of the fp32 and bf16 peaks
 (matmul_peak.py).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -45,13 +46,13 @@ import functools
 import statistics
 
 import torch
-from torch import nn
-
 from matmul_ceiling import ceiling_fields, matmul_replay, record_matmuls
 from matmul_peak import speed_probe
-from paperlib.agents import DDPGAgent
 from optimisation_paths import REFERENCE_PATH, fmt_knobs, knobs, make_agent, make_batch, path_config
 from timing import CpuMeter, alternating_rounds, calls_per_round, fmt_table, pct, time_calls
+from torch import nn
+
+from paperlib.agents import DDPGAgent
 
 FIXED_COST_WIDTH = 8  # hidden and batch of the fixed-cost rows
 
@@ -122,6 +123,7 @@ def hooked_update_flops(agent: DDPGAgent, batch: dict) -> dict:
 
             def grad_hook(grad, per=per):
                 counts["backward"] += per
+
             output.register_hook(grad_hook)
 
     for m in agent.modules():
@@ -160,7 +162,7 @@ def bench_updates(size: str, phase: str, paths: list[str], device, args, width: 
         first_of[p] = time_updates(agent, batch, 1)  # one-time costs (and torch.compile) land here
         for _ in range(args.warmup - 1):
             agent.update(batch)
-        n_of[p] = calls_per_round(lambda: agent.update(batch), device, args.round_seconds)
+        n_of[p] = calls_per_round(lambda agent=agent: agent.update(batch), device, args.round_seconds)
     for p, replay in replays.items():
         replay()  # warm-up
         n_mm[p] = calls_per_round(replay, device, args.round_seconds)
@@ -175,14 +177,30 @@ def bench_updates(size: str, phase: str, paths: list[str], device, args, width: 
     out = []
     for p in paths:
         s = statistics.median(times[p])
-        row = dict(size=size, phase=phase, path=p, knobs=knobs(cfgs[p], size), hidden=cfgs[p].hidden_dim,
-                   batch=B, first_update_s=round(first_of[p], 3), updates_timed=n_of[p] * args.rounds, rounds=args.rounds,
-                   ms_per_update=round(s * 1e3, 3), ms_best=round(min(times[p]) * 1e3, 3), ms_rounds=[round(t * 1e3, 3) for t in times[p]],
-                   flops_per_update=flops["total"], flops_forward=flops["forward"],
-                   flops_backward=flops["backward"], flops_passes=flops["passes"],
-                   flops_hook_check=check["total"], flops_check_ok=check["total"] == flops["total"],
-                   gflops_achieved=round(flops["total"] / s / 1e9, 2),
-                   cpu_others=meter.others, cpu_steal=meter.steal, probe_gflops=probe)
+        row = dict(
+            size=size,
+            phase=phase,
+            path=p,
+            knobs=knobs(cfgs[p], size),
+            hidden=cfgs[p].hidden_dim,
+            batch=B,
+            first_update_s=round(first_of[p], 3),
+            updates_timed=n_of[p] * args.rounds,
+            rounds=args.rounds,
+            ms_per_update=round(s * 1e3, 3),
+            ms_best=round(min(times[p]) * 1e3, 3),
+            ms_rounds=[round(t * 1e3, 3) for t in times[p]],
+            flops_per_update=flops["total"],
+            flops_forward=flops["forward"],
+            flops_backward=flops["backward"],
+            flops_passes=flops["passes"],
+            flops_hook_check=check["total"],
+            flops_check_ok=check["total"] == flops["total"],
+            gflops_achieved=round(flops["total"] / s / 1e9, 2),
+            cpu_others=meter.others,
+            cpu_steal=meter.steal,
+            probe_gflops=probe,
+        )
         if p in replays:
             row.update(ceiling_fields(matmuls[p], times[p, "matmuls"], s, flops["total"]))
         out.append(row)
@@ -229,16 +247,54 @@ def report_updates(updates: list[dict]) -> list[str]:
     """The table of one update per size, phase and path."""
     rows = []
     for r in updates:
-        rows.append([r["size"], r["phase"], r["path"], fmt_knobs(r["knobs"]), f"{r['hidden']}/{r['batch']}",
-                     f"{r['first_update_s']:.2f}", f"{r['ms_per_update']:.2f}", f"{r['ms_best']:.2f}",
-                     f"{r['flops_per_update'] / 1e9:.3f}", f"{r['gflops_achieved']:.1f}",
-                     f"{r['pct_fp32_peak']:.1f}", f"{r['pct_bf16_peak']:.1f}",
-                     f"{r['speedup']:.2f}x", f"{r['speedup_best']:.2f}x", "ok" if r["flops_check_ok"] else f"MISMATCH {r['flops_hook_check']}",
-                     pct(r.get("cpu_others")), r.get("probe_gflops")])
-    return ["", "One update on a fixed batch (ms/upd: median of alternating rounds, best: the fastest round; "
-            "speed-up = plain ms / path ms, of the medians and of the best rounds; GFLOP/s of the median)",
-            fmt_table(["size", "phase", "path", "knobs", "hid/B", "1st upd s", "ms/upd", "best", "GFLOP/upd",
-                       "GFLOP/s", "%fp32pk", "%bf16pk", "speed-up", "best", "flops chk", "other%", "probe"], rows)]
+        rows.append(
+            [
+                r["size"],
+                r["phase"],
+                r["path"],
+                fmt_knobs(r["knobs"]),
+                f"{r['hidden']}/{r['batch']}",
+                f"{r['first_update_s']:.2f}",
+                f"{r['ms_per_update']:.2f}",
+                f"{r['ms_best']:.2f}",
+                f"{r['flops_per_update'] / 1e9:.3f}",
+                f"{r['gflops_achieved']:.1f}",
+                f"{r['pct_fp32_peak']:.1f}",
+                f"{r['pct_bf16_peak']:.1f}",
+                f"{r['speedup']:.2f}x",
+                f"{r['speedup_best']:.2f}x",
+                "ok" if r["flops_check_ok"] else f"MISMATCH {r['flops_hook_check']}",
+                pct(r.get("cpu_others")),
+                r.get("probe_gflops"),
+            ]
+        )
+    return [
+        "",
+        "One update on a fixed batch (ms/upd: median of alternating rounds, best: the fastest round; "
+        "speed-up = plain ms / path ms, of the medians and of the best rounds; GFLOP/s of the median)",
+        fmt_table(
+            [
+                "size",
+                "phase",
+                "path",
+                "knobs",
+                "hid/B",
+                "1st upd s",
+                "ms/upd",
+                "best",
+                "GFLOP/upd",
+                "GFLOP/s",
+                "%fp32pk",
+                "%bf16pk",
+                "speed-up",
+                "best",
+                "flops chk",
+                "other%",
+                "probe",
+            ],
+            rows,
+        ),
+    ]
 
 
 def report_fixed_cost(updates: list[dict], fixed_cost: list[dict]) -> list[str]:
@@ -247,11 +303,21 @@ def report_fixed_cost(updates: list[dict], fixed_cost: list[dict]) -> list[str]:
     rows = []
     for r in fixed_cost:
         here, plain = small.get((r["phase"], r["path"])), small.get((r["phase"], REFERENCE_PATH))
-        rows.append([r["phase"], r["path"], f"{r['ms_per_update']:.2f}", f"{r['ms_best']:.2f}",
-                     f"{100 * r['ms_per_update'] / here:.0f}" if here else "?",
-                     f"{plain / r['ms_per_update']:.2f}x" if plain else "?"])
-    return ["", f"Fixed cost of one update: the same update at hidden = batch = {FIXED_COST_WIDTH}, whose "
-            "arithmetic is nearly nil (Python, dispatch, autograd, optimiser bookkeeping); % of small = share "
-            "of the small-size update; bound = small plain ms / this: the most a path with this fixed cost "
-            "can speed up the small update, however fast its arithmetic.",
-            fmt_table(["phase", "path", "ms/upd", "best", "% of small", "bound"], rows)]
+        rows.append(
+            [
+                r["phase"],
+                r["path"],
+                f"{r['ms_per_update']:.2f}",
+                f"{r['ms_best']:.2f}",
+                f"{100 * r['ms_per_update'] / here:.0f}" if here else "?",
+                f"{plain / r['ms_per_update']:.2f}x" if plain else "?",
+            ]
+        )
+    return [
+        "",
+        f"Fixed cost of one update: the same update at hidden = batch = {FIXED_COST_WIDTH}, whose "
+        "arithmetic is nearly nil (Python, dispatch, autograd, optimiser bookkeeping); % of small = share "
+        "of the small-size update; bound = small plain ms / this: the most a path with this fixed cost "
+        "can speed up the small update, however fast its arithmetic.",
+        fmt_table(["phase", "path", "ms/upd", "best", "% of small", "bound"], rows),
+    ]

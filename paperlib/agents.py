@@ -1,4 +1,5 @@
 """DDPG (URLB's state-based variant) with a generic skill input, and DIAYN's discriminator on top."""
+
 from __future__ import annotations
 
 import contextlib
@@ -12,7 +13,7 @@ from torch import nn
 
 from .config import AgentConfig
 from .cudagraph import GraphedStep
-from .fusion import SkillHead, PassThrough
+from .fusion import PassThrough, SkillHead
 from .networks import ACTION_LIMIT, Actor, Critic, Discriminator, TwinQHeads, clipped_noise_action  # noqa: F401
 
 
@@ -65,8 +66,16 @@ class DDPGAgent(ActorAgent):
     also owns DIAYN's discriminator and learns from the intrinsic reward instead of the task's.
     """
 
-    def __init__(self, obs_dim: int, action_dim: int, cfg: AgentConfig, meta_dim: int,
-                 head: SkillHead | None = None, diayn: bool = False, device: str = "cpu"):
+    def __init__(
+        self,
+        obs_dim: int,
+        action_dim: int,
+        cfg: AgentConfig,
+        meta_dim: int,
+        head: SkillHead | None = None,
+        diayn: bool = False,
+        device: str = "cpu",
+    ):
         super().__init__()
         self.cfg, self.obs_dim, self.action_dim, self.meta_dim = cfg, obs_dim, action_dim, meta_dim
         self.head = head if head is not None else PassThrough(meta_dim)
@@ -165,8 +174,9 @@ class DDPGAgent(ActorAgent):
         with torch.no_grad(), self.autocast():
             z_next = self.head(next_obs, next_meta)
             # target action from the current actor plus clipped noise (no target actor, as URLB)
-            next_action = clipped_noise_action(self.actor(next_obs, z_next).float(), self.cfg.stddev,
-                                               self.cfg.stddev_clip)
+            next_action = clipped_noise_action(
+                self.actor(next_obs, z_next).float(), self.cfg.stddev, self.cfg.stddev_clip
+            )
             tq1, tq2 = self.critic_target(next_obs, z_next, next_action)
             target = reward + discount * torch.min(tq1, tq2).float()
         with self.autocast():

@@ -1,4 +1,5 @@
 """Checkpoints of a run in progress: everything needed to continue as if never stopped, written atomically."""
+
 from __future__ import annotations
 
 import os
@@ -69,8 +70,11 @@ class Checkpointer:
         return False
 
     def due(self, frame: int) -> bool:
-        return (self.stop_requested is not None or frame - self.last_frame >= self.every_frames
-                or time.monotonic() - self.last_time >= self.every_seconds)
+        return (
+            self.stop_requested is not None
+            or frame - self.last_frame >= self.every_frames
+            or time.monotonic() - self.last_time >= self.every_seconds
+        )
 
     def save(self, frame: int, state: dict) -> Path:
         path = atomic_write(self.folder / f"ckpt_{frame:09d}.pt", lambda tmp: torch.save(state, tmp))
@@ -114,5 +118,7 @@ def check_disk_space(folder: str | Path, need_bytes: int) -> None:
     """A clear error, before any training, when the disk cannot hold the checkpoints."""
     free = shutil.disk_usage(Path(folder)).free
     if free < need_bytes:
-        raise OSError(f"not enough disk space in {folder} for this run's checkpoints: about "
-                      f"{need_bytes / 2**30:.2f} GiB needed (replay buffer included), {free / 2**30:.2f} GiB free")
+        raise OSError(
+            f"not enough disk space in {folder} for this run's checkpoints: about "
+            f"{need_bytes / 2**30:.2f} GiB needed (replay buffer included), {free / 2**30:.2f} GiB free"
+        )

@@ -1,4 +1,5 @@
 """Every hyperparameter in one place: the agent's settings and the run profiles, as data."""
+
 from __future__ import annotations
 
 import dataclasses

@@ -1,4 +1,5 @@
 """Method B's objectives (thesis Sec. 3.2): binary NCE on f = psiᵀphi and Forward-Backward least squares, as functions of features."""
+
 from __future__ import annotations
 
 import torch
@@ -76,10 +77,14 @@ def nce_loss(log_psi: torch.Tensor, log_phi_pos: torch.Tensor, log_phi_neg: torc
         logit_neg = log_inner_exp(log_psi, log_phi_neg)  # log f(s_i, a_i, z_i, s⁻_j)
         loss = F.softplus(-logit_pos).mean() + F.softplus(logit_neg).mean()
     with torch.no_grad():
-        metrics = {"nce_loss": loss.detach(), "logit_pos": logit_pos.mean(), "logit_neg": logit_neg.mean(),
-                   # E_ρ[f] -> 1 at the optimum (E_ρ[p/ρ] = 1): a calibration check
-                   "f_rho_mean": torch.exp(logit_neg).mean(),
-                   "nce_acc": (logit_pos > logit_neg.mean(-1)).float().mean()}
+        metrics = {
+            "nce_loss": loss.detach(),
+            "logit_pos": logit_pos.mean(),
+            "logit_neg": logit_neg.mean(),
+            # E_ρ[f] -> 1 at the optimum (E_ρ[p/ρ] = 1): a calibration check
+            "f_rho_mean": torch.exp(logit_neg).mean(),
+            "nce_acc": (logit_pos > logit_neg.mean(-1)).float().mean(),
+        }
     return loss, metrics
 
 

@@ -1,4 +1,5 @@
 """Method B's agent (Algorithm 1): psi(s,a,z), phi(s') and pi(s,z) trained reward-free by NCE or FB, and its pretraining."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -88,8 +89,9 @@ class ContrastiveAgent(ActorAgent):
 
     # ---- zero-shot inference ------------------------------------------------------------------
     @torch.no_grad()
-    def infer_z(self, next_obs, rewards, normalise: bool = True, center: bool | None = None,
-                chunk: int = 4096) -> np.ndarray:
+    def infer_z(
+        self, next_obs, rewards, normalise: bool = True, center: bool | None = None, chunk: int = 4096
+    ) -> np.ndarray:
         """z_r = mean_i phi(s'_i) r_i over samples s'_i ~ ρ (eqs. 3.7-3.10), then scaled to radius sqrt(d).
 
         - Unnormalised (normalise=False), z_r is LINEAR in the reward vector.
@@ -112,7 +114,7 @@ class ContrastiveAgent(ActorAgent):
             r = r - r.mean()
         z = torch.zeros(self.cfg.z_dim, dtype=torch.float64, device=self.device)
         for i in range(0, len(obs), chunk):
-            z += (self.phi(obs[i:i + chunk]).double() * r[i:i + chunk, None]).sum(0)
+            z += (self.phi(obs[i : i + chunk]).double() * r[i : i + chunk, None]).sum(0)
         z = z / len(r)
         if normalise and z.norm() > 0:
             z = z * (math.sqrt(self.cfg.z_dim) / z.norm())
@@ -129,8 +131,9 @@ class ContrastiveAgent(ActorAgent):
             batch = replay.sample(rng, c.batch_size, 1, c.gamma)
         batch["rho_obs"] = replay.sample_states(rng, c.batch_size)["next_obs"]
         keep = ("obs", "action", "meta", "future_obs", "next_obs", "discount", "rho_obs")
-        return self.update({k: torch.from_numpy(v).to(self.device, non_blocking=True)
-                            for k, v in batch.items() if k in keep})
+        return self.update(
+            {k: torch.from_numpy(v).to(self.device, non_blocking=True) for k, v in batch.items() if k in keep}
+        )
 
     def update(self, batch: dict) -> dict:
         """One step of the representation loss, the actor and (FB) the targets; 0-d metric tensors.
@@ -170,8 +173,7 @@ class ContrastiveAgent(ActorAgent):
         obs, action, next_obs, discount = batch["obs"], batch["action"], batch["next_obs"], batch["discount"]
         with torch.no_grad(), self.autocast():
             z = self._relabel(batch["meta"], self.backward_net(batch["rho_obs"]).float())
-            next_action = clipped_noise_action(self.actor(next_obs, z).float(), self.cfg.stddev,
-                                               self.cfg.stddev_clip)
+            next_action = clipped_noise_action(self.actor(next_obs, z).float(), self.cfg.stddev, self.cfg.stddev_clip)
             Ft = self.forward_target(next_obs, next_action, z).float()  # [2, N, d]
             Bt = self.backward_target(next_obs).float()
         with torch.no_grad():  # the N×N products in float32, outside autocast
@@ -186,8 +188,12 @@ class ContrastiveAgent(ActorAgent):
         self.rep_opt.zero_grad(set_to_none=True)
         loss.backward()
         self.rep_opt.step()
-        metrics.update(fb_loss=fb.detach(), ortho_loss=orth.detach(),
-                       m_next=M.detach().diagonal(dim1=-2, dim2=-1).mean(), target_m=target_M.mean())
+        metrics.update(
+            fb_loss=fb.detach(),
+            ortho_loss=orth.detach(),
+            m_next=M.detach().diagonal(dim1=-2, dim2=-1).mean(),
+            target_m=target_M.mean(),
+        )
         return metrics, z
 
     def update_actor(self, obs, z) -> dict:
@@ -206,11 +212,14 @@ class ContrastiveAgent(ActorAgent):
 
     # ---- snapshots ----------------------------------------------------------------------------
     def networks_state(self) -> dict:
-        return dict(forward=self.forward_net.state_dict(), backward=self.backward_net.state_dict(),
-                    actor=self.actor.state_dict())
+        return dict(
+            forward=self.forward_net.state_dict(),
+            backward=self.backward_net.state_dict(),
+            actor=self.actor.state_dict(),
+        )
 
     @classmethod
-    def from_snapshot(cls, snap: dict, device: str = "cpu") -> "ContrastiveAgent":
+    def from_snapshot(cls, snap: dict, device: str = "cpu") -> ContrastiveAgent:
         agent = cls(snap["obs_dim"], snap["action_dim"], ContrastiveConfig(**snap["contrastive_config"]), device)
         agent.forward_net.load_state_dict(snap["forward"])
         agent.backward_net.load_state_dict(snap["backward"])
@@ -240,8 +249,9 @@ class ContrastivePretraining:
 
     def adjust(self, profile: Profile) -> Profile:
         """The profile with this objective in its contrastive config (run.json records the objective used)."""
-        return dataclasses.replace(profile, contrastive=dataclasses.replace(profile.contrastive,
-                                                                            objective=self.objective))
+        return dataclasses.replace(
+            profile, contrastive=dataclasses.replace(profile.contrastive, objective=self.objective)
+        )
 
     def settings(self, profile: Profile) -> dict:
         return dict(contrastive=dataclasses.asdict(profile.contrastive))
@@ -260,5 +270,9 @@ class ContrastivePretraining:
         # ρ from its own generator, a function of (seed, frame): snapshots leave the training draws alone,
         # and a run resumed from a checkpoint writes the same snapshot as an uninterrupted one
         rho_rng = np.random.default_rng([seed, frame, 20_000])
-        return dict(objective=self.objective, contrastive_config=dataclasses.asdict(agent.cfg),
-                    rho=sample_rho(replay, rho_rng, agent.cfg.reward_samples), **agent.networks_state())
+        return dict(
+            objective=self.objective,
+            contrastive_config=dataclasses.asdict(agent.cfg),
+            rho=sample_rho(replay, rho_rng, agent.cfg.reward_samples),
+            **agent.networks_state(),
+        )

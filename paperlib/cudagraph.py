@@ -1,7 +1,8 @@
 """A training step (losses, backward, optimiser steps) captured once as a CUDA graph, then replayed."""
+
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 

@@ -1,5 +1,6 @@
 """The DAG as Makefile rules, derived from the experiment registry (`python -m paperlib.dag`), with each
 target's fingerprint file: a run re-runs when the settings or code that shape its result change, and only then."""
+
 from __future__ import annotations
 
 import argparse
@@ -9,8 +10,8 @@ import sys
 from pathlib import Path
 
 from . import experiments, paths
-from .results import atomic_write
 from .config import PROFILES, Profile, get_profile
+from .results import atomic_write
 from .runs import PretrainRun, target
 
 # `make help`: the variables (the targets come from the registry)
@@ -32,6 +33,7 @@ TOOLS = {
     "bench": "update and loop throughput (benchmarks/)",
     "bench-learning": "the optimised paths learn what the plain one does",
     "test-slurm": "the tiny DAG through a throw-away one-node Slurm cluster",
+    "soak-kernels": "SOAK_KERNELS notebooks at once (16), SOAK_ROUNDS times (10): kernels never collide",
     "lock": "regenerate environment.lock from requirements.in",
     "clean": "delete BUILD/PROFILE",
 }
@@ -62,11 +64,19 @@ def write_fingerprint(path: Path, fp: dict, tgt: Path, made: Path) -> bool:
 
 def write_fingerprints(profile: Profile, build: str) -> None:
     for r in experiments.all_runs(profile):
-        write_fingerprint(fingerprint_file(r, build, profile), r.fingerprint(profile), target(r, build, profile),
-                          paths.made_with_file(r.folder(build, profile)))
+        write_fingerprint(
+            fingerprint_file(r, build, profile),
+            r.fingerprint(profile),
+            target(r, build, profile),
+            paths.made_with_file(r.folder(build, profile)),
+        )
     for f in experiments.FIGURES.values():
-        write_fingerprint(figure_fingerprint_file(f, build, profile), f.fingerprint(profile),
-                          figure_target(f, build, profile), f.made_with_file(build, profile))
+        write_fingerprint(
+            figure_fingerprint_file(f, build, profile),
+            f.fingerprint(profile),
+            figure_target(f, build, profile),
+            f.made_with_file(build, profile),
+        )
 
 
 def figure_target(fig, build, profile: Profile) -> Path:
@@ -84,11 +94,14 @@ def slurm_args(profile: Profile, frames: int) -> str:
 
 
 def _rule(tgt: Path, notebook: str, params: str, deps: list[Path], slurm: str, name: str, index: str) -> list[str]:
-    return [f"{tgt}: SLURM_ARGS = {slurm}",
-            f"{tgt}: RUN_NAME = {name}",
-            f"{tgt}: RUN_INDEX = {index}",
-            f"{tgt}: notebooks/{notebook}.ipynb $(VENV_STAMP)" + "".join(f" {d}" for d in deps),
-            f"\t$(call notebook,notebooks/{notebook}.ipynb,{params})", ""]
+    return [
+        f"{tgt}: SLURM_ARGS = {slurm}",
+        f"{tgt}: RUN_NAME = {name}",
+        f"{tgt}: RUN_INDEX = {index}",
+        f"{tgt}: notebooks/{notebook}.ipynb $(VENV_STAMP)" + "".join(f" {d}" for d in deps),
+        f"\t$(call notebook,notebooks/{notebook}.ipynb,{params})",
+        "",
+    ]
 
 
 def makefile(profile: Profile, build: str) -> str:
@@ -101,26 +114,42 @@ def makefile(profile: Profile, build: str) -> str:
     for i, r in enumerate(runs, 1):
         fp = fingerprint_file(r, build, profile)
         fingerprints.append(str(fp))
-        lines += _rule(target(r, build, profile), r.notebook, r.params(),
-                       [fp, *[target(n, build, profile) for n in r.needs()]],
-                       slurm_args(profile, r.frames(profile)), r.name, f"{i}/{len(runs)}")
+        lines += _rule(
+            target(r, build, profile),
+            r.notebook,
+            r.params(),
+            [fp, *[target(n, build, profile) for n in r.needs()]],
+            slurm_args(profile, r.frames(profile)),
+            r.name,
+            f"{i}/{len(runs)}",
+        )
     figure_targets = []
     for f in experiments.FIGURES.values():
         tgt = figure_target(f, build, profile)
         fp = figure_fingerprint_file(f, build, profile)
         fingerprints.append(str(fp))
         figure_targets.append(str(tgt))
-        lines += _rule(tgt, "figures", f"-p figure_id {f.id}",
-                       [fp, *[target(r, build, profile) for r in f.runs(profile)]], slurm_args(profile, 0),
-                       f"figure {f.id}", "")
+        lines += _rule(
+            tgt,
+            "figures",
+            f"-p figure_id {f.id}",
+            [fp, *[target(r, build, profile) for r in f.runs(profile)]],
+            slurm_args(profile, 0),
+            f"figure {f.id}",
+            "",
+        )
         lines += [f".PHONY: {f.id}", f"{f.id}: {tgt}", ""]
     for d in sorted({r.domain for r in runs if isinstance(r, PretrainRun)}):
         deps = " ".join(str(target(r, build, profile)) for r in runs if isinstance(r, PretrainRun) and r.domain == d)
         lines += [f".PHONY: pretrain-{d}", f"pretrain-{d}: {deps}", ""]
     # a fingerprint file deleted with its run folder is written again (the run is then out of date)
-    lines += ["FINGERPRINTS := " + " ".join(fingerprints), "",
-              "$(FINGERPRINTS) &:",  # grouped: one recipe writes them all
-              f"\t$(PY) -m paperlib.dag --profile {profile.name} --build {build} --fingerprints-only", ""]
+    lines += [
+        "FINGERPRINTS := " + " ".join(fingerprints),
+        "",
+        "$(FINGERPRINTS) &:",  # grouped: one recipe writes them all
+        f"\t$(PY) -m paperlib.dag --profile {profile.name} --build {build} --fingerprints-only",
+        "",
+    ]
     lines += ["FIGURE_TARGETS := " + " ".join(figure_targets), ""]
     return "\n".join(lines)
 
@@ -130,8 +159,11 @@ def make_help() -> str:
     width = 5 + max(len(n) for n in [*experiments.FIGURES, *TOOLS, *VARIABLES, "pretrain-<domain>"]) + 1
     out = ["Figures and tables (each builds just the runs it needs):"]
     out += [f"  make {f.id:<{width - 5}} {f.title}" for f in experiments.FIGURES.values()]
-    out += [f"  make {'pretrain-<domain>':<{width - 5}} DIAYN pretraining of one domain (walker, quadruped, jaco)", "",
-            "Tools:"]
+    out += [
+        f"  make {'pretrain-<domain>':<{width - 5}} DIAYN pretraining of one domain (walker, quadruped, jaco)",
+        "",
+        "Tools:",
+    ]
     out += [f"  make {t:<{width - 5}} {what}" for t, what in TOOLS.items()]
     out += ["", "Variables (make all PROFILE=medium, ...):"]
     out += [f"  {v:<{width}} {what}" for v, what in VARIABLES.items()]

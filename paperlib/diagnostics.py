@@ -1,4 +1,5 @@
 """What pretraining learned: one rollout per skill, body-coordinate trajectories and filmstrips."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -11,8 +12,9 @@ from .agents import Actor
 from .skills import one_hot
 
 
-def skill_rollouts(snapshot: dict | str | Path, steps: int = 200, seed: int = 0, frames_per_skill: int = 0,
-                   render_size: int = 64) -> dict:
+def skill_rollouts(
+    snapshot: dict | str | Path, steps: int = 200, seed: int = 0, frames_per_skill: int = 0, render_size: int = 64
+) -> dict:
     """Run each skill for `steps` steps with the mean action; record qpos and, optionally, images.
 
     Returns {"joint_names": [...], "qpos": [skills, steps, nq], "images": [skills, frames, H, W, 3] or None}.
@@ -50,11 +52,18 @@ def skill_rollouts(snapshot: dict | str | Path, steps: int = 200, seed: int = 0,
     n = min(len(q) for q in qpos)
     model = physics.model
     # one name per coordinate where every joint has one (walker); free joints (quadruped) do not
-    names = ([model.id2name(j, "joint") for j in range(model.njnt)] if model.nq == model.njnt
-             else [f"qpos[{i}]" for i in range(model.nq)])
+    names = (
+        [model.id2name(j, "joint") for j in range(model.njnt)]
+        if model.nq == model.njnt
+        else [f"qpos[{i}]" for i in range(model.nq)]
+    )
     have_images = frames_per_skill and render_error is None
-    return dict(joint_names=names, qpos=np.stack([q[:n] for q in qpos]),
-                images=np.asarray(images) if have_images else None, render_error=render_error)
+    return dict(
+        joint_names=names,
+        qpos=np.stack([q[:n] for q in qpos]),
+        images=np.asarray(images) if have_images else None,
+        render_error=render_error,
+    )
 
 
 def skill_distinctness(rollouts: dict, metrics=None) -> dict:
@@ -65,7 +74,7 @@ def skill_distinctness(rollouts: dict, metrics=None) -> dict:
     out = {f"spread_{n}": float(last[:, i].std()) for i, n in enumerate(rollouts["joint_names"])}
     diffs = last[:, None, :] - last[None, :, :]
     k = len(last)
-    out["mean_pairwise_distance"] = float(np.sqrt((diffs ** 2).sum(-1)).sum() / (k * (k - 1)))
+    out["mean_pairwise_distance"] = float(np.sqrt((diffs**2).sum(-1)).sum() / (k * (k - 1)))
     if metrics is not None and len(metrics):
         tail = metrics[metrics["frame"] >= metrics["frame"].max() * 0.9]
         out["disc_acc_last_tenth"] = float(tail["disc_acc"].mean())

@@ -4,6 +4,7 @@ import collections
 import functools
 
 import dm_env
+import mujoco
 import numpy as np
 from dm_control import composer, suite
 from dm_control.entities import props
@@ -13,19 +14,16 @@ from dm_control.rl import control
 from dm_control.suite import common, quadruped, walker
 from dm_control.utils import rewards
 from dm_env import specs
-import mujoco
 
 DOMAINS: tuple[str, ...] = ("walker", "quadruped", "jaco")
 
 _TASK_NAMES = {
     "walker": ("walker_stand", "walker_walk", "walker_run", "walker_flip"),
     "quadruped": ("quadruped_walk", "quadruped_run", "quadruped_stand", "quadruped_jump"),
-    "jaco": ("jaco_reach_top_left", "jaco_reach_top_right",
-             "jaco_reach_bottom_left", "jaco_reach_bottom_right"),
+    "jaco": ("jaco_reach_top_left", "jaco_reach_top_right", "jaco_reach_bottom_left", "jaco_reach_bottom_right"),
 }
 TASKS: dict[str, str] = {t: d for d, names in _TASK_NAMES.items() for t in names}
-PRETRAIN_TASK: dict[str, str] = {
-    "walker": "walker_stand", "quadruped": "quadruped_walk", "jaco": "jaco_reach_top_left"}
+PRETRAIN_TASK: dict[str, str] = {"walker": "walker_stand", "quadruped": "quadruped_walk", "jaco": "jaco_reach_top_left"}
 EPISODE_LENGTH: dict[str, int] = {"walker": 1000, "quadruped": 1000, "jaco": 250}
 
 
@@ -44,15 +42,21 @@ _WALKER_SPIN_SPEED = 5.0  # angular momentum above which the flip "move" term is
 
 def walker_flip_reward(physics) -> float:
     """URLB walker flip: the suite's stand reward times a forward angular-momentum term."""
-    standing = rewards.tolerance(physics.torso_height(), bounds=(walker._STAND_HEIGHT, float("inf")),
-                                 margin=walker._STAND_HEIGHT / 2)
+    standing = rewards.tolerance(
+        physics.torso_height(), bounds=(walker._STAND_HEIGHT, float("inf")), margin=walker._STAND_HEIGHT / 2
+    )
     upright = (1 + physics.torso_upright()) / 2
     stand_reward = (3 * standing + upright) / 4
     # subtree_angmom is filled lazily by MuJoCo; recompute it so the value is always current.
     mujoco.mj_subtreeVel(physics.model.ptr, physics.data.ptr)
     angmom = physics.named.data.subtree_angmom["torso"][1]
-    move = rewards.tolerance(angmom, bounds=(_WALKER_SPIN_SPEED, float("inf")),
-                             margin=_WALKER_SPIN_SPEED, value_at_margin=0, sigmoid="linear")
+    move = rewards.tolerance(
+        angmom,
+        bounds=(_WALKER_SPIN_SPEED, float("inf")),
+        margin=_WALKER_SPIN_SPEED,
+        value_at_margin=0,
+        sigmoid="linear",
+    )
     return float(stand_reward * (5 * move + 1) / 6)
 
 
@@ -68,8 +72,9 @@ def _make_walker(name: str, seed: int) -> control.Environment:
         return suite.load("walker", name, task_kwargs={"random": seed})
     physics = walker.Physics.from_xml_string(*walker.get_model_and_assets())
     task = _WalkerFlip(move_speed=0, random=seed)
-    return control.Environment(physics, task, time_limit=walker._DEFAULT_TIME_LIMIT,
-                               control_timestep=walker._CONTROL_TIMESTEP)
+    return control.Environment(
+        physics, task, time_limit=walker._DEFAULT_TIME_LIMIT, control_timestep=walker._CONTROL_TIMESTEP
+    )
 
 
 # -------------------------------------------------------------------------- quadruped
@@ -85,8 +90,13 @@ def quadruped_stand_reward(physics) -> float:
 def quadruped_jump_reward(physics) -> float:
     """URLB quadruped jump: upright reward times a linear centre-of-mass height term."""
     height = physics.named.data.sensordata["center_of_mass"][2]
-    jump = rewards.tolerance(height, bounds=(_QUADRUPED_JUMP_HEIGHT, float("inf")),
-                             margin=_QUADRUPED_JUMP_HEIGHT, value_at_margin=0.5, sigmoid="linear")
+    jump = rewards.tolerance(
+        height,
+        bounds=(_QUADRUPED_JUMP_HEIGHT, float("inf")),
+        margin=_QUADRUPED_JUMP_HEIGHT,
+        value_at_margin=0.5,
+        sigmoid="linear",
+    )
     return float(quadruped._upright_reward(physics) * jump)
 
 
@@ -112,8 +122,9 @@ def _make_quadruped(name: str, seed: int) -> control.Environment:
     xml = quadruped.make_model(floor_size=quadruped._DEFAULT_TIME_LIMIT * quadruped._WALK_SPEED)
     physics = quadruped.Physics.from_xml_string(xml, common.ASSETS)
     task = task_cls(desired_speed=quadruped._WALK_SPEED, random=seed)
-    return control.Environment(physics, task, time_limit=quadruped._DEFAULT_TIME_LIMIT,
-                               control_timestep=quadruped._CONTROL_TIMESTEP)
+    return control.Environment(
+        physics, task, time_limit=quadruped._DEFAULT_TIME_LIMIT, control_timestep=quadruped._CONTROL_TIMESTEP
+    )
 
 
 # ------------------------------------------------------------------------------- jaco
@@ -141,24 +152,28 @@ class JacoReach(reach.Reach):
 
     def __init__(self, target, obs_settings=observations.PERFECT_FEATURES):
         box = workspaces.BoundingBox(lower=target, upper=target)
-        prop = props.Duplo(observable_options=observations.make_options(
-            obs_settings, observations.FREEPROP_OBSERVABLES))
-        super().__init__(arena=arenas.Standard(),
-                         arm=robots.make_arm(obs_settings=obs_settings),
-                         hand=robots.make_hand(obs_settings=obs_settings),
-                         prop=prop, obs_settings=obs_settings,
-                         workspace=_Workspace(box, _JACO_TCP_BOX, robots.ARM_OFFSET),
-                         control_timestep=constants.CONTROL_TIMESTEP)
+        prop = props.Duplo(
+            observable_options=observations.make_options(obs_settings, observations.FREEPROP_OBSERVABLES)
+        )
+        super().__init__(
+            arena=arenas.Standard(),
+            arm=robots.make_arm(obs_settings=obs_settings),
+            hand=robots.make_hand(obs_settings=obs_settings),
+            prop=prop,
+            obs_settings=obs_settings,
+            workspace=_Workspace(box, _JACO_TCP_BOX, robots.ARM_OFFSET),
+            control_timestep=constants.CONTROL_TIMESTEP,
+        )
 
 
 def _make_jaco(name: str, seed: int) -> composer.Environment:
     task = JacoReach(JACO_TARGETS[name.removeprefix("reach_")])
     # A few reset attempts so a rare failed IK / prop placement does not kill a long run.
-    return composer.Environment(task, time_limit=_JACO_TIME_LIMIT, random_state=seed,
-                                max_reset_attempts=5)
+    return composer.Environment(task, time_limit=_JACO_TIME_LIMIT, random_state=seed, max_reset_attempts=5)
 
 
 # --------------------------------------------------------------------------- wrappers
+
 
 class _Wrapper(dm_env.Environment):
     """Forwards everything to the wrapped environment."""
@@ -265,7 +280,7 @@ class TaskEnv(_Wrapper):
         self.task = task
         self.domain = domain_of(task)
         self.episode_length = EPISODE_LENGTH[self.domain]
-        name = task[len(self.domain) + 1:]
+        name = task[len(self.domain) + 1 :]
         maker = {"walker": _make_walker, "quadruped": _make_quadruped, "jaco": _make_jaco}[self.domain]
         self._base = maker(name, seed)
         super().__init__(TimeLimit(FlattenObs(ActionScale(self._base)), self.episode_length))
@@ -323,7 +338,7 @@ def make_env(task: str, seed: int) -> TaskEnv:
     return TaskEnv(task, seed)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def dims(task: str) -> tuple[int, int]:
     """(observation size, action size) of a task."""
     env = make_env(task, 0)

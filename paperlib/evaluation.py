@@ -1,4 +1,5 @@
 """The 12-task evaluation: expert normalisation, table A.1 beside the paper's values, rliable aggregates."""
+
 from __future__ import annotations
 
 from importlib import resources
@@ -37,8 +38,12 @@ def table_a1(finals: pd.DataFrame, methods, paper: pd.DataFrame | None = None) -
     paper = paper_table() if paper is None else paper
     rows = []
     for _, p in paper.sort_values(["domain", "task"]).iterrows():
-        row = dict(domain=p["domain"], task=p["task"], expert=p["expert"],
-                   paper_other_best=f"{p['other_best_mean']:.0f}±{p['other_best_se']:.0f}")
+        row = dict(
+            domain=p["domain"],
+            task=p["task"],
+            expert=p["expert"],
+            paper_other_best=f"{p['other_best_mean']:.0f}±{p['other_best_se']:.0f}",
+        )
         for m in methods:
             if m in PAPER_METHODS:
                 c = PAPER_METHODS[m]
@@ -61,8 +66,10 @@ def wins(table: pd.DataFrame, paper: pd.DataFrame, a: str = "same", b: str = "ur
 
 
 def verdict(w: dict, a: str = "same", b: str = "urlb_diayn") -> str:
-    return (f"{a} beats {b} on {w['ours']} of {w['tasks']} tasks in this run; in the paper on {w['paper']} of 12 "
-            f"(and beats the other best of URLB on {w['paper_vs_other_best']} of 12).")
+    return (
+        f"{a} beats {b} on {w['ours']} of {w['tasks']} tasks in this run; in the paper on {w['paper']} of 12 "
+        f"(and beats the other best of URLB on {w['paper_vs_other_best']} of 12)."
+    )
 
 
 def score_matrix(norm: pd.DataFrame, methods) -> dict:

@@ -1,11 +1,12 @@
 """The experiment registry: each figure or table as one record (its runs, its drawing, its files), and what derives from it."""
+
 from __future__ import annotations
 
 import datetime as dt
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import pandas as pd
 
@@ -14,13 +15,14 @@ from .config import Profile, get_profile
 from .envs import TASKS
 from .methods import METHODS
 from .results import read_eval_curves, write_json
-from .runs import ContrastiveRun, FinetuneRun, PretrainRun, target
+from .runs import ContrastiveRun, FinetuneRun, target
 
 # The code figures are drawn by (a change there redraws figures, never re-trains).
 FIGURE_CODE = ("experiments", "plots", "evaluation", "results")
 
 FIGURE_4_3_METHODS = ("same", "simple", "scratch_ctrl", "diayn_ctrl")
 TWELVE_TASK_METHODS = ("same", "urlb_diayn", "ddpg")  # ddpg from scratch is the floor
+PRETRAINING_LENGTH_METHODS = ("same", "urlb_diayn")
 CONTRASTIVE_OBJECTIVES = ("nce", "fb")
 CONTRASTIVE_DOMAIN = "walker"
 
@@ -51,43 +53,96 @@ class Figure:
 
 
 def _runs_4_2(p: Profile):
-    return [FinetuneRun("walker_run", m, s, p.finetune_frames) for m in METHODS for s in p.seeds]
+    return [FinetuneRun.of("walker_run", m, s, p) for m in METHODS for s in p.seeds]
 
 
 def _runs_4_3(p: Profile):
-    return [FinetuneRun("walker_run", m, s, p.long_finetune_frames) for m in FIGURE_4_3_METHODS for s in p.seeds]
+    return [FinetuneRun.of("walker_run", m, s, p, p.long_finetune_frames) for m in FIGURE_4_3_METHODS for s in p.seeds]
 
 
 def _runs_12_tasks(p: Profile):
-    return [FinetuneRun(t, m, s, p.finetune_frames) for t in TASKS for m in TWELVE_TASK_METHODS for s in p.seeds]
+    return [FinetuneRun.of(t, m, s, p) for t in TASKS for m in TWELVE_TASK_METHODS for s in p.seeds]
+
+
+def _runs_pretraining(p: Profile):
+    """URLB's question: fine-tuned return against pretraining length (every snapshot; DDPG stands at 0)."""
+    return [FinetuneRun.of("walker_run", "ddpg", s, p) for s in p.seeds] + [
+        FinetuneRun.of("walker_run", m, s, p, snapshot_frame=f)
+        for m in PRETRAINING_LENGTH_METHODS
+        for f in p.snapshot_frames
+        for s in p.seeds
+    ]
 
 
 def _runs_contrastive(p: Profile):
     tasks = [t for t, d in TASKS.items() if d == CONTRASTIVE_DOMAIN]
-    return ([ContrastiveRun(CONTRASTIVE_DOMAIN, o, s) for o in CONTRASTIVE_OBJECTIVES for s in p.seeds]
-            + [FinetuneRun(t, "same", s, p.finetune_frames) for t in tasks for s in p.seeds])
+    return [ContrastiveRun(CONTRASTIVE_DOMAIN, o, s) for o in CONTRASTIVE_OBJECTIVES for s in p.seeds] + [
+        FinetuneRun.of(t, "same", s, p) for t in tasks for s in p.seeds
+    ]
 
 
 _CURVES = (".png", ".pdf", "_curves.csv", "_final.csv", "_verdict.md", "_provenance.csv")
 _TABLE = (".md", ".tex", ".csv")
-FIGURES: dict[str, Figure] = {f.id: f for f in [
-    Figure("figure-4.2", "Fine-tuning on walker_run, all 7 methods (thesis Fig. 4.2)", _runs_4_2, plots.figure_4_2,
-           _CURVES, "100k frames after 2M pretraining: same ≈ simple > controllers ≈ orig_diayn > ddpg > urlb_diayn"),
-    Figure("figure-4.3", "Long fine-tuning on walker_run, state-agnostic vs state-aware mixes (thesis Fig. 4.3)",
-           _runs_4_3, plots.figure_4_3, _CURVES,
-           "2M frames: the controllers end above same and simple; diayn_ctrl above scratch_ctrl"),
-    Figure("figure-4.4", "Expert-normalised return on the 12 URLB tasks (thesis Fig. 4.4)", _runs_12_tasks,
-           plots.figure_4_4, (".png", ".pdf", "_normalised.csv", "_aggregates.csv"),
-           "same above URLB's DIAYN on all 12 tasks"),
-    Figure("table-A.1", "Return after fine-tuning on the 12 tasks, beside the paper's (thesis Table A.1)",
-           _runs_12_tasks, plots.table_a1, (*_TABLE, "_full.csv", "_verdict.txt"),
-           "same beats URLB's DIAYN on 12 of 12 tasks, URLB's best other method on 9"),
-    Figure("table-3.1", "The fine-tuning methods (thesis Table 3.1), from the method registry", lambda p: [],
-           plots.table_3_1_files, _TABLE),
-    Figure("figure-contrastive", "Zero-shot adaptation of the contrastive representation (thesis Sec. 3.2)",
-           _runs_contrastive, plots.figure_contrastive,
-           (".png", ".pdf", "_returns.csv", "_summary.csv"), "not evaluated in the thesis"),
-]}
+FIGURES: dict[str, Figure] = {
+    f.id: f
+    for f in [
+        Figure(
+            "figure-4.2",
+            "Fine-tuning on walker_run, all 7 methods (thesis Fig. 4.2)",
+            _runs_4_2,
+            plots.figure_4_2,
+            _CURVES,
+            "100k frames after 2M pretraining: same ≈ simple > controllers ≈ orig_diayn > ddpg > urlb_diayn",
+        ),
+        Figure(
+            "figure-4.3",
+            "Long fine-tuning on walker_run, state-agnostic vs state-aware mixes (thesis Fig. 4.3)",
+            _runs_4_3,
+            plots.figure_4_3,
+            _CURVES,
+            "2M frames: the controllers end above same and simple; diayn_ctrl above scratch_ctrl",
+        ),
+        Figure(
+            "figure-4.4",
+            "Expert-normalised return on the 12 URLB tasks (thesis Fig. 4.4)",
+            _runs_12_tasks,
+            plots.figure_4_4,
+            (".png", ".pdf", "_normalised.csv", "_aggregates.csv"),
+            "same above URLB's DIAYN on all 12 tasks",
+        ),
+        Figure(
+            "table-A.1",
+            "Return after fine-tuning on the 12 tasks, beside the paper's (thesis Table A.1)",
+            _runs_12_tasks,
+            plots.table_a1,
+            (*_TABLE, "_full.csv", "_verdict.txt"),
+            "same beats URLB's DIAYN on 12 of 12 tasks, URLB's best other method on 9",
+        ),
+        Figure(
+            "figure-pretraining",
+            "Fine-tuning on walker_run against pretraining length (URLB's own question)",
+            _runs_pretraining,
+            plots.figure_pretraining,
+            (".png", ".pdf", "_final.csv", "_verdict.md", "_provenance.csv"),
+            "not in the thesis (its runs all start from 2M frames of pretraining); URLB's paper asks it",
+        ),
+        Figure(
+            "table-3.1",
+            "The fine-tuning methods (thesis Table 3.1), from the method registry",
+            lambda p: [],
+            plots.table_3_1_files,
+            _TABLE,
+        ),
+        Figure(
+            "figure-contrastive",
+            "Zero-shot adaptation of the contrastive representation (thesis Sec. 3.2)",
+            _runs_contrastive,
+            plots.figure_contrastive,
+            (".png", ".pdf", "_returns.csv", "_summary.csv"),
+            "not evaluated in the thesis",
+        ),
+    ]
+}
 
 
 def get_figure(figure_id: str) -> Figure:
@@ -120,8 +175,10 @@ def all_runs(profile: Profile) -> list:
 
 def describe(profile: Profile, runs) -> str:
     budgets = sorted({r.budget for r in runs if isinstance(r, FinetuneRun)})
-    return (f"profile={profile.name}, {'/'.join(map(str, budgets))} fine-tuning frames, "
-            f"{profile.pretrain_frames} pretraining frames, seeds={sorted({r.seed for r in runs})}")
+    return (
+        f"profile={profile.name}, {'/'.join(map(str, budgets))} fine-tuning frames, "
+        f"{profile.pretrain_frames} pretraining frames, seeds={sorted({r.seed for r in runs})}"
+    )
 
 
 def provenance_of(runs, build, profile: Profile) -> pd.DataFrame:
@@ -134,11 +191,15 @@ def provenance_of(runs, build, profile: Profile) -> pd.DataFrame:
         if run_json.exists():
             info = json.loads(run_json.read_text())
             code = info.get("code") or {}
-            row.update(seed=info.get("seed"), frames=info.get("frames"),
-                       wall_min=round(info.get("train_seconds", 0) / 60, 1), fps=info.get("frames_per_second"),
-                       commit=(code.get("commit") or "?")[:10] + ("+dirty" if code.get("dirty") else ""),
-                       finished=dt.datetime.fromtimestamp(run_json.stat().st_mtime).strftime("%Y-%m-%d %H:%M"),
-                       settings=(info.get("fingerprint") or {}).get("digest", "not recorded"))
+            row.update(
+                seed=info.get("seed"),
+                frames=info.get("frames"),
+                wall_min=round(info.get("train_seconds", 0) / 60, 1),
+                fps=info.get("frames_per_second"),
+                commit=(code.get("commit") or "?")[:10] + ("+dirty" if code.get("dirty") else ""),
+                finished=dt.datetime.fromtimestamp(run_json.stat().st_mtime).strftime("%Y-%m-%d %H:%M"),
+                settings=(info.get("fingerprint") or {}).get("digest", "not recorded"),
+            )
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -151,11 +212,15 @@ def figure_inputs(figure_id: str, profile: str | Profile, build: str | Path = "b
     tuned = [r for r in runs if isinstance(r, FinetuneRun)]
     zero = [r for r in runs if isinstance(r, ContrastiveRun)]
     return plots.FigureInputs(
-        figure_id=fig.id, title=fig.title, profile=profile, description=describe(profile, runs),
+        figure_id=fig.id,
+        title=fig.title,
+        profile=profile,
+        description=describe(profile, runs),
         curves=read_eval_curves([r.eval_table(build, profile) for r in tuned]) if tuned else pd.DataFrame(),
         zero_shot=read_eval_curves([r.zero_shot_table(build, profile) for r in zero]) if zero else pd.DataFrame(),
         methods=list(dict.fromkeys(r.method for r in tuned)),  # in the order the record lists its runs
-        provenance=provenance_of(list(dict.fromkeys([n for r in runs for n in r.needs()] + runs)), build, profile))
+        provenance=provenance_of(list(dict.fromkeys([n for r in runs for n in r.needs()] + runs)), build, profile),
+    )
 
 
 def make_figure(figure_id: str, profile: str | Profile, build: str | Path = "build") -> list[Path]:

@@ -1,10 +1,11 @@
 """What shapes a result: a run's settings and the source of the code that trains it, as digests, and how two differ."""
+
 from __future__ import annotations
 
 import ast
 import hashlib
 import json
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parent
@@ -41,14 +42,19 @@ def closure(modules) -> list[str]:
     return sorted(seen)
 
 
-@lru_cache(maxsize=None)
+@cache
 def _normalised_source(module: str, mtime_ns: int) -> str:
     """The module's syntax tree without docstrings: comments, blank lines and docstrings are no change."""
     tree = ast.parse((PACKAGE / f"{module}.py").read_text())
     for node in ast.walk(tree):
         body = getattr(node, "body", None)
-        if (isinstance(body, list) and body and isinstance(body[0], ast.Expr)
-                and isinstance(body[0].value, ast.Constant) and isinstance(body[0].value.value, str)):
+        if (
+            isinstance(body, list)
+            and body
+            and isinstance(body[0], ast.Expr)
+            and isinstance(body[0].value, ast.Constant)
+            and isinstance(body[0].value.value, str)
+        ):
             node.body = body[1:] or [ast.Pass()]
     return ast.dump(tree)
 
@@ -74,5 +80,8 @@ def differences(then: dict, now: dict) -> list[str]:
     """'key: then -> now' for every setting that differs (nested dicts flattened with dots)."""
     a, b = flatten(then), flatten(now)
     missing = object()
-    return [f"{k}: {a.get(k, '(absent)')!r} then, {b.get(k, '(absent)')!r} now"
-            for k in sorted(set(a) | set(b)) if a.get(k, missing) != b.get(k, missing)]
+    return [
+        f"{k}: {a.get(k, '(absent)')!r} then, {b.get(k, '(absent)')!r} now"
+        for k in sorted(set(a) | set(b))
+        if a.get(k, missing) != b.get(k, missing)
+    ]

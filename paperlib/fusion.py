@@ -1,4 +1,5 @@
 """Skill heads: what the actor and critic get as skill input z̃, from the state and the stored meta."""
+
 from __future__ import annotations
 
 import torch

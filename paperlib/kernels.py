@@ -1,5 +1,6 @@
 """The DAG's kernels (papermill engine `paperlib`): IPC sockets in a folder of their own, one retry of a
 kernel that dies before its first cell, and a stop (SIGTERM/SIGINT) passed on to the kernel."""
+
 from __future__ import annotations
 
 import logging
@@ -86,23 +87,41 @@ class Engine(NBClientEngine):
     of a kernel that died before running anything (`papermill --engine paperlib`)."""
 
     @classmethod
-    def execute_managed_notebook(cls, nb_man, kernel_name, log_output=False, stdout_file=None, stderr_file=None,
-                                 start_timeout=60, execution_timeout=None, **kwargs):
+    def execute_managed_notebook(
+        cls,
+        nb_man,
+        kernel_name,
+        log_output=False,
+        stdout_file=None,
+        stderr_file=None,
+        start_timeout=60,
+        execution_timeout=None,
+        **kwargs,
+    ):
         kwargs = {k: v for k, v in kwargs.items() if k not in ("input_path", "timeout", "startup_timeout")}
         kwargs.setdefault("kernel_manager_class", PrivateKernelManager)
         previous = {s: signal.signal(s, _Stop.handle) for s in (signal.SIGTERM, signal.SIGINT)}
         try:
             for attempt in (1, 2):
-                client = _Client(nb_man, timeout=execution_timeout, startup_timeout=start_timeout,
-                                 kernel_name=kernel_name, log=log, log_output=log_output, stdout_file=stdout_file,
-                                 stderr_file=stderr_file, **kwargs)
+                client = _Client(
+                    nb_man,
+                    timeout=execution_timeout,
+                    startup_timeout=start_timeout,
+                    kernel_name=kernel_name,
+                    log=log,
+                    log_output=log_output,
+                    stdout_file=stdout_file,
+                    stderr_file=stderr_file,
+                    **kwargs,
+                )
                 try:
                     return client.execute()
                 except Exception as e:
                     if attempt == 2 or _Stop.name is not None or _any_cell_started(nb_man.nb):
                         raise
-                    log.warning(f"the kernel died before its first cell ({type(e).__name__}: {e}); "
-                                f"starting a new kernel, once")
+                    log.warning(
+                        f"the kernel died before its first cell ({type(e).__name__}: {e}); starting a new kernel, once"
+                    )
         finally:
             for s, h in previous.items():
                 signal.signal(s, h)

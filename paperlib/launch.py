@@ -1,6 +1,7 @@
 """One DAG run as Make calls it: a lock on its target, its notebook executed into a temporary file and renamed
 onto the target only on success, a stop passed on to it, and one line as it starts and one as it ends
 (`python -m paperlib.launch`)."""
+
 from __future__ import annotations
 
 import argparse
@@ -14,6 +15,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
 
 def lock_path(target: Path) -> Path:
     """The lock of the run that writes `target` (one per target: the figures share a folder)."""
@@ -83,8 +85,9 @@ def run_passing_on_stops(command: list[str], out, lock) -> tuple[int, str | None
             stop.append(signal.Signals(signum).name)
             proc.send_signal(signal.SIGTERM)
 
-    proc = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT, start_new_session=True,
-                            pass_fds=(lock.fileno(),))
+    proc = subprocess.Popen(
+        command, stdout=out, stderr=subprocess.STDOUT, start_new_session=True, pass_fds=(lock.fileno(),)
+    )
     previous = {s: signal.signal(s, pass_on) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
         rc = proc.wait()
@@ -113,8 +116,11 @@ def main(argv=None) -> int:
         except BlockingIOError:
             lock.seek(0)
             who = lock.read().strip() or "another process"
-            say(f"error: {tag}: {target} is being written by {who}; that run is left alone "
-                f"(wait for it, or stop it and run make again)", sys.stderr)
+            say(
+                f"error: {tag}: {target} is being written by {who}; that run is left alone "
+                f"(wait for it, or stop it and run make again)",
+                sys.stderr,
+            )
             return 1
         lock.truncate(0)
         lock.write(f"pid {os.getpid()} on {os.uname().nodename}, since {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
@@ -126,8 +132,10 @@ def main(argv=None) -> int:
         wall = time.perf_counter() - start
         if stop is not None and rc != 0:
             tmp.unlink(missing_ok=True)
-            say(f"{tag}: stopped by {stop} after {_minutes(wall)}, {stopped_at(folder)}; "
-                f"the same make continues it (log: {log})")
+            say(
+                f"{tag}: stopped by {stop} after {_minutes(wall)}, {stopped_at(folder)}; "
+                f"the same make continues it (log: {log})"
+            )
             return 128 + signal.Signals[stop].value
         if rc != 0:
             tmp.unlink(missing_ok=True)

@@ -1,8 +1,9 @@
 """The fine-tuning methods of thesis Table 3.1: each one object that carries all that differs between methods."""
+
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 from . import skills
 
@@ -39,7 +40,8 @@ class NoSkill:
 
 @dataclass(frozen=True)
 class ResampledSkill:
-    """URLB's DIAYN fine-tuning: a uniform one-hot, redrawn every `skill_every` steps and at episode start."""
+    """URLB's DIAYN fine-tuning: in training a uniform one-hot, redrawn every `skill_every` steps and at episode
+    start; evaluated as URLB's finetune.py does, with one uniform skill per evaluation held for all its episodes."""
 
     profile_settings = ()  # skill_every is an agent setting, fingerprinted with the agent
 
@@ -47,7 +49,7 @@ class ResampledSkill:
         return skill_dim
 
     def schedules(self, skill_dim, every, rng, eval_rng, best_skill):
-        return skills.UniformOneHot(skill_dim, every, rng), skills.UniformOneHot(skill_dim, every, eval_rng)
+        return skills.UniformOneHot(skill_dim, every, rng), skills.UniformOneHotPerEvaluation(skill_dim, eval_rng)
 
 
 @dataclass(frozen=True)
@@ -85,7 +87,7 @@ def controller(obs_dim, skill_dim, hidden, meta_dim):
 def urlb_start(agent, snap: dict) -> None:
     """As URLB: the pretrained actor and critic trunk carry over; the Q heads start fresh."""
     agent.actor.load_state_dict(snap["actor"])
-    trunk = {k[len("trunk."):]: v for k, v in snap["critic"].items() if k.startswith("trunk.")}
+    trunk = {k[len("trunk.") :]: v for k, v in snap["critic"].items() if k.startswith("trunk.")}
     agent.critic.trunk.load_state_dict(trunk)
     agent.critic_target.load_state_dict(agent.critic.state_dict())
 
@@ -121,8 +123,11 @@ class Method:
     def definition(self) -> dict:
         """What defines the method's behaviour: its parts by name and source (its runs' fingerprints hold it)."""
         parts = dict(skills=type(self.skills), head=self.head, start_from=self.start_from)
-        return dict(name=self.name, **{k: None if v is None else f"{v.__name__}:{_source_digest(v)}"
-                                       for k, v in parts.items()}, method_class=_source_digest(Method))
+        return dict(
+            name=self.name,
+            **{k: None if v is None else f"{v.__name__}:{_source_digest(v)}" for k, v in parts.items()},
+            method_class=_source_digest(Method),
+        )
 
 
 METHODS: dict[str, Method] = {}
@@ -138,21 +143,55 @@ def register(method: Method) -> Method:
 
 for _m in [
     Method("ddpg", "DDPG (scratch)", "baseline", "none", "actor, critic"),
-    Method("urlb_diayn", "DIAYN (URLB)", "sequential",
-           "one-hot z ~ Uniform, resampled every 50 steps and at episode start", "actor, critic",
-           skills=ResampledSkill(), start_from=urlb_start),
-    Method("orig_diayn", "DIAYN (orig.)", "sequential",
-           "one-hot z* fixed: the best skill on the task reward", "actor, critic",
-           skills=BestSkill(), start_from=urlb_start),
-    Method("same", "Same (ours)", "fusion", "(1/16)·1, fixed", "actor, critic",
-           head=uniform_mix, start_from=urlb_start),
-    Method("simple", "Simple (ours)", "fusion", "softmax(w), w init uniform", "w, actor, critic",
-           head=learned_mix, start_from=urlb_start),
-    Method("scratch_ctrl", "Scratch controller (ours)", "fusion", "softmax(g(s)), g new",
-           "g, actor, critic", head=controller, start_from=urlb_start),
-    Method("diayn_ctrl", "DIAYN controller (ours)", "fusion",
-           "softmax(g(s)), g initialised from q(z|s)", "g, actor, critic",
-           head=controller, start_from=urlb_start_controller_from_discriminator),
+    Method(
+        "urlb_diayn",
+        "DIAYN (URLB)",
+        "sequential",
+        "one-hot z ~ Uniform, resampled every 50 steps and at episode start (evaluated as URLB: one z "
+        "per evaluation, held for its episodes)",
+        "actor, critic",
+        skills=ResampledSkill(),
+        start_from=urlb_start,
+    ),
+    Method(
+        "orig_diayn",
+        "DIAYN (orig.)",
+        "sequential",
+        "one-hot z* fixed: the best skill on the task reward",
+        "actor, critic",
+        skills=BestSkill(),
+        start_from=urlb_start,
+    ),
+    Method(
+        "same", "Same (ours)", "fusion", "(1/16)·1, fixed", "actor, critic", head=uniform_mix, start_from=urlb_start
+    ),
+    Method(
+        "simple",
+        "Simple (ours)",
+        "fusion",
+        "softmax(w), w init uniform",
+        "w, actor, critic",
+        head=learned_mix,
+        start_from=urlb_start,
+    ),
+    Method(
+        "scratch_ctrl",
+        "Scratch controller (ours)",
+        "fusion",
+        "softmax(g(s)), g new",
+        "g, actor, critic",
+        head=controller,
+        start_from=urlb_start,
+    ),
+    Method(
+        "diayn_ctrl",
+        "DIAYN controller (ours)",
+        "fusion",
+        "softmax(g(s)), g initialised from q(z|s)",
+        "g, actor, critic",
+        head=controller,
+        start_from=urlb_start_controller_from_discriminator,
+    ),
 ]:
     register(_m)
 

@@ -1,4 +1,5 @@
 """The networks every agent shares: actor, twin-Q critic, DIAYN's discriminator, and method B's psi and phi."""
+
 from __future__ import annotations
 
 import math
@@ -46,8 +47,8 @@ class TwinQHeads(nn.Module):
         self.out_bias = nn.Parameter(torch.zeros(2))
         with torch.no_grad():
             for head in range(2):
-                nn.init.orthogonal_(self.hidden.weight[head * hidden:(head + 1) * hidden])
-                nn.init.orthogonal_(self.out_weight[head:head + 1])
+                nn.init.orthogonal_(self.hidden.weight[head * hidden : (head + 1) * hidden])
+                nn.init.orthogonal_(self.out_weight[head : head + 1])
             nn.init.zeros_(self.hidden.bias)
 
     def forward(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -61,9 +62,7 @@ class Critic(nn.Module):
 
     def __init__(self, obs_dim: int, skill_dim: int, action_dim: int, hidden: int):
         super().__init__()
-        self.trunk = nn.Sequential(
-            nn.Linear(obs_dim + skill_dim + action_dim, hidden), nn.LayerNorm(hidden), nn.Tanh()
-        )
+        self.trunk = nn.Sequential(nn.Linear(obs_dim + skill_dim + action_dim, hidden), nn.LayerNorm(hidden), nn.Tanh())
         self.trunk.apply(orthogonal_init)
         self.heads = TwinQHeads(hidden)
 
@@ -108,8 +107,13 @@ class ForwardNet(nn.Module):
         super().__init__()
         self.heads, self.z_dim = heads, z_dim
         self.net = nn.Sequential(
-            nn.Linear(obs_dim + action_dim + z_dim, hidden), nn.LayerNorm(hidden), nn.Tanh(),
-            nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, heads * z_dim))
+            nn.Linear(obs_dim + action_dim + z_dim, hidden),
+            nn.LayerNorm(hidden),
+            nn.Tanh(),
+            nn.Linear(hidden, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, heads * z_dim),
+        )
         self.apply(orthogonal_init)
 
     def forward(self, obs, action, z) -> torch.Tensor:
@@ -124,8 +128,13 @@ class BackwardNet(nn.Module):
         super().__init__()
         self.normalise = normalise
         self.net = nn.Sequential(
-            nn.Linear(obs_dim, hidden), nn.LayerNorm(hidden), nn.Tanh(),
-            nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, z_dim))
+            nn.Linear(obs_dim, hidden),
+            nn.LayerNorm(hidden),
+            nn.Tanh(),
+            nn.Linear(hidden, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, z_dim),
+        )
         self.apply(orthogonal_init)
 
     def forward(self, obs) -> torch.Tensor:

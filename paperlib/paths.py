@@ -1,4 +1,5 @@
 """Where every run's files live: one function per kind of output, used by the notebooks and the DAG alike."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -12,9 +13,21 @@ def snapshot_path(build: str | Path, profile: str, domain: str, seed: int, frame
     return snapshot_path_in(pretrain_dir(build, profile, domain, seed), frame)
 
 
-def finetune_dir(build: str | Path, profile: str, task: str, method: str, seed: int, frames: int) -> Path:
-    # the frame budget is part of the path: figure 4.3's long runs and the 100k runs differ only there
-    return Path(build) / profile / "finetune" / task / method / f"frames{frames}" / f"seed{seed}"
+def finetune_dir(
+    build: str | Path, profile: str, task: str, method: str, seed: int, frames: int, snapshot_frame: int
+) -> Path:
+    # the snapshot it starts from (0: none) and the frame budget are part of the path: the runs of the
+    # pretraining-length figure and of figure 4.3 differ from the 100k runs of figure 4.2 only there
+    return (
+        Path(build)
+        / profile
+        / "finetune"
+        / task
+        / method
+        / f"pretrain{snapshot_frame}"
+        / f"frames{frames}"
+        / f"seed{seed}"
+    )
 
 
 def figures_dir(build: str | Path, profile: str) -> Path:

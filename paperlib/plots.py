@@ -1,6 +1,8 @@
 """Figures and tables of the thesis, drawn from the runs' eval tables into the profile's figures folder."""
+
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 # No matplotlib.use() here: a notebook keeps its inline backend (so its plots show), and a script
@@ -9,8 +11,6 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 import seaborn as sns
-
-from dataclasses import dataclass
 
 from . import evaluation
 from .config import Profile
@@ -42,8 +42,12 @@ def _out(folder: Path, figure_id: str, suffix: str) -> Path:
 def _save(fig, folder: Path, figure_id: str) -> list[Path]:
     written = []
     for ext in ("png", "pdf"):
-        written.append(atomic_write(_out(folder, figure_id, f".{ext}"),
-                                    lambda tmp, e=ext: fig.savefig(tmp, format=e, dpi=150, bbox_inches="tight")))
+        written.append(
+            atomic_write(
+                _out(folder, figure_id, f".{ext}"),
+                lambda tmp, e=ext: fig.savefig(tmp, format=e, dpi=150, bbox_inches="tight"),
+            )
+        )
     plt.close(fig)
     return written
 
@@ -69,9 +73,19 @@ def return_curves(curves: pd.DataFrame, title: str, ax=None):
 
 def table_3_1() -> pd.DataFrame:
     """Thesis Table 3.1, rendered from the method registry."""
-    return pd.DataFrame([dict(method=m.name, name=m.label, class_=m.klass, skill_input=m.skill_input,
-                              trained=m.trained, pretrained=m.pretrained) for m in METHODS.values()]
-                        ).rename(columns={"class_": "class"})
+    return pd.DataFrame(
+        [
+            dict(
+                method=m.name,
+                name=m.label,
+                class_=m.klass,
+                skill_input=m.skill_input,
+                trained=m.trained,
+                pretrained=m.pretrained,
+            )
+            for m in METHODS.values()
+        ]
+    ).rename(columns={"class_": "class"})
 
 
 def _write_text(path: Path, text: str) -> Path:
@@ -80,9 +94,11 @@ def _write_text(path: Path, text: str) -> Path:
 
 def _write_tables(t: pd.DataFrame, folder: Path, figure_id: str, caption: str, label: str) -> list[Path]:
     """The same table as markdown (caption first), LaTeX and CSV."""
-    return [_write_text(_out(folder, figure_id, ".md"), f"{caption}\n\n{t.to_markdown(index=False)}\n"),
-            _write_text(_out(folder, figure_id, ".tex"), t.to_latex(index=False, caption=caption, label=label)),
-            write_table(t, _out(folder, figure_id, ".csv"))]
+    return [
+        _write_text(_out(folder, figure_id, ".md"), f"{caption}\n\n{t.to_markdown(index=False)}\n"),
+        _write_text(_out(folder, figure_id, ".tex"), t.to_latex(index=False, caption=caption, label=label)),
+        write_table(t, _out(folder, figure_id, ".csv")),
+    ]
 
 
 def _compare(a: str, b: str, stats: pd.DataFrame) -> tuple[float, float, str]:
@@ -109,26 +125,38 @@ def final_stats(curves: pd.DataFrame) -> pd.DataFrame:
     """Per method: mean, s.e. and seeds of the return at the last evaluated frame."""
     finals = final_returns(curves)
     g = finals.groupby("method")
-    out = pd.DataFrame(dict(mean=g["episode_return"].mean(), se=g["episode_return"].sem().fillna(0.0),
-                            seeds=g["seed"].nunique(), frame=g["frame"].max()))
+    out = pd.DataFrame(
+        dict(
+            mean=g["episode_return"].mean(),
+            se=g["episode_return"].sem().fillna(0.0),
+            seeds=g["seed"].nunique(),
+            frame=g["frame"].max(),
+        )
+    )
     return out.sort_values("mean", ascending=False)
 
 
 def _scale_note(profile: Profile) -> str:
     paper_pretrain, paper_hidden = 2_000_000, 1024
-    return (f"Scale against the thesis: pretraining {profile.pretrain_frames:,} frames "
-            f"({paper_pretrain / profile.pretrain_frames:.0f}x shorter than its 2M), networks of width "
-            f"{profile.agent.hidden_dim} ({paper_hidden / profile.agent.hidden_dim:.0f}x narrower than its 1024), "
-            f"{len(profile.seeds)} seeds (it: 3). With so few seeds a standard error is a rough guide: "
-            f"'agrees' needs a gap of more than 2 combined standard errors.")
+    return (
+        f"Scale against the thesis: pretraining {profile.pretrain_frames:,} frames "
+        f"({paper_pretrain / profile.pretrain_frames:.0f}x shorter than its 2M), networks of width "
+        f"{profile.agent.hidden_dim} ({paper_hidden / profile.agent.hidden_dim:.0f}x narrower than its 1024), "
+        f"{len(profile.seeds)} seeds (it: 3). With so few seeds a standard error is a rough guide: "
+        f"'agrees' needs a gap of more than 2 combined standard errors."
+    )
 
 
 def verdict_4_2(stats: pd.DataFrame, profile: Profile) -> str:
     """What figure 4.2's data shows, and the thesis's ordering (same ≈ simple > controllers ≈ orig_diayn >
     ddpg > urlb_diayn at 100k frames) claim by claim."""
     frame = int(stats["frame"].max())
-    lines = [f"**Final return at {frame:,} fine-tuning frames** (mean ± s.e. over seeds), best first: "
-             + "; ".join(f"{m} {r['mean']:.0f} ± {r['se']:.0f} (n={int(r['seeds'])})" for m, r in stats.iterrows()) + ".", ""]
+    lines = [
+        f"**Final return at {frame:,} fine-tuning frames** (mean ± s.e. over seeds), best first: "
+        + "; ".join(f"{m} {r['mean']:.0f} ± {r['se']:.0f} (n={int(r['seeds'])})" for m, r in stats.iterrows())
+        + ".",
+        "",
+    ]
     if "urlb_diayn" in stats.index:
         for m in ("same", "simple"):
             if m in stats.index:
@@ -137,13 +165,31 @@ def verdict_4_2(stats: pd.DataFrame, profile: Profile) -> str:
     if "ddpg" in stats.index:
         for m in stats.index.drop("ddpg"):
             _, z, phrase = _compare(m, "ddpg", stats)
-            where = ("not comparable without seeds to estimate an s.e. with" if np.isnan(z) else
-                     "above" if z > 2 else "below" if z < -2 else "level with (within 2 s.e.)")
+            where = (
+                "not comparable without seeds to estimate an s.e. with"
+                if np.isnan(z)
+                else "above"
+                if z > 2
+                else "below"
+                if z < -2
+                else "level with (within 2 s.e.)"
+            )
             lines.append(f"- {m} is {where} DDPG from scratch: {phrase}.")
     lines += ["", "**Against the thesis's figure 4.2** (same ≈ simple > controllers ≈ orig_diayn > ddpg > urlb_diayn):"]
-    claims = [("same", "urlb_diayn"), ("simple", "urlb_diayn"), ("same", "ddpg"), ("simple", "ddpg"),
-              ("ddpg", "urlb_diayn"), ("same", "scratch_ctrl"), ("same", "diayn_ctrl"), ("simple", "scratch_ctrl"),
-              ("simple", "diayn_ctrl"), ("orig_diayn", "ddpg"), ("scratch_ctrl", "ddpg"), ("diayn_ctrl", "ddpg")]
+    claims = [
+        ("same", "urlb_diayn"),
+        ("simple", "urlb_diayn"),
+        ("same", "ddpg"),
+        ("simple", "ddpg"),
+        ("ddpg", "urlb_diayn"),
+        ("same", "scratch_ctrl"),
+        ("same", "diayn_ctrl"),
+        ("simple", "scratch_ctrl"),
+        ("simple", "diayn_ctrl"),
+        ("orig_diayn", "ddpg"),
+        ("scratch_ctrl", "ddpg"),
+        ("diayn_ctrl", "ddpg"),
+    ]
     lines += [_claim(a, b, stats) for a, b in claims]
     return "\n".join(lines + ["", _scale_note(profile)]) + "\n"
 
@@ -152,15 +198,26 @@ def verdict_4_3(stats: pd.DataFrame, profile: Profile) -> str:
     """Figure 4.3's claim: state-aware (controllers) overtake state-agnostic (same, simple) by 2M frames,
     diayn_ctrl above scratch_ctrl; what this length can and cannot show."""
     frame = int(stats["frame"].max())
-    lines = [f"**Final return at {frame:,} fine-tuning frames** (mean ± s.e.), best first: "
-             + "; ".join(f"{m} {r['mean']:.0f} ± {r['se']:.0f} (n={int(r['seeds'])})" for m, r in stats.iterrows()) + ".", "",
-             f"**Against the thesis's figure 4.3** (2M frames: the state-aware controllers end above the "
-             f"state-agnostic mixes, diayn_ctrl above scratch_ctrl; at 100k the mixes lead). This run stops at "
-             f"{frame / 2_000_000:.1%} of the thesis's length, so whether the controllers overtake later cannot be "
-             f"seen here; what can be seen is the early phase, where the thesis has the mixes ahead:"]
-    lines += [_claim(a, b, stats) for a, b in [("same", "scratch_ctrl"), ("same", "diayn_ctrl"),
-                                              ("simple", "scratch_ctrl"), ("simple", "diayn_ctrl"),
-                                              ("diayn_ctrl", "scratch_ctrl")]]
+    lines = [
+        f"**Final return at {frame:,} fine-tuning frames** (mean ± s.e.), best first: "
+        + "; ".join(f"{m} {r['mean']:.0f} ± {r['se']:.0f} (n={int(r['seeds'])})" for m, r in stats.iterrows())
+        + ".",
+        "",
+        f"**Against the thesis's figure 4.3** (2M frames: the state-aware controllers end above the "
+        f"state-agnostic mixes, diayn_ctrl above scratch_ctrl; at 100k the mixes lead). This run stops at "
+        f"{frame / 2_000_000:.1%} of the thesis's length, so whether the controllers overtake later cannot be "
+        f"seen here; what can be seen is the early phase, where the thesis has the mixes ahead:",
+    ]
+    lines += [
+        _claim(a, b, stats)
+        for a, b in [
+            ("same", "scratch_ctrl"),
+            ("same", "diayn_ctrl"),
+            ("simple", "scratch_ctrl"),
+            ("simple", "diayn_ctrl"),
+            ("diayn_ctrl", "scratch_ctrl"),
+        ]
+    ]
     return "\n".join(lines + ["", _scale_note(profile)]) + "\n"
 
 
@@ -168,10 +225,13 @@ def _curve_figure(data: FigureInputs, folder: Path, verdict) -> list[Path]:
     fig = return_curves(data.curves, f"{data.title}\n{data.description}, mean ± s.e.")
     stats = final_stats(data.curves)
     finals = stats.reset_index()[["method", "mean", "se", "seeds", "frame"]]
-    return [*_save(fig, folder, data.figure_id), write_table(data.curves, _out(folder, data.figure_id, "_curves.csv")),
-            write_table(finals, _out(folder, data.figure_id, "_final.csv")),
-            write_table(data.provenance, _out(folder, data.figure_id, "_provenance.csv")),
-            _write_text(_out(folder, data.figure_id, "_verdict.md"), verdict(stats, data.profile))]
+    return [
+        *_save(fig, folder, data.figure_id),
+        write_table(data.curves, _out(folder, data.figure_id, "_curves.csv")),
+        write_table(finals, _out(folder, data.figure_id, "_final.csv")),
+        write_table(data.provenance, _out(folder, data.figure_id, "_provenance.csv")),
+        _write_text(_out(folder, data.figure_id, "_verdict.md"), verdict(stats, data.profile)),
+    ]
 
 
 def figure_4_2(data: FigureInputs, folder: Path) -> list[Path]:
@@ -182,10 +242,116 @@ def figure_4_3(data: FigureInputs, folder: Path) -> list[Path]:
     return _curve_figure(data, folder, verdict_4_3)
 
 
+def pretraining_length_stats(curves: pd.DataFrame) -> pd.DataFrame:
+    """Per method and snapshot frame (0: from scratch): mean, s.e. and seeds of the final return."""
+    finals = pd.concat([final_returns(g) for _, g in curves.groupby("snapshot_frame")], ignore_index=True)
+    g = finals.groupby(["method", "snapshot_frame"])["episode_return"]
+    return pd.DataFrame(
+        dict(
+            mean=g.mean(),
+            se=g.sem().fillna(0.0),
+            seeds=g.count(),
+            frame=finals.groupby(["method", "snapshot_frame"])["frame"].max(),
+        )
+    ).reset_index()
+
+
+def verdict_pretraining(stats: pd.DataFrame, profile: Profile) -> str:
+    """Does fine-tuned return grow with pretraining length, and how far is it from the thesis's 2M frames?"""
+    paper = evaluation.paper_table().set_index("task").loc["walker_run"]
+    frame = int(stats["frame"].max())
+    lines = [
+        f"**Final return on walker_run at {frame:,} fine-tuning frames** against pretraining frames "
+        f"(mean ± s.e. over seeds):",
+        "",
+    ]
+    for (method, snap), r in stats.set_index(["method", "snapshot_frame"]).iterrows():
+        lines.append(f"- {method}, {snap:,} pretraining frames: {r['mean']:.0f} ± {r['se']:.0f} (n={int(r['seeds'])})")
+    lines.append("")
+    for method in [m for m in METHODS if m in set(stats["method"]) and m != "ddpg"]:
+        s = stats[stats["method"] == method].set_index("snapshot_frame").sort_index()
+        if len(s) < 2:
+            continue
+        lo, hi = s.index[0], s.index[-1]
+        pair = pd.DataFrame({f"{lo:,}": s.loc[lo], f"{hi:,}": s.loc[hi]}).T
+        diff, z, _ = _compare(f"{hi:,}", f"{lo:,}", pair)
+        word = (
+            "cannot tell (no s.e. from one seed)"
+            if np.isnan(z)
+            else "**grows**"
+            if z > 2
+            else "**falls**"
+            if z < -2
+            else "**no measurable change** (within 2 s.e.)"
+        )
+        thesis = paper.get(f"{method}_mean")
+        lines.append(
+            f"- {method}, {lo:,} → {hi:,} pretraining frames: {diff:+.0f}"
+            + ("" if np.isnan(z) else f" ({z:+.1f} s.e.)")
+            + f": {word}"
+            + (f"; the thesis has {thesis:.0f} ± {paper[f'{method}_se']:.0f} after 2,000,000." if thesis else ".")
+        )
+    lines += [
+        "",
+        "If the return grows with pretraining here, part of our distance from the thesis's values is "
+        "plausibly the thesis's longer pretraining (2M frames); if it does not, the distance lies elsewhere (network width, "
+        "seeds, or the method itself).",
+        "",
+        _scale_note(profile),
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def figure_pretraining(data: FigureInputs, folder: Path) -> list[Path]:
+    """Final fine-tuned return against pretraining frames, one line per method; DDPG from scratch at 0."""
+    stats = pretraining_length_stats(data.curves)
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    scratch = stats[stats["method"] == "ddpg"]
+    for method in [m for m in METHODS if m in set(stats["method"]) and m != "ddpg"]:
+        s = pd.concat([scratch, stats[stats["method"] == method]]).sort_values("snapshot_frame")
+        ax.errorbar(
+            s["snapshot_frame"],
+            s["mean"],
+            yerr=s["se"],
+            marker="o",
+            capsize=3,
+            color=METHOD_COLOURS[method],
+            label=f"{METHODS[method].label} (from DDPG at 0)",
+        )
+    if len(scratch):
+        ax.errorbar(
+            scratch["snapshot_frame"],
+            scratch["mean"],
+            yerr=scratch["se"],
+            marker="s",
+            ls="none",
+            capsize=3,
+            color=METHOD_COLOURS["ddpg"],
+            label=METHODS["ddpg"].label,
+        )
+    ax.set(
+        xlabel="pretraining frames (DIAYN)",
+        ylabel=f"return after {int(stats['frame'].max()):,} fine-tuning frames",
+        title=f"{data.title}\n{data.description}, mean ± s.e.",
+    )
+    ax.title.set_fontsize(10)
+    ax.legend(fontsize=7)
+    return [
+        *_save(fig, folder, data.figure_id),
+        write_table(stats, _out(folder, data.figure_id, "_final.csv")),
+        write_table(data.provenance, _out(folder, data.figure_id, "_provenance.csv")),
+        _write_text(_out(folder, data.figure_id, "_verdict.md"), verdict_pretraining(stats, data.profile)),
+    ]
+
+
 def table_3_1_files(data: FigureInputs, folder: Path) -> list[Path]:
-    return _write_tables(table_3_1(), folder, data.figure_id,
-                         "Fine-tuning methods (thesis Table 3.1), generated from paperlib.methods.METHODS.",
-                         "tab:methods")
+    return _write_tables(
+        table_3_1(),
+        folder,
+        data.figure_id,
+        "Fine-tuning methods (thesis Table 3.1), generated from paperlib.methods.METHODS.",
+        "tab:methods",
+    )
 
 
 def table_a1(data: FigureInputs, folder: Path) -> list[Path]:
@@ -193,11 +359,15 @@ def table_a1(data: FigureInputs, folder: Path) -> list[Path]:
     t = evaluation.table_a1(final_returns(data.curves), data.methods, paper)
     shown = [c for c in t.columns if not c.endswith(("_mean", "_se", "_seeds"))]
     verdict = evaluation.verdict(evaluation.wins(t, paper))
-    caption = (f"Table A.1 reproduced: return after fine-tuning ({data.description}); paper values "
-               f"(1e5 fine-tuning frames after 2e6 pretraining, 3 seeds) beside ours, mean ± s.e. over seeds. " + verdict)
-    return [*_write_tables(t[shown], folder, data.figure_id, caption, "tab:twelve-tasks"),
-            write_table(t, _out(folder, data.figure_id, "_full.csv")),
-            _write_text(_out(folder, data.figure_id, "_verdict.txt"), verdict + "\n")]
+    caption = (
+        f"Table A.1 reproduced: return after fine-tuning ({data.description}); paper values "
+        f"(1e5 fine-tuning frames after 2e6 pretraining, 3 seeds) beside ours, mean ± s.e. over seeds. " + verdict
+    )
+    return [
+        *_write_tables(t[shown], folder, data.figure_id, caption, "tab:twelve-tasks"),
+        write_table(t, _out(folder, data.figure_id, "_full.csv")),
+        _write_text(_out(folder, data.figure_id, "_verdict.txt"), verdict + "\n"),
+    ]
 
 
 def figure_4_4(data: FigureInputs, folder: Path) -> list[Path]:
@@ -212,21 +382,37 @@ def figure_4_4(data: FigureInputs, folder: Path) -> list[Path]:
     grid = fig.add_gridspec(2, 12, hspace=0.45, wspace=1.2)  # top: 3 domains x 4 columns; bottom: 4 x 3
     palette = METHOD_COLOURS
     for i, domain in enumerate(("walker", "quadruped", "jaco")):
-        ax = fig.add_subplot(grid[0, 4 * i:4 * i + 4])
+        ax = fig.add_subplot(grid[0, 4 * i : 4 * i + 4])
         d = norm[norm["domain"] == domain]
         tasks = sorted(d["task"].unique())
-        sns.barplot(d, x="task", y="normalised", hue="method", hue_order=methods, errorbar="se", ax=ax,
-                    palette=palette, order=tasks)
-        ax.set_xticks(ax.get_xticks(), [t.replace(domain + "_", "").replace("reach_", "").replace("_", "\n")
-                                        for t in tasks], fontsize=8)
+        sns.barplot(
+            d,
+            x="task",
+            y="normalised",
+            hue="method",
+            hue_order=methods,
+            errorbar="se",
+            ax=ax,
+            palette=palette,
+            order=tasks,
+        )
+        ax.set_xticks(
+            ax.get_xticks(),
+            [t.replace(domain + "_", "").replace("reach_", "").replace("_", "\n") for t in tasks],
+            fontsize=8,
+        )
         ax.set(title=domain, xlabel="", ylabel="expert-normalised return" if i == 0 else "")
         if i:
             ax.get_legend().remove()
     for j, metric in enumerate(("IQM", "mean", "optimality gap")):
-        ax = fig.add_subplot(grid[1, 3 * j:3 * j + 3])
+        ax = fig.add_subplot(grid[1, 3 * j : 3 * j + 3])
         a = agg[agg["metric"] == metric]
-        ax.barh(a["method"], a["value"], xerr=[a["value"] - a["ci_low"], a["ci_high"] - a["value"]],
-                color=[palette[m] for m in a["method"]])
+        ax.barh(
+            a["method"],
+            a["value"],
+            xerr=[a["value"] - a["ci_low"], a["ci_high"] - a["value"]],
+            color=[palette[m] for m in a["method"]],
+        )
         ax.set(title=metric, xlabel="expert-normalised score\n(95% stratified-bootstrap CI)")
         if j:
             ax.set_yticklabels([])
@@ -237,14 +423,16 @@ def figure_4_4(data: FigureInputs, folder: Path) -> list[Path]:
     ax.set(title="performance profile", xlabel="normalised score τ", ylabel="fraction of runs > τ")
     ax.legend(fontsize=7)
     fig.suptitle(f"{data.title}; {data.description}", fontsize=10)
-    return [*_save(fig, folder, data.figure_id), write_table(norm, _out(folder, data.figure_id, "_normalised.csv")),
-            write_table(agg, _out(folder, data.figure_id, "_aggregates.csv"))]
+    return [
+        *_save(fig, folder, data.figure_id),
+        write_table(norm, _out(folder, data.figure_id, "_normalised.csv")),
+        write_table(agg, _out(folder, data.figure_id, "_aggregates.csv")),
+    ]
 
 
 def figure_contrastive(data: FigureInputs, folder: Path) -> list[Path]:
     """Zero-shot return of method B per task, beside a random policy and `same` fine-tuned."""
-    tuned = final_returns(data.curves).assign(
-        method=lambda d: "same, fine-tuned " + d["frame"].astype(str) + " frames")
+    tuned = final_returns(data.curves).assign(method=lambda d: "same, fine-tuned " + d["frame"].astype(str) + " frames")
     cols = ["task", "method", "seed", "episode_return"]
     rows = pd.concat([data.zero_shot[cols], tuned[cols]], ignore_index=True)
     # the random policy is evaluated in every contrastive run: keep one set per seed
@@ -254,13 +442,24 @@ def figure_contrastive(data: FigureInputs, folder: Path) -> list[Path]:
     others = iter(sns.color_palette("Set2", len(labels)))
     # `same` keeps its colour of every other figure; the zero-shot and random bars get colours of their own
     palette = {m: METHOD_COLOURS["same"] if m.startswith("same") else next(others) for m in labels}
-    sns.barplot(rows, x="task", y="episode_return", hue="method", errorbar="se", ax=ax, palette=palette,
-                order=sorted(rows["task"].unique()))
+    sns.barplot(
+        rows,
+        x="task",
+        y="episode_return",
+        hue="method",
+        errorbar="se",
+        ax=ax,
+        palette=palette,
+        order=sorted(rows["task"].unique()),
+    )
     ax.set(xlabel="", ylabel="episode return", title=f"{data.title}\n{data.description}, mean ± s.e. over seeds")
     ax.legend(fontsize=7)
     summary = rows.groupby(["task", "method"])["episode_return"].agg(["mean", "sem", "count"]).reset_index()
-    return [*_save(fig, folder, data.figure_id), write_table(rows, _out(folder, data.figure_id, "_returns.csv")),
-            write_table(summary, _out(folder, data.figure_id, "_summary.csv"))]
+    return [
+        *_save(fig, folder, data.figure_id),
+        write_table(rows, _out(folder, data.figure_id, "_returns.csv")),
+        write_table(summary, _out(folder, data.figure_id, "_summary.csv")),
+    ]
 
 
 def show(files) -> None:
@@ -269,9 +468,10 @@ def show(files) -> None:
 
     for f in map(Path, files):
         print(f)
-        shown = {".png": lambda: Image(filename=str(f)), ".md": lambda: Markdown(f.read_text())}.get(f.suffix)
-        if shown is not None:
-            display(shown())
+        if f.suffix == ".png":
+            display(Image(filename=str(f)))
+        elif f.suffix == ".md":
+            display(Markdown(f.read_text()))
 
 
 def pretraining_diagnostics(metrics: pd.DataFrame, title: str = ""):

@@ -1,4 +1,5 @@
 """In-memory replay buffer: n-step transitions with the skill ("meta") and physics state of each step."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -85,19 +86,27 @@ class ReplayBuffer:
         disc = np.where(within, self.discount[slots], 1.0)
         # reward k counts only if no terminal came before it: prod of the discounts before k
         alive_before = np.cumprod(np.concatenate([np.ones((batch_size, 1)), disc[:, :-1]], 1), 1)
-        reward = (np.where(within, self.reward[slots], 0.0) * alive_before * gamma ** k).sum(1)
-        discount = np.prod(disc, 1) * gamma ** steps
+        reward = (np.where(within, self.reward[slots], 0.0) * alive_before * gamma**k).sum(1)
+        discount = np.prod(disc, 1) * gamma**steps
         last = slots[np.arange(batch_size), steps - 1]
         return g % self.capacity, last, reward.astype(np.float32), discount.astype(np.float32)
 
     def sample(self, rng: np.random.Generator, batch_size: int, nstep: int, gamma: float) -> dict:
         """A batch of n-step transitions as numpy arrays (see `_nstep_slots`)."""
         i, last, reward, discount = self._nstep_slots(rng, batch_size, nstep, gamma)
-        return dict(obs=self.obs[i], action=self.action[i], reward=reward, discount=discount,
-                    next_obs=self.next_obs[last], meta=self.meta[i], next_meta=self.meta[last])
+        return dict(
+            obs=self.obs[i],
+            action=self.action[i],
+            reward=reward,
+            discount=discount,
+            next_obs=self.next_obs[last],
+            meta=self.meta[i],
+            next_meta=self.meta[last],
+        )
 
-    def sample_tensors(self, rng: np.random.Generator, batch_size: int, nstep: int, gamma: float,
-                       device: torch.device) -> dict:
+    def sample_tensors(
+        self, rng: np.random.Generator, batch_size: int, nstep: int, gamma: float, device: torch.device
+    ) -> dict:
         """The batch `sample` draws with the same rng, as torch tensors on `device`, gathered there.
 
         Off the CPU the buffer keeps a copy of its transitions on the device, topped up with what
@@ -108,10 +117,15 @@ class ReplayBuffer:
         i, last, reward, discount = self._nstep_slots(rng, batch_size, nstep, gamma)
         store = self._device_store(device)
         i, last = (torch.from_numpy(x).to(device, non_blocking=True) for x in (i, last))
-        return dict(obs=store["obs"][i], action=store["action"][i],
-                    reward=torch.from_numpy(reward).to(device, non_blocking=True),
-                    discount=torch.from_numpy(discount).to(device, non_blocking=True),
-                    next_obs=store["next_obs"][last], meta=store["meta"][i], next_meta=store["meta"][last])
+        return dict(
+            obs=store["obs"][i],
+            action=store["action"][i],
+            reward=torch.from_numpy(reward).to(device, non_blocking=True),
+            discount=torch.from_numpy(discount).to(device, non_blocking=True),
+            next_obs=store["next_obs"][last],
+            meta=store["meta"][i],
+            next_meta=store["meta"][last],
+        )
 
     _GATHERED = ("obs", "next_obs", "action", "meta")  # what sample_tensors gathers on the device
 
@@ -156,8 +170,12 @@ class ReplayBuffer:
 
     def state_dict(self) -> dict:
         n = len(self)  # only the filled slots
-        return dict(total=self.total, current_start=self._current_start, open=self._open,
-                    **{k: getattr(self, k)[:n].copy() for k in self._ARRAYS})
+        return dict(
+            total=self.total,
+            current_start=self._current_start,
+            open=self._open,
+            **{k: getattr(self, k)[:n].copy() for k in self._ARRAYS},
+        )
 
     def load_state_dict(self, state: dict) -> None:
         n = min(state["total"], self.capacity)
@@ -172,8 +190,9 @@ class DeviceMirror:
 
     def __init__(self, buffer: ReplayBuffer, device: torch.device):
         self.device = device
-        self.arrays = {k: torch.empty(getattr(buffer, k).shape, dtype=torch.float32, device=device)
-                       for k in buffer._GATHERED}
+        self.arrays = {
+            k: torch.empty(getattr(buffer, k).shape, dtype=torch.float32, device=device) for k in buffer._GATHERED
+        }
         self.copied = 0  # transitions (global numbers) copied so far; top_up skips those a wrap overwrote
 
     def top_up(self, buffer: ReplayBuffer) -> None:

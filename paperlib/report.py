@@ -1,4 +1,5 @@
 """One page per profile: every figure and table with its caption, the thesis beside it, and each run's provenance."""
+
 from __future__ import annotations
 
 import datetime as dt
@@ -17,9 +18,11 @@ def provenance(profile: str | Profile, build) -> pd.DataFrame:
 
 def _paper_walker_run() -> str:
     t = evaluation.paper_table().set_index("task").loc["walker_run"]
-    return (f"The thesis, Table A.1, walker_run after 100k fine-tuning frames (2M pretraining, 3 seeds): "
-            f"same {t.same_mean} ± {t.same_se}, URLB's DIAYN {t.urlb_diayn_mean} ± {t.urlb_diayn_se}, URLB's best "
-            f"other method {t.other_best_mean} ± {t.other_best_se}; the expert scores {t.expert}.")
+    return (
+        f"The thesis, Table A.1, walker_run after 100k fine-tuning frames (2M pretraining, 3 seeds): "
+        f"same {t.same_mean} ± {t.same_se}, URLB's DIAYN {t.urlb_diayn_mean} ± {t.urlb_diayn_se}, URLB's best "
+        f"other method {t.other_best_mean} ± {t.other_best_se}; the expert scores {t.expert}."
+    )
 
 
 def show(profile: str | Profile, build) -> None:
@@ -29,11 +32,14 @@ def show(profile: str | Profile, build) -> None:
     profile = get_profile(profile) if isinstance(profile, str) else profile
     prov = provenance(profile, build)
     done = prov[prov["state"] == "done"]
-    display(Markdown(
-        f"# Results of the `{profile.name}` profile\n\n{profile.description}. Built "
-        f"{dt.datetime.now().strftime('%Y-%m-%d %H:%M')} from {build}/{profile.name}: {len(done)} of {len(prov)} runs done. "
-        f"Pretraining {profile.pretrain_frames:,} frames, fine-tuning {profile.finetune_frames:,} frames, seeds "
-        f"{list(profile.seeds)}, networks of width {profile.agent.hidden_dim}."))
+    display(
+        Markdown(
+            f"# Results of the `{profile.name}` profile\n\n{profile.description}. Built "
+            f"{dt.datetime.now().strftime('%Y-%m-%d %H:%M')} from {build}/{profile.name}: {len(done)} of {len(prov)} runs done. "
+            f"Pretraining {profile.pretrain_frames:,} frames, fine-tuning {profile.finetune_frames:,} frames, seeds "
+            f"{list(profile.seeds)}, networks of width {profile.agent.hidden_dim}."
+        )
+    )
     for fig in experiments.FIGURES.values():
         display(Markdown(f"## {fig.id}: {fig.title}" + (f"\n\n*The thesis:* {fig.thesis}." if fig.thesis else "")))
         if fig.id in ("figure-4.2", "figure-4.3"):
@@ -46,6 +52,10 @@ def show(profile: str | Profile, build) -> None:
                 display(Image(filename=str(f)))
             elif f.suffix == ".md":
                 display(Markdown(f.read_text()))
-    display(Markdown("## Provenance of every run\n\ncommit: the code that trained it; settings: the digest of the "
-                     "settings and code that shape its result (a changed digest means `make` re-runs it)."))
+    display(
+        Markdown(
+            "## Provenance of every run\n\ncommit: the code that trained it; settings: the digest of the "
+            "settings and code that shape its result (a changed digest means `make` re-runs it)."
+        )
+    )
     display(HTML(prov.to_html(index=False, na_rep="")))

@@ -1,4 +1,5 @@
 """Run outputs on disk: atomic writes, eval-curve tables, and their aggregation over seeds."""
+
 from __future__ import annotations
 
 import json
@@ -10,8 +11,18 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-EVAL_COLUMNS = ["phase", "task", "method", "seed", "profile", "frame", "episode_return",
-                "return_std", "episodes", "wall_s"]
+EVAL_COLUMNS = [
+    "phase",
+    "task",
+    "method",
+    "seed",
+    "profile",
+    "frame",
+    "episode_return",
+    "return_std",
+    "episodes",
+    "wall_s",
+]
 
 
 def atomic_write(path: str | Path, write) -> Path:
@@ -36,8 +47,10 @@ def atomic_write(path: str | Path, write) -> Path:
 def code_version() -> dict:
     """The git commit of the paperlib that is running, and whether its tree had uncommitted changes."""
     here = Path(__file__).resolve().parent
+
     def git(*args):
         return subprocess.run(["git", "-C", str(here), *args], capture_output=True, text=True).stdout.strip()
+
     try:
         commit = git("rev-parse", "HEAD")
         dirty = bool(git("status", "--porcelain", "--untracked-files=no"))
@@ -65,6 +78,7 @@ def read_eval_curves(paths) -> pd.DataFrame:
 
 def aggregate_over_seeds(curves: pd.DataFrame, by=("task", "method", "frame")) -> pd.DataFrame:
     """Mean and standard error (over seeds) of the episode return at each frame."""
+
     def sem(x):
         return x.std(ddof=1) / np.sqrt(len(x)) if len(x) > 1 else 0.0
 

@@ -1,4 +1,5 @@
 """Acting without learning: evaluation episodes of a policy, and the uniform random policy baseline."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -15,6 +16,7 @@ def eval_seed(seed: int) -> int:
 def evaluate(env, agent, schedule: Schedule, episodes: int) -> np.ndarray:
     """Returns of `episodes` episodes acting with the mean action (no exploration noise)."""
     returns = []
+    schedule.evaluation_start()
     for _ in range(episodes):
         ts, total, t = env.reset(), 0.0, 0
         meta = schedule.episode_start()

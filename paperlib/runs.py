@@ -1,4 +1,5 @@
 """The run kinds of the DAG: where each writes, the settings and code that shape its result, and how it runs."""
+
 from __future__ import annotations
 
 from contextlib import contextmanager
@@ -7,9 +8,9 @@ from pathlib import Path
 
 from . import paths
 from .config import Profile, get_profile
-from .results import write_json
 from .envs import DOMAINS, domain_of
 from .methods import METHODS, get_method
+from .results import write_json
 
 # training (torch, the simulator) is imported inside the functions that need it: the DAG generator
 # reads the run kinds' paths without it.
@@ -40,9 +41,10 @@ class PretrainRun:
     def folder(self, build, profile: str | Profile) -> Path:
         return paths.pretrain_dir(build, _profile(profile).name, self.domain, self.seed)
 
-    def snapshot(self, build, profile: str | Profile) -> Path:
-        """The snapshot fine-tuning loads: the one at the end of pretraining."""
-        return paths.snapshot_path(build, _profile(profile).name, self.domain, self.seed, _profile(profile).pretrain_frames)
+    def snapshot(self, build, profile: str | Profile, frame: int = 0) -> Path:
+        """The snapshot at `frame` (0: the one at the end of pretraining, which fine-tuning loads by default)."""
+        profile = _profile(profile)
+        return paths.snapshot_path(build, profile.name, self.domain, self.seed, frame or profile.pretrain_frames)
 
     def params(self) -> str:
         return f"-p domain {self.domain} -p seed {self.seed}"
@@ -71,38 +73,76 @@ class PretrainRun:
 
 @dataclass(frozen=True)
 class FinetuneRun:
-    """Fine-tuning of one method on one task for a frame budget; pretrained methods need their domain's run."""
+    """Fine-tuning of one method on one task for a frame budget, from the pretraining snapshot it names
+    (pretrained methods; their domain's run is needed first). Build one with `FinetuneRun.of`."""
 
     task: str
     method: str
     seed: int
     budget: int  # fine-tuning frames
+    snapshot_frame: int  # the pretraining frame of the snapshot it starts from; 0 for methods from scratch
     notebook = "finetune"
 
     @property
     def name(self) -> str:
-        return f"finetune {self.task} {self.method} seed {self.seed} ({self.budget} frames)"
+        start = f", from the {self.snapshot_frame}-frame snapshot" if self.snapshot_frame else ""
+        return f"finetune {self.task} {self.method} seed {self.seed} ({self.budget} frames{start})"
 
     def folder(self, build, profile: str | Profile) -> Path:
-        return paths.finetune_dir(build, _profile(profile).name, self.task, self.method, self.seed, self.budget)
+        return paths.finetune_dir(
+            build, _profile(profile).name, self.task, self.method, self.seed, self.budget, self.snapshot_frame
+        )
 
     def eval_table(self, build, profile: str | Profile) -> Path:
         return self.folder(build, profile) / "eval.csv"
 
     def params(self) -> str:
-        return (f"-p task {self.task} -p method {self.method} -p seed {self.seed} -p frames {self.budget} "
-                f"-p pretrain_if_missing False")
+        return (
+            f"-p task {self.task} -p method {self.method} -p seed {self.seed} -p frames {self.budget} "
+            f"-p snapshot_frame {self.snapshot_frame} -p pretrain_if_missing False"
+        )
 
     def frames(self, profile: str | Profile) -> int:
         return self.budget
 
     def __post_init__(self):
         domain_of(self.task), get_method(self.method)  # unknown names fail here, listing the valid ones
+        if self.budget <= 0:
+            raise ValueError(f"{self.name}: fine-tuning frames must be positive, got {self.budget}")
+        if (self.snapshot_frame > 0) != METHODS[self.method].pretrained:
+            raise ValueError(
+                f"{self.name}: method {self.method!r} "
+                + (
+                    "starts from a snapshot: give its frame"
+                    if METHODS[self.method].pretrained
+                    else "starts from scratch: it has no snapshot (0)"
+                )
+            )
 
     @classmethod
-    def of(cls, task: str, method: str, seed: int, profile: str | Profile, frames: int = 0) -> "FinetuneRun":
-        """The run with `frames` fine-tuning frames (0: the profile's)."""
-        return cls(task, method, seed, int(frames) or _profile(profile).finetune_frames)
+    def of(
+        cls, task: str, method: str, seed: int, profile: str | Profile, frames: int = 0, snapshot_frame: int = 0
+    ) -> FinetuneRun:
+        """The run with `frames` fine-tuning frames (0: the profile's), from the pretraining snapshot at
+        `snapshot_frame` (0: the profile's last; methods from scratch have none). Bad numbers fail here,
+        before any work, naming the valid choices."""
+        profile = _profile(profile)
+        frames, snapshot_frame = int(frames), int(snapshot_frame)
+        if frames < 0:
+            raise ValueError(
+                f"frames must be a positive number of fine-tuning frames, or 0 for the profile's "
+                f"({profile.finetune_frames} at {profile.name}); got {frames}"
+            )
+        if snapshot_frame and snapshot_frame not in profile.snapshot_frames:
+            raise ValueError(
+                f"profile {profile.name!r} has no snapshot at frame {snapshot_frame}; its snapshots: "
+                f"{', '.join(map(str, profile.snapshot_frames))} (or 0: the last)"
+            )
+        if get_method(method).pretrained:
+            snapshot_frame = snapshot_frame or profile.pretrain_frames
+        elif snapshot_frame:
+            raise ValueError(f"method {method!r} starts from scratch: it loads no snapshot (give 0)")
+        return cls(task, method, seed, frames or profile.finetune_frames, snapshot_frame)
 
     def pretraining(self) -> PretrainRun | None:
         return PretrainRun(domain_of(self.task), self.seed) if METHODS[self.method].pretrained else None
@@ -112,18 +152,28 @@ class FinetuneRun:
 
     def fingerprint(self, profile: str | Profile) -> dict:
         t, profile = _training(), _profile(profile)
-        return t.run_fingerprint(t.finetune_settings(profile, METHODS[self.method], self.budget), t.TRAINING_CODE)
+        return t.run_fingerprint(
+            t.finetune_settings(profile, METHODS[self.method], self.budget, self.snapshot_frame), t.TRAINING_CODE
+        )
 
     def execute(self, profile: str | Profile, build, progress: bool = True, pretrain_if_missing: bool = False):
         """Fine-tune (after pretraining first, if asked and its snapshot is missing); returns the eval curve."""
         profile = _profile(profile)
         pre = self.pretraining()
-        snapshot = pre.snapshot(build, profile) if pre else None
+        snapshot = pre.snapshot(build, profile, self.snapshot_frame) if pre else None
         if pre and pretrain_if_missing and not snapshot.exists():
             pre.execute(profile, build, progress)
         with _recording(self, profile, build):
-            return _training().finetune(self.task, self.method, self.seed, profile, self.folder(build, profile),
-                                        snapshot=snapshot, frames=self.budget, progress=progress)
+            return _training().finetune(
+                self.task,
+                self.method,
+                self.seed,
+                profile,
+                self.folder(build, profile),
+                snapshot=snapshot,
+                frames=self.budget,
+                progress=progress,
+            )
 
 
 @dataclass(frozen=True)
@@ -164,7 +214,9 @@ class ContrastiveRun:
 
     def fingerprint(self, profile: str | Profile) -> dict:
         t, algorithm, profile = _training(), self._algorithm(), _profile(profile)
-        settings = dict(**t.pretrain_settings(algorithm.adjust(profile), algorithm), zero_shot_episodes=profile.eval_episodes)
+        settings = dict(
+            **t.pretrain_settings(algorithm.adjust(profile), algorithm), zero_shot_episodes=profile.eval_episodes
+        )
         return t.run_fingerprint(settings, (*algorithm.code_modules, "zero_shot"))
 
     def execute(self, profile: str | Profile, build, progress: bool = True):
@@ -175,8 +227,13 @@ class ContrastiveRun:
         out = self.folder(build, profile)
         with _recording(self, profile, build):
             _training().pretrain(self.domain, self.seed, profile, out, progress, algorithm=self._algorithm())
-            return zero_shot.zero_shot_table(self.snapshot(build, profile), self.domain, self.seed,
-                                             profile.eval_episodes, self.zero_shot_table(build, profile))
+            return zero_shot.zero_shot_table(
+                self.snapshot(build, profile),
+                self.domain,
+                self.seed,
+                profile.eval_episodes,
+                self.zero_shot_table(build, profile),
+            )
 
 
 @contextmanager

@@ -1,4 +1,5 @@
 """Skill schedules: the meta (skill vector) a run acts with, step by step; numpy only."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -11,7 +12,8 @@ def one_hot(k: int, skill_dim: int) -> np.ndarray:
 
 
 class Schedule:
-    """The meta to act with: `episode_start()` at each reset, `after_step(t)` after step t of an episode.
+    """The meta to act with: `evaluation_start()` as an evaluation (a set of episodes) begins,
+    `episode_start()` at each reset, `after_step(t)` after step t of an episode.
 
     `rng` is the generator it draws from (None if it draws nothing); checkpoints save its state.
     """
@@ -23,6 +25,9 @@ class Schedule:
 
     def draw(self) -> np.ndarray:  # pragma: no cover
         raise NotImplementedError
+
+    def evaluation_start(self) -> None:
+        pass
 
     def episode_start(self) -> np.ndarray:
         self.meta = self.draw()
@@ -63,6 +68,23 @@ class UniformOneHot(Schedule):
     def after_step(self, steps_in_episode: int) -> np.ndarray:
         if steps_in_episode % self.every == 0:
             self.meta = self.draw()
+        return self.meta
+
+
+class UniformOneHotPerEvaluation(UniformOneHot):
+    """URLB's evaluation of DIAYN fine-tuning (its finetune.py, `eval()`): one uniform one-hot skill drawn as
+    an evaluation starts, held for every episode and step of it."""
+
+    def __init__(self, skill_dim: int, rng: np.random.Generator):
+        super().__init__(skill_dim, 0, rng)
+
+    def evaluation_start(self) -> None:
+        self.meta = self.draw()
+
+    def episode_start(self) -> np.ndarray:
+        return self.meta
+
+    def after_step(self, steps_in_episode: int) -> np.ndarray:
         return self.meta
 
 

@@ -1,4 +1,5 @@
 """`make status`: each run of a profile as done / running / interrupted / stale / missing, and the time left."""
+
 from __future__ import annotations
 
 import argparse
@@ -71,12 +72,22 @@ def status(profile_name: str, build: str, jobs: int | None = None) -> tuple[list
         fps[kind] = statistics.median(seen) if seen else profile.resources.frames_per_second
         extra = [r["overhead_s"] for r in rows if r["kind"] == kind and "overhead_s" in r]
         overhead[kind] = statistics.median(extra) if extra else 0.0
-    left = sum((r["frames"] - (r.get("frame") or 0)) / fps[r["kind"]] + overhead[r["kind"]]
-               for r in rows if r["state"] != "done")
+    left = sum(
+        (r["frames"] - (r.get("frame") or 0)) / fps[r["kind"]] + overhead[r["kind"]]
+        for r in rows
+        if r["state"] != "done"
+    )
     measured = any(r.get("fps") for r in rows)
-    summary = (f"{profile.name}: {len(rows)} runs: " + ", ".join(f"{n} {s}" for s, n in counts.items() if n)
-               + (f". About {_duration(left / jobs)} left at {jobs} runs at a time, from the frames per second of the "
-                  f"runs done" + ("" if measured else " (none yet: the profile's estimate)") + "." if left else "."))
+    summary = (
+        f"{profile.name}: {len(rows)} runs: "
+        + ", ".join(f"{n} {s}" for s, n in counts.items() if n)
+        + (
+            f". About {_duration(left / jobs)} left at {jobs} runs at a time, from the frames per second of the "
+            f"runs done" + ("" if measured else " (none yet: the profile's estimate)") + "."
+            if left
+            else "."
+        )
+    )
     return rows, summary
 
 

@@ -1,4 +1,5 @@
 """One training loop for both phases: reward-free pretraining (DIAYN, or a contrastive objective) and fine-tuning on a task reward."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -14,11 +15,11 @@ import torch
 
 from . import checkpoint, envs, fingerprint, paths
 from .agents import DDPGAgent, resolve_device
+from .checkpoint import Checkpointer, check_disk_space, check_writable
 from .config import Profile, get_profile
 from .methods import Method, get_method
-from .checkpoint import Checkpointer, check_disk_space, check_writable
 from .replay import ReplayBuffer
-from .results import code_version, write_json, write_table, atomic_write
+from .results import atomic_write, code_version, write_json, write_table
 from .rollouts import eval_seed, evaluate
 from .skills import FixedSkill, Schedule, UniformOneHot, one_hot
 
@@ -34,12 +35,20 @@ class Run:
     profile: Profile
     frames: int
     out_dir: Path
-    snapshot_frames: tuple[int, ...] = ()
+    snapshot_frames: tuple[int, ...] = ()  # pretraining: the frames it writes snapshots at
+    snapshot_frame: int = 0  # fine-tuning: the pretraining frame of the snapshot it starts from (0: none)
     fingerprint: dict = field(default_factory=dict)  # run_fingerprint(): settings, code digest
     info: dict = field(default_factory=dict)
 
     def tags(self) -> dict:
-        return dict(phase=self.phase, task=self.task, method=self.method, seed=self.seed, profile=self.profile.name)
+        return dict(
+            phase=self.phase,
+            task=self.task,
+            method=self.method,
+            seed=self.seed,
+            profile=self.profile.name,
+            snapshot_frame=self.snapshot_frame,
+        )
 
 
 def progress_bar(**kwargs):
@@ -55,8 +64,17 @@ class RunInterrupted(KeyboardInterrupt):
     """A stop asked for by SIGTERM/SIGINT, after a checkpoint was written: re-run to resume."""
 
 
-def train(run: Run, env, eval_env, agent, schedule: Schedule, eval_schedule: Schedule,
-          rng: np.random.Generator, on_snapshot=None, progress: bool = True):
+def train(
+    run: Run,
+    env,
+    eval_env,
+    agent,
+    schedule: Schedule,
+    eval_schedule: Schedule,
+    rng: np.random.Generator,
+    on_snapshot=None,
+    progress: bool = True,
+):
     """The loop both phases share. Returns (eval curve, training metrics) as tables.
 
     Resumes from the newest valid checkpoint in run.out_dir/checkpoints when there is one. Checkpoints
@@ -64,8 +82,13 @@ def train(run: Run, env, eval_env, agent, schedule: Schedule, eval_schedule: Sch
     draw exactly what the uninterrupted one would have.
     """
     p, cfg = run.profile, agent.cfg
-    replay = ReplayBuffer(min(p.replay_capacity, run.frames), env.obs_dim, env.action_dim,
-                          schedule.meta.shape[0], env.physics_state().shape[0])
+    replay = ReplayBuffer(
+        min(p.replay_capacity, run.frames),
+        env.obs_dim,
+        env.action_dim,
+        schedule.meta.shape[0],
+        env.physics_state().shape[0],
+    )
     ckpt = Checkpointer(run.out_dir / "checkpoints", p.checkpoint_every_frames, p.checkpoint_every_seconds)
     # the replay buffer dominates a checkpoint; KEEP of them plus one being written
     check_disk_space(run.out_dir, (checkpoint.KEEP + 1) * (replay.nbytes + 64 * 2**20))
@@ -80,17 +103,22 @@ def train(run: Run, env, eval_env, agent, schedule: Schedule, eval_schedule: Sch
                 f"{run.phase} {run.task} {run.method} seed {run.seed}: the checkpoint in {ckpt.folder} (frame "
                 f"{state['frame']}) does not fit this agent: it was written by another version of paperlib or "
                 f"another config ({type(e).__name__}: {' '.join(str(e).split())[:300]}). It is left as it is; delete "
-                f"{ckpt.folder} to start this run afresh.") from e
+                f"{ckpt.folder} to start this run afresh."
+            ) from e
         if run.fingerprint and state.get("fingerprint", {}).get("digest") != run.fingerprint["digest"]:
             then = state.get("fingerprint") or {}
             diff = fingerprint.differences(then.get("settings", {}), run.fingerprint["settings"])
-            changed = [m for m, d in run.fingerprint["code"]["modules"].items()
-                       if then.get("code", {}).get("modules", {}).get(m) != d]
+            changed = [
+                m
+                for m, d in run.fingerprint["code"]["modules"].items()
+                if then.get("code", {}).get("modules", {}).get(m) != d
+            ]
             raise RuntimeError(
                 f"{run.phase} {run.task} {run.method} seed {run.seed}: the checkpoint in {ckpt.folder} (frame "
                 f"{state['frame']}) was written under other settings or code, and resuming would mix two versions in "
                 f"one result. Settings: {'; '.join(diff) or 'the same'}. Code changed in: {', '.join(changed) or 'none'}"
-                f". It is left as it is; delete {ckpt.folder} to start this run afresh.")
+                f". It is left as it is; delete {ckpt.folder} to start this run afresh."
+            )
         replay.load_state_dict(state["replay"])
         checkpoint.set_rng_state(rng, state["rng"])
         checkpoint.set_rng_state(eval_schedule.rng, state["eval_rng"])
@@ -103,21 +131,47 @@ def train(run: Run, env, eval_env, agent, schedule: Schedule, eval_schedule: Sch
 
     def record_eval(frame):
         returns = evaluate(eval_env, agent, eval_schedule, p.eval_episodes)
-        curve.append(dict(**run.tags(), frame=frame, episode_return=float(returns.mean()),
-                          return_std=float(returns.std()), episodes=len(returns),
-                          wall_s=round(time.perf_counter() - start, 2)))
+        curve.append(
+            dict(
+                **run.tags(),
+                frame=frame,
+                episode_return=float(returns.mean()),
+                return_std=float(returns.std()),
+                episodes=len(returns),
+                wall_s=round(time.perf_counter() - start, 2),
+            )
+        )
         return curve[-1]["episode_return"]
 
     def save_checkpoint(frame):
-        ckpt.save(frame, dict(
-            complete=True, frame=frame, elapsed=time.perf_counter() - start, curve=curve, logged=logged,
-            fingerprint=run.fingerprint,
-            info=run.info, agent=checkpoint.agent_state(agent), replay=replay.state_dict(),
-            rng=checkpoint.rng_state(rng), eval_rng=checkpoint.rng_state(eval_schedule.rng),
-            torch_rng=torch.get_rng_state(), env_rng=env.get_rng_state(), eval_env_rng=eval_env.get_rng_state()))
+        ckpt.save(
+            frame,
+            dict(
+                complete=True,
+                frame=frame,
+                elapsed=time.perf_counter() - start,
+                curve=curve,
+                logged=logged,
+                fingerprint=run.fingerprint,
+                info=run.info,
+                agent=checkpoint.agent_state(agent),
+                replay=replay.state_dict(),
+                rng=checkpoint.rng_state(rng),
+                eval_rng=checkpoint.rng_state(eval_schedule.rng),
+                torch_rng=torch.get_rng_state(),
+                env_rng=env.get_rng_state(),
+                eval_env_rng=eval_env.get_rng_state(),
+            ),
+        )
 
-    bar = progress_bar(total=run.frames, initial=frame, desc=f"{run.phase} {run.task} {run.method} s{run.seed}",
-               disable=not progress, mininterval=10, smoothing=0.05)
+    bar = progress_bar(
+        total=run.frames,
+        initial=frame,
+        desc=f"{run.phase} {run.task} {run.method} s{run.seed}",
+        disable=not progress,
+        mininterval=10,
+        smoothing=0.05,
+    )
     # about 200 rows of training metrics per run, whatever its length
     log_every = max(1, (run.frames - p.seed_frames) // (200 * cfg.update_every))
     ts = env.reset()
@@ -134,8 +188,7 @@ def train(run: Run, env, eval_env, agent, schedule: Schedule, eval_schedule: Sch
                 action = agent.act(obs, meta, explore=True)
             ts = env.step(action)
             steps_in_episode += 1
-            replay.add(obs, action, ts.reward, ts.discount, ts.observation, meta, env.physics_state(),
-                       last=ts.last())
+            replay.add(obs, action, ts.reward, ts.discount, ts.observation, meta, env.physics_state(), last=ts.last())
 
             if frame >= p.seed_frames and frame % cfg.update_every == 0:
                 metrics = agent.learn(replay, rng)
@@ -145,7 +198,8 @@ def train(run: Run, env, eval_env, agent, schedule: Schedule, eval_schedule: Sch
                     if bad:
                         raise FloatingPointError(
                             f"{run.phase} {run.task} {run.method} seed {run.seed}: non-finite {', '.join(bad)} "
-                            f"at frame {frame}; stopped. Outputs already written in {run.out_dir} are kept.")
+                            f"at frame {frame}; stopped. Outputs already written in {run.out_dir} are kept."
+                        )
                     logged.append(dict(frame=frame, fps=(frame + 1) / (time.perf_counter() - start), **row))
             frame += 1
             bar.update(1)
@@ -155,8 +209,10 @@ def train(run: Run, env, eval_env, agent, schedule: Schedule, eval_schedule: Sch
                 if frame < run.frames and ckpt.due(frame):
                     save_checkpoint(frame)
                     if ckpt.stop_requested:
-                        raise RunInterrupted(f"stopped by {ckpt.stop_requested} at frame {frame}; checkpoint "
-                                             f"written in {ckpt.folder}: run the same command again to resume")
+                        raise RunInterrupted(
+                            f"stopped by {ckpt.stop_requested} at frame {frame}; checkpoint "
+                            f"written in {ckpt.folder}: run the same command again to resume"
+                        )
                 ts = env.reset()
                 meta = schedule.episode_start()
                 steps_in_episode = 0
@@ -177,8 +233,17 @@ def seed_everything(seed: int) -> np.random.Generator:
 def write_outputs(run: Run, curve: pd.DataFrame, logged: pd.DataFrame) -> None:
     # eval.csv is written last: a run that has it finished; then its checkpoints are no longer needed
     write_table(logged, run.out_dir / "metrics.csv")
-    write_json(dict(**run.tags(), frames=run.frames, code=code_version(), fingerprint=run.fingerprint,
-                    profile_settings=run.profile.to_dict(), **run.info), run.out_dir / "run.json")
+    write_json(
+        dict(
+            **run.tags(),
+            frames=run.frames,
+            code=code_version(),
+            fingerprint=run.fingerprint,
+            profile_settings=run.profile.to_dict(),
+            **run.info,
+        ),
+        run.out_dir / "run.json",
+    )
     write_table(curve, run.out_dir / "eval.csv")
     Checkpointer(run.out_dir / "checkpoints", 0, 0).clear()
 
@@ -189,16 +254,26 @@ RUN_SETTINGS = ("replay_capacity", "seed_frames", "eval_every", "eval_episodes")
 
 def pretrain_settings(profile: Profile, algorithm) -> dict:
     """The settings a pretraining run reads (the rest of the profile cannot change its result)."""
-    return dict(algorithm=algorithm.name, **algorithm.settings(profile),
-                **{k: getattr(profile, k) for k in RUN_SETTINGS},
-                pretrain_frames=profile.pretrain_frames, snapshot_frames=list(algorithm.snapshot_frames(profile)))
+    return dict(
+        algorithm=algorithm.name,
+        **algorithm.settings(profile),
+        **{k: getattr(profile, k) for k in RUN_SETTINGS},
+        pretrain_frames=profile.pretrain_frames,
+        snapshot_frames=list(algorithm.snapshot_frames(profile)),
+    )
 
 
-def finetune_settings(profile: Profile, method: Method, frames: int) -> dict:
-    """The settings a fine-tuning run reads: the agent's, the run's, and its method's definition."""
-    return dict(agent=dataclasses.asdict(profile.agent), **{k: getattr(profile, k) for k in RUN_SETTINGS},
-                **{k: getattr(profile, k) for k in method.skills.profile_settings},
-                frames=frames, method=method.definition())
+def finetune_settings(profile: Profile, method: Method, frames: int, snapshot_frame: int) -> dict:
+    """The settings a fine-tuning run reads: the agent's, the run's, its method's definition and the frame of
+    the pretraining snapshot it starts from (0: none)."""
+    return dict(
+        agent=dataclasses.asdict(profile.agent),
+        **{k: getattr(profile, k) for k in RUN_SETTINGS},
+        **{k: getattr(profile, k) for k in method.skills.profile_settings},
+        frames=frames,
+        snapshot_frame=snapshot_frame,
+        method=method.definition(),
+    )
 
 
 def run_fingerprint(settings: dict, code_modules) -> dict:
@@ -233,15 +308,22 @@ class DIAYN:
 
     def schedules(self, profile: Profile, rng, eval_rng):
         cfg = profile.agent
-        return UniformOneHot(cfg.skill_dim, cfg.skill_every, rng), UniformOneHot(cfg.skill_dim, cfg.skill_every, eval_rng)
+        return UniformOneHot(cfg.skill_dim, cfg.skill_every, rng), UniformOneHot(
+            cfg.skill_dim, cfg.skill_every, eval_rng
+        )
 
     def snapshot(self, agent, replay, frame: int, seed: int) -> dict:
-        return dict(agent_config=dataclasses.asdict(agent.cfg), actor=agent.actor.state_dict(),
-                    critic=agent.critic.state_dict(), discriminator=agent.discriminator.state_dict())
+        return dict(
+            agent_config=dataclasses.asdict(agent.cfg),
+            actor=agent.actor.state_dict(),
+            critic=agent.critic.state_dict(),
+            discriminator=agent.discriminator.state_dict(),
+        )
 
 
-def pretrain(domain: str, seed: int, profile: str | Profile, out_dir, progress: bool = True,
-             algorithm=None) -> pd.DataFrame:
+def pretrain(
+    domain: str, seed: int, profile: str | Profile, out_dir, progress: bool = True, algorithm=None
+) -> pd.DataFrame:
     """Reward-free pretraining on the domain's pretraining env (DIAYN by default, or a contrastive
     objective: contrastive_agent.ContrastivePretraining); snapshots at the algorithm's snapshot frames.
     Returns the training metrics table."""
@@ -257,13 +339,31 @@ def pretrain(domain: str, seed: int, profile: str | Profile, out_dir, progress: 
     env, eval_env = envs.make_env(task, seed), envs.make_env(task, eval_seed(seed))
     agent = algorithm.make_agent(env, profile)
     schedule, eval_schedule = algorithm.schedules(profile, rng, np.random.default_rng(eval_seed(seed)))
-    run = Run("pretrain", task, algorithm.name, seed, profile, profile.pretrain_frames, out_dir,
-              algorithm.snapshot_frames(profile), fingerprint=fp)
+    run = Run(
+        "pretrain",
+        task,
+        algorithm.name,
+        seed,
+        profile,
+        profile.pretrain_frames,
+        out_dir,
+        algorithm.snapshot_frames(profile),
+        fingerprint=fp,
+    )
 
     def save_snapshot(frame: int, replay) -> None:
-        snap = dict(domain=domain, task=task, obs_dim=env.obs_dim, action_dim=env.action_dim, frame=frame,
-                    seed=seed, profile=profile.name, settings=fp["settings"], fingerprint=fp["digest"],
-                    **algorithm.snapshot(agent, replay, frame, seed))
+        snap = dict(
+            domain=domain,
+            task=task,
+            obs_dim=env.obs_dim,
+            action_dim=env.action_dim,
+            frame=frame,
+            seed=seed,
+            profile=profile.name,
+            settings=fp["settings"],
+            fingerprint=fp["digest"],
+            **algorithm.snapshot(agent, replay, frame, seed),
+        )
         atomic_write(paths.snapshot_path_in(out_dir, frame), lambda tmp: torch.save(snap, tmp))
 
     curve, logged = train(run, env, eval_env, agent, schedule, eval_schedule, rng, save_snapshot, progress)
@@ -284,28 +384,36 @@ def load_snapshot(path, task: str, profile: Profile, algorithm=None) -> dict:
         raise FileNotFoundError(
             f"pretraining snapshot {path} does not exist"
             + (f" (that folder has: {', '.join(there)})" if there else " (nor does any snapshot in its folder)")
-            + f". Build it first, e.g. {rebuild}.")
+            + f". Build it first, e.g. {rebuild}."
+        )
     try:
         snap = torch.load(path, map_location="cpu", weights_only=False)
         if not isinstance(snap, dict) or "domain" not in snap:
             raise ValueError("not a pretraining snapshot")
     except Exception as e:  # truncated, corrupted or foreign file
-        raise ValueError(f"pretraining snapshot {path} is damaged and cannot be read ({type(e).__name__}: "
-                         f"{' '.join(str(e).split())[:200]}). Delete it and rebuild it with {rebuild}.") from e
+        raise ValueError(
+            f"pretraining snapshot {path} is damaged and cannot be read ({type(e).__name__}: "
+            f"{' '.join(str(e).split())[:200]}). Delete it and rebuild it with {rebuild}."
+        ) from e
     if snap["domain"] != domain:
         raise ValueError(f"snapshot {path} is of domain {snap['domain']!r}, but task {task!r} is of domain {domain!r}")
     expected = pretrain_settings(profile, algorithm)
     if "settings" not in snap:
-        raise ValueError(f"snapshot {path} records no settings (written by an older paperlib); rebuild it with {rebuild}")
+        raise ValueError(
+            f"snapshot {path} records no settings (written by an older paperlib); rebuild it with {rebuild}"
+        )
     diff = fingerprint.differences(snap["settings"], expected)
     if diff:
-        raise ValueError(f"snapshot {path} was pretrained under other settings than profile {profile.name!r} "
-                         f"now has: {'; '.join(diff)}. Rebuild it with {rebuild}.")
+        raise ValueError(
+            f"snapshot {path} was pretrained under other settings than profile {profile.name!r} "
+            f"now has: {'; '.join(diff)}. Rebuild it with {rebuild}."
+        )
     return snap
 
 
-def finetune_agent(task: str, method: str | Method, snapshot: dict | None, profile: str | Profile,
-                   device: str | None = None) -> DDPGAgent:
+def finetune_agent(
+    task: str, method: str | Method, snapshot: dict | None, profile: str | Profile, device: str | None = None
+) -> DDPGAgent:
     """The agent that fine-tunes `method` on `task`: its head, its meta width, and the weights it starts
     from (`snapshot`, a loaded pretraining snapshot, for the pretrained methods; None otherwise)."""
     profile = get_profile(profile) if isinstance(profile, str) else profile
@@ -316,16 +424,30 @@ def finetune_agent(task: str, method: str | Method, snapshot: dict | None, profi
         raise ValueError(f"method {m.name!r} starts from a pretraining snapshot; pass one")
     if snapshot is not None and snapshot["obs_dim"] != obs_dim:
         raise ValueError(f"the snapshot expects observations of size {snapshot['obs_dim']}, {task} gives {obs_dim}")
-    agent = DDPGAgent(obs_dim, action_dim, cfg, meta_dim=m.meta_dim(cfg.skill_dim),
-                      head=m.make_head(obs_dim, cfg.skill_dim, cfg.hidden_dim), device=device or resolve_device())
+    agent = DDPGAgent(
+        obs_dim,
+        action_dim,
+        cfg,
+        meta_dim=m.meta_dim(cfg.skill_dim),
+        head=m.make_head(obs_dim, cfg.skill_dim, cfg.hidden_dim),
+        device=device or resolve_device(),
+    )
     if m.pretrained:
         m.start_from(agent, snapshot)
         agent.build_optimisers()  # fresh Adam state for the loaded weights
     return agent
 
 
-def finetune(task: str, method: str, seed: int, profile: str | Profile, out_dir, snapshot=None,
-             frames: int | None = None, progress: bool = True) -> pd.DataFrame:
+def finetune(
+    task: str,
+    method: str,
+    seed: int,
+    profile: str | Profile,
+    out_dir,
+    snapshot=None,
+    frames: int | None = None,
+    progress: bool = True,
+) -> pd.DataFrame:
     """Fine-tune on `task`'s reward with a Table 3.1 method; returns the eval curve (also in out_dir/eval.csv)."""
     # every check that can fail comes before any work
     profile = get_profile(profile) if isinstance(profile, str) else profile
@@ -339,22 +461,32 @@ def finetune(task: str, method: str, seed: int, profile: str | Profile, out_dir,
         snap = load_snapshot(snapshot, task, profile)
     out_dir = Path(out_dir)
     check_writable(out_dir)
-    fp = run_fingerprint(finetune_settings(profile, m, frames), TRAINING_CODE)
+    fp = run_fingerprint(finetune_settings(profile, m, frames, snap["frame"] if snap else 0), TRAINING_CODE)
 
     rng = seed_everything(seed)
     env, eval_env = envs.make_env(task, seed), envs.make_env(task, eval_seed(seed))
     agent = finetune_agent(task, m, snap, profile)
-    run = Run("finetune", task, method, seed, profile, frames, out_dir, fingerprint=fp)
+    run = Run(
+        "finetune",
+        task,
+        method,
+        seed,
+        profile,
+        frames,
+        out_dir,
+        snapshot_frame=snap["frame"] if snap else 0,
+        fingerprint=fp,
+    )
     if snap is not None:
         run.info["snapshot"] = str(snapshot)
-        run.info["snapshot_frame"] = snap["frame"]
         run.info["snapshot_fingerprint"] = snap.get("fingerprint")
 
     def best_skill() -> int:
         return select_best_skill(agent, eval_env, profile.agent.skill_dim, profile.orig_diayn_select_episodes, run)
 
-    schedule, eval_schedule = m.skills.schedules(profile.agent.skill_dim, profile.agent.skill_every, rng,
-                                                 np.random.default_rng(eval_seed(seed)), best_skill)
+    schedule, eval_schedule = m.skills.schedules(
+        profile.agent.skill_dim, profile.agent.skill_every, rng, np.random.default_rng(eval_seed(seed)), best_skill
+    )
     curve, logged = train(run, env, eval_env, agent, schedule, eval_schedule, rng, progress=progress)
     write_outputs(run, curve, logged)
     return curve
@@ -369,6 +501,7 @@ def select_best_skill(agent: DDPGAgent, env, skill_dim: int, episodes: int, run:
     for k in range(skill_dim):
         returns.append(float(evaluate(env, agent, FixedSkill(one_hot(k, skill_dim)), episodes).mean()))
     best = int(np.argmax(returns))
-    run.info["skill_selection"] = dict(returns=returns, best=best,
-                                       uncounted_frames=skill_dim * episodes * env.episode_length)
+    run.info["skill_selection"] = dict(
+        returns=returns, best=best, uncounted_frames=skill_dim * episodes * env.episode_length
+    )
     return best

@@ -1,4 +1,5 @@
 """Zero-shot adaptation of method B: infer z_r from a reward over the snapshot's replay states, then act with pi(s, z_r)."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -34,8 +35,10 @@ def zero_shot(snapshot, task: str, seed: int, episodes: int, reward_samples: int
     snap = load_contrastive_snapshot(snapshot)
     domain = envs.domain_of(task)
     if snap["domain"] != domain:
-        raise ValueError(f"snapshot is of domain {snap['domain']!r} (pretrained on {snap['task']}), "
-                         f"but task {task!r} is of domain {domain!r}")
+        raise ValueError(
+            f"snapshot is of domain {snap['domain']!r} (pretrained on {snap['task']}), "
+            f"but task {task!r} is of domain {domain!r}"
+        )
     stored = len(snap["rho"]["physics"])
     n = stored if reward_samples is None else int(reward_samples)
     if not 0 < n <= stored:
@@ -51,9 +54,16 @@ def zero_shot(snapshot, task: str, seed: int, episodes: int, reward_samples: int
     raw = agent.infer_z(next_obs, rewards, normalise=False)
     z = agent.infer_z(next_obs, rewards, normalise=True)
     returns = evaluate(env, agent, FixedSkill(z), episodes)
-    return dict(task=task, objective=snap["objective"], snapshot_frame=snap["frame"], reward_samples=n,
-                mean_reward_rho=float(rewards.mean()), z_norm=float(np.linalg.norm(raw)),
-                returns=[float(r) for r in returns], mean=float(returns.mean()))
+    return dict(
+        task=task,
+        objective=snap["objective"],
+        snapshot_frame=snap["frame"],
+        reward_samples=n,
+        mean_reward_rho=float(rewards.mean()),
+        z_norm=float(np.linalg.norm(raw)),
+        returns=[float(r) for r in returns],
+        mean=float(returns.mean()),
+    )
 
 
 def zero_shot_table(snapshot, domain: str, seed: int, episodes: int, out_path=None) -> pd.DataFrame:
@@ -64,9 +74,17 @@ def zero_shot_table(snapshot, domain: str, seed: int, episodes: int, out_path=No
         zs = zero_shot(snap, task, seed, episodes)
         rnd = random_policy_returns(task, seed, episodes)
         for method, r in ((f"zero-shot {snap['objective']}", zs), ("random policy", rnd)):
-            rows.append(dict(task=task, method=method, seed=seed, episode_return=r["mean"],
-                             episodes=len(r["returns"]), z_norm=r.get("z_norm"),
-                             reward_samples=r.get("reward_samples")))
+            rows.append(
+                dict(
+                    task=task,
+                    method=method,
+                    seed=seed,
+                    episode_return=r["mean"],
+                    episodes=len(r["returns"]),
+                    z_norm=r.get("z_norm"),
+                    reward_samples=r.get("reward_samples"),
+                )
+            )
     table = pd.DataFrame(rows)
     if out_path is not None:
         write_table(table, out_path)

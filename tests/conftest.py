@@ -1,4 +1,5 @@
 """Shared fixtures: one tiny pretraining run that several tests fine-tune from."""
+
 import pytest
 import torch
 

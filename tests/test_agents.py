@@ -1,4 +1,5 @@
 """DDPG + DIAYN: targets, losses, noise, soft updates and the intrinsic reward on hand-built batches."""
+
 import math
 
 import pytest
@@ -20,9 +21,15 @@ def make_agent(diayn=False, **cfg):
 def batch(n=8):
     g = torch.Generator().manual_seed(1)
     meta = F.one_hot(torch.randint(0, SKILLS, (n,), generator=g), SKILLS).float()
-    return dict(obs=torch.randn(n, OBS, generator=g), action=torch.rand(n, ACT, generator=g) * 2 - 1,
-                reward=torch.rand(n, generator=g), discount=torch.full((n,), 0.97),
-                next_obs=torch.randn(n, OBS, generator=g), meta=meta, next_meta=meta)
+    return dict(
+        obs=torch.randn(n, OBS, generator=g),
+        action=torch.rand(n, ACT, generator=g) * 2 - 1,
+        reward=torch.rand(n, generator=g),
+        discount=torch.full((n,), 0.97),
+        next_obs=torch.randn(n, OBS, generator=g),
+        meta=meta,
+        next_meta=meta,
+    )
 
 
 def test_critic_target_is_reward_plus_discounted_min_of_target_twins():
@@ -34,8 +41,9 @@ def test_critic_target_is_reward_plus_discounted_min_of_target_twins():
         target = b["reward"][:, None] + b["discount"][:, None] * torch.min(tq1, tq2)
         q1, q2 = agent.critic(b["obs"], b["meta"], b["action"])
         want = F.mse_loss(q1, target) + F.mse_loss(q2, target)
-    m = agent.update_critic(b["obs"], b["action"], b["reward"][:, None], b["discount"][:, None], b["next_obs"],
-                            b["meta"], b["next_meta"])
+    m = agent.update_critic(
+        b["obs"], b["action"], b["reward"][:, None], b["discount"][:, None], b["next_obs"], b["meta"], b["next_meta"]
+    )
     assert float(m["critic_loss"]) == pytest.approx(float(want), rel=1e-5)
     assert float(m["target_q"]) == pytest.approx(float(target.mean()), rel=1e-5)
 
@@ -136,13 +144,16 @@ def test_networks_start_orthogonal_with_zero_bias():
     assert torch.count_nonzero(agent.actor.policy[0].bias) == 0
 
 
-@pytest.mark.parametrize("path, rel", [
-    # bf16 keeps 8 bits of mantissa (~4e-3 per rounding), accumulated over a few layers: 5e-2
-    (dict(precision="bf16"), 5e-2),
-    # the fused Adam kernel and the compiled losses do the same float32 arithmetic, reordered: 1e-4
-    (dict(fused_adam=True), 1e-4),
-    (dict(fused_adam=True, compile=True), 1e-4),
-])
+@pytest.mark.parametrize(
+    "path, rel",
+    [
+        # bf16 keeps 8 bits of mantissa (~4e-3 per rounding), accumulated over a few layers: 5e-2
+        (dict(precision="bf16"), 5e-2),
+        # the fused Adam kernel and the compiled losses do the same float32 arithmetic, reordered: 1e-4
+        (dict(fused_adam=True), 1e-4),
+        (dict(fused_adam=True, compile=True), 1e-4),
+    ],
+)
 def test_optimised_paths_match_the_plain_losses(path, rel):
     """The optimised paths give the plain fp32 path's losses on a fixed batch, over a few updates
     (so that the optimiser steps are compared too). A wrong path (a missing term, a wrong target)
@@ -161,10 +172,12 @@ def test_optimised_paths_match_the_plain_losses(path, rel):
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA graphs need a CUDA device")
 def test_graphed_update_gives_the_eager_updates():
     """Warm-up calls, the capturing call and replays each do exactly one update, the eager one."""
+
     def agent(graphed):
         torch.manual_seed(0)
         c = AgentConfig(hidden_dim=16, batch_size=8, skill_dim=SKILLS, stddev=0.0, cuda_graph=graphed)
         return DDPGAgent(OBS, ACT, c, meta_dim=SKILLS, diayn=True, device="cuda")
+
     eager, graphed = agent(False), agent(True)
     for step in range(7):  # 3 warm-up, 1 capture, 3 replays
         b = {k: v.cuda() for k, v in batch().items()}

@@ -1,4 +1,5 @@
 """The benchmark scripts refuse bad input up front, and learning.py's comparison runs end to end at tiny."""
+
 import dataclasses
 import json
 import sys
@@ -16,13 +17,16 @@ import optimisation_paths  # noqa: E402
 import update_throughput  # noqa: E402
 
 
-@pytest.mark.parametrize("main, argv, says", [
-    (bench.main, ["--paths", "plain,warp"], "unknown path 'warp'"),
-    (bench.main, ["--sizes", "huge"], "unknown size 'huge'"),
-    (learning.main, ["--paths", "warp"], "unknown path 'warp'"),
-    (learning.main, ["--profile", "huge"], "unknown profile 'huge'"),
-    (learning.main, ["--seeds", "3"], "at least two distinct seeds"),
-])
+@pytest.mark.parametrize(
+    "main, argv, says",
+    [
+        (bench.main, ["--paths", "plain,warp"], "unknown path 'warp'"),
+        (bench.main, ["--sizes", "huge"], "unknown size 'huge'"),
+        (learning.main, ["--paths", "warp"], "unknown path 'warp'"),
+        (learning.main, ["--profile", "huge"], "unknown profile 'huge'"),
+        (learning.main, ["--seeds", "3"], "at least two distinct seeds"),
+    ],
+)
 def test_bad_arguments_are_refused_with_the_valid_choices(main, argv, says, capsys):
     with pytest.raises((SystemExit, ValueError)) as e:
         main(argv + ["--out", "/nonexistent/never-written.json"])
@@ -38,8 +42,22 @@ def test_learning_without_a_snapshot_names_the_make_target(tmp_path, capsys):
 
 def test_learning_compares_each_path_with_plain(tiny_build, tmp_path):
     out = tmp_path / "learning.json"
-    result = learning.main(["--profile", "tiny", "--build", str(tiny_build), "--paths", "plain,optimised",
-                            "--seeds", "0,1", "--jobs", "2", "--out", str(out)])
+    result = learning.main(
+        [
+            "--profile",
+            "tiny",
+            "--build",
+            str(tiny_build),
+            "--paths",
+            "plain,optimised",
+            "--seeds",
+            "0,1",
+            "--jobs",
+            "2",
+            "--out",
+            str(out),
+        ]
+    )
     assert json.loads(out.read_text())["summary"] == result["summary"]
     runs = {(r["path"], r["seed"]): r["final_return"] for r in result["runs"]}
     assert set(runs) == {(p, s) for p in ("plain", "optimised") for s in (0, 1)}
@@ -68,13 +86,15 @@ def test_quick_bench_reports_every_figure(tmp_path):
     assert set(rows) == {(ph, p) for ph in ("pretrain", "finetune") for p in ("plain", "optimised")}
     for r in rows.values():
         assert r["flops_check_ok"] and r["ms_best"] <= r["ms_per_update"] and r["probe_gflops"] > 0
-        assert r["pct_bf16_peak"] == pytest.approx(100 * r["gflops_achieved"] / result["peak"]["bf16"]["peak_gflops"],
-                                                   abs=0.01)
+        assert r["pct_bf16_peak"] == pytest.approx(
+            100 * r["gflops_achieved"] / result["peak"]["bf16"]["peak_gflops"], abs=0.01
+        )
         assert r["matmuls"] > 0 and 0 < r["matmul_ms"] and r["gflops_ceiling"] > 0 and r["speedup_ceiling"] > 0
         assert r["matmul_share"] == pytest.approx(r["matmul_ms"] / r["ms_per_update"], abs=2e-3)
     assert {(r["phase"], r["hidden"], r["batch"]) for r in result["fixed_cost"]} == {
         ("pretrain", update_throughput.FIXED_COST_WIDTH, update_throughput.FIXED_COST_WIDTH),
-        ("finetune", update_throughput.FIXED_COST_WIDTH, update_throughput.FIXED_COST_WIDTH)}
+        ("finetune", update_throughput.FIXED_COST_WIDTH, update_throughput.FIXED_COST_WIDTH),
+    }
 
 
 @pytest.mark.parametrize("phase,matmuls", [("pretrain", 36), ("finetune", 28)])

@@ -13,6 +13,7 @@ Without /usr/bin/chromium and /usr/bin/chromedriver (apt-get install -y chromium
 the tests are skipped, unless PAPERLIB_REQUIRE_BROWSER=1 (CI), which makes them fail.
 PAPERLIB_BROWSER_TIMEOUT (seconds, default 600) bounds the run of one notebook.
 """
+
 from __future__ import annotations
 
 import json
@@ -63,6 +64,7 @@ def _require_browser() -> None:
 
 # --- JupyterLab server --------------------------------------------------------------------------
 
+
 @dataclass
 class Lab:
     url: str
@@ -71,8 +73,9 @@ class Lab:
     log: Path
 
     def api(self, path: str, method: str = "GET", timeout: float = 10):
-        req = urllib.request.Request(f"{self.url}{path}", method=method,
-                                     headers={"Authorization": f"token {self.token}"})
+        req = urllib.request.Request(
+            f"{self.url}{path}", method=method, headers={"Authorization": f"token {self.token}"}
+        )
         with urllib.request.urlopen(req, timeout=timeout) as r:
             body = r.read()
         return json.loads(body) if body else None
@@ -139,29 +142,46 @@ def lab(tmp_path_factory):
     root = base / "notebooks"
     # The notebooks' relative build_dir="build" then writes into this copy, never into the repository.
     shutil.copytree(REPO / "notebooks", root, ignore=shutil.ignore_patterns("build", ".ipynb_checkpoints"))
-    dirs = {k: base / k.lower() for k in ("JUPYTER_RUNTIME_DIR", "JUPYTER_CONFIG_DIR", "JUPYTER_DATA_DIR",
-                                          "JUPYTERLAB_SETTINGS_DIR", "JUPYTERLAB_WORKSPACES_DIR",
-                                          "IPYTHONDIR", "MPLCONFIGDIR")}
+    dirs = {
+        k: base / k.lower()
+        for k in (
+            "JUPYTER_RUNTIME_DIR",
+            "JUPYTER_CONFIG_DIR",
+            "JUPYTER_DATA_DIR",
+            "JUPYTERLAB_SETTINGS_DIR",
+            "JUPYTERLAB_WORKSPACES_DIR",
+            "IPYTHONDIR",
+            "MPLCONFIGDIR",
+        )
+    }
     for d in dirs.values():
         d.mkdir()
     # No news feed and no update check: nothing fetched from the internet, no toast over the notebook.
     settings = dirs["JUPYTERLAB_SETTINGS_DIR"] / "@jupyterlab" / "apputils-extension"
     settings.mkdir(parents=True)
     (settings / "notification.jupyterlab-settings").write_text(
-        json.dumps({"fetchNews": "false", "checkForUpdates": False}))
+        json.dumps({"fetchNews": "false", "checkForUpdates": False})
+    )
     token = secrets.token_hex(24)
-    env = {**os.environ, **{k: str(v) for k, v in dirs.items()}, "JUPYTER_TOKEN": token,
-           "PYTHONUNBUFFERED": "1"}
+    env = {**os.environ, **{k: str(v) for k, v in dirs.items()}, "JUPYTER_TOKEN": token, "PYTHONUNBUFFERED": "1"}
     env.setdefault("OMP_NUM_THREADS", "1")
     # A reader's kernel gets matplotlib's inline backend (ipykernel sets it only when MPLBACKEND is
     # unset): an MPLBACKEND=Agg from the caller's environment would hide every plot.
     env.pop("MPLBACKEND", None)
     port = _free_port()
-    cmd = [str(jupyter), "lab", "--no-browser", "--ip=127.0.0.1", f"--port={port}",
-           "--ServerApp.port_retries=0", f"--ServerApp.root_dir={root}",
-           # safety net should this process die without its finalizers (SIGKILL): the server goes too
-           "--ServerApp.shutdown_no_activity_timeout=3600",
-           "--MappingKernelManager.cull_idle_timeout=3600", "--MappingKernelManager.cull_interval=300"]
+    cmd = [
+        str(jupyter),
+        "lab",
+        "--no-browser",
+        "--ip=127.0.0.1",
+        f"--port={port}",
+        "--ServerApp.port_retries=0",
+        f"--ServerApp.root_dir={root}",
+        # safety net should this process die without its finalizers (SIGKILL): the server goes too
+        "--ServerApp.shutdown_no_activity_timeout=3600",
+        "--MappingKernelManager.cull_idle_timeout=3600",
+        "--MappingKernelManager.cull_interval=300",
+    ]
     if os.geteuid() == 0:
         cmd.append("--allow-root")
     log = base / "jupyter.log"
@@ -169,8 +189,15 @@ def lab(tmp_path_factory):
     repo_build = REPO / "notebooks" / "build"
     repo_build_existed = repo_build.exists()
     with open(log, "wb") as out:
-        proc = subprocess.Popen(cmd, cwd=root, env=env, stdin=subprocess.DEVNULL, stdout=out,
-                                stderr=subprocess.STDOUT, start_new_session=True)
+        proc = subprocess.Popen(
+            cmd,
+            cwd=root,
+            env=env,
+            stdin=subprocess.DEVNULL,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
     try:
         deadline = time.monotonic() + START_TIMEOUT
         while True:
@@ -181,8 +208,9 @@ def lab(tmp_path_factory):
                 break
             except (urllib.error.URLError, ConnectionError, OSError):
                 if time.monotonic() > deadline:
-                    pytest.fail(f"jupyter lab did not answer in {START_TIMEOUT:.0f} s:\n{lab.log_tail()}",
-                                pytrace=False)
+                    pytest.fail(
+                        f"jupyter lab did not answer in {START_TIMEOUT:.0f} s:\n{lab.log_tail()}", pytrace=False
+                    )
                 time.sleep(0.25)
         print(f"\nJupyterLab at {lab.url} (root {root}, log {log})")
         yield lab
@@ -192,6 +220,7 @@ def lab(tmp_path_factory):
 
 
 # --- browser ------------------------------------------------------------------------------------
+
 
 @pytest.fixture
 def browser(lab, tmp_path):
@@ -206,10 +235,20 @@ def browser(lab, tmp_path):
     profile = tmp_path / "chromium-profile"
     options = webdriver.ChromeOptions()
     options.binary_location = str(CHROMIUM)
-    for arg in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", f"--window-size={WINDOW[0]},{WINDOW[1]}",
-                f"--user-data-dir={profile}", "--no-first-run", "--no-default-browser-check",
-                "--disable-extensions", "--disable-background-networking", "--disable-sync",
-                "--disable-component-update", "--disable-features=Translate,MediaRouter,OptimizationHints"):
+    for arg in (
+        "--headless=new",
+        "--no-sandbox",
+        "--disable-dev-shm-usage",
+        f"--window-size={WINDOW[0]},{WINDOW[1]}",
+        f"--user-data-dir={profile}",
+        "--no-first-run",
+        "--no-default-browser-check",
+        "--disable-extensions",
+        "--disable-background-networking",
+        "--disable-sync",
+        "--disable-component-update",
+        "--disable-features=Translate,MediaRouter,OptimizationHints",
+    ):
         options.add_argument(arg)
     service = Service(executable_path=str(CHROMEDRIVER), log_output=str(tmp_path / "chromedriver.log"))
     with pytest.MonkeyPatch.context() as mp:
@@ -270,8 +309,11 @@ def _wait(driver, name, until, timeout, what):
         if until(state):
             return state
         time.sleep(0.5)
-    brief = {k: state.get(k) for k in ("ready", "dialog", "prompts", "status", "kernelName", "images", "stderr")} \
-        if state else state
+    brief = (
+        {k: state.get(k) for k in ("ready", "dialog", "prompts", "status", "kernelName", "images", "stderr")}
+        if state
+        else state
+    )
     pytest.fail(f"timed out after {timeout:.0f} s waiting for {what}; last state: {brief}", pytrace=False)
 
 
@@ -280,8 +322,10 @@ def _artefacts_on_failure(driver, lab, out: Path):
     try:
         yield
     except BaseException:
-        for what, save in (("screenshot", lambda p: driver.save_screenshot(str(p))),
-                           ("page", lambda p: p.write_text(driver.page_source))):
+        for what, save in (
+            ("screenshot", lambda p: driver.save_screenshot(str(p))),
+            ("page", lambda p: p.write_text(driver.page_source)),
+        ):
             path = out / ("failure.png" if what == "screenshot" else "failure.html")
             try:
                 save(path)
@@ -310,15 +354,27 @@ def _run_all_cells(driver) -> None:
     from selenium.webdriver.support.ui import WebDriverWait
 
     wait = WebDriverWait(driver, 30)
-    run_menu = wait.until(EC.element_to_be_clickable((By.XPATH,
-        "//*[@id='jp-MainMenu']//li[contains(@class,'lm-MenuBar-item')]"
-        "[.//*[contains(@class,'lm-MenuBar-itemLabel') and normalize-space()='Run']]")))
+    run_menu = wait.until(
+        EC.element_to_be_clickable(
+            (
+                By.XPATH,
+                "//*[@id='jp-MainMenu']//li[contains(@class,'lm-MenuBar-item')]"
+                "[.//*[contains(@class,'lm-MenuBar-itemLabel') and normalize-space()='Run']]",
+            )
+        )
+    )
     run_menu.click()
     # by its label: JupyterLab 4 wires the item to "runmenu:run-all", which runs notebook:run-all-cells
-    item = wait.until(EC.element_to_be_clickable((By.XPATH,
-        "//*[contains(@class,'lm-Menu-content')]/li[contains(@class,'lm-Menu-item')]"
-        "[not(contains(@class,'lm-mod-disabled'))]"
-        "[.//*[contains(@class,'lm-Menu-itemLabel') and normalize-space()='Run All Cells']]")))
+    item = wait.until(
+        EC.element_to_be_clickable(
+            (
+                By.XPATH,
+                "//*[contains(@class,'lm-Menu-content')]/li[contains(@class,'lm-Menu-item')]"
+                "[not(contains(@class,'lm-mod-disabled'))]"
+                "[.//*[contains(@class,'lm-Menu-itemLabel') and normalize-space()='Run All Cells']]",
+            )
+        )
+    )
     item.click()
 
 
@@ -342,11 +398,20 @@ def _read_notebook_as_a_reader(driver, lab: Lab, name: str, out: Path) -> dict:
         if s.get("dialog"):
             _choose_kernel_if_asked(driver, s["dialog"])
             return False
-        return (s["ready"] and len(s["prompts"]) == n_code and s["status"] == "idle"
-                and s["kernelName"] == KERNEL_DISPLAY_NAME)
+        return (
+            s["ready"]
+            and len(s["prompts"]) == n_code
+            and s["status"] == "idle"
+            and s["kernelName"] == KERNEL_DISPLAY_NAME
+        )
 
-    initial = _wait(driver, name, kernel_ready, START_TIMEOUT,
-                    f"{name} open with its {n_code} code cells and an idle kernel {KERNEL_DISPLAY_NAME!r}")
+    initial = _wait(
+        driver,
+        name,
+        kernel_ready,
+        START_TIMEOUT,
+        f"{name} open with its {n_code} code cells and an idle kernel {KERNEL_DISPLAY_NAME!r}",
+    )
     sessions = [s for s in lab.api("/api/sessions") if s["path"].endswith(name)]
     assert [s["kernel"]["name"] for s in sessions] == [KERNEL_NAME], sessions
     t_open = time.monotonic()
@@ -372,11 +437,13 @@ def _read_notebook_as_a_reader(driver, lab: Lab, name: str, out: Path) -> dict:
 
     state = _wait(driver, name, finished, RUN_TIMEOUT, f"every code cell of {name} to run")
     if state["errors"] or state["tracebacks"]:
-        pytest.fail(f"{name}: a cell failed:\n" + "\n---\n".join(state["errors"] + state["tracebacks"]),
-                    pytrace=False)
+        pytest.fail(f"{name}: a cell failed:\n" + "\n---\n".join(state["errors"] + state["tracebacks"]), pytrace=False)
     if not all(done_re.match(p) for p in state["prompts"]):
-        pytest.fail(f"{name}: Run All Cells stopped with cells not run: prompts {state['prompts']}; "
-                    f"stderr outputs: {state['stderr']}", pytrace=False)
+        pytest.fail(
+            f"{name}: Run All Cells stopped with cells not run: prompts {state['prompts']}; "
+            f"stderr outputs: {state['stderr']}",
+            pytrace=False,
+        )
     t_run = time.monotonic()
     # data: URLs decode asynchronously: give the images a moment
     state = _wait(driver, name, lambda s: all(i["complete"] for i in s["images"]), 30, "images to load")
@@ -384,9 +451,11 @@ def _read_notebook_as_a_reader(driver, lab: Lab, name: str, out: Path) -> dict:
     shot = out / f"{Path(name).stem}.png"
     _screenshot_whole_notebook(driver, shot, state["scrollHeight"])
     print(f"\n{name}: screenshot {shot}")
-    print(f"{name}: opened + kernel ready {t_open - t0:.1f} s, Run All Cells {t_run - t_open:.1f} s, "
-          f"total {time.monotonic() - t0:.1f} s; prompts {state['prompts']}, images "
-          f"{[(i['width'], i['height']) for i in state['images']]}")
+    print(
+        f"{name}: opened + kernel ready {t_open - t0:.1f} s, Run All Cells {t_run - t_open:.1f} s, "
+        f"total {time.monotonic() - t0:.1f} s; prompts {state['prompts']}, images "
+        f"{[(i['width'], i['height']) for i in state['images']]}"
+    )
     return state
 
 
@@ -438,18 +507,45 @@ def test_report_page_shows_every_figure(browser, tmp_path):
     for r in experiments.get_figure_runs("figure-4.2", p):
         f = r.eval_table(build, p)
         f.parent.mkdir(parents=True, exist_ok=True)
-        pd.DataFrame([dict(phase="finetune", task=r.task, method=r.method, seed=r.seed, profile="tiny", frame=fr,
-                           episode_return=rng.uniform(0, 100)) for fr in (0, r.budget)]).to_csv(f, index=False)
-    pngs = [f for fid in ("figure-4.2", "table-3.1") for f in experiments.make_figure(fid, p, build) if f.suffix == ".png"]
+        pd.DataFrame(
+            [
+                dict(
+                    phase="finetune",
+                    task=r.task,
+                    method=r.method,
+                    seed=r.seed,
+                    profile="tiny",
+                    frame=fr,
+                    episode_return=rng.uniform(0, 100),
+                )
+                for fr in (0, r.budget)
+            ]
+        ).to_csv(f, index=False)
+    pngs = [
+        f for fid in ("figure-4.2", "table-3.1") for f in experiments.make_figure(fid, p, build) if f.suffix == ".png"
+    ]
     env = {k: v for k, v in os.environ.items() if not k.startswith("MAKE")}
-    r = subprocess.run(["make", "--no-print-directory", "report", "PROFILE=tiny", f"BUILD={build}",
-                        f"VENV={Path(sys.executable).parent.parent}"], cwd=REPO, env=env, capture_output=True,
-                       text=True, timeout=300)
+    r = subprocess.run(
+        [
+            "make",
+            "--no-print-directory",
+            "report",
+            "PROFILE=tiny",
+            f"BUILD={build}",
+            f"VENV={Path(sys.executable).parent.parent}",
+        ],
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     page = build / "tiny" / "report" / "index.html"
     browser.get(page.as_uri())
     images = browser.execute_script(
-        "return [...document.images].map(i => [i.complete, i.naturalWidth, i.naturalHeight]);")
+        "return [...document.images].map(i => [i.complete, i.naturalWidth, i.naturalHeight]);"
+    )
     browser.save_screenshot(str(tmp_path / "report.png"))
     print(f"\nreport: {page}, screenshot {tmp_path / 'report.png'}, images {images}")
     assert len(images) == len(pngs) == 1

@@ -1,4 +1,5 @@
 """The profiles are well-formed data: what the DAG and the loop assume of every one of them."""
+
 import pytest
 
 from paperlib.config import PROFILES, get_profile

@@ -1,4 +1,5 @@
 """Method B: NCE and FB recover the exact ratios of a tabular MDP; positivity, linear z_r, recomputed rewards, end to end."""
+
 import dataclasses
 
 import numpy as np
@@ -55,7 +56,7 @@ def test_tabular_mdp_exact_quantities_are_consistent():
     assert np.allclose(occ.sum(-1), 1.0)  # a distribution over s'
     # brute force: Σ_t γ^t P(s_{t+1}) by powers
     P = np.einsum("sa,sat->st", pi, T)
-    brute = sum(GAMMA ** t * np.einsum("sat,tu->sau", T, np.linalg.matrix_power(P, t)) for t in range(200))
+    brute = sum(GAMMA**t * np.einsum("sat,tu->sau", T, np.linalg.matrix_power(P, t)) for t in range(200))
     assert np.allclose(brute, succ, atol=1e-9)
 
 
@@ -222,7 +223,7 @@ def test_z_r_is_linear_in_the_reward_and_normalised(objective):
     states = rng.standard_normal((300, 7)).astype(np.float32)
     r1, r2, a, b = rng.random(300), rng.random(300), 2.5, -0.7
     for center in (True, False):
-        z = lambda r: agent.infer_z(states, r, normalise=False, center=center)  # noqa: E731
+        z = lambda r, center=center: agent.infer_z(states, r, normalise=False, center=center)  # noqa: E731
         assert np.allclose(z(a * r1 + b * r2), a * z(r1) + b * z(r2), rtol=1e-4, atol=1e-6)
         zn = agent.infer_z(states, r1, center=center)
         assert np.linalg.norm(zn) == pytest.approx(np.sqrt(6), rel=1e-5)
@@ -239,12 +240,19 @@ def test_nce_update_uses_the_stored_z_and_actor_leaves_psi_alone():
     cfg = ContrastiveConfig(objective="nce", z_dim=4, hidden_dim=16, batch_size=8)
     agent = CA.ContrastiveAgent(5, 2, cfg)
     g = torch.Generator().manual_seed(1)
-    batch = dict(obs=torch.randn(8, 5, generator=g), action=torch.rand(8, 2, generator=g) * 2 - 1,
-                 meta=networks.sphere_normalise(torch.randn(8, 4, generator=g)), future_obs=torch.randn(8, 5, generator=g),
-                 rho_obs=torch.randn(8, 5, generator=g))
+    batch = dict(
+        obs=torch.randn(8, 5, generator=g),
+        action=torch.rand(8, 2, generator=g) * 2 - 1,
+        meta=networks.sphere_normalise(torch.randn(8, 4, generator=g)),
+        future_obs=torch.randn(8, 5, generator=g),
+        rho_obs=torch.randn(8, 5, generator=g),
+    )
     with torch.no_grad():
-        want, _ = C.nce_loss(agent.log_psi(batch["obs"], batch["action"], batch["meta"])[0],
-                             agent.backward_net(batch["future_obs"]), agent.backward_net(batch["rho_obs"]))
+        want, _ = C.nce_loss(
+            agent.log_psi(batch["obs"], batch["action"], batch["meta"])[0],
+            agent.backward_net(batch["future_obs"]),
+            agent.backward_net(batch["rho_obs"]),
+        )
     m = agent.update(batch)
     assert float(m["nce_loss"]) == pytest.approx(float(want), rel=1e-5)
     psi_before = [p.clone() for p in agent.forward_net.parameters()]
@@ -322,7 +330,9 @@ def test_tiny_pretraining_and_zero_shot(tiny_contrastive, objective):
     assert curve["method"].iloc[0] == f"contrastive_{objective}"
     metrics = pd.read_csv(out / "metrics.csv")
     assert metrics["frame"].min() >= p.seed_frames
-    assert {"nce_loss", "f_rho_mean"} <= set(metrics) if objective == "nce" else {"fb_loss", "ortho_loss"} <= set(metrics)
+    assert (
+        {"nce_loss", "f_rho_mean"} <= set(metrics) if objective == "nce" else {"fb_loss", "ortho_loss"} <= set(metrics)
+    )
     assert json.loads((out / "run.json").read_text())["frames_per_second"] > 0
 
     res = ZS.zero_shot(out / f"snapshot_{p.pretrain_frames}.pt", "walker_run", 0, episodes=1, reward_samples=200)
@@ -360,8 +370,15 @@ def test_bf16_updates_are_finite(objective):
     buf = ReplayBuffer(200, 5, 2, 4)
     rng = np.random.default_rng(0)
     for t in range(200):
-        buf.add(rng.standard_normal(5), rng.uniform(-1, 1, 2), 0.0, 1.0, rng.standard_normal(5),
-                networks.sphere_normalise(torch.randn(1, 4))[0].numpy(), last=t % 50 == 49)
+        buf.add(
+            rng.standard_normal(5),
+            rng.uniform(-1, 1, 2),
+            0.0,
+            1.0,
+            rng.standard_normal(5),
+            networks.sphere_normalise(torch.randn(1, 4))[0].numpy(),
+            last=t % 50 == 49,
+        )
     for _ in range(3):
         metrics = agent.learn(buf, rng)
     assert all(torch.isfinite(v) and v.dtype == torch.float32 for v in metrics.values())

@@ -1,4 +1,5 @@
 """The tiny DAG end to end through make and papermill, into a temporary build folder."""
+
 import hashlib
 import json
 import os
@@ -19,8 +20,9 @@ pytestmark = pytest.mark.dag
 
 def make(*args, timeout=1500):
     env = {k: v for k, v in os.environ.items() if not k.startswith("MAKE")}  # not the outer make's flags
-    return subprocess.run(["make", "--no-print-directory", *args], cwd=ROOT, capture_output=True, text=True,
-                          timeout=timeout, env=env)
+    return subprocess.run(
+        ["make", "--no-print-directory", *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout, env=env
+    )
 
 
 def published():
@@ -44,7 +46,7 @@ def test_figure_4_2_and_its_eval_tables(tiny_dag):
     assert (tiny_dag / "figures" / "figure-4.2.pdf").exists()
     curves = pd.read_csv(tiny_dag / "figures" / "figure-4.2_curves.csv")
     assert set(curves["method"]) == set(METHODS)
-    for (method, seed), g in curves.groupby(["method", "seed"]):
+    for (method, _seed), g in curves.groupby(["method", "seed"]):
         assert g["frame"].tolist() == list(range(0, p.finetune_frames + 1, p.eval_every)), method
         assert g["episode_return"].notna().all()
         assert (g["task"] == "walker_run").all() and (g["profile"] == "tiny").all()
@@ -66,8 +68,7 @@ def test_twelve_task_table_and_figure(tiny_dag):
 
 def test_contrastive_zero_shot_figure(tiny_dag):
     rows = pd.read_csv(tiny_dag / "figures" / "figure-contrastive_returns.csv")
-    assert set(rows["method"]) == {"zero-shot nce", "zero-shot fb", "random policy",
-                                   "same, fine-tuned 1000 frames"}
+    assert set(rows["method"]) == {"zero-shot nce", "zero-shot fb", "random policy", "same, fine-tuned 1000 frames"}
     assert set(rows["task"]) == {"walker_flip", "walker_run", "walker_stand", "walker_walk"}
     assert rows["episode_return"].notna().all()
 
@@ -92,7 +93,9 @@ def _image_outputs(nb_path: Path) -> int:
 def test_executed_notebooks_carry_their_plots_and_the_project_kernel(tiny_dag):
     # plots.py once forced the Agg backend on import, which left every executed notebook without images
     pretrain_nb = tiny_dag / "pretrain" / "walker" / "seed0" / "pretrain.ipynb"
-    finetune_nb = tiny_dag / "finetune" / "walker_run" / "same" / "frames1000" / "seed0" / "finetune.ipynb"
+    finetune_nb = (
+        tiny_dag / "finetune" / "walker_run" / "same" / "pretrain1000" / "frames1000" / "seed0" / "finetune.ipynb"
+    )
     assert _image_outputs(pretrain_nb) >= 2  # the training diagnostics and the per-skill trajectories
     assert _image_outputs(finetune_nb) == 1  # the return curve
     assert _image_outputs(tiny_dag / "figures" / "figure-4.2.ipynb") == 1

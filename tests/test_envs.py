@@ -28,13 +28,20 @@ def _state_with(env, edit):
 
 # ------------------------------------------------------------------ registry / API
 
+
 def test_registry():
     assert envs.DOMAINS == ("walker", "quadruped", "jaco")
     assert len(envs.TASKS) == 12
     assert {d: sum(v == d for v in envs.TASKS.values()) for d in envs.DOMAINS} == {
-        "walker": 4, "quadruped": 4, "jaco": 4}
-    assert envs.PRETRAIN_TASK == {"walker": "walker_stand", "quadruped": "quadruped_walk",
-                                  "jaco": "jaco_reach_top_left"}
+        "walker": 4,
+        "quadruped": 4,
+        "jaco": 4,
+    }
+    assert envs.PRETRAIN_TASK == {
+        "walker": "walker_stand",
+        "quadruped": "quadruped_walk",
+        "jaco": "jaco_reach_top_left",
+    }
     assert envs.EPISODE_LENGTH == {"walker": 1000, "quadruped": 1000, "jaco": 250}
     for task, domain in envs.TASKS.items():
         assert envs.domain_of(task) == domain and task.startswith(domain + "_")
@@ -55,8 +62,7 @@ def test_specs_and_full_episode(task):
     env = envs.make_env(task, seed=1)
     d = envs.domain_of(task)
     assert (env.task, env.domain) == (task, d)
-    assert (env.obs_dim, env.action_dim, env.episode_length) == (OBS_DIM[d], ACT_DIM[d],
-                                                                 envs.EPISODE_LENGTH[d])
+    assert (env.obs_dim, env.action_dim, env.episode_length) == (OBS_DIM[d], ACT_DIM[d], envs.EPISODE_LENGTH[d])
     ospec, aspec = env.observation_spec(), env.action_spec()
     assert isinstance(ospec, dm_env.specs.Array) and ospec.shape == (OBS_DIM[d],)
     assert ospec.dtype == np.float32
@@ -93,6 +99,7 @@ def test_actions_rescaled_to_actuator_bounds(task):
 
 # ------------------------------------------------------------------ rewards from states
 
+
 @pytest.mark.parametrize("task", ALL_TASKS)
 def test_reward_of_states_matches_step_rewards(task):
     env = envs.make_env(task, seed=3)
@@ -101,7 +108,7 @@ def test_reward_of_states_matches_step_rewards(task):
         # Drop the prop right next to the tool-centre point so the rewards are not all ~0.
         tcp = env.physics.bind(env._base.task.hand.tool_center_point).xpos.copy()
         adr = env.physics.model.jnt_qposadr[env.physics.model.jnt_type == mujoco.mjtJoint.mjJNT_FREE]
-        env.physics.data.qpos[adr[0]:adr[0] + 3] = tcp + [0.03, 0.0, 0.0]
+        env.physics.data.qpos[adr[0] : adr[0] + 3] = tcp + [0.03, 0.0, 0.0]
         env.physics.forward()
     rewards, states = [], []
     for a in _random_actions(env, 25, seed=4):
@@ -140,6 +147,7 @@ def test_walker_flip_reward_by_hand():
             p.data.qpos[:] = 0.0  # upright, torso at its default height 1.3 >= 1.2
             p.data.qvel[:] = 0.0
             p.named.data.qvel["rooty"] = spin
+
         return edit
 
     # Angular momentum about y is linear in the pitch rate; measure the factor.
@@ -164,6 +172,7 @@ def test_quadruped_stand_reward_by_hand():
         def edit(p):
             p.named.data.qpos["root"][:3] = (0.0, 0.0, 1.0)
             p.named.data.qpos["root"][3:] = quat
+
         return edit
 
     c = np.cos(np.pi / 4)
@@ -184,19 +193,24 @@ def test_quadruped_jump_reward_by_hand():
         def edit(p):
             p.named.data.qpos["root"][:3] = (0.0, 0.0, com_height - offset)
             p.named.data.qpos["root"][3:] = quat
+
         return edit
 
-    states = np.stack([_state_with(env, at(1.5)), _state_with(env, at(0.6)),
-                       _state_with(env, at(1.5, (0, 1, 0, 0)))])
+    states = np.stack([_state_with(env, at(1.5)), _state_with(env, at(0.6)), _state_with(env, at(1.5, (0, 1, 0, 0)))])
     got = env.reward_of_states(states)
     # upright * tolerance: 1 above 1.0; linear to 0.5 at 0: at 0.6 -> 1 - 0.5 * 0.4 = 0.8.
     np.testing.assert_allclose(got, [1.0, 0.8, 0.0], atol=1e-6)
 
 
-@pytest.mark.parametrize("task,xy", [("jaco_reach_top_left", (-0.09, 0.09)),
-                                     ("jaco_reach_top_right", (0.09, 0.09)),
-                                     ("jaco_reach_bottom_left", (-0.09, -0.09)),
-                                     ("jaco_reach_bottom_right", (0.09, -0.09))])
+@pytest.mark.parametrize(
+    "task,xy",
+    [
+        ("jaco_reach_top_left", (-0.09, 0.09)),
+        ("jaco_reach_top_right", (0.09, 0.09)),
+        ("jaco_reach_bottom_left", (-0.09, -0.09)),
+        ("jaco_reach_bottom_right", (0.09, -0.09)),
+    ],
+)
 def test_jaco_target_placement_and_reward_by_hand(task, xy):
     env = envs.make_env(task, seed=2)
     env.reset()
@@ -209,13 +223,18 @@ def test_jaco_target_placement_and_reward_by_hand(task, xy):
 
     def prop_at(pos):
         def edit(p):
-            p.data.qpos[adr:adr + 3] = pos
+            p.data.qpos[adr : adr + 3] = pos
+
         return edit
 
-    states = np.stack([_state_with(env, prop_at(tcp)),                  # on the tcp
-                       _state_with(env, prop_at(tcp + [0.03, 0, 0])),   # inside the 0.05 radius
-                       _state_with(env, prop_at(tcp + [0.1, 0, 0])),    # one margin outside
-                       _state_with(env, prop_at((0.5, 0.5, 0.0)))])     # far away
+    states = np.stack(
+        [
+            _state_with(env, prop_at(tcp)),  # on the tcp
+            _state_with(env, prop_at(tcp + [0.03, 0, 0])),  # inside the 0.05 radius
+            _state_with(env, prop_at(tcp + [0.1, 0, 0])),  # one margin outside
+            _state_with(env, prop_at((0.5, 0.5, 0.0))),
+        ]
+    )  # far away
     got = env.reward_of_states(states)
     # gaussian tolerance: 1 within 0.05, value_at_margin 0.1 at distance 0.05 + 0.05.
     np.testing.assert_allclose(got, [1.0, 1.0, 0.1, 0.0], atol=1e-6)
@@ -232,6 +251,7 @@ def test_jaco_target_rotation_is_random():
 
 
 # ------------------------------------------------------------------ determinism
+
 
 @pytest.mark.parametrize("task", ["walker_run", "quadruped_stand", "jaco_reach_top_left"])
 def test_seed_determinism(task):

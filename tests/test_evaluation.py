@@ -1,4 +1,5 @@
 """The 12-task evaluation: normalisation, table A.1 against the paper's data file, rliable aggregates."""
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -9,14 +10,22 @@ from paperlib.envs import TASKS
 
 
 def fake_finals(value_of):
-    rows = [dict(task=t, method=m, seed=s, frame=1000, episode_return=value_of(t, m, s))
-            for t in TASKS for m in experiments.TWELVE_TASK_METHODS for s in (0, 1)]
+    rows = [
+        dict(task=t, method=m, seed=s, frame=1000, episode_return=value_of(t, m, s))
+        for t in TASKS
+        for m in experiments.TWELVE_TASK_METHODS
+        for s in (0, 1)
+    ]
     return pd.DataFrame(rows)
 
 
 def test_normalisation_divides_by_the_expert():
-    finals = pd.DataFrame([dict(task="walker_run", method="same", seed=0, episode_return=398.0),
-                           dict(task="jaco_reach_top_right", method="same", seed=0, episode_return=22.3)])
+    finals = pd.DataFrame(
+        [
+            dict(task="walker_run", method="same", seed=0, episode_return=398.0),
+            dict(task="jaco_reach_top_right", method="same", seed=0, episode_return=22.3),
+        ]
+    )
     norm = evaluation.normalised_finals(finals)
     assert norm["normalised"].tolist() == pytest.approx([398 / 796, 22.3 / 223])
     assert norm["domain"].tolist() == ["walker", "jaco"]
@@ -56,8 +65,20 @@ def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path):
     for r in experiments.get_figure_runs("table-A.1", profile):
         f = r.eval_table(tmp_path, profile)
         f.parent.mkdir(parents=True, exist_ok=True)
-        pd.DataFrame([dict(phase="finetune", task=r.task, method=r.method, seed=r.seed, profile="tiny", frame=fr,
-                           episode_return=rng.uniform(0, 100)) for fr in (0, r.budget)]).to_csv(f, index=False)
+        pd.DataFrame(
+            [
+                dict(
+                    phase="finetune",
+                    task=r.task,
+                    method=r.method,
+                    seed=r.seed,
+                    profile="tiny",
+                    frame=fr,
+                    episode_return=rng.uniform(0, 100),
+                )
+                for fr in (0, r.budget)
+            ]
+        ).to_csv(f, index=False)
     table = experiments.make_figure("table-A.1", profile, tmp_path)
     md = next(p for p in table if p.suffix == ".md").read_text()
     assert "profile=tiny" in md and "beats urlb_diayn on" in md and md.count("\n|") == 2 + 12  # header, rule, 12 rows
@@ -72,8 +93,14 @@ def test_figure_4_2_verdict_weighs_each_claim_of_the_thesis():
     from paperlib import plots
 
     returns = {"same": (500, 510), "simple": (300, 700), "urlb_diayn": (200, 210), "ddpg": (250, 262)}
-    curves = pd.DataFrame([dict(task="walker_run", method=m, seed=s, frame=f, episode_return=v if f else 0.0)
-                           for m, vs in returns.items() for s, v in enumerate(vs) for f in (0, 100)])
+    curves = pd.DataFrame(
+        [
+            dict(task="walker_run", method=m, seed=s, frame=f, episode_return=v if f else 0.0)
+            for m, vs in returns.items()
+            for s, v in enumerate(vs)
+            for f in (0, 100)
+        ]
+    )
     text = plots.verdict_4_2(plots.final_stats(curves), get_profile("small"))
     assert text.index("same 505 ± 5") < text.index("simple 500 ± 200") < text.index("ddpg 256 ± 6")
     assert "- same > urlb_diayn: **agrees**" in text  # 300 apart, s.e. about 7

@@ -1,4 +1,5 @@
 """Table 3.1's methods: heads on the simplex, which losses reach them, and how each one starts."""
+
 import numpy as np
 import pytest
 import torch
@@ -21,9 +22,15 @@ def agent_for(method, hidden=16):
 def batch(meta_dim, n=8):
     g = torch.Generator().manual_seed(1)
     meta = torch.zeros(n, meta_dim)
-    return dict(obs=torch.randn(n, OBS, generator=g), action=torch.rand(n, ACT, generator=g) * 2 - 1,
-                reward=torch.rand(n, generator=g), discount=torch.ones(n), next_obs=torch.randn(n, OBS, generator=g),
-                meta=meta, next_meta=meta)
+    return dict(
+        obs=torch.randn(n, OBS, generator=g),
+        action=torch.rand(n, ACT, generator=g) * 2 - 1,
+        reward=torch.rand(n, generator=g),
+        discount=torch.ones(n),
+        next_obs=torch.randn(n, OBS, generator=g),
+        meta=meta,
+        next_meta=meta,
+    )
 
 
 @pytest.mark.parametrize("method", ["same", "simple", "scratch_ctrl", "diayn_ctrl"])
@@ -48,8 +55,9 @@ def test_head_learns_from_the_actor_loss_only(method, param):
     b = batch(0)
     p = dict(agent.head.named_parameters())[param]
     before = p.detach().clone()
-    agent.update_critic(b["obs"], b["action"], b["reward"][:, None], b["discount"][:, None], b["next_obs"],
-                        b["meta"], b["next_meta"])
+    agent.update_critic(
+        b["obs"], b["action"], b["reward"][:, None], b["discount"][:, None], b["next_obs"], b["meta"], b["next_meta"]
+    )
     assert torch.equal(p, before), "a critic step must not move the skill head"
     agent.update_actor(b["obs"], b["meta"])
     assert not torch.equal(p, before), "the actor loss must reach the skill head"
@@ -91,7 +99,9 @@ class FakeEnv:
 def test_orig_diayn_picks_the_skill_with_the_best_return(monkeypatch):
     returns = np.arange(16.0)
     returns[11] = 99.0  # skill 11 is best
-    monkeypatch.setattr(training, "evaluate", lambda env, agent, schedule, episodes: np.array([returns[schedule.fixed.argmax()]]))
+    monkeypatch.setattr(
+        training, "evaluate", lambda env, agent, schedule, episodes: np.array([returns[schedule.fixed.argmax()]])
+    )
     run = training.Run("finetune", "walker_run", "orig_diayn", 0, get_profile("tiny"), 100, None)
     assert training.select_best_skill(None, FakeEnv(), 16, 2, run) == 11
     sel = run.info["skill_selection"]

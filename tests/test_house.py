@@ -1,5 +1,5 @@
 """Where things live: no import circles, a method is one registry entry, and results know when they are stale."""
-import ast
+
 import dataclasses
 import json
 import os
@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from paperlib import checkpoint, envs, experiments, fingerprint, methods, paths, runs, training
+from paperlib import checkpoint, envs, experiments, fingerprint, methods, training
 from paperlib.config import get_profile
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -22,7 +22,7 @@ def test_paperlib_has_no_import_circle():
     assert "networks" in graph and not graph["networks"], "the shared networks import no other module"
 
     def visit(m, path):
-        assert m not in path, "import circle: " + " -> ".join([*path[path.index(m):], m])
+        assert m not in path, "import circle: " + " -> ".join([*path[path.index(m) :], m])
         for n in sorted(graph.get(m, ())):
             visit(n, [*path, m])
 
@@ -32,14 +32,23 @@ def test_paperlib_has_no_import_circle():
 
 def test_a_new_method_is_one_registry_entry_and_fine_tunes(walker_snapshot, tmp_path):
     # a throw-away method: the sequential DIAYN skill choice with the `same` head
-    m = methods.Method("half_same", "Half (test)", "fusion", "test", "actor, critic",
-                       skills=methods.ResampledSkill(), head=methods.uniform_mix, start_from=methods.urlb_start)
+    m = methods.Method(
+        "half_same",
+        "Half (test)",
+        "fusion",
+        "test",
+        "actor, critic",
+        skills=methods.ResampledSkill(),
+        head=methods.uniform_mix,
+        start_from=methods.urlb_start,
+    )
     methods.register(m)
     try:
         with pytest.raises(ValueError, match="already registered"):
             methods.register(m)
-        curve = training.finetune("walker_run", "half_same", 0, "tiny", tmp_path, snapshot=walker_snapshot,
-                                  frames=400, progress=False)
+        curve = training.finetune(
+            "walker_run", "half_same", 0, "tiny", tmp_path, snapshot=walker_snapshot, frames=400, progress=False
+        )
         assert curve["frame"].tolist() == [0, 400] and curve["episode_return"].notna().all()
         run = json.loads((tmp_path / "run.json").read_text())
         assert run["fingerprint"]["settings"]["method"]["name"] == "half_same"
@@ -69,11 +78,13 @@ def test_a_checkpoint_from_other_settings_is_refused_and_kept(tmp_path):
     p = get_profile("tiny")
     algorithm = training.DIAYN()
     agent = algorithm.make_agent(envs.make_env("walker_stand", 0), p)
-    fp = training.run_fingerprint(training.pretrain_settings(dataclasses.replace(p, seed_frames=100), algorithm),
-                                  algorithm.code_modules)
+    fp = training.run_fingerprint(
+        training.pretrain_settings(dataclasses.replace(p, seed_frames=100), algorithm), algorithm.code_modules
+    )
     folder = tmp_path / "run" / "checkpoints"
-    checkpoint.Checkpointer(folder, 1, 1).save(1000, dict(complete=True, frame=1000, fingerprint=fp,
-                                                          agent=checkpoint.agent_state(agent)))
+    checkpoint.Checkpointer(folder, 1, 1).save(
+        1000, dict(complete=True, frame=1000, fingerprint=fp, agent=checkpoint.agent_state(agent))
+    )
     with pytest.raises(RuntimeError, match=r"other settings or code.*seed_frames: 100 then, 200 now.*delete"):
         training.pretrain("walker", 0, p, tmp_path / "run", progress=False)
     assert list(folder.glob("ckpt_*.pt"))
@@ -105,9 +116,22 @@ def _make(repo: Path, *args):
     # The copy uses this environment as it is: its own stamp, newer than the copy's lock, so that make never
     # rebuilds (or re-installs paperlib into) the environment from the copy.
     stamp = repo / ".venv-stamp"  # made with the copy, before its runs
-    return subprocess.run(["make", "--no-print-directory", f"VENV={venv}", f"VENV_STAMP={stamp}", "PROFILE=tiny",
-                           f"BUILD={repo / 'build'}", *args], cwd=repo, capture_output=True, text=True, env=env,
-                          timeout=300)
+    return subprocess.run(
+        [
+            "make",
+            "--no-print-directory",
+            f"VENV={venv}",
+            f"VENV_STAMP={stamp}",
+            "PROFILE=tiny",
+            f"BUILD={repo / 'build'}",
+            *args,
+        ],
+        cwd=repo,
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
 
 
 def _fake_finished_build(repo: Path) -> None:
@@ -155,8 +179,10 @@ def test_make_reports_exactly_the_runs_a_change_makes_stale(tmp_path):
     edited = text[:tiny] + text[tiny:].replace("orig_diayn_select_episodes=1,", "orig_diayn_select_episodes=2,", 1)
     config.write_text(edited)
     assert _make(repo, "-q", "all").returncode != 0
-    assert _would_run(repo) == {"finetune/walker_run/orig_diayn/frames1000/seed0/finetune.ipynb",
-                                "figures/figure-4.2.ipynb"}
+    assert _would_run(repo) == {
+        "finetune/walker_run/orig_diayn/pretrain1000/frames1000/seed0/finetune.ipynb",
+        "figures/figure-4.2.ipynb",
+    }
     config.write_text(text)  # reverting the edit makes the build current again
     assert _would_run(repo) == set()
 

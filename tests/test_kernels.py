@@ -1,5 +1,6 @@
 """The DAG's kernels: many started at once never collide, one that dies before its first cell is retried
 once, and a stop to make's process group reaches a running run, which checkpoints and later continues."""
+
 import json
 import os
 import signal
@@ -24,9 +25,21 @@ def _env(**extra):
 
 
 def soak(build, kernels, rounds, **env):
-    return subprocess.run(["make", "--no-print-directory", "soak-kernels", f"SOAK_KERNELS={kernels}",
-                           f"SOAK_ROUNDS={rounds}", f"BUILD={build}"], cwd=ROOT, capture_output=True, text=True,
-                          timeout=900, env=_env(**env))
+    return subprocess.run(
+        [
+            "make",
+            "--no-print-directory",
+            "soak-kernels",
+            f"SOAK_KERNELS={kernels}",
+            f"SOAK_ROUNDS={rounds}",
+            f"BUILD={build}",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=900,
+        env=_env(**env),
+    )
 
 
 def test_kernels_started_together_never_collide(tmp_path):
@@ -44,8 +57,15 @@ def _kernelspec(folder: Path, script: str) -> dict:
     spec = folder / "kernels" / "paperlib"
     spec.mkdir(parents=True)
     (spec / "start.py").write_text(script)
-    (spec / "kernel.json").write_text(json.dumps({
-        "argv": [sys.executable, str(spec / "start.py"), "{connection_file}"], "display_name": "test", "language": "python"}))
+    (spec / "kernel.json").write_text(
+        json.dumps(
+            {
+                "argv": [sys.executable, str(spec / "start.py"), "{connection_file}"],
+                "display_name": "test",
+                "language": "python",
+            }
+        )
+    )
     return dict(JUPYTER_PATH=str(folder))
 
 
@@ -83,8 +103,9 @@ def test_a_stop_to_make_checkpoints_the_running_run_and_the_same_make_continues_
     tgt = runs.target(run, tmp_path, p)
     log = Path(f"{tgt}.log")
     cmd = ["make", "--no-print-directory", str(tgt), "PROFILE=tiny", f"BUILD={tmp_path}"]
-    make = subprocess.Popen(cmd, cwd=ROOT, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            start_new_session=True)  # its own process group, as a terminal gives it
+    make = subprocess.Popen(
+        cmd, cwd=ROOT, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True
+    )  # its own process group, as a terminal gives it
     deadline = time.monotonic() + 300
     while not (log.exists() and f"/{p.long_finetune_frames}" in log.read_text(errors="replace")):
         assert make.poll() is None and time.monotonic() < deadline, "the fine-tuning run never started training"

@@ -1,9 +1,9 @@
 """A long make as its user sees it: one line per run, a lock per run folder, and `make status`."""
+
 import fcntl
 import json
 import os
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -15,14 +15,20 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def _make(*args, **kw):
     env = {k: v for k, v in os.environ.items() if not k.startswith("MAKE")}
-    return subprocess.Popen(["make", "--no-print-directory", *args], cwd=ROOT, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, **kw)
+    return subprocess.Popen(
+        ["make", "--no-print-directory", *args],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        **kw,
+    )
 
 
 def test_two_makes_never_write_the_same_run(tmp_path):
     p = get_profile("tiny")
     run = runs.PretrainRun("walker", 0)
-    folder = run.folder(tmp_path, p)
     first = _make("pretrain-walker", "PROFILE=tiny", f"BUILD={tmp_path}")
     deadline = time.monotonic() + 120
     while launch.holder(runs.target(run, tmp_path, p)) is None:
@@ -35,7 +41,7 @@ def test_two_makes_never_write_the_same_run(tmp_path):
     assert launch.holder(runs.target(run, tmp_path, p)) is not None, "the running one is untouched"
     out1, _ = first.communicate(timeout=600)
     assert first.returncode == 0, out1
-    assert "[2/49] pretrain walker seed 0: started" in out1 and "fps" in out1.splitlines()[-1]
+    assert "[2/51] pretrain walker seed 0: started" in out1 and "fps" in out1.splitlines()[-1]
     assert runs.target(run, tmp_path, p).exists() and launch.holder(runs.target(run, tmp_path, p)) is None
 
 
@@ -78,7 +84,7 @@ def test_status_tells_done_running_interrupted_and_missing(tmp_path):
 
 def test_make_lab_starts_for_root_too():
     out, _ = _make("-n", "lab").communicate(timeout=60)
-    line = next(l for l in out.splitlines() if "jupyter lab" in l)
+    line = next(x for x in out.splitlines() if "jupyter lab" in x)
     assert ("--allow-root" in line) == (os.geteuid() == 0), line
 
 

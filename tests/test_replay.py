@@ -1,7 +1,7 @@
 """Replay buffer: n-step returns at episode ends, terminals, wrap-around, future-state sampling."""
+
 import numpy as np
 import pytest
-
 import torch
 
 from paperlib.replay import DeviceMirror, ReplayBuffer
@@ -14,8 +14,16 @@ def fill(buf, episodes, length, terminal_at=None):
     for e in range(episodes):
         for t in range(length):
             term = terminal_at is not None and t == terminal_at
-            buf.add(obs=[e, t], action=[t], reward=t + 1, discount=0.0 if term else 1.0, next_obs=[e, t + 1],
-                    meta=[e], physics=[e * 100 + t + 1], last=(t == length - 1) or term)
+            buf.add(
+                obs=[e, t],
+                action=[t],
+                reward=t + 1,
+                discount=0.0 if term else 1.0,
+                next_obs=[e, t + 1],
+                meta=[e],
+                physics=[e * 100 + t + 1],
+                last=(t == length - 1) or term,
+            )
             if term:
                 break
 
@@ -28,9 +36,9 @@ def test_nstep_inside_and_at_episode_end():
     for obs, r, d, nxt in zip(b["obs"], b["reward"], b["discount"], b["next_obs"]):
         e, t = int(obs[0]), int(obs[1])
         m = min(3, 5 - t)  # steps left in the episode
-        want = sum(GAMMA ** k * (t + 1 + k) for k in range(m))
+        want = sum(GAMMA**k * (t + 1 + k) for k in range(m))
         assert r == pytest.approx(want, rel=1e-5)
-        assert d == pytest.approx(GAMMA ** m)
+        assert d == pytest.approx(GAMMA**m)
         assert tuple(nxt) == (e, t + m)  # never crosses into the next episode
 
 
@@ -62,8 +70,9 @@ def test_wraparound_keeps_only_newest_and_stays_within_episodes():
     assert len(buf) == 7
     b = buf.sample(np.random.default_rng(1), 1000, nstep=3, gamma=GAMMA)
     seen = {(int(e), int(t)) for e, t in b["obs"]}
-    newest = {(e, t) for e in range(4) for t in range(4)} - {(e, t) for e in range(4) for t in range(4)
-                                                             if e * 4 + t < 16 - 7}
+    newest = {(e, t) for e in range(4) for t in range(4)} - {
+        (e, t) for e in range(4) for t in range(4) if e * 4 + t < 16 - 7
+    }
     assert seen == newest
     assert np.all(b["next_obs"][:, 0] == b["obs"][:, 0])
 
@@ -123,7 +132,7 @@ def test_device_mirror_tops_up_across_wraps_and_reloads():
     def same():
         mirror.top_up(buf)
         for k, t in mirror.arrays.items():
-            np.testing.assert_array_equal(t.numpy()[:len(buf)], getattr(buf, k)[:len(buf)], err_msg=k)
+            np.testing.assert_array_equal(t.numpy()[: len(buf)], getattr(buf, k)[: len(buf)], err_msg=k)
 
     fill(buf, 1, 5)
     same()

@@ -1,4 +1,5 @@
 """Interrupted runs resume exactly: SIGKILL and SIGTERM part-way, damaged checkpoints, unusable folders."""
+
 import signal
 import subprocess
 import sys
@@ -26,8 +27,9 @@ training.pretrain("walker", 0, p, sys.argv[1], progress=False)
 def start(out):
     # one thread in every process: the same arithmetic, hence bit-identical curves
     env = {"OMP_NUM_THREADS": "1", "PATH": "/usr/bin:/bin"}
-    return subprocess.Popen([sys.executable, "-c", RUNNER, str(out)], env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-c", RUNNER, str(out)], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
 
 
 def wait_for_checkpoint(proc, folder, timeout=120):
@@ -88,7 +90,8 @@ def test_a_checkpoint_of_another_agent_layout_is_refused_and_kept(tmp_path):
     """E.g. one written before the critic's twin heads became one layer: a clear error, nothing lost."""
     old = dict(modules={"critic.q1.0.weight": torch.zeros(4, 4)}, optimisers={})
     checkpoint.Checkpointer(tmp_path / "run" / "checkpoints", 1, 1).save(
-        1000, dict(complete=True, frame=1000, agent=old))
+        1000, dict(complete=True, frame=1000, agent=old)
+    )
     with pytest.raises(RuntimeError, match="does not fit this agent.*delete .*checkpoints to start this run afresh"):
         training.pretrain("walker", 0, "tiny", tmp_path / "run", progress=False)
     assert list((tmp_path / "run" / "checkpoints").glob("ckpt_*.pt"))

@@ -1,5 +1,7 @@
 """The training loop and its entry points: schedules, eval rows, snapshots, and errors before work."""
+
 import json
+import re
 
 import numpy as np
 import pandas as pd
@@ -26,6 +28,53 @@ def test_skill_resampled_every_50_steps_and_at_episode_start():
     assert NoSkill().episode_start().shape == (0,)
 
 
+class _Recorder:
+    """An `evaluate` agent and env in one: 120-step episodes (past two resample points), every meta recorded."""
+
+    episode_length = 120
+
+    def __init__(self):
+        self.seen, self.t = [], 0
+
+    def reset(self):
+        self.t = 0
+        return self._ts()
+
+    def step(self, action):
+        self.t += 1
+        return self._ts()
+
+    def _ts(self):
+        import dm_env
+
+        obs = np.zeros(3, np.float32)
+        return dm_env.termination(0.0, obs) if self.t >= self.episode_length else dm_env.transition(0.0, obs)
+
+    def act(self, obs, meta, explore):
+        self.seen[-1].append(int(meta.argmax()))
+        return np.zeros(1, np.float32)
+
+
+def test_urlb_diayn_is_evaluated_as_urlb_does_one_skill_per_evaluation_held_throughout():
+    from paperlib.methods import METHODS
+    from paperlib.rollouts import evaluate
+
+    train, held = METHODS["urlb_diayn"].skills.schedules(
+        16, 50, np.random.default_rng(0), np.random.default_rng(1), best_skill=None
+    )
+    rec = _Recorder()
+    for _ in range(20):
+        rec.seen.append([])
+        evaluate(rec, rec, held, episodes=3)
+    assert all(len(e) == 3 * rec.episode_length for e in rec.seen)
+    assert all(len(set(e)) == 1 for e in rec.seen), "one skill for every episode and step of an evaluation"
+    assert len({e[0] for e in rec.seen}) >= 6, "each evaluation draws its own skill"
+    # training keeps URLB's schedule: redrawn at episode start and every 50 steps
+    rec.seen = [[]]
+    evaluate(rec, rec, train, episodes=3)
+    assert len(set(rec.seen[0])) > 3
+
+
 def test_pretraining_writes_snapshots_eval_rows_and_diagnostics(tiny_build):
     p = get_profile("tiny")
     out = paths.pretrain_dir(tiny_build, "tiny", "walker", 0)
@@ -35,7 +84,9 @@ def test_pretraining_writes_snapshots_eval_rows_and_diagnostics(tiny_build):
         assert {"actor", "critic", "discriminator", "agent_config"} <= set(snap)
     curve = pd.read_csv(out / "eval.csv")
     assert curve["frame"].tolist() == list(range(0, p.pretrain_frames + 1, p.eval_every))
-    assert (curve[["phase", "task", "method", "profile"]].iloc[0] == ["pretrain", "walker_stand", "diayn", "tiny"]).all()
+    assert (
+        curve[["phase", "task", "method", "profile"]].iloc[0] == ["pretrain", "walker_stand", "diayn", "tiny"]
+    ).all()
     metrics = pd.read_csv(out / "metrics.csv")
     assert metrics["frame"].min() >= p.seed_frames  # no updates during the seed frames
     assert {"disc_acc", "intrinsic_reward", "critic_loss"} <= set(metrics.columns)
@@ -54,21 +105,35 @@ def test_finetune_eval_curve(tiny_build, walker_snapshot, method):
 
 
 def test_same_seed_same_curve(tiny_build, walker_snapshot):
-    a = training.finetune("walker_run", "urlb_diayn", 3, "tiny", tiny_build / "d1", snapshot=walker_snapshot,
-                          frames=600, progress=False)
-    b = training.finetune("walker_run", "urlb_diayn", 3, "tiny", tiny_build / "d2", snapshot=walker_snapshot,
-                          frames=600, progress=False)
+    a = training.finetune(
+        "walker_run", "urlb_diayn", 3, "tiny", tiny_build / "d1", snapshot=walker_snapshot, frames=600, progress=False
+    )
+    b = training.finetune(
+        "walker_run", "urlb_diayn", 3, "tiny", tiny_build / "d2", snapshot=walker_snapshot, frames=600, progress=False
+    )
     assert a["episode_return"].tolist() == b["episode_return"].tolist()
 
 
-@pytest.mark.parametrize("kwargs, match", [
-    (dict(task="walker_sprint"), "unknown task 'walker_sprint'.*walker_run"),
-    (dict(method="diayn_plus"), "unknown method 'diayn_plus'.*urlb_diayn"),
-    (dict(profile="huge"), "unknown profile 'huge'.*tiny, small, medium, paper"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(task="walker_sprint"), "unknown task 'walker_sprint'.*walker_run"),
+        (dict(method="diayn_plus"), "unknown method 'diayn_plus'.*urlb_diayn"),
+        (dict(profile="huge"), "unknown profile 'huge'.*tiny, small, medium, paper"),
+    ],
+)
 def test_bad_input_fails_before_any_work(tmp_path, kwargs, match):
-    args = dict(task="walker_run", method="urlb_diayn", seed=0, profile="tiny", out_dir=tmp_path / "out",
-                snapshot=tmp_path / "none.pt") | kwargs
+    args = (
+        dict(
+            task="walker_run",
+            method="urlb_diayn",
+            seed=0,
+            profile="tiny",
+            out_dir=tmp_path / "out",
+            snapshot=tmp_path / "none.pt",
+        )
+        | kwargs
+    )
     with pytest.raises(ValueError, match=match):
         training.finetune(**args)
     assert not (tmp_path / "out").exists()
@@ -114,3 +179,27 @@ def test_skill_distinctness_measures_the_spread_of_the_skills_end_states():
     assert d["spread_rootz"] == pytest.approx(1.5) and d["spread_rootx"] == pytest.approx(2.0)
     assert d["mean_pairwise_distance"] == pytest.approx(5.0)
     assert d["disc_acc_last_tenth"] == pytest.approx(0.6)
+
+
+@pytest.mark.parametrize(
+    "kwargs, says",
+    [
+        (
+            dict(frames=-5),
+            "frames must be a positive number of fine-tuning frames, or 0 for the profile's (1000 at tiny)",
+        ),
+        (
+            dict(snapshot_frame=700),
+            "profile 'tiny' has no snapshot at frame 700; its snapshots: 500, 1000 (or 0: the last)",
+        ),
+    ],
+)
+def test_bad_frame_numbers_are_refused_before_any_work_naming_the_valid_ones(kwargs, says):
+    from paperlib.runs import FinetuneRun
+
+    with pytest.raises(ValueError, match=re.escape(says)):
+        FinetuneRun.of("walker_run", "same", 0, "tiny", **kwargs)
+    with pytest.raises(ValueError, match="starts from scratch: it loads no snapshot"):
+        FinetuneRun.of("walker_run", "ddpg", 0, "tiny", snapshot_frame=500)
+    run = FinetuneRun.of("walker_run", "same", 0, "tiny", snapshot_frame=500)
+    assert "pretrain500" in str(run.folder("b", "tiny")) and "500-frame snapshot" in run.name

@@ -1,20 +1,21 @@
 """Checks for tests/slurm/test_dag_through_slurm.sh (standard library only).
 
-  check.py jobs --name NAME [--after JOBID] [--expect-completed N] [--expect-failed N]
-      The jobs of the test cluster, from its job-completion log read through `sacct --completion`
-      (jobcomp/filetxt; there is no slurmdbd). Counts the jobs called NAME with an id above JOBID by
-      final state, prints them and the most that ran at once, and asserts the expected counts.
-  check.py maxid
-      The highest job id in that log (0 when empty).
-  check.py notebooks [--whole] BUILD PROFILE
-      The number of executed notebooks under BUILD/PROFILE; asserts that no temporary notebook was
-      left behind and, with --whole (`make all`), that it equals the number of runs in dag.mk.
-  check.py samedag LOCAL SLURM PROFILE
-      The two builds' dag.mk equal but for the build folder (else the tree changed during the test).
-  check.py compare LOCAL SLURM PROFILE
-      Every eval.csv of the two builds equal on the columns frame and episode_return (as written,
-      exactly), and the same set of files in the figures folders.
+check.py jobs --name NAME [--after JOBID] [--expect-completed N] [--expect-failed N]
+    The jobs of the test cluster, from its job-completion log read through `sacct --completion`
+    (jobcomp/filetxt; there is no slurmdbd). Counts the jobs called NAME with an id above JOBID by
+    final state, prints them and the most that ran at once, and asserts the expected counts.
+check.py maxid
+    The highest job id in that log (0 when empty).
+check.py notebooks [--whole] BUILD PROFILE
+    The number of executed notebooks under BUILD/PROFILE; asserts that no temporary notebook was
+    left behind and, with --whole (`make all`), that it equals the number of runs in dag.mk.
+check.py samedag LOCAL SLURM PROFILE
+    The two builds' dag.mk equal but for the build folder (else the tree changed during the test).
+check.py compare LOCAL SLURM PROFILE
+    Every eval.csv of the two builds equal on the columns frame and episode_return (as written,
+    exactly), and the same set of files in the figures folders.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -35,8 +36,11 @@ def fail(msg: str) -> None:
 def sacct_jobs() -> list[dict]:
     # -c reads the job-completion log (JobCompLoc) instead of the accounting database
     fields = ["jobid", "jobname", "state", "exitcode", "start", "end"]
-    out = subprocess.run(["sacct", "--completion", "--noheader", "--parsable2", "--format=" + ",".join(fields)],
-                         capture_output=True, text=True)
+    out = subprocess.run(
+        ["sacct", "--completion", "--noheader", "--parsable2", "--format=" + ",".join(fields)],
+        capture_output=True,
+        text=True,
+    )
     if out.returncode != 0:
         fail(f"sacct --completion failed: {out.stderr.strip()}")
     jobs = []
@@ -68,9 +72,11 @@ def cmd_jobs(a) -> None:
     states: dict[str, int] = {}
     for j in jobs:
         states[j["state"]] = states.get(j["state"], 0) + 1
-    print(f"slurm jobs named {a.name} with id > {a.after}: {len(jobs)} "
-          f"({', '.join(f'{k} {v}' for k, v in sorted(states.items())) or 'none'}); "
-          f"at most {max_concurrency(jobs)} at once")
+    print(
+        f"slurm jobs named {a.name} with id > {a.after}: {len(jobs)} "
+        f"({', '.join(f'{k} {v}' for k, v in sorted(states.items())) or 'none'}); "
+        f"at most {max_concurrency(jobs)} at once"
+    )
     for j in jobs:
         if j["state"] != "COMPLETED":
             print(f"  job {j['jobid']}: {j['state']} exit {j['exitcode']}")
@@ -78,8 +84,11 @@ def cmd_jobs(a) -> None:
         fail(f"expected {a.expect_completed} COMPLETED jobs named {a.name}, found {states.get('COMPLETED', 0)}")
     if a.expect_failed is not None and states.get("FAILED", 0) != a.expect_failed:
         fail(f"expected {a.expect_failed} FAILED jobs named {a.name}, found {states.get('FAILED', 0)}")
-    if a.expect_completed is not None and a.expect_failed is not None and \
-            len(jobs) != a.expect_completed + a.expect_failed:
+    if (
+        a.expect_completed is not None
+        and a.expect_failed is not None
+        and len(jobs) != a.expect_completed + a.expect_failed
+    ):
         fail(f"unexpected jobs: {states}")
 
 
@@ -124,29 +133,39 @@ def read_eval(path: Path) -> list[tuple[str, ...]]:
 
 def cmd_compare(a) -> None:
     local, slurm = Path(a.local) / a.profile, Path(a.slurm) / a.profile
-    rel = lambda root, pattern: {p.relative_to(root) for p in root.rglob(pattern) if p.is_file()}
+
+    def rel(root, pattern):
+        return {p.relative_to(root) for p in root.rglob(pattern) if p.is_file()}
+
     evals_l, evals_s = rel(local, "eval.csv"), rel(slurm, "eval.csv")
     if not evals_l:
         fail(f"no eval.csv under {local}")
     if evals_l != evals_s:
-        fail(f"different eval.csv sets: only local {sorted(map(str, evals_l - evals_s))}, "
-             f"only slurm {sorted(map(str, evals_s - evals_l))}")
+        fail(
+            f"different eval.csv sets: only local {sorted(map(str, evals_l - evals_s))}, "
+            f"only slurm {sorted(map(str, evals_s - evals_l))}"
+        )
     rows = 0
     for r in sorted(evals_l):
         a_rows, b_rows = read_eval(local / r), read_eval(slurm / r)
         if a_rows != b_rows:
             diff = next(i for i, (x, y) in enumerate(zip(a_rows + [None], b_rows + [None])) if x != y)
-            fail(f"{r}: {EVAL_COLUMNS} differ from row {diff}: local {a_rows[diff:diff + 1]} "
-                 f"slurm {b_rows[diff:diff + 1]} ({len(a_rows)} vs {len(b_rows)} rows)")
+            fail(
+                f"{r}: {EVAL_COLUMNS} differ from row {diff}: local {a_rows[diff : diff + 1]} "
+                f"slurm {b_rows[diff : diff + 1]} ({len(a_rows)} vs {len(b_rows)} rows)"
+            )
         rows += len(a_rows)
     figs_l, figs_s = rel(local / "figures", "*"), rel(slurm / "figures", "*")
     if not figs_l:
         fail(f"no figure files under {local / 'figures'}")
     if figs_l != figs_s:
-        fail(f"different figure files: only local {sorted(map(str, figs_l - figs_s))}, "
-             f"only slurm {sorted(map(str, figs_s - figs_l))}")
-    print(f"{len(evals_l)} eval.csv equal on {'+'.join(EVAL_COLUMNS)} ({rows} rows); "
-          f"same {len(figs_l)} files in figures/")
+        fail(
+            f"different figure files: only local {sorted(map(str, figs_l - figs_s))}, "
+            f"only slurm {sorted(map(str, figs_s - figs_l))}"
+        )
+    print(
+        f"{len(evals_l)} eval.csv equal on {'+'.join(EVAL_COLUMNS)} ({rows} rows); same {len(figs_l)} files in figures/"
+    )
 
 
 def main() -> None:
@@ -168,8 +187,9 @@ def main() -> None:
         c.add_argument("slurm")
         c.add_argument("profile")
     a = ap.parse_args()
-    {"jobs": cmd_jobs, "maxid": cmd_maxid, "notebooks": cmd_notebooks, "samedag": cmd_samedag,
-     "compare": cmd_compare}[a.cmd](a)
+    {"jobs": cmd_jobs, "maxid": cmd_maxid, "notebooks": cmd_notebooks, "samedag": cmd_samedag, "compare": cmd_compare}[
+        a.cmd
+    ](a)
 
 
 if __name__ == "__main__":
