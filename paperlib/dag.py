@@ -142,14 +142,10 @@ def makefile(profile: Profile, build: str) -> str:
     for d in sorted({r.domain for r in runs if isinstance(r, PretrainRun)}):
         deps = " ".join(str(target(r, build, profile)) for r in runs if isinstance(r, PretrainRun) and r.domain == d)
         lines += [f".PHONY: pretrain-{d}", f"pretrain-{d}: {deps}", ""]
-    # a fingerprint file deleted with its run folder is written again (the run is then out of date)
-    lines += [
-        "FINGERPRINTS := " + " ".join(fingerprints),
-        "",
-        "$(FINGERPRINTS) &:",  # grouped: one recipe writes them all
-        f"\t$(PY) -m paperlib.dag --profile {profile.name} --build {build} --fingerprints-only",
-        "",
-    ]
+    # A deleted fingerprint file makes this file out of date; make remakes an included makefile before
+    # anything else, under -n too, and generating it writes every fingerprint file. So `make -n` lists
+    # exactly the runs that `make` then runs (a recipe writing the files would not run under -n).
+    lines += ["FINGERPRINTS := " + " ".join(fingerprints), "", "$(FINGERPRINTS):", "$(DAG_MK): $(FINGERPRINTS)", ""]
     lines += ["FIGURE_TARGETS := " + " ".join(figure_targets), ""]
     return "\n".join(lines)
 
@@ -184,7 +180,6 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--profile")
     ap.add_argument("--build", default="build")
-    ap.add_argument("--fingerprints-only", action="store_true", help="only (re)write the fingerprint files")
     ap.add_argument("--make-help", action="store_true", help="print `make help`")
     ap.add_argument("--update-readme", type=Path, help="rewrite the list of targets in this README")
     args = ap.parse_args(argv)
@@ -199,8 +194,7 @@ def main(argv=None) -> None:
     except ValueError as e:
         sys.exit(f"error: {e}")
     write_fingerprints(profile, args.build)
-    if not args.fingerprints_only:
-        sys.stdout.write(makefile(profile, args.build))
+    sys.stdout.write(makefile(profile, args.build))
 
 
 if __name__ == "__main__":

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from paperlib import checkpoint, envs, experiments, fingerprint, methods, training
+from paperlib import checkpoint, envs, experiments, fingerprint, methods, paths, runs, training
 from paperlib.config import get_profile
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -195,3 +195,30 @@ def test_make_reports_exactly_the_runs_a_change_makes_stale(tmp_path):
     training_py = repo / "paperlib" / "training.py"
     training_py.write_text(training_py.read_text() + "\n# a comment\n")
     assert _would_run(repo) == set()
+
+
+def test_make_n_after_a_deleted_fingerprint_file_lists_what_make_runs(tmp_path):
+    repo = _copy_of_the_repository(tmp_path)
+    _fake_finished_build(repo)
+    p = get_profile("tiny")
+    run = runs.FinetuneRun.of("walker_run", "same", 0, p)
+    fp = paths.fingerprint_file(run.folder(repo / "build", p))
+    tgt = runs.target(run, repo / "build", p)
+    made = paths.made_with_file(tgt.parent)
+    assert _make(repo, "-q", "all").returncode == 0  # the DAG's makefile and fingerprint files written
+
+    # the run was made with its current fingerprint: neither `make -n` nor `make` runs anything
+    fp.unlink()
+    assert _would_run(repo) == set() and fp.exists()
+    fp.unlink()
+    before = tgt.stat().st_mtime_ns
+    r = _make(repo, "all")
+    assert r.returncode == 0 and "paperlib.launch" not in r.stdout and "started" not in r.stdout, r.stdout
+    assert tgt.stat().st_mtime_ns == before and fp.exists()
+
+    # not made with it (its record gone): that run and the figures drawn from it, under -n as for real
+    made.unlink()
+    fp.unlink()
+    uses = {f"figures/{f.id}.ipynb" for f in experiments.FIGURES.values() if run in f.runs(p)}
+    assert _would_run(repo) == {str(tgt.relative_to(repo / "build" / "tiny")), *uses}
+    assert len(uses) >= 4
