@@ -183,3 +183,9 @@ status: $(VENV_STAMP)
 .PHONY: help
 help: $(VENV_STAMP)
 	@$(PY) -m paperlib.dag --make-help
+
+# A target nobody defined (`make figure-9`): say so and list the ones there are, as `make help` does.
+.DEFAULT:
+	@echo "error: no target '$@' (PROFILE=$(PROFILE)). The targets are:" >&2
+	@$(PY) -m paperlib.dag --make-help >&2
+	@exit 2

@@ -95,3 +95,11 @@ def test_make_runs_one_run_per_core_unless_told(tmp_path):
     assert f"-j{os.cpu_count()}" in out, out
     out, _ = _make("-f", str(mk), "-j1", "probe", "PROFILE=tiny", f"BUILD={tmp_path}").communicate(timeout=120)
     assert f"-j{os.cpu_count()}" not in out or os.cpu_count() == 1, out
+
+
+def test_an_unknown_target_is_named_and_the_targets_listed(tmp_path):
+    make = _make("figure-9", "PROFILE=tiny", f"BUILD={tmp_path}")
+    out, _ = make.communicate(timeout=120)
+    assert make.returncode != 0
+    assert "error: no target 'figure-9'" in out and "make figure-4.2" in out and "make table-A.1" in out, out
+    assert "No rule to make target" not in out
