@@ -182,23 +182,33 @@ def describe(profile: Profile, runs) -> str:
 
 
 def provenance_of(runs, build, profile: Profile) -> pd.DataFrame:
-    """One row per run: what made it (commit, settings digest) and how it went (seed, frames, wall time, fps, date)."""
+    """One row per run: what made it (commit, settings digest, an adoption over a verified code change) and how
+    it went (seed, frames, wall time, fps, date)."""
     rows = []
     for r in runs:
         folder = r.folder(build, profile)
-        run_json = folder / "run.json"
-        row = dict(run=r.name, state="done" if target(r, build, profile).exists() else "not built")
+        run_json, adopted = folder / "run.json", paths.adopted_file(folder)
+        row = dict(
+            run=r.name,
+            state="done" if target(r, build, profile).exists() else "not built",
+            seed=r.seed,
+            frames=r.frames(profile),
+        )
         if run_json.exists():
             info = json.loads(run_json.read_text())
             code = info.get("code") or {}
             row.update(
-                seed=info.get("seed"),
-                frames=info.get("frames"),
                 wall_min=round(info.get("train_seconds", 0) / 60, 1),
                 fps=info.get("frames_per_second"),
                 commit=(code.get("commit") or "?")[:10] + ("+dirty" if code.get("dirty") else ""),
                 finished=dt.datetime.fromtimestamp(run_json.stat().st_mtime).strftime("%Y-%m-%d %H:%M"),
                 settings=(info.get("fingerprint") or {}).get("digest", "not recorded"),
+            )
+        if adopted.exists():
+            last = json.loads(adopted.read_text())[-1]
+            row.update(
+                settings=last["new_digest"],
+                adopted=f"made at {last['from'][:10]}, adopted at {last['to'][:10]} ({last['check']['summary']})",
             )
         rows.append(row)
     return pd.DataFrame(rows)

@@ -51,3 +51,8 @@ def fingerprint_file(folder: str | Path) -> Path:
 def made_with_file(folder: str | Path) -> Path:
     """Written by a run when it finishes: the fingerprint of what made its result."""
     return Path(folder) / "made_with.json"
+
+
+def adopted_file(folder: str | Path) -> Path:
+    """Written by `make adopt`: each time the run's result was carried over a verified code change."""
+    return Path(folder) / "adopted.json"

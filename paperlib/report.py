@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import datetime as dt
+import tempfile
+from pathlib import Path
 
 import pandas as pd
 
 from . import evaluation, experiments
 from .config import Profile, get_profile
+
+REPOSITORY = Path(__file__).resolve().parents[1]
 
 
 def provenance(profile: str | Profile, build) -> pd.DataFrame:
@@ -25,6 +29,25 @@ def _paper_walker_run() -> str:
     )
 
 
+def where(build, profile: Profile) -> str:
+    """The profile's build folder as a reader of the page can use it: relative to the repository (no path
+    of the machine that made it)."""
+    folder = (Path(build) / profile.name).resolve()
+    try:
+        return str(folder.relative_to(REPOSITORY))
+    except ValueError:
+        return f"{folder.parent.name}/{folder.name} (a build folder outside the repository)"
+
+
+def _files_to_show(fig, profile: Profile, build) -> list[Path]:
+    """The figure's files; one that needs no runs (table 3.1) is drawn now if it was not built."""
+    files = [f for f in fig.files(build, profile) if f.exists()]
+    if not files and not fig.runs(profile):
+        folder = Path(tempfile.mkdtemp(prefix=f"report-{fig.id}-"))
+        files = fig.draw(experiments.figure_inputs(fig.id, profile, build), folder)
+    return files
+
+
 def show(profile: str | Profile, build) -> None:
     """Display the whole report in the notebook (nbconvert turns it into the page)."""
     from IPython.display import HTML, Image, Markdown, display
@@ -35,16 +58,17 @@ def show(profile: str | Profile, build) -> None:
     display(
         Markdown(
             f"# Results of the `{profile.name}` profile\n\n{profile.description}. Built "
-            f"{dt.datetime.now().strftime('%Y-%m-%d %H:%M')} from {build}/{profile.name}: {len(done)} of {len(prov)} runs done. "
+            f"{dt.datetime.now().strftime('%Y-%m-%d %H:%M')} from `{where(build, profile)}`: {len(done)} of "
+            f"{len(prov)} runs done. "
             f"Pretraining {profile.pretrain_frames:,} frames, fine-tuning {profile.finetune_frames:,} frames, seeds "
             f"{list(profile.seeds)}, networks of width {profile.agent.hidden_dim}."
         )
     )
     for fig in experiments.FIGURES.values():
         display(Markdown(f"## {fig.id}: {fig.title}" + (f"\n\n*The thesis:* {fig.thesis}." if fig.thesis else "")))
-        if fig.id in ("figure-4.2", "figure-4.3"):
+        if fig.id == "figure-4.2":  # Table A.1's values are at 100k fine-tuning frames: figure 4.2's length
             display(Markdown(_paper_walker_run()))
-        files = [f for f in fig.files(build, profile) if f.exists()]
+        files = _files_to_show(fig, profile, build)
         if not files:
             display(Markdown(f"*Not built for this profile* (`make {fig.id} PROFILE={profile.name}`)."))
         for f in files:
@@ -55,7 +79,8 @@ def show(profile: str | Profile, build) -> None:
     display(
         Markdown(
             "## Provenance of every run\n\ncommit: the code that trained it; settings: the digest of the "
-            "settings and code that shape its result (a changed digest means `make` re-runs it)."
+            "settings and code that shape its result (a changed digest means `make` re-runs it); adopted: the "
+            "commit whose code made it, when `make adopt` carried it over a change verified not to alter results."
         )
     )
     display(HTML(prov.to_html(index=False, na_rep="")))

@@ -494,7 +494,8 @@ def test_pretrain_notebook_runs_and_plots(reader):
 
 
 def test_report_page_shows_every_figure(browser, tmp_path):
-    """The report of a profile's results, opened from disk (no server): every figure's image loaded."""
+    """The report of a profile's results, opened from disk (no server): every figure's image loaded, no path of
+    the machine that made it, whole numbers as such, table 3.1 without runs, the paper's values where they belong."""
     import numpy as np
     import pandas as pd
     from selenium.webdriver.common.by import By
@@ -521,9 +522,8 @@ def test_report_page_shows_every_figure(browser, tmp_path):
                 for fr in (0, r.budget)
             ]
         ).to_csv(f, index=False)
-    pngs = [
-        f for fid in ("figure-4.2", "table-3.1") for f in experiments.make_figure(fid, p, build) if f.suffix == ".png"
-    ]
+        (f.parent / "run.json").write_text(json.dumps(dict(seed=r.seed, frames=r.budget, train_seconds=60.0)))
+    pngs = [f for f in experiments.make_figure("figure-4.2", p, build) if f.suffix == ".png"]  # table 3.1 unbuilt
     env = {k: v for k, v in os.environ.items() if not k.startswith("MAKE")}
     r = subprocess.run(
         [
@@ -552,3 +552,14 @@ def test_report_page_shows_every_figure(browser, tmp_path):
     assert all(done and w > 0 and h > 0 for done, w, h in images), images
     text = browser.find_element(By.TAG_NAME, "body").text
     assert "figure-4.2" in text and "Provenance of every run" in text and "Not built for this profile" in text
+    assert str(tmp_path) not in text and "build/tiny (a build folder outside the repository)" in text
+
+    def section(start: str, end: str) -> str:
+        return text.split(start, 1)[1].split(end, 1)[0]
+
+    assert "Table A.1, walker_run" in section("figure-4.2:", "figure-4.3:")
+    assert "Table A.1, walker_run" not in section("figure-4.3:", "figure-4.4:")
+    table_3_1 = section("table-3.1:", "figure-contrastive:")
+    assert "Not built" not in table_3_1 and "DIAYN (URLB)" in table_3_1 and "Same (ours)" in table_3_1
+    cells = [c.text for c in browser.find_elements(By.CSS_SELECTOR, "table.dataframe td")]
+    assert "1000" in cells and "1000.0" not in cells and "0.0" not in cells, cells[:40]
