@@ -79,7 +79,7 @@ $(DAG_MK): $(VENV_STAMP) $(wildcard paperlib/*.py)
 	@$(PY) -m paperlib.dag --profile $(PROFILE) --build $(BUILD) > $@.tmp && mv $@.tmp $@
 
 NO_DAG_GOALS := lock clean help status report venv test unit lab bench bench-learning test-slurm test-browser publish \
-  soak-kernels soak-round lint
+  soak-kernels soak-round lint adopt
 ifneq ($(filter-out $(NO_DAG_GOALS),$(or $(MAKECMDGOALS),all)),)
 include $(DAG_MK)
 endif
@@ -173,6 +173,13 @@ lab: $(VENV_STAMP)
 
 clean:
 	rm -rf $(BUILD)/$(PROFILE)
+
+# Finished runs made with FROM's code carried over to the current commit's, when a short run of each kind
+# involved gives bit-identical tables under both (paperlib/adopt.py); refused, changing nothing, otherwise.
+.PHONY: adopt
+adopt: $(VENV_STAMP)
+	@if [ -z "$(FROM)" ]; then echo "error: say which commit made the runs: make adopt PROFILE=... FROM=<commit>" >&2; exit 2; fi
+	@$(PY) -m paperlib.adopt --profile $(PROFILE) --build $(BUILD) --from $(FROM)
 
 # Each run of the profile: done / running (its latest frame) / interrupted (a checkpoint, no lock) / stale / missing.
 .PHONY: status

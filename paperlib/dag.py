@@ -21,13 +21,16 @@ VARIABLES = {
     "RUN_THREADS": "torch threads per run (default 1: runs go in parallel, one per core)",
     "LAUNCH": "prefix for each run: empty runs here, LAUNCH=slurm submits each run with srun",
     "SRUN_EXTRA": "extra srun options with LAUNCH=slurm (partition, account, ...)",
+    "FROM": "make adopt: the commit whose code made the runs being carried over",
 }
 TOOLS = {
     "all": "every figure and table of the profile",
     "status": "the profile's runs: done / running / interrupted / missing, and the time left",
+    "adopt": "FROM=<commit>: carry finished runs over a code change checked not to alter results",
     "report": "one HTML page with every figure and table of the profile and its provenance",
     "publish": "copy the profile's figures, tables and report into figures/, the profile in each name",
     "test": "unit tests + the tiny DAG end to end (the CI command)",
+    "lint": "ruff: the linter and the formatter's check; CITATION.cff validated by cffconvert",
     "test-browser": "JupyterLab in headless Chromium: the notebooks run and show their plots",
     "lab": "JupyterLab with the kernel 'Python (paperlib)'",
     "bench": "update and loop throughput (benchmarks/)",

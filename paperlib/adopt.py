@@ -1,0 +1,298 @@
+"""`make adopt`: finished runs carried over a code change that is checked not to alter results (the same
+eval and metrics tables, bit for bit, from the old and the new code on a short run of each kind involved)."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime as dt
+import hashlib
+import io
+import json
+import os
+import subprocess
+import sys
+import tarfile
+import tempfile
+from pathlib import Path
+
+import pandas as pd
+
+from . import fingerprint, paths
+from .config import Profile, get_profile
+from .results import write_json
+
+REPOSITORY = Path(__file__).resolve().parents[1]
+# The short configuration of a check: the profile's own agent (its widths, fused Adam, precision) and
+# run settings, with frame counts that take seconds. Two walker episodes; half of them with updates.
+SHORT = dict(
+    seed_frames=1_000,
+    pretrain_frames=2_000,
+    snapshot_frames=(1_000, 2_000),
+    finetune_frames=2_000,
+    long_finetune_frames=2_000,
+    eval_every=1_000,
+    eval_episodes=1,
+    orig_diayn_select_episodes=1,
+    replay_capacity=10_000,
+    checkpoint_every_frames=10**9,
+    checkpoint_every_seconds=1e9,
+)
+TIMING_COLUMNS = {"fps", "wall_s"}  # how long things took, never what was learned
+TABLES = ("metrics.csv", "eval.csv", "zero_shot.csv")  # training's own record first: it differs first
+
+
+class Refused(Exception):
+    """Adoption refused; nothing was changed."""
+
+
+def git(*args: str, cwd: Path = REPOSITORY) -> str:
+    r = subprocess.run(["git", "-C", str(cwd), *args], capture_output=True, text=True)
+    if r.returncode:
+        raise Refused(f"git {' '.join(args)}: {r.stderr.strip()}")
+    return r.stdout.strip()
+
+
+def export(commit: str, dst: Path) -> Path:
+    """The committed package at `commit` (paperlib, its data included), unpacked into `dst`."""
+    archive = subprocess.run(
+        ["git", "-C", str(REPOSITORY), "archive", "--format=tar", commit, "paperlib"], capture_output=True
+    )
+    if archive.returncode:
+        raise Refused(f"cannot read commit {commit}: {archive.stderr.decode().strip()}")
+    dst.mkdir(parents=True)
+    with tarfile.open(fileobj=io.BytesIO(archive.stdout)) as tar:
+        tar.extractall(dst, filter="data")
+    return dst
+
+
+# ---- run under one tree's code, in a process of its own -------------------------------------------
+_FINGERPRINTS = """
+import json, sys
+from paperlib import experiments
+from paperlib.config import get_profile
+p = get_profile(sys.argv[1])
+print(json.dumps({str(r.folder("", p)): r.fingerprint(p) for r in experiments.all_runs(p)}))
+"""
+
+_CHECK = """
+import dataclasses, json, sys
+import torch
+torch.set_num_threads(1)
+import paperlib
+from paperlib import runs
+from paperlib.config import get_profile
+spec = json.loads(sys.argv[1])
+base = get_profile(spec["profile"])
+p = dataclasses.replace(base, **spec["short"],
+                        contrastive=dataclasses.replace(base.contrastive, reward_samples=spec["reward_samples"]))
+kind, build = spec["kind"], spec["build"]
+if kind == "pretrain":
+    run = runs.PretrainRun(spec["domain"], 0)
+    run.execute(p, build, progress=False)
+elif kind == "finetune":
+    run = runs.FinetuneRun.of(spec["task"], spec["method"], 0, p)
+    run.execute(p, build, progress=False, pretrain_if_missing=True)
+else:
+    run = runs.ContrastiveRun(spec["domain"], spec["objective"], 0)
+    run.execute(p, build, progress=False)
+print(json.dumps(dict(folder=str(run.folder(build, p)), paperlib=paperlib.__file__)))
+"""
+
+
+def _python(tree: Path, script: str, *args: str) -> str:
+    env = {**os.environ, "PYTHONPATH": str(tree), "OMP_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
+    r = subprocess.run([sys.executable, "-c", script, *args], capture_output=True, text=True, env=env, cwd=tree)
+    if r.returncode:
+        raise Refused(f"the code of {tree.name} failed:\n{r.stderr[-3000:]}")
+    return r.stdout.strip().splitlines()[-1]
+
+
+@dataclasses.dataclass(frozen=True)
+class Check:
+    """One short run of a run kind (and domain, method or objective): what both codes must agree on."""
+
+    kind: str
+    domain: str
+    task: str = ""
+    method: str = ""
+    objective: str = ""
+
+    @property
+    def name(self) -> str:
+        return " ".join(x for x in (self.kind, self.task or self.domain, self.method, self.objective) if x)
+
+    def spec(self, profile: Profile, build: Path) -> str:
+        fields = {k: v for k, v in dataclasses.asdict(self).items() if v}
+        reward_samples = min(profile.contrastive.reward_samples, 1_000)
+        return json.dumps(
+            dict(**fields, profile=profile.name, short=SHORT, reward_samples=reward_samples, build=str(build))
+        )
+
+
+def check_of(run) -> Check:
+    """The check that covers `run`'s code path: its kind, domain and method (or objective)."""
+    from .envs import domain_of
+    from .runs import FinetuneRun, PretrainRun
+
+    if isinstance(run, PretrainRun):
+        return Check("pretrain", run.domain)
+    if isinstance(run, FinetuneRun):
+        return Check("finetune", domain_of(run.task), task=run.task, method=run.method)
+    return Check("contrastive", run.domain, objective=run.objective)
+
+
+def first_difference(a: pd.DataFrame, b: pd.DataFrame) -> str | None:
+    """'column X, row i: A then, B now' for the earliest row that differs and its first differing column
+    (timings aside), or None."""
+    a, b = (t.drop(columns=[c for c in t.columns if c in TIMING_COLUMNS]) for t in (a, b))
+    if list(a.columns) != list(b.columns):
+        return f"columns: {list(a.columns)} then, {list(b.columns)} now"
+    if len(a) != len(b):
+        return f"rows: {len(a)} then, {len(b)} now"
+    differs = ~((a == b) | (a.isna() & b.isna()))
+    if not differs.to_numpy().any():
+        return None
+    i = int(differs.any(axis=1).to_numpy().nonzero()[0][0])
+    col = differs.columns[differs.iloc[i].to_numpy()][0]
+    where = f"row {i}" + (f" (frame {a['frame'].iloc[i]})" if "frame" in a.columns else "")
+    return f"column {col}, {where}: {a[col].iloc[i]!r} then, {b[col].iloc[i]!r} now"
+
+
+def run_check(check: Check, profile: Profile, old_tree: Path, new_tree: Path, work: Path) -> dict:
+    """Run `check` under both codes, each in its own build folder under `work` (which checks share: a
+    fine-tuning check reuses its domain's short pretraining), and compare their tables; a Refused names
+    the first difference."""
+    folders = {}
+    for side, tree in (("old", old_tree), ("new", new_tree)):
+        out = json.loads(_python(tree, _CHECK, check.spec(profile, work / side)))
+        if not out["paperlib"].startswith(str(tree)):  # the other tree's code ran: the check would be void
+            raise Refused(f"the check of {check.name} imported paperlib from {out['paperlib']}, not {tree}")
+        folders[side] = Path(out["folder"])
+    digests = {}
+    for table in TABLES:
+        old, new = folders["old"] / table, folders["new"] / table
+        if not old.exists() and not new.exists():
+            continue
+        if not (old.exists() and new.exists()):
+            raise Refused(f"{check.name}: {table} is written by one code and not the other")
+        diff = first_difference(pd.read_csv(old), pd.read_csv(new))
+        if diff:
+            raise Refused(f"{check.name}: the short run's {table} differs between the two codes, {diff}")
+        digests[table] = hashlib.sha256(new.read_bytes()).hexdigest()[:16]
+    return dict(check=check.name, identical=sorted(digests), sha256=digests)
+
+
+def _without_method_code(settings: dict) -> dict:
+    """A run's settings less the source digests of its method's parts (those are code, checked by running)."""
+    s = dict(settings)
+    if isinstance(s.get("method"), dict):
+        s["method"] = s["method"].get("name")
+    return s
+
+
+def plan(profile: Profile, build: Path, old: dict, new: dict) -> tuple[list, list[str]]:
+    """The finished runs made with the old code (their record's digest is the old code's), and the reasons
+    to refuse (a settings change). Runs made with anything else are left as they are."""
+    from . import experiments
+    from .runs import target
+
+    adoptable, refusals = [], []
+    for run in experiments.all_runs(profile):
+        key = str(run.folder("", profile))
+        made = paths.made_with_file(run.folder(build, profile))
+        if key not in old or not made.exists() or not target(run, build, profile).exists():
+            continue
+        digest = json.loads(made.read_text()).get("digest")
+        if digest != old[key]["digest"] or digest == new[key]["digest"]:
+            continue
+        diff = fingerprint.differences(
+            _without_method_code(old[key]["settings"]), _without_method_code(new[key]["settings"])
+        )
+        if diff:
+            refusals.append(f"{run.name}: its settings changed ({'; '.join(diff)}); adoption is for code only")
+        else:
+            adoptable.append(run)
+    return adoptable, refusals
+
+
+def adopt(profile: Profile, build: Path, from_commit: str, log=print) -> list:
+    """Carry the finished runs made with `from_commit`'s code over to the current commit's, if every check
+    agrees bit for bit; otherwise raise Refused and change nothing. Returns the adopted runs."""
+    from . import dag
+    from .runs import target
+
+    head = git("rev-parse", "HEAD")
+    old_commit = git("rev-parse", "--verify", f"{from_commit}^{{commit}}")
+    if git("status", "--porcelain", "--untracked-files=no"):
+        raise Refused("the working tree has uncommitted changes: commit them first (adoption stamps a commit)")
+    if subprocess.run(["git", "-C", str(REPOSITORY), "merge-base", "--is-ancestor", old_commit, head]).returncode:
+        raise Refused(f"{from_commit} is not an ancestor of HEAD ({head[:10]}): adoption follows history forward")
+    with tempfile.TemporaryDirectory(prefix="paperlib-adopt-") as tmp:
+        old_tree, new_tree = export(old_commit, Path(tmp) / "old"), export(head, Path(tmp) / "new")
+        old_fp = json.loads(_python(old_tree, _FINGERPRINTS, profile.name))
+        new_fp = json.loads(_python(new_tree, _FINGERPRINTS, profile.name))
+        runs, refusals = plan(profile, build, old_fp, new_fp)
+        if refusals:
+            raise Refused("\n".join(refusals))
+        if not runs:
+            log(
+                f"no finished run of profile {profile.name} in {build} was made with {old_commit[:10]}'s code "
+                f"and is out of date: nothing to adopt"
+            )
+            return []
+        order = {"pretrain": 0, "contrastive": 1, "finetune": 2}  # fine-tuning checks reuse the pretraining
+        checks = sorted({check_of(r) for r in runs}, key=lambda c: (order[c.kind], c.name))
+        log(
+            f"{len(runs)} runs made with {old_commit[:10]}'s code; {len(checks)} checks, old code against new "
+            f"(profile {profile.name}'s agent, {SHORT['finetune_frames']} frames each):"
+        )
+        results = {}
+        for c in checks:
+            results[c] = run_check(c, profile, old_tree, new_tree, Path(tmp) / "checks")
+            log(f"  {c.name}: identical ({', '.join(results[c]['identical'])})")
+    when = dt.datetime.now().astimezone().isoformat(timespec="seconds")
+    for r in runs:
+        folder, key = r.folder(build, profile), str(r.folder("", profile))
+        c = results[check_of(r)]
+        entry = dict(
+            **{
+                "from": old_commit,
+                "to": head,
+                "date": when,
+                "old_digest": old_fp[key]["digest"],
+                "new_digest": new_fp[key]["digest"],
+            },
+            check=dict(summary=f"{c['check']} identical", configuration=SHORT, **c),
+        )
+        record = paths.adopted_file(folder)
+        history = json.loads(record.read_text()) if record.exists() else []
+        write_json([*history, entry], record)
+        write_json(new_fp[key], paths.made_with_file(folder))
+        # the fingerprint file: the new one, dated before the run's target, as a current run's is
+        fp_file = paths.fingerprint_file(folder)
+        fp_file.unlink(missing_ok=True)
+        dag.write_fingerprint(fp_file, new_fp[key], target(r, build, profile), paths.made_with_file(folder))
+    log(
+        f"adopted {len(runs)} runs: made with {old_commit[:10]}, now stamped as made with {head[:10]} "
+        f"(recorded in each run's {paths.adopted_file('').name})"
+    )
+    return runs
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--profile", required=True)
+    ap.add_argument("--build", default="build", type=Path)
+    ap.add_argument("--from", dest="from_commit", required=True, help="the commit whose code made the runs")
+    args = ap.parse_args(argv)
+    try:
+        adopt(get_profile(args.profile), args.build, args.from_commit)
+    except (Refused, ValueError) as e:
+        print(f"error: adoption refused; nothing was changed.\n{e}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,157 @@
+"""`make adopt`: finished runs carried over a refactor that a short run shows changes nothing, and refused,
+changing nothing, over a real change, a dirty tree or a commit that is not an ancestor."""
+
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.dag
+# the runs made "with the old code": a pretraining and two fine-tunings of walker (so three short checks)
+RUNS = """
+from paperlib import runs
+from paperlib.config import get_profile
+p = get_profile("tiny")
+RUNS = [runs.PretrainRun("walker", 0), runs.FinetuneRun.of("walker_run", "ddpg", 0, p),
+        runs.FinetuneRun.of("walker_run", "same", 0, p)]
+"""
+
+
+def _git(repo: Path, *args: str) -> str:
+    env = {
+        **os.environ,
+        "GIT_AUTHOR_NAME": "t",
+        "GIT_AUTHOR_EMAIL": "t@t",
+        "GIT_COMMITTER_NAME": "t",
+        "GIT_COMMITTER_EMAIL": "t@t",
+    }
+    return subprocess.run(
+        ["git", "-C", str(repo), *args], check=True, capture_output=True, text=True, env=env
+    ).stdout.strip()
+
+
+def _commit(repo: Path, message: str) -> str:
+    _git(repo, "add", "-A")
+    _git(repo, "commit", "-q", "-m", message)
+    return _git(repo, "rev-parse", "HEAD")
+
+
+@pytest.fixture
+def repo(tmp_path):
+    """A git repository holding a copy of the project, with three tiny runs 'finished' by its first commit."""
+    repo = tmp_path / "repo"
+    repo.mkdir()
+    for name in ("Makefile", "pyproject.toml", "environment.lock"):
+        shutil.copy2(ROOT / name, repo / name)
+        os.utime(repo / name, (0, 0))  # older than the stamp: make never rebuilds the environment from the copy
+    for name in ("paperlib", "notebooks"):
+        shutil.copytree(ROOT / name, repo / name, ignore=shutil.ignore_patterns("__pycache__"))
+    (repo / ".gitignore").write_text("build/\n.venv-stamp\n__pycache__/\n")
+    _git(repo, "init", "-q")
+    first = _commit(repo, "the code that made the runs")
+    (repo / ".venv-stamp").touch()
+    script = (
+        RUNS
+        + """
+import json
+from paperlib import paths
+for r in RUNS:
+    t = runs.target(r, "build", p)
+    t.parent.mkdir(parents=True, exist_ok=True)
+    t.write_text("{}")
+    paths.made_with_file(t.parent).write_text(json.dumps(r.fingerprint(p)))
+"""
+    )
+    subprocess.run([sys.executable, "-c", script], cwd=repo, check=True, timeout=120)
+    return repo, first
+
+
+def _make(repo: Path, *args):
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MAKE")}
+    return subprocess.run(
+        [
+            "make",
+            "--no-print-directory",
+            f"VENV={Path(sys.executable).parent.parent}",
+            f"VENV_STAMP={repo / '.venv-stamp'}",
+            "PROFILE=tiny",
+            f"BUILD={repo / 'build'}",
+            *args,
+        ],
+        cwd=repo,
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=900,
+    )
+
+
+def _targets(repo: Path) -> list[str]:
+    script = RUNS + "print(' '.join(str(runs.target(r, 'build', p)) for r in RUNS))"
+    out = subprocess.run([sys.executable, "-c", script], cwd=repo, check=True, capture_output=True, text=True)
+    return [str(repo / t) for t in out.stdout.split()]
+
+
+def _records(repo: Path) -> dict:
+    """What says what made each run (make itself rewrites the fingerprint files of what runs should be)."""
+    files = [p for pattern in ("made_with.json", "adopted.json") for p in (repo / "build").rglob(pattern)]
+    return {str(p.relative_to(repo)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(files)}
+
+
+def test_a_pure_refactor_is_adopted_and_make_is_then_up_to_date(repo):
+    repo, first = repo
+    assert _make(repo, "-q", *_targets(repo)).returncode == 0, "made with the first commit's code"
+    # a helper renamed and moved: the code's digest changes, what it computes does not
+    training = repo / "paperlib" / "training.py"
+    text = training.read_text()
+    start = text.index("def seed_everything(")
+    end = text.index("\ndef ", start + 1)
+    helper = text[start:end].rstrip() + "\n"
+    text = (text[:start] + text[end:].lstrip("\n")).replace("seed_everything(", "_seed_all(")
+    training.write_text(text + "\n\n" + helper.replace("def seed_everything(", "def _seed_all("))
+    second = _commit(repo, "rename and move a helper")
+    assert _make(repo, "-q", *_targets(repo)).returncode != 0, "a code change makes the runs stale"
+
+    r = _make(repo, "adopt", f"FROM={first[:8]}")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "pretrain walker: identical" in r.stdout and "finetune walker_run same: identical" in r.stdout
+    assert "adopted 3 runs" in r.stdout
+    assert _make(repo, "-q", *_targets(repo)).returncode == 0, "adopted runs are current"
+    for tgt in _targets(repo):
+        (entry,) = json.loads((Path(tgt).parent / "adopted.json").read_text())
+        assert entry["from"] == first and entry["to"] == second
+        assert "metrics.csv" in entry["check"]["identical"] and entry["check"]["configuration"]["finetune_frames"]
+
+
+def test_a_real_change_is_refused_and_nothing_changes(repo):
+    repo, first = repo
+    agents = repo / "paperlib" / "agents.py"
+    text = agents.read_text()
+    old = "loss = F.mse_loss(q1.float(), target) + F.mse_loss(q2.float(), target)"
+    assert old in text
+    agents.write_text(text.replace(old, old.replace("+ F.mse_loss", "+ 1.01 * F.mse_loss")))
+    before = _records(repo)
+
+    r = _make(repo, "adopt", f"FROM={first}")  # uncommitted: refused before anything runs
+    assert r.returncode != 0 and "uncommitted changes" in r.stderr
+    _commit(repo, "a constant in the critic's loss")
+    r = _make(repo, "adopt", "FROM=HEAD~1")
+    assert r.returncode != 0, r.stdout
+    assert "adoption refused; nothing was changed" in r.stderr
+    assert "the short run's metrics.csv differs between the two codes, column critic_loss" in r.stderr, r.stderr
+    assert _records(repo) == before
+    assert _make(repo, "-q", *_targets(repo)).returncode != 0
+
+    _git(repo, "checkout", "-q", "-b", "elsewhere", first)
+    (repo / "README").write_text("another line of history\n")
+    _commit(repo, "a side branch")
+    _git(repo, "checkout", "-q", "-")
+    r = _make(repo, "adopt", "FROM=elsewhere")
+    assert r.returncode != 0 and "is not an ancestor of HEAD" in r.stderr
+    assert _records(repo) == before
