@@ -4,14 +4,13 @@ changing nothing, over a real change, a dirty tree or a commit that is not an an
 import hashlib
 import json
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from repo_copy import copy_of_the_repository, make_in
 
-ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.dag
 # the runs made "with the old code": a pretraining and two fine-tunings of walker (so three short checks)
 RUNS = """
@@ -45,17 +44,10 @@ def _commit(repo: Path, message: str) -> str:
 @pytest.fixture
 def repo(tmp_path):
     """A git repository holding a copy of the project, with three tiny runs 'finished' by its first commit."""
-    repo = tmp_path / "repo"
-    repo.mkdir()
-    for name in ("Makefile", "pyproject.toml", "environment.lock"):
-        shutil.copy2(ROOT / name, repo / name)
-        os.utime(repo / name, (0, 0))  # older than the stamp: make never rebuilds the environment from the copy
-    for name in ("paperlib", "notebooks"):
-        shutil.copytree(ROOT / name, repo / name, ignore=shutil.ignore_patterns("__pycache__"))
+    repo = copy_of_the_repository(tmp_path)
     (repo / ".gitignore").write_text("build/\n.venv-stamp\n__pycache__/\n")
     _git(repo, "init", "-q")
     first = _commit(repo, "the code that made the runs")
-    (repo / ".venv-stamp").touch()
     script = (
         RUNS
         + """
@@ -73,23 +65,7 @@ for r in RUNS:
 
 
 def _make(repo: Path, *args):
-    env = {k: v for k, v in os.environ.items() if not k.startswith("MAKE")}
-    return subprocess.run(
-        [
-            "make",
-            "--no-print-directory",
-            f"VENV={Path(sys.executable).parent.parent}",
-            f"VENV_STAMP={repo / '.venv-stamp'}",
-            "PROFILE=tiny",
-            f"BUILD={repo / 'build'}",
-            *args,
-        ],
-        cwd=repo,
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=900,
-    )
+    return make_in(repo, *args, timeout=900)
 
 
 def _targets(repo: Path) -> list[str]:

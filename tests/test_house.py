@@ -2,14 +2,13 @@
 
 import dataclasses
 import json
-import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 import torch
+from repo_copy import copy_of_the_repository, make_in
 
 from paperlib import checkpoint, envs, experiments, fingerprint, methods, paths, runs, training
 from paperlib.config import get_profile
@@ -99,39 +98,7 @@ def test_the_readme_lists_the_targets_of_the_registry():
 
 
 # ---- make -q knows what is stale -------------------------------------------------------------
-def _copy_of_the_repository(dst: Path) -> Path:
-    for name in ("Makefile", "pyproject.toml", "environment.lock"):
-        shutil.copy2(ROOT / name, dst / name)
-    for name in ("pyproject.toml", "environment.lock"):  # older than the environment's stamp (see _make)
-        os.utime(dst / name, (0, 0))
-    (dst / ".venv-stamp").touch()
-    for name in ("paperlib", "notebooks"):
-        shutil.copytree(ROOT / name, dst / name, ignore=shutil.ignore_patterns("__pycache__"))
-    return dst
-
-
-def _make(repo: Path, *args):
-    env = {k: v for k, v in os.environ.items() if not k.startswith("MAKE")}
-    venv = Path(sys.executable).parent.parent
-    # The copy uses this environment as it is: its own stamp, newer than the copy's lock, so that make never
-    # rebuilds (or re-installs paperlib into) the environment from the copy.
-    stamp = repo / ".venv-stamp"  # made with the copy, before its runs
-    return subprocess.run(
-        [
-            "make",
-            "--no-print-directory",
-            f"VENV={venv}",
-            f"VENV_STAMP={stamp}",
-            "PROFILE=tiny",
-            f"BUILD={repo / 'build'}",
-            *args,
-        ],
-        cwd=repo,
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=300,
-    )
+_copy_of_the_repository, _make = copy_of_the_repository, make_in
 
 
 def _fake_finished_build(repo: Path) -> None:
