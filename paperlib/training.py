@@ -40,6 +40,11 @@ class Run:
     fingerprint: dict = field(default_factory=dict)  # run_fingerprint(): settings, code digest
     info: dict = field(default_factory=dict)
 
+    @property
+    def label(self) -> str:
+        """How its messages name it: 'finetune walker_run same seed 0'."""
+        return f"{self.phase} {self.task} {self.method} seed {self.seed}"
+
     def tags(self) -> dict:
         return dict(
             phase=self.phase,
@@ -100,7 +105,7 @@ def train(
             checkpoint.load_agent_state(agent, state["agent"])
         except (RuntimeError, KeyError, ValueError) as e:  # other layer names or shapes
             raise RuntimeError(
-                f"{run.phase} {run.task} {run.method} seed {run.seed}: the checkpoint in {ckpt.folder} (frame "
+                f"{run.label}: the checkpoint in {ckpt.folder} (frame "
                 f"{state['frame']}) does not fit this agent: it was written by another version of paperlib or "
                 f"another config ({type(e).__name__}: {' '.join(str(e).split())[:300]}). It is left as it is; delete "
                 f"{ckpt.folder} to start this run afresh."
@@ -114,7 +119,7 @@ def train(
                 if then.get("code", {}).get("modules", {}).get(m) != d
             ]
             raise RuntimeError(
-                f"{run.phase} {run.task} {run.method} seed {run.seed}: the checkpoint in {ckpt.folder} (frame "
+                f"{run.label}: the checkpoint in {ckpt.folder} (frame "
                 f"{state['frame']}) was written under other settings or code, and resuming would mix two versions in "
                 f"one result. Settings: {'; '.join(diff) or 'the same'}. Code changed in: {', '.join(changed) or 'none'}"
                 f". It is left as it is; delete {ckpt.folder} to start this run afresh."
@@ -197,7 +202,7 @@ def train(
                     bad = [k for k, v in row.items() if not math.isfinite(v)]
                     if bad:
                         raise FloatingPointError(
-                            f"{run.phase} {run.task} {run.method} seed {run.seed}: non-finite {', '.join(bad)} "
+                            f"{run.label}: non-finite {', '.join(bad)} "
                             f"at frame {frame}; stopped. Outputs already written in {run.out_dir} are kept."
                         )
                     logged.append(dict(frame=frame, fps=(frame + 1) / (time.perf_counter() - start), **row))
