@@ -104,3 +104,80 @@ def performance_profile(scores: dict, thresholds: np.ndarray, reps: int):
     from rliable import library as rly
 
     return rly.create_performance_profile(scores, thresholds, reps=reps)
+
+
+def _z(mean_a, se_a, mean_b, se_b) -> float:
+    se = float(np.hypot(se_a, se_b))
+    return (mean_a - mean_b) / se if se > 0 else float("nan")
+
+
+def _where(z: float) -> str:
+    return "no s.e. (one seed)" if np.isnan(z) else "above" if z > 2 else "below" if z < -2 else "level"
+
+
+def verdict_12_tasks(
+    table: pd.DataFrame, agg: pd.DataFrame, paper: pd.DataFrame, scale_note: str, a: str = "same", b: str = "urlb_diayn"
+) -> str:
+    """Table A.1 and figure 4.4 against the thesis, claim by claim: `a` against `b` per task in combined
+    standard errors, the rliable aggregates with their intervals, and each domain."""
+    rows = []
+    for _, r in table.iterrows():
+        z = _z(r[f"ours_{a}_mean"], r[f"ours_{a}_se"], r[f"ours_{b}_mean"], r[f"ours_{b}_se"])
+        rows.append(
+            dict(
+                domain=r["domain"], task=r["task"], diff=r[f"ours_{a}_mean"] - r[f"ours_{b}_mean"], z=z, where=_where(z)
+            )
+        )
+    per = pd.DataFrame(rows)
+    count = per["where"].value_counts()
+    n_above, n_below, n = int(count.get("above", 0)), int(count.get("below", 0)), len(per)
+    lines = [
+        f"**{a} against {b}, task by task** (final return, difference in combined standard errors over "
+        f"seeds; above or below: more than 2 s.e.):",
+        "",
+    ]
+    lines += [
+        f"- {r.task}: {r.diff:+.0f} ({'no s.e.' if np.isnan(r.z) else f'{r.z:+.1f} s.e.'}): {r.where}"
+        for r in per.itertuples()
+    ]
+    lines += [
+        "",
+        f"Over {n} tasks: {a} above {b} on {n_above}, level on {int(count.get('level', 0))}, below on "
+        f"{n_below}"
+        + (
+            f", without an s.e. on {int(count.get('no s.e. (one seed)', 0))}"
+            if count.get("no s.e. (one seed)", 0)
+            else ""
+        )
+        + ".",
+        "",
+    ]
+    lines += ["**Aggregates** (expert-normalised, rliable, 95% stratified-bootstrap intervals):", ""]
+    lines += [f"- {r.method} {r.metric}: {r.value:.2f} [{r.ci_low:.2f}, {r.ci_high:.2f}]" for r in agg.itertuples()]
+
+    def interval(m, metric):
+        row = agg[(agg["method"] == m) & (agg["metric"] == metric)].iloc[0]
+        return row["value"], row["ci_low"], row["ci_high"]
+
+    paper_mean = {m: float((paper[f"{m}_mean"] / paper["expert"]).mean()) for m in (a, b)}
+    va, la, ha = interval(a, "mean")
+    vb, lb, hb = interval(b, "mean")
+    seeds = int(table[[f"ours_{a}_seeds", f"ours_{b}_seeds"]].to_numpy().min())
+    mean_word = "cannot tell" if seeds < 2 else "agrees" if la > hb else "disagrees" if ha < lb else "cannot tell"
+    tasks_word = "agrees" if n_above == n else "disagrees" if n_below else "cannot tell"
+    lines += [
+        "",
+        "**Against the thesis** (Table A.1 and figure 4.4), one claim at a time:",
+        "",
+        f"- {a} beats {b} on 12 of 12 tasks: **{tasks_word}** ({a} above on {n_above}, below on {n_below} "
+        f"of {n}, by more than 2 s.e.)",
+        f"- expert-normalised mean {paper_mean[a]:.2f} ({a}) against {paper_mean[b]:.2f} ({b}): "
+        f"**{mean_word}** (here {va:.2f} [{la:.2f}, {ha:.2f}] against {vb:.2f} [{lb:.2f}, {hb:.2f}]; "
+        + ("'agrees' needs the intervals apart)" if seeds >= 2 else "one seed: no interval to tell them apart)"),
+    ]
+    for domain, d in per.groupby("domain"):
+        up, down = int((d["where"] == "above").sum()), int((d["where"] == "below").sum())
+        word = "agrees" if up == len(d) else "disagrees" if down else "cannot tell"
+        lines.append(f"- {domain}: {a} beats {b} on all {len(d)} tasks: **{word}** (above on {up}, below on {down})")
+    lines += ["", "Why a claim may not be told: " + scale_note]
+    return "\n".join(lines) + "\n"

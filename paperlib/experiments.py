@@ -107,7 +107,7 @@ FIGURES: dict[str, Figure] = {
             "Expert-normalised return on the 12 URLB tasks (thesis Fig. 4.4)",
             _runs_12_tasks,
             plots.figure_4_4,
-            (".png", ".pdf", "_normalised.csv", "_aggregates.csv"),
+            (".png", ".pdf", "_normalised.csv", "_aggregates.csv", "_provenance.csv"),
             "same above URLB's DIAYN on all 12 tasks",
         ),
         Figure(
@@ -115,7 +115,7 @@ FIGURES: dict[str, Figure] = {
             "Return after fine-tuning on the 12 tasks, beside the paper's (thesis Table A.1)",
             _runs_12_tasks,
             plots.table_a1,
-            (*_TABLE, "_full.csv", "_verdict.txt"),
+            (*_TABLE, "_full.csv", "_verdict.md", "_provenance.csv"),
             "same beats URLB's DIAYN on 12 of 12 tasks, URLB's best other method on 9",
         ),
         Figure(

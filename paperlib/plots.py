@@ -363,10 +363,14 @@ def table_a1(data: FigureInputs, folder: Path) -> list[Path]:
         f"Table A.1 reproduced: return after fine-tuning ({data.description}); paper values "
         f"(1e5 fine-tuning frames after 2e6 pretraining, 3 seeds) beside ours, mean ± s.e. over seeds. " + verdict
     )
+    norm = evaluation.normalised_finals(final_returns(data.curves), paper)
+    agg = evaluation.aggregates(evaluation.score_matrix(norm, data.methods), data.profile.bootstrap_reps)
+    claims = evaluation.verdict_12_tasks(t, agg, paper, _scale_note(data.profile))
     return [
         *_write_tables(t[shown], folder, data.figure_id, caption, "tab:twelve-tasks"),
         write_table(t, _out(folder, data.figure_id, "_full.csv")),
-        _write_text(_out(folder, data.figure_id, "_verdict.txt"), verdict + "\n"),
+        _write_text(_out(folder, data.figure_id, "_verdict.md"), f"{verdict}\n\n{claims}"),
+        write_table(data.provenance, _out(folder, data.figure_id, "_provenance.csv")),
     ]
 
 
@@ -427,6 +431,7 @@ def figure_4_4(data: FigureInputs, folder: Path) -> list[Path]:
         *_save(fig, folder, data.figure_id),
         write_table(norm, _out(folder, data.figure_id, "_normalised.csv")),
         write_table(agg, _out(folder, data.figure_id, "_aggregates.csv")),
+        write_table(data.provenance, _out(folder, data.figure_id, "_provenance.csv")),
     ]
 
 

@@ -59,7 +59,10 @@ def test_twelve_task_table_and_figure(tiny_dag):
     figs = tiny_dag / "figures"
     table = pd.read_csv(figs / "table-A.1_full.csv")
     assert len(table) == 12 and table["ours_same_seeds"].eq(1).all()
-    assert "beats urlb_diayn on" in (figs / "table-A.1_verdict.txt").read_text()
+    verdict = (figs / "table-A.1_verdict.md").read_text()
+    assert "beats urlb_diayn on" in verdict and "Against the thesis" in verdict and "IQM" in verdict
+    assert verdict.count("\n- walker_") == 4 and "- jaco: same beats urlb_diayn on all 4 tasks" in verdict
+    assert len(pd.read_csv(figs / "table-A.1_provenance.csv")) == len(pd.read_csv(figs / "figure-4.4_provenance.csv"))
     norm = pd.read_csv(figs / "figure-4.4_normalised.csv")
     assert len(norm) == 12 * 3  # tasks x methods x 1 seed
     assert np.allclose(norm["normalised"], norm["episode_return"] / norm["expert"], rtol=1e-12)

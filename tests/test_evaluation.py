@@ -109,3 +109,44 @@ def test_figure_4_2_verdict_weighs_each_claim_of_the_thesis():
     assert "- same > scratch_ctrl: not run" in text
     assert "urlb_diayn is below DDPG from scratch" in text
     assert "40x shorter" in text and "4x narrower" in text
+
+
+@pytest.mark.parametrize(
+    "reversed_task, words",
+    [
+        (
+            None,
+            [
+                "12 of 12 tasks: **agrees**",
+                "0.76 (same) against 0.42 (urlb_diayn): **agrees**",
+                "- walker: same beats urlb_diayn on all 4 tasks: **agrees**",
+            ],
+        ),
+        (
+            "quadruped_run",
+            [
+                "12 of 12 tasks: **disagrees**",
+                "- quadruped: same beats urlb_diayn on all 4 tasks: **disagrees**",
+                "- walker: same beats urlb_diayn on all 4 tasks: **agrees**",
+                "- quadruped_run: -",
+            ],
+        ),
+    ],
+)
+def test_twelve_task_verdict_weighs_each_claim_of_the_thesis(reversed_task, words):
+    paper = evaluation.paper_table()
+    expert = paper.set_index("task")["expert"]
+
+    def value(t, m, s):  # same at 0.8 of the expert, urlb_diayn at 0.3 (0.9 and 0.2 on the reversed task)
+        share = {"same": 0.8, "urlb_diayn": 0.3, "ddpg": 0.2}[m]
+        if t == reversed_task and m != "ddpg":
+            share = 1.1 - share
+        return expert[t] * (share + 0.01 * s)
+
+    finals = fake_finals(value)
+    table = evaluation.table_a1(finals, list(experiments.TWELVE_TASK_METHODS), paper)
+    norm = evaluation.normalised_finals(finals, paper)
+    agg = evaluation.aggregates(evaluation.score_matrix(norm, list(experiments.TWELVE_TASK_METHODS)), 200)
+    text = evaluation.verdict_12_tasks(table, agg, paper, "scale")
+    for w in words:
+        assert w in text, (w, text)
