@@ -263,7 +263,9 @@ def adopt(profile: Profile, build: Path, from_commit: str, log=print) -> list:
                 "old_digest": old_fp[key]["digest"],
                 "new_digest": new_fp[key]["digest"],
             },
-            check=dict(summary=f"{c['check']} identical", configuration=SHORT, **c),
+            check=dict(
+                summary=f"{c['check']} identical", configuration=SHORT, agent=dataclasses.asdict(profile.agent), **c
+            ),
         )
         record = paths.adopted_file(folder)
         history = json.loads(record.read_text()) if record.exists() else []
