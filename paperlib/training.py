@@ -98,6 +98,8 @@ def train(
     # the replay buffer dominates a checkpoint; KEEP of them plus one being written
     check_disk_space(run.out_dir, (checkpoint.KEEP + 1) * (replay.nbytes + 64 * 2**20))
     curve, logged, frame, elapsed = [], [], 0, 0.0
+    # the commit the run starts from (a resumed run keeps its first start's): HEAD may move while it runs
+    run.info.setdefault("code", code_version())
 
     state = ckpt.newest_valid(log=lambda m: print(m, flush=True))
     if state is not None:
@@ -242,7 +244,6 @@ def write_outputs(run: Run, curve: pd.DataFrame, logged: pd.DataFrame) -> None:
         dict(
             **run.tags(),
             frames=run.frames,
-            code=code_version(),
             fingerprint=run.fingerprint,
             profile_settings=run.profile.to_dict(),
             **run.info,

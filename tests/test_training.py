@@ -203,3 +203,18 @@ def test_bad_frame_numbers_are_refused_before_any_work_naming_the_valid_ones(kwa
         FinetuneRun.of("walker_run", "ddpg", 0, "tiny", snapshot_frame=500)
     run = FinetuneRun.of("walker_run", "same", 0, "tiny", snapshot_frame=500)
     assert "pretrain500" in str(run.folder("b", "tiny")) and "500-frame snapshot" in run.name
+
+
+def test_run_json_names_the_commit_the_run_started_from(tmp_path, monkeypatch):
+    # HEAD may move while a run trains (a commit in the checkout it runs from): the record is of its start
+    head = {"commit": "at-start"}
+    monkeypatch.setattr(training, "code_version", lambda: dict(commit=head["commit"], dirty=False))
+    evaluate = training.evaluate
+
+    def evaluate_while_head_moves(*args, **kwargs):
+        head["commit"] = "a later commit"
+        return evaluate(*args, **kwargs)
+
+    monkeypatch.setattr(training, "evaluate", evaluate_while_head_moves)
+    training.finetune("walker_run", "ddpg", 0, "tiny", tmp_path, progress=False)
+    assert json.loads((tmp_path / "run.json").read_text())["code"] == dict(commit="at-start", dirty=False)
