@@ -43,7 +43,8 @@ def set_rng_state(rng: np.random.Generator | None, state) -> None:
 class Checkpointer:
     """Writes `ckpt_<frame>.pt` into `folder` every `every_frames` frames or `every_seconds` seconds
     (checked at episode ends, where a run can be continued exactly), and when a stop was requested
-    by SIGTERM/SIGINT; finds the newest checkpoint that loads."""
+    by SIGTERM/SIGINT (or SIGUSR1: the launcher's stop, which srun delivers to every process of its job
+    step, this one included); finds the newest checkpoint that loads."""
 
     def __init__(self, folder: str | Path, every_frames: int, every_seconds: float):
         self.folder = Path(folder)
@@ -57,7 +58,7 @@ class Checkpointer:
         def request_stop(signum, _frame):
             self.stop_requested = signal.Signals(signum).name
 
-        for sig in (signal.SIGTERM, signal.SIGINT):
+        for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGUSR1):
             try:
                 self._previous[sig] = signal.signal(sig, request_stop)
             except ValueError:  # not the main thread: no handlers, periodic checkpoints still work

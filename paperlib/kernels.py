@@ -51,7 +51,7 @@ class PrivateKernelManager(AsyncKernelManager):
 
 
 class _Stop:
-    """The first SIGTERM/SIGINT papermill gets, passed on to its kernels as SIGINT (Jupyter's interrupt:
+    """The first SIGTERM/SIGINT/SIGUSR1 (the launcher's) papermill gets, passed on to its kernels as SIGINT (Jupyter's interrupt:
     a training loop checkpoints at its next episode end, other code gets KeyboardInterrupt). Kernels sit
     in sessions of their own, so a signal to make's process group never reaches them by itself."""
 
@@ -100,7 +100,7 @@ class Engine(NBClientEngine):
     ):
         kwargs = {k: v for k, v in kwargs.items() if k not in ("input_path", "timeout", "startup_timeout")}
         kwargs.setdefault("kernel_manager_class", PrivateKernelManager)
-        previous = {s: signal.signal(s, _Stop.handle) for s in (signal.SIGTERM, signal.SIGINT)}
+        previous = {s: signal.signal(s, _Stop.handle) for s in (signal.SIGTERM, signal.SIGINT, signal.SIGUSR1)}
         try:
             for attempt in (1, 2):
                 client = _Client(

@@ -75,15 +75,16 @@ def stopped_at(folder: Path) -> str:
 
 
 def run_passing_on_stops(command: list[str], out, lock) -> tuple[int, str | None]:
-    """Run `command` in a session of its own; the first SIGTERM/SIGINT here is passed on to it as SIGTERM
-    (srun forwards SIGTERM to its job; papermill passes it to the kernel) and the command is waited for.
-    The lock's file is handed down, so a command that outlives this process still holds the run."""
+    """Run `command` in a session of its own; the first SIGTERM/SIGINT here is passed on to it as SIGUSR1,
+    which papermill's engine takes as a stop (paperlib.kernels) and srun forwards to its job as it is (a
+    SIGTERM srun would turn into SIGKILL), and the command is waited for. The lock's file is handed down,
+    so a command that outlives this process still holds the run."""
     stop: list[str] = []
 
     def pass_on(signum, _frame):
         if not stop:
             stop.append(signal.Signals(signum).name)
-            proc.send_signal(signal.SIGTERM)
+            proc.send_signal(signal.SIGUSR1)
 
     proc = subprocess.Popen(
         command, stdout=out, stderr=subprocess.STDOUT, start_new_session=True, pass_fds=(lock.fileno(),)

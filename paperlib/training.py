@@ -66,7 +66,7 @@ def progress_bar(**kwargs):
 
 
 class RunInterrupted(KeyboardInterrupt):
-    """A stop asked for by SIGTERM/SIGINT, after a checkpoint was written: re-run to resume."""
+    """A stop asked for by SIGTERM/SIGINT/SIGUSR1, after a checkpoint was written: re-run to resume."""
 
 
 def train(

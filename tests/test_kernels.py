@@ -118,7 +118,7 @@ def test_a_stop_to_make_checkpoints_the_running_run_and_the_same_make_continues_
 
     again = subprocess.run(cmd, cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stdout[-3000:]
-    assert "pretrain" not in again.stdout  # the finished pretraining is not made again
+    assert "pretrain walker" not in again.stdout  # the finished pretraining is not made again
     assert "(frame 1000)" in log.read_text() and "resuming from" in log.read_text()
     curve = pd.read_csv(run.eval_table(tmp_path, p))
     assert curve["frame"].tolist() == list(range(0, p.long_finetune_frames + 1, p.eval_every))

@@ -119,6 +119,26 @@ echo "done in ${t_local}s: $n_local executed notebooks"
 step "outputs equal between the two builds"
 check compare "$TMP/local" "$TMP/slurm" $PROFILE
 
+step "a stop reaches a run through Slurm: SIGTERM to make's process group, a checkpoint, and make continues it"
+# figure 4.3's tiny run (1500 frames: its first episode ends inside it, at frame 1000), made again here
+stop_run=$TMP/slurm/$PROFILE/finetune/walker_run/same/pretrain1000/frames1500/seed0
+rm -rf "$stop_run"
+setsid make --no-print-directory PROFILE=$PROFILE BUILD="$TMP/slurm" LAUNCH=slurm SRUN_EXTRA=--quit-on-interrupt \
+  "$stop_run/finetune.ipynb" >"$TMP/stop.make.log" 2>&1 &
+make_pid=$!
+for _ in $(seq 600); do grep -qs '/1500' "$stop_run/finetune.ipynb.log" && break; sleep 0.2; done
+grep -qs '/1500' "$stop_run/finetune.ipynb.log" || { show_tail "$TMP/stop.make.log"; die "the run never started training"; }
+kill -TERM -- -"$make_pid"
+rc=0; wait "$make_pid" || rc=$?
+[ "$rc" -ne 0 ] || die "make exited 0 although it was stopped"
+grep -q "stopped by SIGTERM.*checkpoint at frame 1000" "$TMP/stop.make.log" ||
+  { show_tail "$TMP/stop.make.log"; die "make's output does not say where the run stopped"; }
+[ -e "$stop_run/checkpoints/ckpt_000001000.pt" ] || die "no checkpoint at frame 1000"
+run_make resume PROFILE=$PROFILE BUILD="$TMP/slurm" LAUNCH=slurm SRUN_EXTRA=--quit-on-interrupt "$stop_run/finetune.ipynb" ||
+  { show_tail "$TMP/resume.make.log"; die "the same make did not continue the stopped run"; }
+grep -q "resuming from .*(frame 1000)" "$stop_run/finetune.ipynb.log" || die "the run did not resume from frame 1000"
+echo "ok: stopped at its checkpoint at frame 1000 (make exit $rc), then continued from it through Slurm"
+
 status=0
 step "PASS"
 echo "wall time, tiny DAG (${GOALS[*]}), make -j $JOBS, $n runs: slurm ${t_slurm}s, local ${t_local}s ($(nproc) CPUs)"
