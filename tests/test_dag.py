@@ -10,6 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from paperlib import experiments
 from paperlib.config import get_profile
 from paperlib.experiments import FIGURE_4_3_METHODS
 from paperlib.methods import METHODS
@@ -132,7 +133,8 @@ def test_report_page_from_the_finished_runs(tiny_dag):
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     page = (tiny_dag / "report" / "index.html").read_text()
     pngs = list((tiny_dag / "figures").glob("*.png"))
-    assert page.count('src="data:image/png;base64,') == len(pngs) == 4  # images embedded: readable without a server
+    drawn = sum(".png" in f.outputs for f in experiments.FIGURES.values())
+    assert page.count('src="data:image/png;base64,') == len(pngs) == drawn == 5  # embedded: readable without a server
     head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout[:10]
     assert page.count("<tr>") >= 1 + 49 and head in page  # a provenance row per run, naming the commit
     assert "Not built for this profile" not in page and "same 537 ± 22" in page
