@@ -106,7 +106,8 @@ def performance_profile(scores: dict, thresholds: np.ndarray, reps: int):
     return rly.create_performance_profile(scores, thresholds, reps=reps)
 
 
-def _z(mean_a, se_a, mean_b, se_b) -> float:
+def combined_z(mean_a, se_a, mean_b, se_b) -> float:
+    """a's mean minus b's in combined standard errors; nan without an s.e. (one seed)."""
     se = float(np.hypot(se_a, se_b))
     return (mean_a - mean_b) / se if se > 0 else float("nan")
 
@@ -122,7 +123,7 @@ def verdict_12_tasks(
     standard errors, the rliable aggregates with their intervals, and each domain."""
     rows = []
     for _, r in table.iterrows():
-        z = _z(r[f"ours_{a}_mean"], r[f"ours_{a}_se"], r[f"ours_{b}_mean"], r[f"ours_{b}_se"])
+        z = combined_z(r[f"ours_{a}_mean"], r[f"ours_{a}_se"], r[f"ours_{b}_mean"], r[f"ours_{b}_se"])
         rows.append(
             dict(
                 domain=r["domain"], task=r["task"], diff=r[f"ours_{a}_mean"] - r[f"ours_{b}_mean"], z=z, where=_where(z)

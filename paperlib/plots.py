@@ -106,9 +106,8 @@ def _compare(a: str, b: str, stats: pd.DataFrame) -> tuple[float, float, str]:
     of method a's final mean against b's."""
     ma, sa = stats.loc[a, "mean"], stats.loc[a, "se"]
     mb, sb = stats.loc[b, "mean"], stats.loc[b, "se"]
-    se = float(np.hypot(sa, sb))
-    z = (ma - mb) / se if se > 0 else float("nan")
-    spread = f"{z:+.1f} s.e." if se > 0 else "no s.e. from one seed"
+    z = evaluation.combined_z(ma, sa, mb, sb)
+    spread = "no s.e. from one seed" if np.isnan(z) else f"{z:+.1f} s.e."
     return ma - mb, z, f"{a} {ma:.0f} ± {sa:.0f} vs {b} {mb:.0f} ± {sb:.0f}: {ma - mb:+.0f}, {spread}"
 
 
@@ -273,8 +272,8 @@ def verdict_pretraining(stats: pd.DataFrame, profile: Profile) -> str:
         if len(s) < 2:
             continue
         lo, hi = s.index[0], s.index[-1]
-        pair = pd.DataFrame({f"{lo:,}": s.loc[lo], f"{hi:,}": s.loc[hi]}).T
-        diff, z, _ = _compare(f"{hi:,}", f"{lo:,}", pair)
+        diff = s.loc[hi, "mean"] - s.loc[lo, "mean"]
+        z = evaluation.combined_z(s.loc[hi, "mean"], s.loc[hi, "se"], s.loc[lo, "mean"], s.loc[lo, "se"])
         word = (
             "cannot tell (no s.e. from one seed)"
             if np.isnan(z)
