@@ -108,6 +108,16 @@ publish:
 	@if [ -e $(REPORT) ]; then cp $(REPORT) figures/report_$(PROFILE).html; fi
 	@echo "published $(PROFILE) figures into figures/"
 
+# A figure's re-made eval curves against those published at AGAINST, run by run: identical at every eval
+# frame, or the first frame where they part (paperlib/reproducibility.py). It writes
+# FIGURE_reproducibility.{md,csv} into the build's figures, which `make publish` then publishes; so run it
+# before `make publish`, which replaces the published curves.
+FIGURE  ?= figure-4.2
+AGAINST ?= HEAD
+.PHONY: reproducibility
+reproducibility: $(VENV_STAMP)
+	@$(PY) -m paperlib.reproducibility $(FIGURE) --profile $(PROFILE) --build $(BUILD) --against $(AGAINST)
+
 # --- kernels --------------------------------------------------------------------------------
 # SOAK_KERNELS trivial notebooks started at once through the DAG's launcher and variables (LAUNCH,
 # RUN_ENV), SOAK_ROUNDS times: kernels started side by side must never collide. Exits 1 on any failure.

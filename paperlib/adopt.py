@@ -20,7 +20,7 @@ import pandas as pd
 
 from . import fingerprint, paths
 from .config import Profile, get_profile
-from .results import write_json
+from .results import read_exactly, write_json
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 # The short configuration of a check: the profile's own agent (its widths, fused Adam, precision) and
@@ -176,7 +176,7 @@ def run_check(check: Check, profile: Profile, old_tree: Path, new_tree: Path, wo
             continue
         if not (old.exists() and new.exists()):
             raise Refused(f"{check.name}: {table} is written by one code and not the other")
-        diff = first_difference(pd.read_csv(old), pd.read_csv(new))
+        diff = first_difference(read_exactly(old), read_exactly(new))
         if diff:
             raise Refused(f"{check.name}: the short run's {table} differs between the two codes, {diff}")
         digests[table] = hashlib.sha256(new.read_bytes()).hexdigest()[:16]

@@ -22,12 +22,15 @@ VARIABLES = {
     "LAUNCH": "prefix for each run: empty runs here, LAUNCH=slurm submits each run with srun",
     "SRUN_EXTRA": "extra srun options with LAUNCH=slurm (partition, account, ...)",
     "FROM": "make adopt: the commit whose code made the runs being carried over",
+    "FIGURE": "make reproducibility: the figure whose curves to compare (default figure-4.2)",
+    "AGAINST": "make reproducibility: the git revision of the published curves (default HEAD)",
 }
 TOOLS = {
     "all": "every figure and table of the profile",
     "status": "the profile's runs: done / running / interrupted / missing, and the time left",
     "adopt": "FROM=<commit>: carry finished runs over a code change checked not to alter results",
     "report": "one HTML page with every figure and table of the profile and its provenance",
+    "reproducibility": "FIGURE's re-made eval curves against the published ones: identical, or where they part",
     "publish": "copy the profile's figures, tables and report into figures/, the profile in each name",
     "test": "unit tests + the tiny DAG end to end (the CI command)",
     "lint": "ruff: the linter and the formatter's check; CITATION.cff validated by cffconvert",

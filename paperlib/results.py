@@ -67,6 +67,12 @@ def write_json(obj, path: str | Path) -> Path:
     return atomic_write(path, lambda tmp: Path(tmp).write_text(json.dumps(obj, indent=2, default=str)))
 
 
+def read_exactly(source) -> pd.DataFrame:
+    """A CSV table with each float parsed to the double it was written from: pandas' default parser reads
+    about one value in six a unit in the last place off, which would blur a bit-for-bit comparison."""
+    return pd.read_csv(source, float_precision="round_trip")
+
+
 def read_eval_curves(paths) -> pd.DataFrame:
     """Concatenate eval tables; a missing one is an error that names it."""
     paths = [Path(p) for p in paths]

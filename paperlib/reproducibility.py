@@ -1,0 +1,202 @@
+"""`make reproducibility`: a figure's re-made eval curves against its published ones, run by run: identical
+at every eval frame, or the first frame where they differ."""
+
+from __future__ import annotations
+
+import argparse
+import io
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+
+from . import experiments, paths
+from .config import Profile, get_profile
+from .results import atomic_write, read_exactly, write_table
+
+REPOSITORY = Path(__file__).resolve().parents[1]
+RUN_KEYS = ("task", "method", "seed", "snapshot_frame")  # those both tables have name one run
+COMPARED = ("episode_return", "return_std", "episodes")  # what an evaluation measured (never its wall time)
+
+
+def _unequal(a: pd.Series, b: pd.Series) -> pd.Series:
+    return ~((a == b) | (a.isna() & b.isna()))  # two missing values are the same measurement
+
+
+def compare_curves(published: pd.DataFrame, rebuilt: pd.DataFrame) -> pd.DataFrame:
+    """One row per run of either table: 'identical' (the same eval frames, each measuring the same, bit for
+    bit), 'differs' (the first frame that is in one table only or measures otherwise, the first such column
+    and its two values), or 'only published' / 'only rebuilt'."""
+    keys = [k for k in RUN_KEYS if k in published.columns and k in rebuilt.columns]
+    values = [c for c in COMPARED if c in published.columns and c in rebuilt.columns]
+    both = published[keys + ["frame"] + values].merge(
+        rebuilt[keys + ["frame"] + values],
+        on=keys + ["frame"],
+        how="outer",
+        suffixes=("_published", "_rebuilt"),
+        indicator=True,
+    )
+    rows = []
+    for run, g in both.groupby(keys, sort=True):
+        g = g.sort_values("frame")
+        row = dict(zip(keys, run if isinstance(run, tuple) else (run,)))
+        matched = g[g["_merge"] == "both"]
+        if matched.empty:
+            rows.append(dict(row, state="only published" if (g["_merge"] == "left_only").all() else "only rebuilt"))
+            continue
+        last = matched.iloc[-1]
+        row.update(
+            frames_compared=len(matched),
+            final_frame=int(last["frame"]),
+            published_final=last["episode_return_published"],
+            rebuilt_final=last["episode_return_rebuilt"],
+        )
+        unequal = pd.DataFrame({c: _unequal(g[f"{c}_published"], g[f"{c}_rebuilt"]) for c in values})
+        differs = (g["_merge"] != "both") | unequal.any(axis=1)
+        if not differs.any():
+            rows.append(dict(row, state="identical"))
+            continue
+        first = g[differs].iloc[0]
+        if first["_merge"] != "both":  # a frame one table has and the other not
+            column, only_in = "frame", "published" if first["_merge"] == "left_only" else "rebuilt"
+        else:
+            column, only_in = unequal.columns[unequal.loc[first.name].to_numpy()][0], ""
+        rows.append(
+            dict(
+                row,
+                state="differs",
+                first_frame=int(first["frame"]),
+                only_in=only_in,
+                column=column,
+                published_value=first.get(f"{column}_published"),
+                rebuilt_value=first.get(f"{column}_rebuilt"),
+                max_return_difference=(matched["episode_return_published"] - matched["episode_return_rebuilt"])
+                .abs()
+                .max(),
+            )
+        )
+    columns = [*keys, "state", "frames_compared", "first_frame", "only_in", "column", "published_value",
+               "rebuilt_value", "max_return_difference", "final_frame", "published_final", "rebuilt_final"]  # fmt: skip
+    return pd.DataFrame(rows).reindex(columns=columns)
+
+
+def _git(*args: str) -> str:
+    r = subprocess.run(["git", "-C", str(REPOSITORY), *args], capture_output=True, text=True)
+    if r.returncode:
+        raise ValueError(f"git {' '.join(args)}: {r.stderr.strip()}")
+    return r.stdout
+
+
+def published_table(relative: str, revision: str) -> tuple[pd.DataFrame, str] | None:
+    """A published file as committed at `revision` and the commit that last changed it there; None if
+    it is not there."""
+    try:
+        text = _git("show", f"{revision}:{relative}")
+    except ValueError:
+        return None
+    changed_in = _git("log", "-1", "--format=%h %cs", revision, "--", relative).strip()
+    return read_exactly(io.StringIO(text)), changed_in
+
+
+def _commits(provenance: pd.DataFrame | None) -> str:
+    if provenance is None or "commit" not in provenance.columns:
+        return "not recorded"
+    counts = provenance["commit"].astype(str).str[:10].value_counts()
+    return ", ".join(f"{c} ({n} runs)" for c, n in counts.items())
+
+
+def report(
+    figure_id: str, profile: Profile, revision: str, changed_in: str, comparison: pd.DataFrame, commits: dict
+) -> str:
+    """The comparison in words: counts, then each run, then what a difference at frame 0 means."""
+    published = f"figures/{figure_id}_curves_{profile.name}.csv"
+    n_same = int((comparison["state"] == "identical").sum())
+    lines = [
+        f"# {figure_id} at `{profile.name}`: re-made eval curves against the published ones",
+        "",
+        f"- Published: `{published}` as committed at `{revision}` (last changed in {changed_in}); "
+        f"its runs' commits: {commits['published']}.",
+        f"- Re-made: `{figure_id}_curves.csv` of this build; its runs' commits: {commits['rebuilt']}.",
+        f"- Compared at each eval frame: {', '.join(COMPARED)} (wall time never).",
+        "",
+        f"**{n_same} of {len(comparison)} runs identical** at every eval frame.",
+        "",
+    ]
+    for _, r in comparison.iterrows():
+        run = f"{r['task']} {r['method']} seed {int(r['seed'])}"
+        if r["state"] == "identical":
+            lines.append(f"- {run}: identical at all {int(r['frames_compared'])} eval frames "
+                         f"(final {r['rebuilt_final']:.1f} at frame {int(r['final_frame']):,})")  # fmt: skip
+        elif r["state"] == "differs" and r["only_in"]:
+            side = "published" if r["only_in"] == "published" else "re-made"
+            lines.append(f"- {run}: **frame {int(r['first_frame']):,} is in the {side} curves only** "
+                         f"({int(r['frames_compared'])} frames in both)")  # fmt: skip
+        elif r["state"] == "differs":
+            lines.append(
+                f"- {run}: **differs from frame {int(r['first_frame']):,}**, in {r['column']} "
+                f"({r['published_value']!r} published, {r['rebuilt_value']!r} re-made); returns at most "
+                f"{r['max_return_difference']:.3g} apart over the {int(r['frames_compared'])} frames; final "
+                f"{r['published_final']:.1f} published, {r['rebuilt_final']:.1f} re-made"
+            )
+        else:
+            lines.append(f"- {run}: {r['state']}")
+    if ((comparison["state"] == "differs") & (comparison["first_frame"] == 0)).any():
+        lines += [
+            "",
+            "Frame 0 is evaluated before any update: a run that differs there differs in its evaluation or its "
+            "initial networks, not in what it learned.",
+        ]
+    return "\n".join(lines) + "\n"
+
+
+def reproducibility(figure_id: str, profile: Profile, build: Path, revision: str = "HEAD") -> list[Path]:
+    """Compare the build's curves of `figure_id` with the ones published at `revision`; write the comparison
+    (md, csv) into the profile's figures folder, where `make publish` picks it up."""
+    experiments.get_figure(figure_id)  # an unknown figure is named before any file is read
+    figures = paths.figures_dir(build, profile.name)
+    relative = f"figures/{figure_id}_curves_{profile.name}.csv"
+    found = published_table(relative, revision)
+    if found is None:
+        suffix = f"_curves_{profile.name}.csv"
+        there = [p for p in _git("ls-tree", "--name-only", revision, "figures/").split() if p.endswith(suffix)]
+        raise ValueError(
+            f"{relative} is not published at {revision}; the published curves of profile '{profile.name}' "
+            f"there: {', '.join(there) or 'none'}"
+        )
+    published, changed_in = found
+    rebuilt_file = figures / f"{figure_id}_curves.csv"
+    if not rebuilt_file.exists():
+        raise ValueError(f"{rebuilt_file} not found: build it first (make {figure_id} PROFILE={profile.name})")
+    published_provenance = published_table(f"figures/{figure_id}_provenance_{profile.name}.csv", revision)
+    provenance_file = figures / f"{figure_id}_provenance.csv"
+    commits = dict(
+        published=_commits(published_provenance[0] if published_provenance else None),
+        rebuilt=_commits(pd.read_csv(provenance_file) if provenance_file.exists() else None),
+    )
+    comparison = compare_curves(published, read_exactly(rebuilt_file))
+    text = report(figure_id, profile, _git("rev-parse", "--short", revision).strip(), changed_in, comparison, commits)
+    return [
+        atomic_write(figures / f"{figure_id}_reproducibility.md", lambda tmp: Path(tmp).write_text(text)),
+        write_table(comparison, figures / f"{figure_id}_reproducibility.csv"),
+    ]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("figure", help="a figure with published curves, e.g. figure-4.2")
+    ap.add_argument("--profile", required=True)
+    ap.add_argument("--build", default="build", type=Path)
+    ap.add_argument("--against", default="HEAD", help="the git revision whose published curves to compare with")
+    args = ap.parse_args(argv)
+    try:
+        written = reproducibility(args.figure, get_profile(args.profile), args.build, args.against)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(written[0].read_text(), end="")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

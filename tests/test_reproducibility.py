@@ -1,0 +1,127 @@
+"""`make reproducibility`: re-made eval curves against published ones, bit for bit, run by run."""
+
+import subprocess
+
+import numpy as np
+import pandas as pd
+from repo_copy import copy_of_the_repository, make_in
+
+from paperlib import reproducibility
+from paperlib.reproducibility import compare_curves
+from paperlib.results import read_exactly, write_table
+
+
+def committed(repo, *paths):
+    """`repo` made a git repository whose one commit holds `paths`."""
+    for args in (["init", "-q"], ["add", *paths], ["-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "c"]):
+        subprocess.run(["git", "-C", str(repo), *args], check=True, capture_output=True)
+
+
+def curves(methods=("ddpg", "same"), seeds=(0, 1), frames=(0, 1000, 2000), seed=0) -> pd.DataFrame:
+    rng = np.random.default_rng(seed)
+    rows = [
+        dict(phase="finetune", task="walker_run", method=m, seed=s, profile="small", frame=f,
+             episode_return=rng.normal(300, 100), return_std=rng.normal(20, 5), episodes=10, wall_s=rng.random())
+        for m in methods for s in seeds for f in frames
+    ]  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def states(comparison: pd.DataFrame) -> dict:
+    return {(r.method, r.seed): r.state for r in comparison.itertuples()}
+
+
+def test_identical_curves_are_identical_whatever_their_wall_times_and_written_through_csv(tmp_path):
+    published = curves()
+    rebuilt = curves().assign(wall_s=lambda d: d["wall_s"] + 5, snapshot_frame=300_000)  # a column added since
+    for name, t in (("published", published), ("rebuilt", rebuilt)):
+        write_table(t, tmp_path / f"{name}.csv")
+    # pandas' default float parser reads about one value in six one unit in the last place off: the same
+    # doubles read that way from two files written differently would not compare equal
+    assert (pd.read_csv(tmp_path / "published.csv")["episode_return"] != published["episode_return"]).any()
+    comparison = compare_curves(read_exactly(tmp_path / "published.csv"), read_exactly(tmp_path / "rebuilt.csv"))
+    assert set(states(comparison).values()) == {"identical"} and len(comparison) == 4
+    assert (comparison["frames_compared"] == 3).all() and (comparison["final_frame"] == 2000).all()
+
+
+def test_the_first_differing_frame_and_column_of_each_run():
+    published = curves(methods=("ddpg", "same", "urlb_diayn"))
+    rebuilt = published.copy()
+    at = lambda m, s, f: (rebuilt["method"] == m) & (rebuilt["seed"] == s) & (rebuilt["frame"] >= f)  # noqa: E731
+    rebuilt.loc[at("urlb_diayn", 0, 0), "episode_return"] += 1.0  # differs from its first evaluation
+    rebuilt.loc[at("ddpg", 1, 1000), "return_std"] += np.finfo(float).eps * 64  # one bit is a difference
+    rebuilt = rebuilt[~(at("same", 1, 2000))]  # its last evaluation missing
+    rebuilt = rebuilt[~((rebuilt["method"] == "same") & (rebuilt["seed"] == 0))]  # the run missing
+    c = compare_curves(published, rebuilt).set_index(["method", "seed"])
+    assert c.loc[("ddpg", 0), "state"] == "identical"
+    r = c.loc[("urlb_diayn", 0)]
+    assert (r["state"], r["first_frame"], r["column"], r["max_return_difference"]) == (
+        "differs",
+        0,
+        "episode_return",
+        1.0,
+    )
+    assert r["rebuilt_value"] - r["published_value"] == 1.0 and r["rebuilt_final"] - r["published_final"] == 1.0
+    r = c.loc[("ddpg", 1)]
+    assert (r["state"], r["first_frame"], r["column"], r["max_return_difference"]) == (
+        "differs",
+        1000,
+        "return_std",
+        0.0,
+    )
+    r = c.loc[("same", 1)]
+    assert (r["state"], r["first_frame"], r["only_in"], r["frames_compared"]) == ("differs", 2000, "published", 2)
+    assert c.loc[("same", 0), "state"] == "only published"
+    assert c.loc[("urlb_diayn", 1), "state"] == "identical"
+
+
+def test_make_reproducibility_compares_with_the_committed_curves_and_publish_carries_the_answer(tmp_path):
+    repo = copy_of_the_repository(tmp_path)
+    (repo / "figures").mkdir()
+    published = curves()
+    write_table(published, repo / "figures" / "figure-4.2_curves_small.csv")
+    committed(repo, "figures")
+    rebuilt = published.copy()
+    rebuilt.loc[(rebuilt["method"] == "same") & (rebuilt["frame"] == 2000), "episode_return"] += 0.5
+    build_figures = repo / "build" / "small" / "figures"
+    write_table(rebuilt, build_figures / "figure-4.2_curves.csv")
+
+    r = make_in(repo, "reproducibility", "PROFILE=small")
+    assert r.returncode == 0, r.stderr
+    assert "**2 of 4 runs identical** at every eval frame" in r.stdout
+    assert "walker_run same seed 0: **differs from frame 2,000**, in episode_return" in r.stdout
+    assert (build_figures / "figure-4.2_reproducibility.md").read_text() == r.stdout
+
+    r = make_in(repo, "publish", "PROFILE=small")
+    assert r.returncode == 0, r.stderr
+    for suffix in ("md", "csv"):
+        carried = (repo / "figures" / f"figure-4.2_reproducibility_small.{suffix}").read_text()
+        assert carried == (build_figures / f"figure-4.2_reproducibility.{suffix}").read_text()
+    assert read_exactly(repo / "figures" / "figure-4.2_curves_small.csv").equals(
+        read_exactly(build_figures / "figure-4.2_curves.csv")
+    )
+    # the working tree's curves are the re-made ones now; the comparison is still with the committed ones
+    r = make_in(repo, "reproducibility", "PROFILE=small")
+    assert "**2 of 4 runs identical**" in r.stdout
+    r = make_in(repo, "reproducibility", "PROFILE=small", "FIGURE=figure-4.3")
+    assert (
+        r.returncode != 0
+        and (
+            "figures/figure-4.3_curves_small.csv is not published at HEAD; the published curves of profile 'small' "
+            "there: figures/figure-4.2_curves_small.csv"
+        )
+        in r.stderr
+    )
+
+
+def test_unknown_figures_and_curves_never_published_are_refused_with_the_valid_ones(tmp_path, capsys):
+    assert reproducibility.main(["figure-9", "--profile", "small", "--build", str(tmp_path)]) == 2
+    assert "unknown figure 'figure-9'; valid figures: figure-4.2, figure-4.3" in capsys.readouterr().err
+    assert reproducibility.main(["figure-4.2", "--profile", "huge", "--build", str(tmp_path)]) == 2
+    assert "unknown profile 'huge'" in capsys.readouterr().err
+    # nothing is published at tiny: the answer names what is published (here, at small) instead
+    assert reproducibility.main(["figure-4.2", "--profile", "tiny", "--build", str(tmp_path)]) == 2
+    assert (
+        "figures/figure-4.2_curves_tiny.csv is not published at HEAD; the published curves of profile 'tiny'"
+        in capsys.readouterr().err
+    )
