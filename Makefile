@@ -191,10 +191,10 @@ adopt: $(VENV_STAMP)
 	@if [ -z "$(FROM)" ]; then echo "error: say which commit made the runs: make adopt PROFILE=... FROM=<commit>" >&2; exit 2; fi
 	@$(PY) -m paperlib.adopt --profile $(PROFILE) --build $(BUILD) --from $(FROM)
 
-# Each run of the profile: done / running (its latest frame) / interrupted (a checkpoint, no lock) / stale / missing.
+# Each run of the profile (or of FIGURES="table-A.1 figure-4.4 ..."): done / running (its latest frame) / interrupted (a checkpoint, no lock) / stale / missing.
 .PHONY: status
 status: $(VENV_STAMP)
-	@$(PY) -m paperlib.status --profile $(PROFILE) --build $(BUILD)
+	@$(PY) -m paperlib.status --profile $(PROFILE) --build $(BUILD) $(if $(FIGURES),--figures $(FIGURES))
 
 # The targets and variables, one line each, from the experiment registry (paperlib/experiments.py).
 .PHONY: help

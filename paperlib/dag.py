@@ -22,6 +22,7 @@ VARIABLES = {
     "LAUNCH": "prefix for each run: empty runs here, LAUNCH=slurm submits each run with srun",
     "SRUN_EXTRA": "extra srun options with LAUNCH=slurm (partition, account, ...)",
     "FROM": "make adopt: the commit whose code made the runs being carried over",
+    "FIGURES": "make status: only the runs of these figures (default: every figure's)",
     "FIGURE": "make reproducibility: the figure whose curves to compare (default figure-4.2)",
     "AGAINST": "make reproducibility: the git revision of the published curves (default HEAD)",
 }

@@ -156,8 +156,10 @@ def get_figure_runs(figure_id: str, profile: Profile) -> list:
     return get_figure(figure_id).runs(profile)
 
 
-def all_runs(profile: Profile) -> list:
-    """Every run of every figure, each once, the runs they need included, in a stable order."""
+def all_runs(profile: Profile, figure_ids=None) -> list:
+    """Every run of every figure (or of those named), each once, the runs they need included, in a stable
+    order."""
+    figures = list(FIGURES.values()) if figure_ids is None else [get_figure(f) for f in figure_ids]
     seen, order = set(), []
 
     def visit(run):
@@ -167,7 +169,7 @@ def all_runs(profile: Profile) -> list:
             seen.add(run)
             order.append(run)
 
-    for f in FIGURES.values():
+    for f in figures:
         for r in f.runs(profile):
             visit(r)
     return order

@@ -60,10 +60,11 @@ def _duration(seconds: float) -> str:
     return f"{h} h {rem // 60:02d} min" if h else f"{rem // 60} min"
 
 
-def status(profile_name: str, build: str, jobs: int | None = None) -> tuple[list[dict], str]:
-    """Every run of the profile with its state, and a one-paragraph summary with the estimated time left."""
+def status(profile_name: str, build: str, jobs: int | None = None, figure_ids=None) -> tuple[list[dict], str]:
+    """Every run of the profile (or of the figures named) with its state, and a one-paragraph summary with
+    the estimated time left."""
     profile = get_profile(profile_name)
-    rows = [run_state(r, build, profile) for r in experiments.all_runs(profile)]
+    rows = [run_state(r, build, profile) for r in experiments.all_runs(profile, figure_ids)]
     counts = {s: sum(r["state"] == s for r in rows) for s in ("done", "running", "interrupted", "stale", "missing")}
     jobs = jobs or os.cpu_count() or 1
     fps, overhead = {}, {}
@@ -78,8 +79,9 @@ def status(profile_name: str, build: str, jobs: int | None = None) -> tuple[list
         if r["state"] != "done"
     )
     measured = any(r.get("fps") for r in rows)
+    which = f" ({', '.join(figure_ids)})" if figure_ids else ""
     summary = (
-        f"{profile.name}: {len(rows)} runs: "
+        f"{profile.name}{which}: {len(rows)} runs: "
         + ", ".join(f"{n} {s}" for s, n in counts.items() if n)
         + (
             f". About {_duration(left / jobs)} left at {jobs} runs at a time, from the frames per second of the "
@@ -96,9 +98,10 @@ def main(argv=None) -> None:
     ap.add_argument("--profile", required=True)
     ap.add_argument("--build", default="build")
     ap.add_argument("--jobs", type=int, default=None, help="runs at a time (default: the cores)")
+    ap.add_argument("--figures", nargs="*", default=None, help="only the runs of these figures (default: all)")
     args = ap.parse_args(argv)
     try:
-        rows, summary = status(args.profile, args.build, args.jobs)
+        rows, summary = status(args.profile, args.build, args.jobs, args.figures or None)
     except ValueError as e:
         sys.exit(f"error: {e}")
     for r in rows:

@@ -7,6 +7,8 @@ import subprocess
 import time
 from pathlib import Path
 
+import pytest
+
 from paperlib import experiments, launch, paths, runs, status
 from paperlib.config import get_profile
 
@@ -80,6 +82,13 @@ def test_status_tells_done_running_interrupted_and_missing(tmp_path):
     # the run done with other settings is stale
     paths.made_with_file(done.folder(tmp_path, p)).write_text(json.dumps({"digest": "other"}))
     assert {r["run"]: r for r in status.status("tiny", str(tmp_path))[0]}[done.name]["state"] == "stale"
+    # the runs of some figures only: figure 4.2's fine-tuning runs and the pretraining they need
+    rows, summary = status.status("tiny", str(tmp_path), figure_ids=["figure-4.2"])
+    fig = experiments.get_figure_runs("figure-4.2", p)
+    assert {r["run"] for r in rows} == {r.name for r in fig} | {n.name for r in fig for n in r.needs()}
+    assert summary.startswith(f"tiny (figure-4.2): {len(rows)} runs:")
+    with pytest.raises(ValueError, match="unknown figure 'figure-9'; valid figures: figure-4.2"):
+        status.status("tiny", str(tmp_path), figure_ids=["figure-9"])
 
 
 def test_make_lab_starts_for_root_too():
