@@ -272,9 +272,9 @@ def adopt(profile: Profile, build: Path, from_commit: str, log=print) -> list:
         write_json([*history, entry], record)
         write_json(new_fp[key], paths.made_with_file(folder))
         # the fingerprint file: the new one, dated before the run's target, as a current run's is
-        fp_file = paths.fingerprint_file(folder)
-        fp_file.unlink(missing_ok=True)
-        dag.write_fingerprint(fp_file, new_fp[key], target(r, build, profile), paths.made_with_file(folder))
+        dag.write_fingerprint(
+            paths.fingerprint_file(folder), new_fp[key], target(r, build, profile), paths.made_with_file(folder)
+        )
     log(
         f"adopted {len(runs)} runs: made with {old_commit[:10]}, now stamped as made with {head[:10]} "
         f"(recorded in each run's {paths.adopted_file('').name})"

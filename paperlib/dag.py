@@ -52,13 +52,13 @@ def fingerprint_file(run, build, profile: Profile) -> Path:
 
 def write_fingerprint(path: Path, fp: dict, tgt: Path, made: Path) -> bool:
     """Write `fp` to `path` if it changed. A new or changed file makes `tgt` out of date for Make, except
-    when `tgt` was made with exactly this fingerprint (its `made` record says so): then the file is dated
-    just before it. True if written."""
+    when `tgt` was made with exactly this fingerprint (its `made` record says so, as after `make adopt`):
+    then the file is dated just before it, written or not. True if written."""
     text = json.dumps(fp, indent=1, sort_keys=True) + "\n"
-    if path.exists() and path.read_text() == text:
-        return False
-    atomic_write(path, lambda tmp: Path(tmp).write_text(text))
-    if tgt.exists() and made.exists():
+    written = not (path.exists() and path.read_text() == text)
+    if written:
+        atomic_write(path, lambda tmp: Path(tmp).write_text(text))
+    if tgt.exists() and made.exists() and path.stat().st_mtime >= tgt.stat().st_mtime:
         try:
             same = json.loads(made.read_text()).get("digest") == fp["digest"]
         except ValueError:
@@ -66,7 +66,7 @@ def write_fingerprint(path: Path, fp: dict, tgt: Path, made: Path) -> bool:
         if same:
             t = tgt.stat().st_mtime - 1
             os.utime(path, (t, t))
-    return True
+    return written
 
 
 def write_fingerprints(profile: Profile, build: str) -> None:
