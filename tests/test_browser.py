@@ -497,7 +497,7 @@ def test_report_page_shows_every_figure(browser, tmp_path):
     """The report of a profile's results, opened from disk (no server): every figure's image loaded, no path of
     the machine that made it, whole numbers as such, table 3.1 without runs, the paper's values where they belong."""
     import numpy as np
-    import pandas as pd
+    from fake_results import write_eval_tables
     from selenium.webdriver.common.by import By
 
     from paperlib import experiments
@@ -505,23 +505,10 @@ def test_report_page_shows_every_figure(browser, tmp_path):
 
     # results of the figure-4.2 runs (made up: the page is what is tested), then the figures and the report
     build, p, rng = tmp_path / "build", get_profile("tiny"), np.random.default_rng(0)
-    for r in experiments.get_figure_runs("figure-4.2", p):
+    fig_runs = experiments.get_figure_runs("figure-4.2", p)
+    write_eval_tables(fig_runs, build, p, rng)
+    for r in fig_runs:
         f = r.eval_table(build, p)
-        f.parent.mkdir(parents=True, exist_ok=True)
-        pd.DataFrame(
-            [
-                dict(
-                    phase="finetune",
-                    task=r.task,
-                    method=r.method,
-                    seed=r.seed,
-                    profile="tiny",
-                    frame=fr,
-                    episode_return=rng.uniform(0, 100),
-                )
-                for fr in (0, r.budget)
-            ]
-        ).to_csv(f, index=False)
         (f.parent / "run.json").write_text(json.dumps(dict(seed=r.seed, frames=r.budget, train_seconds=60.0)))
     pngs = [f for f in experiments.make_figure("figure-4.2", p, build) if f.suffix == ".png"]  # table 3.1 unbuilt
     env = {k: v for k, v in os.environ.items() if not k.startswith("MAKE")}

@@ -3,6 +3,7 @@
 import numpy as np
 import pandas as pd
 import pytest
+from fake_results import write_eval_tables
 
 from paperlib import evaluation, experiments
 from paperlib.config import get_profile
@@ -62,23 +63,7 @@ def test_rliable_aggregates_and_profile():
 def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path):
     profile = get_profile("tiny")
     rng = np.random.default_rng(0)
-    for r in experiments.get_figure_runs("table-A.1", profile):
-        f = r.eval_table(tmp_path, profile)
-        f.parent.mkdir(parents=True, exist_ok=True)
-        pd.DataFrame(
-            [
-                dict(
-                    phase="finetune",
-                    task=r.task,
-                    method=r.method,
-                    seed=r.seed,
-                    profile="tiny",
-                    frame=fr,
-                    episode_return=rng.uniform(0, 100),
-                )
-                for fr in (0, r.budget)
-            ]
-        ).to_csv(f, index=False)
+    write_eval_tables(experiments.get_figure_runs("table-A.1", profile), tmp_path, profile, rng)
     table = experiments.make_figure("table-A.1", profile, tmp_path)
     md = next(p for p in table if p.suffix == ".md").read_text()
     assert "profile=tiny" in md and "beats urlb_diayn on" in md and md.count("\n|") == 2 + 12  # header, rule, 12 rows
