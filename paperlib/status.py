@@ -12,6 +12,7 @@ from pathlib import Path
 
 from . import experiments, paths
 from .config import get_profile
+from .envs import domain_of
 from .launch import holder
 from .runs import target
 
@@ -31,7 +32,8 @@ def latest_frame(folder: Path, tgt: Path) -> int | None:
 
 def run_state(run, build, profile) -> dict:
     folder, tgt = run.folder(build, profile), target(run, build, profile)
-    row = dict(run=run.name, kind=type(run).__name__, frames=run.frames(profile), folder=str(folder))
+    domain = getattr(run, "domain", None) or domain_of(run.task)
+    row = dict(run=run.name, kind=type(run).__name__, domain=domain, frames=run.frames(profile), folder=str(folder))
     who = holder(tgt)
     made = paths.made_with_file(folder)
     if who is not None:
@@ -60,6 +62,24 @@ def _duration(seconds: float) -> str:
     return f"{h} h {rem // 60:02d} min" if h else f"{rem // 60} min"
 
 
+def _median(rows: list[dict], like: dict, key: str, default: float) -> float:
+    """The median `key` of the done runs of `like`'s kind in its domain, else of its kind, else `default`."""
+    for same in (
+        lambda r: r["kind"] == like["kind"] and r["domain"] == like["domain"],
+        lambda r: r["kind"] == like["kind"],
+    ):
+        seen = [r[key] for r in rows if same(r) and r.get(key) is not None]
+        if seen:
+            return statistics.median(seen)
+    return default
+
+
+def expected_fps(row: dict, rows: list[dict], profile) -> float:
+    """A run's frames per second to come: as its kind's done runs in its domain (a jaco env steps 7x slower
+    than a walker one), else in any domain, else the profile's estimate."""
+    return _median(rows, row, "fps", profile.resources.frames_per_second)
+
+
 def status(profile_name: str, build: str, jobs: int | None = None, figure_ids=None) -> tuple[list[dict], str]:
     """Every run of the profile (or of the figures named) with its state, and a one-paragraph summary with
     the estimated time left."""
@@ -67,14 +87,8 @@ def status(profile_name: str, build: str, jobs: int | None = None, figure_ids=No
     rows = [run_state(r, build, profile) for r in experiments.all_runs(profile, figure_ids)]
     counts = {s: sum(r["state"] == s for r in rows) for s in ("done", "running", "interrupted", "stale", "missing")}
     jobs = jobs or os.cpu_count() or 1
-    fps, overhead = {}, {}
-    for kind in {r["kind"] for r in rows}:
-        seen = [r["fps"] for r in rows if r["kind"] == kind and r.get("fps")]
-        fps[kind] = statistics.median(seen) if seen else profile.resources.frames_per_second
-        extra = [r["overhead_s"] for r in rows if r["kind"] == kind and "overhead_s" in r]
-        overhead[kind] = statistics.median(extra) if extra else 0.0
     left = sum(
-        (r["frames"] - (r.get("frame") or 0)) / fps[r["kind"]] + overhead[r["kind"]]
+        (r["frames"] - (r.get("frame") or 0)) / expected_fps(r, rows, profile) + _median(rows, r, "overhead_s", 0.0)
         for r in rows
         if r["state"] != "done"
     )

@@ -91,6 +91,20 @@ def test_status_tells_done_running_interrupted_and_missing(tmp_path):
         status.status("tiny", str(tmp_path), figure_ids=["figure-9"])
 
 
+def test_time_left_is_sized_by_the_done_runs_of_the_same_kind_and_domain():
+    p = get_profile("medium")
+    done = [
+        dict(kind="FinetuneRun", domain="walker", fps=150.0),
+        dict(kind="FinetuneRun", domain="walker", fps=140.0),
+        dict(kind="FinetuneRun", domain="jaco", fps=90.0),
+        dict(kind="PretrainRun", domain="walker", fps=120.0),
+    ]
+    assert status.expected_fps(dict(kind="FinetuneRun", domain="jaco"), done, p) == 90.0
+    assert status.expected_fps(dict(kind="FinetuneRun", domain="quadruped"), done, p) == 140.0  # any domain's
+    assert status.expected_fps(dict(kind="PretrainRun", domain="jaco"), done, p) == 120.0
+    assert status.expected_fps(dict(kind="ContrastiveRun", domain="walker"), done, p) == p.resources.frames_per_second
+
+
 def test_make_lab_starts_for_root_too():
     out, _ = _make("-n", "lab").communicate(timeout=60)
     line = next(x for x in out.splitlines() if "jupyter lab" in x)
