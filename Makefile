@@ -78,8 +78,20 @@ $(DAG_MK): $(VENV_STAMP) $(wildcard paperlib/*.py)
 	@mkdir -p $(dir $@)
 	@$(PY) -m paperlib.dag --profile $(PROFILE) --build $(BUILD) > $@.tmp && mv $@.tmp $@
 
-NO_DAG_GOALS := lock clean help status report venv test unit lab bench bench-learning test-slurm test-browser publish \
-  soak-kernels soak-round lint adopt
+NO_DAG_GOALS := lock clean help status report venv test unit lab bench bench-learning test-slurm test-browser \
+  soak-kernels soak-round lint adopt reproducibility
+
+# A build folder inside another git checkout holds that checkout's runs: this checkout's DAG would rewrite
+# their fingerprint files, and make there would then re-run every one. Refused before anything is written.
+ifneq ($(filter-out $(filter-out adopt clean,$(NO_DAG_GOALS)),$(or $(MAKECMDGOALS),all)),)
+BUILD_CHECKOUT := $(shell git -C $(BUILD) rev-parse --show-toplevel 2>/dev/null)
+ifneq ($(BUILD_CHECKOUT),)
+ifneq ($(BUILD_CHECKOUT),$(shell git rev-parse --show-toplevel 2>/dev/null))
+$(error BUILD=$(BUILD) lies in another git checkout, $(BUILD_CHECKOUT), whose runs it holds: this checkout's DAG would make them all out of date there. Run make in $(BUILD_CHECKOUT); or copy them here, cp -a $(BUILD)/$(PROFILE) build/, and carry them over with make adopt FROM=<their commit>)
+endif
+endif
+endif
+
 ifneq ($(filter-out $(NO_DAG_GOALS),$(or $(MAKECMDGOALS),all)),)
 include $(DAG_MK)
 endif
@@ -99,19 +111,32 @@ report: $(VENV_STAMP)
 	@echo "report: $(REPORT)"
 
 # Copy the figures this profile has built into figures/, the profile in each name (tiny is never
-# published). Build first: `make all` or `make figure-4.2`.
+# published). Only current figures are published: each figure with files here must be up to date for make
+# (`make -q`: every run done, with the code and settings of this checkout, and the figure drawn since);
+# one that is not stops the whole publish, naming it, before anything is copied.
+FIGURES_DIR = $(BUILD)/$(PROFILE)/figures
 .PHONY: publish
 publish:
-	@if [ "$(PROFILE)" = tiny ]; then echo "error: the tiny profile is not published"; exit 1; fi
-	@for f in $(BUILD)/$(PROFILE)/figures/*.{png,pdf,md,tex,csv}; do \
-	  [ -e "$$f" ] || continue; b=$$(basename "$$f"); cp "$$f" "figures/$${b%.*}_$(PROFILE).$${b##*.}"; done
+	@if [ "$(PROFILE)" = tiny ]; then echo "error: the tiny profile is not published" >&2; exit 1; fi
+	@shopt -s nullglob; files=(); stale=""; \
+	for t in $(FIGURE_TARGETS); do id=$$(basename $$t .ipynb); mine=(); \
+	  for f in $(FIGURES_DIR)/$$id.* $(FIGURES_DIR)/$${id}_*; do \
+	    case $$f in *.png|*.pdf|*.md|*.tex|*.csv) mine+=("$$f");; esac; done; \
+	  [ $${#mine[@]} -gt 0 ] || continue; \
+	  if $(MAKE) -q --no-print-directory $$t; then files+=("$${mine[@]}"); else stale="$$stale $$id"; fi; \
+	done; \
+	if [ -n "$$stale" ]; then \
+	  echo "error: nothing published: not current:$$stale (a run missing, unfinished, or made with other code or" \
+	    "settings, or the figure older than its runs). Make them first: make$$stale PROFILE=$(PROFILE)" \
+	    "(make status PROFILE=$(PROFILE) lists the runs)" >&2; exit 1; fi; \
+	for f in "$${files[@]}"; do b=$$(basename "$$f"); cp "$$f" "figures/$${b%.*}_$(PROFILE).$${b##*.}"; done
 	@if [ -e $(REPORT) ]; then cp $(REPORT) figures/report_$(PROFILE).html; fi
 	@echo "published $(PROFILE) figures into figures/"
 
 # A figure's re-made eval curves against those published at AGAINST, run by run: identical at every eval
 # frame, or the first frame where they part (paperlib/reproducibility.py). It writes
-# FIGURE_reproducibility.{md,csv} into the build's figures, which `make publish` then publishes; so run it
-# before `make publish`, which replaces the published curves.
+# FIGURE_reproducibility.{md,csv} into the build's figures, which `make publish` then publishes with the
+# figure. It reads the published curves from git, so it still compares with them after `make publish`.
 FIGURE  ?= figure-4.2
 AGAINST ?= HEAD
 .PHONY: reproducibility

@@ -32,7 +32,7 @@ TOOLS = {
     "adopt": "FROM=<commit>: carry finished runs over a code change checked not to alter results",
     "report": "one HTML page with every figure and table of the profile and its provenance",
     "reproducibility": "FIGURE's re-made eval curves against the published ones: identical, or where they part",
-    "publish": "copy the profile's figures, tables and report into figures/, the profile in each name",
+    "publish": "copy the profile's figures, tables and report into figures/, the profile in each name; current ones only",
     "test": "unit tests + the tiny DAG end to end (the CI command)",
     "lint": "ruff: the linter and the formatter's check; CITATION.cff validated by cffconvert",
     "test-browser": "JupyterLab in headless Chromium: the notebooks run and show their plots",

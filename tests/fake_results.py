@@ -15,3 +15,29 @@ def write_eval_tables(runs, build, profile, rng: np.random.Generator) -> None:
             for frame in (0, r.budget)
         ]  # fmt: skip
         pd.DataFrame(rows).to_csv(f, index=False)
+
+
+def pretend_made(build, profile, figure_ids=None) -> None:
+    """The figures (default: every one) as make sees them once drawn from finished runs, each recorded as
+    made with this checkout's code and settings: a target, its record and its fingerprint file dated before
+    it; every run first, then the figures. Nothing is trained."""
+    import json
+
+    from paperlib import dag, experiments, paths
+    from paperlib.runs import target
+
+    made = [
+        (target(r, build, profile), paths.made_with_file(r.folder(build, profile)), r.fingerprint(profile),
+         dag.fingerprint_file(r, build, profile))
+        for r in experiments.all_runs(profile, figure_ids)
+    ]  # fmt: skip
+    made += [
+        (dag.figure_target(f, build, profile), f.made_with_file(build, profile), f.fingerprint(profile),
+         dag.figure_fingerprint_file(f, build, profile))
+        for f in (experiments.FIGURES.values() if figure_ids is None else map(experiments.get_figure, figure_ids))
+    ]  # fmt: skip
+    for tgt, record, fp, fp_file in made:  # in this order, each target newer than those it is made from
+        tgt.parent.mkdir(parents=True, exist_ok=True)
+        tgt.write_text("{}")
+        record.write_text(json.dumps(fp))
+        dag.write_fingerprint(fp_file, fp, tgt, record)

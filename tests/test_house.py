@@ -3,11 +3,11 @@
 import dataclasses
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import torch
+from fake_results import pretend_made
 from repo_copy import copy_of_the_repository, make_in
 
 from paperlib import checkpoint, envs, experiments, fingerprint, methods, paths, runs, training
@@ -102,24 +102,9 @@ _copy_of_the_repository, _make = copy_of_the_repository, make_in
 
 
 def _fake_finished_build(repo: Path) -> None:
-    """Every run and figure of the tiny profile as if made with the copy's current settings and code."""
-    script = """
-import json
-from paperlib import experiments, paths, runs
-from paperlib.config import get_profile
-p, build = get_profile("tiny"), "build"
-for r in experiments.all_runs(p):
-    t = runs.target(r, build, p)
-    t.parent.mkdir(parents=True, exist_ok=True)
-    t.write_text("{}")
-    paths.made_with_file(t.parent).write_text(json.dumps(r.fingerprint(p)))
-for f in experiments.FIGURES.values():
-    t = paths.figures_dir(build, p.name) / f"{f.id}.ipynb"
-    t.parent.mkdir(parents=True, exist_ok=True)
-    t.write_text("{}")
-    f.made_with_file(build, p).write_text(json.dumps(f.fingerprint(p)))
-"""
-    subprocess.run([sys.executable, "-c", script], cwd=repo, check=True, timeout=120)
+    """Every run and figure of the tiny profile as if made with the copy's settings and code (this checkout's,
+    until a test edits them)."""
+    pretend_made(repo / "build", get_profile("tiny"))
 
 
 def _would_run(repo: Path) -> set[str]:
@@ -162,6 +147,21 @@ def test_make_reports_exactly_the_runs_a_change_makes_stale(tmp_path):
     training_py = repo / "paperlib" / "training.py"
     training_py.write_text(training_py.read_text() + "\n# a comment\n")
     assert _would_run(repo) == set()
+
+
+def test_a_build_folder_inside_another_checkout_is_refused_before_anything_is_written(tmp_path):
+    (tmp_path / "here").mkdir()
+    repo, other = _copy_of_the_repository(tmp_path / "here"), tmp_path / "other"
+    for r in (repo, other):
+        subprocess.run(["git", "init", "-q", str(r)], check=True)
+    _fake_finished_build(other)  # that checkout's runs, in its build folder
+    before = {p: p.stat().st_mtime_ns for p in (other / "build").rglob("*")}
+    for goal in ("-n", "all"), ("figure-4.2",), ("clean",), ("adopt", "FROM=HEAD"):
+        r = _make(repo, *goal, f"BUILD={other / 'build'}")
+        assert r.returncode != 0, goal
+        assert f"lies in another git checkout, {other}" in r.stderr and f"Run make in {other}" in r.stderr, goal
+    assert {p: p.stat().st_mtime_ns for p in (other / "build").rglob("*")} == before, "nothing written there"
+    assert _make(repo, "status", f"BUILD={other / 'build'}").returncode == 0, "reading it is fine"
 
 
 def test_make_n_after_a_deleted_fingerprint_file_lists_what_make_runs(tmp_path):

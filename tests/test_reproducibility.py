@@ -4,9 +4,11 @@ import subprocess
 
 import numpy as np
 import pandas as pd
+from fake_results import pretend_made
 from repo_copy import copy_of_the_repository, make_in
 
 from paperlib import reproducibility
+from paperlib.config import get_profile
 from paperlib.reproducibility import compare_curves
 from paperlib.results import read_exactly, write_table
 
@@ -92,6 +94,11 @@ def test_make_reproducibility_compares_with_the_committed_curves_and_publish_car
     assert "walker_run same seed 0: **differs from frame 2,000**, in episode_return" in r.stdout
     assert (build_figures / "figure-4.2_reproducibility.md").read_text() == r.stdout
 
+    # publish: only a figure that is current, so figure 4.2 and its runs recorded as made here
+    r = make_in(repo, "publish", "PROFILE=small")
+    assert r.returncode != 0 and "error: nothing published: not current: figure-4.2 (a run missing" in r.stderr
+    assert sorted(p.name for p in (repo / "figures").iterdir()) == ["figure-4.2_curves_small.csv"], "nothing copied"
+    pretend_made(repo / "build", get_profile("small"), ["figure-4.2"])
     r = make_in(repo, "publish", "PROFILE=small")
     assert r.returncode == 0, r.stderr
     for suffix in ("md", "csv"):
@@ -100,6 +107,11 @@ def test_make_reproducibility_compares_with_the_committed_curves_and_publish_car
     assert read_exactly(repo / "figures" / "figure-4.2_curves_small.csv").equals(
         read_exactly(build_figures / "figure-4.2_curves.csv")
     )
+    # the training code changed since the runs were made: the figure is no longer current, nor published
+    with open(repo / "paperlib" / "training.py", "a") as f:
+        f.write("\nCHANGED = True\n")
+    r = make_in(repo, "publish", "PROFILE=small")
+    assert r.returncode != 0 and "not current: figure-4.2" in r.stderr
     # the working tree's curves are the re-made ones now; the comparison is still with the committed ones
     r = make_in(repo, "reproducibility", "PROFILE=small")
     assert "**2 of 4 runs identical**" in r.stdout
