@@ -79,6 +79,8 @@ def read_eval_curves(paths) -> pd.DataFrame:
     missing = [str(p) for p in paths if not p.exists()]
     if missing:
         raise FileNotFoundError(f"eval tables not found (run their targets first): {', '.join(missing)}")
+    # pandas' default float parser, an ulp off now and then, as for every curve published so far: a figure's
+    # re-made curves then compare bit for bit with its published ones (make reproducibility)
     return pd.concat([pd.read_csv(p) for p in paths], ignore_index=True)
 
 
