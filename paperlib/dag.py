@@ -11,7 +11,7 @@ from pathlib import Path
 
 from . import experiments, paths
 from .config import PROFILES, Profile, get_profile
-from .results import atomic_write
+from .results import write_text
 from .runs import PretrainRun, target
 
 # `make help`: the variables (the targets come from the registry)
@@ -57,7 +57,7 @@ def write_fingerprint(path: Path, fp: dict, tgt: Path, made: Path) -> bool:
     text = json.dumps(fp, indent=1, sort_keys=True) + "\n"
     written = not (path.exists() and path.read_text() == text)
     if written:
-        atomic_write(path, lambda tmp: Path(tmp).write_text(text))
+        write_text(text, path)
     if tgt.exists() and made.exists() and path.stat().st_mtime >= tgt.stat().st_mtime:
         try:
             same = json.loads(made.read_text()).get("digest") == fp["digest"]

@@ -15,7 +15,7 @@ import seaborn as sns
 from . import evaluation
 from .config import Profile
 from .methods import METHODS
-from .results import aggregate_over_seeds, atomic_write, final_returns, write_table
+from .results import aggregate_over_seeds, atomic_write, final_returns, write_table, write_text
 
 # One colour per method in every figure, in the registry's order (a new method gets the next colour).
 METHOD_COLOURS: dict[str, tuple] = dict(zip(METHODS, sns.color_palette("tab10", max(10, len(METHODS)))))
@@ -88,15 +88,11 @@ def table_3_1() -> pd.DataFrame:
     ).rename(columns={"class_": "class"})
 
 
-def _write_text(path: Path, text: str) -> Path:
-    return atomic_write(path, lambda tmp: Path(tmp).write_text(text))
-
-
 def _write_tables(t: pd.DataFrame, folder: Path, figure_id: str, caption: str, label: str) -> list[Path]:
     """The same table as markdown (caption first), LaTeX and CSV."""
     return [
-        _write_text(_out(folder, figure_id, ".md"), f"{caption}\n\n{t.to_markdown(index=False)}\n"),
-        _write_text(_out(folder, figure_id, ".tex"), t.to_latex(index=False, caption=caption, label=label)),
+        write_text(f"{caption}\n\n{t.to_markdown(index=False)}\n", _out(folder, figure_id, ".md")),
+        write_text(t.to_latex(index=False, caption=caption, label=label), _out(folder, figure_id, ".tex")),
         write_table(t, _out(folder, figure_id, ".csv")),
     ]
 
@@ -229,7 +225,7 @@ def _curve_figure(data: FigureInputs, folder: Path, verdict) -> list[Path]:
         write_table(data.curves, _out(folder, data.figure_id, "_curves.csv")),
         write_table(finals, _out(folder, data.figure_id, "_final.csv")),
         write_table(data.provenance, _out(folder, data.figure_id, "_provenance.csv")),
-        _write_text(_out(folder, data.figure_id, "_verdict.md"), verdict(stats, data.profile)),
+        write_text(verdict(stats, data.profile), _out(folder, data.figure_id, "_verdict.md")),
     ]
 
 
@@ -339,7 +335,7 @@ def figure_pretraining(data: FigureInputs, folder: Path) -> list[Path]:
         *_save(fig, folder, data.figure_id),
         write_table(stats, _out(folder, data.figure_id, "_final.csv")),
         write_table(data.provenance, _out(folder, data.figure_id, "_provenance.csv")),
-        _write_text(_out(folder, data.figure_id, "_verdict.md"), verdict_pretraining(stats, data.profile)),
+        write_text(verdict_pretraining(stats, data.profile), _out(folder, data.figure_id, "_verdict.md")),
     ]
 
 
@@ -368,7 +364,7 @@ def table_a1(data: FigureInputs, folder: Path) -> list[Path]:
     return [
         *_write_tables(t[shown], folder, data.figure_id, caption, "tab:twelve-tasks"),
         write_table(t, _out(folder, data.figure_id, "_full.csv")),
-        _write_text(_out(folder, data.figure_id, "_verdict.md"), f"{verdict}\n\n{claims}"),
+        write_text(f"{verdict}\n\n{claims}", _out(folder, data.figure_id, "_verdict.md")),
         write_table(data.provenance, _out(folder, data.figure_id, "_provenance.csv")),
     ]
 

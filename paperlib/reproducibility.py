@@ -13,7 +13,7 @@ import pandas as pd
 
 from . import experiments, paths
 from .config import Profile, get_profile
-from .results import atomic_write, read_exactly, write_table
+from .results import read_exactly, write_table, write_text
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 RUN_KEYS = ("task", "method", "seed", "snapshot_frame")  # those both tables have name one run
@@ -177,7 +177,7 @@ def reproducibility(figure_id: str, profile: Profile, build: Path, revision: str
     comparison = compare_curves(published, read_exactly(rebuilt_file))
     text = report(figure_id, profile, _git("rev-parse", "--short", revision).strip(), changed_in, comparison, commits)
     return [
-        atomic_write(figures / f"{figure_id}_reproducibility.md", lambda tmp: Path(tmp).write_text(text)),
+        write_text(text, figures / f"{figure_id}_reproducibility.md"),
         write_table(comparison, figures / f"{figure_id}_reproducibility.csv"),
     ]
 

@@ -63,8 +63,12 @@ def write_table(df: pd.DataFrame, path: str | Path) -> Path:
     return atomic_write(path, lambda tmp: df.to_csv(tmp, index=False))
 
 
+def write_text(text: str, path: str | Path) -> Path:
+    return atomic_write(path, lambda tmp: Path(tmp).write_text(text))
+
+
 def write_json(obj, path: str | Path) -> Path:
-    return atomic_write(path, lambda tmp: Path(tmp).write_text(json.dumps(obj, indent=2, default=str)))
+    return write_text(json.dumps(obj, indent=2, default=str), path)
 
 
 def read_exactly(source) -> pd.DataFrame:
