@@ -3,7 +3,7 @@
 #   make figure-4.2           one figure and just the runs it needs
 #   make test                 unit tests + the tiny DAG end to end in a temporary folder
 #   make lab                  JupyterLab with the environment's kernel
-# Variables: PROFILE (tiny | small | paper), BUILD (output folder), LAUNCH (prefix for each run:
+# Variables: PROFILE (tiny | small | medium | paper), BUILD (output folder), LAUNCH (prefix for each run:
 # empty runs here; LAUNCH=slurm submits each run as a Slurm job with the resources its profile needs).
 
 PROFILE ?= small
@@ -17,9 +17,12 @@ PY      := $(VENV)/bin/python
 VENV_STAMP := $(VENV)/.installed
 
 # One run per core by default (`make all` as typed uses the machine); -j N on the command line wins.
+# Only at the top level: a recursive make (publish's `make -q`) shares its parent's jobs.
 NPROC := $(shell nproc 2>/dev/null || echo 1)
+ifeq ($(MAKELEVEL),0)
 ifeq ($(filter -j%,$(MAKEFLAGS)),)
 MAKEFLAGS += -j$(NPROC)
+endif
 endif
 
 SHELL := bash

@@ -58,17 +58,24 @@ def table_a1(finals: pd.DataFrame, methods, paper: pd.DataFrame | None = None) -
 
 
 def wins(table: pd.DataFrame, paper: pd.DataFrame, a: str = "same", b: str = "urlb_diayn") -> dict:
-    """On how many tasks `a` beats `b` (by mean) in this run, and in the paper (also a vs other best)."""
-    ours = int((table[f"ours_{a}_mean"] > table[f"ours_{b}_mean"]).sum())
-    paper_vs_b = int((paper[f"{a}_mean"] > paper[f"{b}_mean"]).sum())
-    paper_vs_best = int((paper[f"{a}_mean"] > paper["other_best_mean"]).sum())
-    return dict(ours=ours, paper=paper_vs_b, paper_vs_other_best=paper_vs_best, tasks=len(table))
+    """On how many tasks `a`'s mean is above `b`'s in this run (and by more than 2 combined s.e.), and in the
+    paper (also against URLB's best other method)."""
+    z = task_z(table, a, b)
+    return dict(
+        ours=int((table[f"ours_{a}_mean"] > table[f"ours_{b}_mean"]).sum()),
+        ours_clear=int(sum(v > 2 for v in z)),  # nan (one seed) is never clear
+        paper=int((paper[f"{a}_mean"] > paper[f"{b}_mean"]).sum()),
+        paper_vs_other_best=int((paper[f"{a}_mean"] > paper["other_best_mean"]).sum()),
+        tasks=len(table),
+    )
 
 
 def verdict(w: dict, a: str = "same", b: str = "urlb_diayn") -> str:
+    # A higher mean is not a win with 2 seeds: the sentence gives both counts, as the task-by-task verdict does.
     return (
-        f"{a} beats {b} on {w['ours']} of {w['tasks']} tasks in this run; in the paper on {w['paper']} of 12 "
-        f"(and beats the other best of URLB on {w['paper_vs_other_best']} of 12)."
+        f"{a}'s mean return is above {b}'s on {w['ours']} of {w['tasks']} tasks in this run, by more than 2 "
+        f"combined standard errors on {w['ours_clear']}; the paper's is above on {w['paper']} of 12 "
+        f"(and above URLB's best other method on {w['paper_vs_other_best']} of 12)."
     )
 
 
@@ -112,6 +119,14 @@ def combined_z(mean_a, se_a, mean_b, se_b) -> float:
     return (mean_a - mean_b) / se if se > 0 else float("nan")
 
 
+def task_z(table: pd.DataFrame, a: str, b: str) -> list[float]:
+    """Per row of Table A.1: `a`'s final return minus `b`'s in combined standard errors."""
+    return [
+        combined_z(r[f"ours_{a}_mean"], r[f"ours_{a}_se"], r[f"ours_{b}_mean"], r[f"ours_{b}_se"])
+        for _, r in table.iterrows()
+    ]
+
+
 def _where(z: float) -> str:
     return "no s.e. (one seed)" if np.isnan(z) else "above" if z > 2 else "below" if z < -2 else "level"
 
@@ -121,14 +136,10 @@ def verdict_12_tasks(
 ) -> str:
     """Table A.1 and figure 4.4 against the thesis, claim by claim: `a` against `b` per task in combined
     standard errors, the rliable aggregates with their intervals, and each domain."""
-    rows = []
-    for _, r in table.iterrows():
-        z = combined_z(r[f"ours_{a}_mean"], r[f"ours_{a}_se"], r[f"ours_{b}_mean"], r[f"ours_{b}_se"])
-        rows.append(
-            dict(
-                domain=r["domain"], task=r["task"], diff=r[f"ours_{a}_mean"] - r[f"ours_{b}_mean"], z=z, where=_where(z)
-            )
-        )
+    rows = [
+        dict(domain=r["domain"], task=r["task"], diff=r[f"ours_{a}_mean"] - r[f"ours_{b}_mean"], z=z, where=_where(z))
+        for (_, r), z in zip(table.iterrows(), task_z(table, a, b))
+    ]
     per = pd.DataFrame(rows)
     count = per["where"].value_counts()
     n_above, n_below, n = int(count.get("above", 0)), int(count.get("below", 0)), len(per)

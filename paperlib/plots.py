@@ -400,7 +400,7 @@ def figure_4_4(data: FigureInputs, folder: Path) -> list[Path]:
             [t.replace(domain + "_", "").replace("reach_", "").replace("_", "\n") for t in tasks],
             fontsize=8,
         )
-        ax.set(title=domain, xlabel="", ylabel="expert-normalised return" if i == 0 else "")
+        ax.set(title=domain, xlabel="", ylabel="expert-normalised return\n(mean ± s.e. over seeds)" if i == 0 else "")
         if i:
             ax.get_legend().remove()
     for j, metric in enumerate(("IQM", "mean", "optimality gap")):

@@ -45,9 +45,22 @@ def test_table_a1_rows_carry_the_paper_values_of_the_data_file():
         assert row["ours_same_mean"] == 505.0 and row["ours_same_se"] == pytest.approx(5.0)  # (500, 510)
         assert row["ours_same_seeds"] == 2
     w = evaluation.wins(t, paper)
-    assert w["ours"] == 12 and w["tasks"] == 12
+    assert w["ours"] == 12 and w["ours_clear"] == 12 and w["tasks"] == 12  # 505 ± 5 against 405 ± 5
     # counted from the data file: same > urlb_diayn on all 12, same > other best on 9 of 12
     assert w["paper"] == 12 and w["paper_vs_other_best"] == 9
+
+
+def test_a_higher_mean_within_the_noise_is_not_counted_as_a_clear_win():
+    paper = evaluation.paper_table()
+    # same above urlb_diayn on walker's tasks by 10 (0.35 combined s.e.), elsewhere by 100 (3.5 s.e.)
+    finals = fake_finals(
+        lambda t, m, s: {"same": 100.0 if t.startswith("walker") else 190.0, "urlb_diayn": 90.0}.get(m, 0.0) + 40 * s
+    )
+    w = evaluation.wins(evaluation.table_a1(finals, experiments.TWELVE_TASK_METHODS, paper), paper)
+    assert (w["ours"], w["ours_clear"]) == (12, 8)
+    assert "above urlb_diayn's on 12 of 12 tasks in this run, by more than 2 combined standard errors on 8;" in (
+        evaluation.verdict(w)
+    )
 
 
 def test_rliable_aggregates_and_profile():
@@ -66,7 +79,7 @@ def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path):
     write_eval_tables(experiments.get_figure_runs("table-A.1", profile), tmp_path, profile, rng)
     table = experiments.make_figure("table-A.1", profile, tmp_path)
     md = next(p for p in table if p.suffix == ".md").read_text()
-    assert "profile=tiny" in md and "beats urlb_diayn on" in md and md.count("\n|") == 2 + 12  # header, rule, 12 rows
+    assert "profile=tiny" in md and "above urlb_diayn's on" in md and md.count("\n|") == 2 + 12  # header, rule, 12 rows
     fig = experiments.make_figure("figure-4.4", profile, tmp_path)
     png = next(p for p in fig if p.suffix == ".png")
     assert png.stat().st_size > 20_000

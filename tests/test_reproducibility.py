@@ -101,6 +101,7 @@ def test_make_reproducibility_compares_with_the_committed_curves_and_publish_car
     pretend_made(repo / "build", get_profile("small"), ["figure-4.2"])
     r = make_in(repo, "publish", "PROFILE=small")
     assert r.returncode == 0, r.stderr
+    assert "warning" not in r.stderr, "publish's `make -q` shares the jobs of the make that runs it"
     for suffix in ("md", "csv"):
         carried = (repo / "figures" / f"figure-4.2_reproducibility_small.{suffix}").read_text()
         assert carried == (build_figures / f"figure-4.2_reproducibility.{suffix}").read_text()
