@@ -159,7 +159,7 @@ PROFILES: dict[str, Profile] = {
 
 
 # `medium`: URLB's fine-tuning protocol (seed frames, 100k frames, eval every 10k x 10) with the `small`
-# networks (and the rest of `small`), for the walker experiment on a laptop.
+# networks (and the rest of `small`), on a laptop: the walker experiment, and the 12 tasks over several sessions.
 PROFILES["medium"] = dataclasses.replace(
     PROFILES["small"],
     name="medium",
@@ -174,7 +174,8 @@ PROFILES["medium"] = dataclasses.replace(
     checkpoint_every_frames=50_000,
     checkpoint_every_seconds=600,
     resources=Resources(cpus=1, mem_gb=6, frames_per_second=150),
-    description="laptop: URLB's fine-tuning protocol (100k frames) with the small networks, for walker",
+    description="laptop: URLB's fine-tuning protocol (100k frames after 300k pretraining) with the small networks: "
+    "walker's figure 4.2 in about 1.5 hours, the 12 tasks in about 8 hours of 2 cores",
 )
 PROFILES = {k: PROFILES[k] for k in ("tiny", "small", "medium", "paper")}  # the order the errors list them
 
