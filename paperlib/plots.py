@@ -142,16 +142,19 @@ def _scale_note(profile: Profile) -> str:
     )
 
 
+def _finals_line(stats: pd.DataFrame) -> str:
+    """The final returns of `final_stats`, best first."""
+    return (
+        f"**Final return at {int(stats['frame'].max()):,} fine-tuning frames** (mean ± s.e. over seeds), best first: "
+        + "; ".join(f"{m} {r['mean']:.0f} ± {r['se']:.0f} (n={int(r['seeds'])})" for m, r in stats.iterrows())
+        + "."
+    )
+
+
 def verdict_4_2(stats: pd.DataFrame, profile: Profile) -> str:
     """What figure 4.2's data shows, and the thesis's ordering (same ≈ simple > controllers ≈ orig_diayn >
     ddpg > urlb_diayn at 100k frames) claim by claim."""
-    frame = int(stats["frame"].max())
-    lines = [
-        f"**Final return at {frame:,} fine-tuning frames** (mean ± s.e. over seeds), best first: "
-        + "; ".join(f"{m} {r['mean']:.0f} ± {r['se']:.0f} (n={int(r['seeds'])})" for m, r in stats.iterrows())
-        + ".",
-        "",
-    ]
+    lines = [_finals_line(stats), ""]
     if "urlb_diayn" in stats.index:
         for m in ("same", "simple"):
             if m in stats.index:
@@ -194,9 +197,7 @@ def verdict_4_3(stats: pd.DataFrame, profile: Profile) -> str:
     diayn_ctrl above scratch_ctrl; what this length can and cannot show."""
     frame = int(stats["frame"].max())
     lines = [
-        f"**Final return at {frame:,} fine-tuning frames** (mean ± s.e.), best first: "
-        + "; ".join(f"{m} {r['mean']:.0f} ± {r['se']:.0f} (n={int(r['seeds'])})" for m, r in stats.iterrows())
-        + ".",
+        _finals_line(stats),
         "",
         f"**Against the thesis's figure 4.3** (2M frames: the state-aware controllers end above the "
         f"state-agnostic mixes, diayn_ctrl above scratch_ctrl; at 100k the mixes lead). This run stops at "
