@@ -10,7 +10,7 @@ import statistics
 import sys
 from pathlib import Path
 
-from . import experiments, paths
+from . import experiments, fingerprint, paths
 from .config import get_profile
 from .envs import domain_of
 from .launch import holder
@@ -39,12 +39,14 @@ def run_state(run, build, profile) -> dict:
     if who is not None:
         row.update(state="running", by=who, frame=latest_frame(folder, tgt))
     elif tgt.exists():
-        current = run.fingerprint(profile)["digest"]
-        recorded = json.loads(made.read_text()).get("digest") if made.exists() else None
-        row.update(state="done" if recorded == current else "stale")
+        current = run.fingerprint(profile)
+        recorded = json.loads(made.read_text()) if made.exists() else {}
+        row.update(state="done" if recorded.get("digest") == current["digest"] else "stale")
         run_json = folder / "run.json"
-        if run_json.exists():
-            info = json.loads(run_json.read_text())
+        info = json.loads(run_json.read_text()) if run_json.exists() else {}
+        if row["state"] == "stale":
+            row["why"] = why_stale(recorded, current, (info.get("code") or {}).get("commit"))
+        if info:
             row.update(fps=info.get("frames_per_second"), train_s=info.get("train_seconds"))
             # the notebook's own time (papermill records it): start-up, evaluation tables, plots
             nb_seconds = json.loads(tgt.read_text()).get("metadata", {}).get("papermill", {}).get("duration")
@@ -55,6 +57,22 @@ def run_state(run, build, profile) -> dict:
     else:
         row.update(state="missing")
     return row
+
+
+def why_stale(recorded: dict, current: dict, commit: str | None) -> str:
+    """What makes a finished run out of date, from its record and the current fingerprint, and the way on:
+    a settings change re-runs it; a code change may instead be carried over by `make adopt`."""
+    if not recorded:
+        return "no record of what made it: make re-runs it"
+    changed = fingerprint.differences(recorded.get("settings", {}), current["settings"])
+    if changed:
+        more = f" (and {len(changed) - 2} more)" if len(changed) > 2 else ""
+        return f"settings changed: {'; '.join(changed[:2])}{more}: make re-runs it"
+    then, now = (recorded.get("code") or {}).get("modules", {}), current["code"]["modules"]
+    modules = sorted(m for m in then.keys() | now.keys() if then.get(m) != now.get(m))
+    since = f" since {commit[:10]}" if commit else ""
+    adopt = f"make adopt FROM={commit[:10]}" if commit else "make adopt FROM=<the commit that made it>"
+    return f"code changed{since}: {', '.join(modules) or 'its digest'}; make re-runs it, {adopt} can carry it over"
 
 
 def _duration(seconds: float) -> str:
@@ -127,7 +145,7 @@ def main(argv=None) -> None:
         if r["state"] == "done" and r.get("fps"):
             extra = f"  {r['fps']:.0f} fps"
         if r["state"] == "stale":
-            extra = "  (made with other settings or code: make re-runs it)"
+            extra = f"  ({r['why']})"
         print(f"{r['state']:<12} {r['run']}{extra}")
     print(summary)
 

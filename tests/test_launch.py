@@ -91,6 +91,23 @@ def test_status_tells_done_running_interrupted_and_missing(tmp_path):
         status.status("tiny", str(tmp_path), figure_ids=["figure-9"])
 
 
+def test_status_says_why_a_run_is_stale_and_the_way_on():
+    p = get_profile("tiny")
+    run = next(r for r in experiments.all_runs(p) if isinstance(r, runs.FinetuneRun))
+    now = run.fingerprint(p)
+    other_lr = json.loads(json.dumps(now))
+    other_lr["settings"]["agent"]["lr"] = 3e-4
+    assert status.why_stale(other_lr, now, "96a8b4d608aa") == (
+        f"settings changed: agent.lr: 0.0003 then, {now['settings']['agent']['lr']!r} now: make re-runs it"
+    )
+    other_code = json.loads(json.dumps(now))
+    other_code["code"]["modules"]["replay"] = "0" * 16
+    assert status.why_stale(other_code, now, "96a8b4d608aa") == (
+        "code changed since 96a8b4d608: replay; make re-runs it, make adopt FROM=96a8b4d608 can carry it over"
+    )
+    assert status.why_stale({}, now, None) == "no record of what made it: make re-runs it"
+
+
 def test_time_left_is_sized_by_the_done_runs_of_the_same_kind_and_domain():
     p = get_profile("medium")
     done = [
