@@ -14,6 +14,7 @@ import subprocess
 import sys
 import tarfile
 import tempfile
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pandas as pd
@@ -159,16 +160,17 @@ def first_difference(a: pd.DataFrame, b: pd.DataFrame) -> str | None:
     return f"column {col}, {where}: {a[col].iloc[i]!r} then, {b[col].iloc[i]!r} now"
 
 
-def run_check(check: Check, profile: Profile, old_tree: Path, new_tree: Path, work: Path) -> dict:
-    """Run `check` under both codes, each in its own build folder under `work` (which checks share: a
-    fine-tuning check reuses its domain's short pretraining), and compare their tables; a Refused names
-    the first difference."""
-    folders = {}
-    for side, tree in (("old", old_tree), ("new", new_tree)):
-        out = json.loads(_python(tree, _CHECK, check.spec(profile, work / side)))
-        if not out["paperlib"].startswith(str(tree)):  # the other tree's code ran: the check would be void
-            raise Refused(f"the check of {check.name} imported paperlib from {out['paperlib']}, not {tree}")
-        folders[side] = Path(out["folder"])
+def run_side(check: Check, profile: Profile, tree: Path, build: Path) -> Path:
+    """Run `check` under one tree's code into `build`; the folder of the run it made."""
+    out = json.loads(_python(tree, _CHECK, check.spec(profile, build)))
+    if not out["paperlib"].startswith(str(tree)):  # the other tree's code ran: the check would be void
+        raise Refused(f"the check of {check.name} imported paperlib from {out['paperlib']}, not {tree}")
+    return Path(out["folder"])
+
+
+def compare(check: Check, folders: dict) -> dict:
+    """The tables of `check`'s old and new runs, bit for bit (timings aside); a Refused names the first
+    difference."""
     digests = {}
     for table in TABLES:
         old, new = folders["old"] / table, folders["new"] / table
@@ -181,6 +183,36 @@ def run_check(check: Check, profile: Profile, old_tree: Path, new_tree: Path, wo
             raise Refused(f"{check.name}: the short run's {table} differs between the two codes, {diff}")
         digests[table] = hashlib.sha256(new.read_bytes()).hexdigest()[:16]
     return dict(check=check.name, identical=sorted(digests), sha256=digests)
+
+
+def checks_for(runs) -> list[Check]:
+    """The checks covering `runs`, pretraining first: also that of each domain whose snapshot a fine-tuning
+    run loads, so that two fine-tuning checks of one domain, running at once, never both pretrain it."""
+    checks = {check_of(r) for r in runs} | {check_of(n) for r in runs for n in r.needs()}
+    return sorted(checks, key=lambda c: (c.kind != "pretrain", c.name))
+
+
+def run_checks(checks, profile: Profile, old_tree: Path, new_tree: Path, work: Path, jobs: int, log=print) -> dict:
+    """Every check under both codes, `jobs` short runs at a time, each code in its own build folder under
+    `work` (which the checks share: fine-tuning loads the pretraining checked before it). The first
+    difference refuses, and no further run starts."""
+    results = {}
+    with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
+        for phase in ([c for c in checks if c.kind == "pretrain"], [c for c in checks if c.kind != "pretrain"]):
+            sides = {
+                (c, side): pool.submit(run_side, c, profile, tree, work / side)
+                for c in phase
+                for side, tree in (("old", old_tree), ("new", new_tree))
+            }
+            try:
+                for c in phase:
+                    results[c] = compare(c, {side: sides[(c, side)].result() for side in ("old", "new")})
+                    log(f"  {c.name}: identical ({', '.join(results[c]['identical'])})")
+            except Refused:
+                for f in sides.values():
+                    f.cancel()
+                raise
+    return results
 
 
 def _without_method_code(settings: dict) -> dict:
@@ -216,9 +248,10 @@ def plan(profile: Profile, build: Path, old: dict, new: dict) -> tuple[list, lis
     return adoptable, refusals
 
 
-def adopt(profile: Profile, build: Path, from_commit: str, log=print) -> list:
+def adopt(profile: Profile, build: Path, from_commit: str, jobs: int = 1, log=print) -> list:
     """Carry the finished runs made with `from_commit`'s code over to the current commit's, if every check
-    agrees bit for bit; otherwise raise Refused and change nothing. Returns the adopted runs."""
+    agrees bit for bit (`jobs` short runs at a time); otherwise raise Refused and change nothing. Returns the
+    adopted runs."""
     from . import dag
     from .runs import target
 
@@ -241,16 +274,12 @@ def adopt(profile: Profile, build: Path, from_commit: str, log=print) -> list:
                 f"and is out of date: nothing to adopt"
             )
             return []
-        order = {"pretrain": 0, "contrastive": 1, "finetune": 2}  # fine-tuning checks reuse the pretraining
-        checks = sorted({check_of(r) for r in runs}, key=lambda c: (order[c.kind], c.name))
+        checks = checks_for(runs)
         log(
             f"{len(runs)} runs made with {old_commit[:10]}'s code; {len(checks)} checks, old code against new "
-            f"(profile {profile.name}'s agent, {SHORT['finetune_frames']} frames each):"
+            f"(profile {profile.name}'s agent, {SHORT['finetune_frames']} frames each, {jobs} runs at a time):"
         )
-        results = {}
-        for c in checks:
-            results[c] = run_check(c, profile, old_tree, new_tree, Path(tmp) / "checks")
-            log(f"  {c.name}: identical ({', '.join(results[c]['identical'])})")
+        results = run_checks(checks, profile, old_tree, new_tree, Path(tmp) / "checks", jobs, log)
     when = dt.datetime.now().astimezone().isoformat(timespec="seconds")
     for r in runs:
         folder, key = r.folder(build, profile), str(r.folder("", profile))
@@ -287,9 +316,10 @@ def main(argv=None) -> int:
     ap.add_argument("--profile", required=True)
     ap.add_argument("--build", default="build", type=Path)
     ap.add_argument("--from", dest="from_commit", required=True, help="the commit whose code made the runs")
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="short runs at a time (default: the cores)")
     args = ap.parse_args(argv)
     try:
-        adopt(get_profile(args.profile), args.build, args.from_commit)
+        adopt(get_profile(args.profile), args.build, args.from_commit, args.jobs)
     except (Refused, ValueError) as e:
         print(f"error: adoption refused; nothing was changed.\n{e}", file=sys.stderr)
         return 1

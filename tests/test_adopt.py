@@ -131,3 +131,18 @@ def test_a_real_change_is_refused_and_nothing_changes(repo):
     r = _make(repo, "adopt", "FROM=elsewhere")
     assert r.returncode != 0 and "is not an ancestor of HEAD" in r.stderr
     assert _records(repo) == before
+
+
+def test_checks_cover_the_pretraining_that_fine_tuning_checks_load():
+    from paperlib import adopt, runs
+    from paperlib.config import get_profile
+
+    p = get_profile("tiny")
+    tuned = [runs.FinetuneRun.of(t, m, 0, p) for t, m in (("walker_run", "same"), ("walker_walk", "ddpg"))]
+    checks = adopt.checks_for([*tuned, runs.FinetuneRun.of("quadruped_run", "ddpg", 1, p)])
+    assert [c.name for c in checks] == [
+        "pretrain walker",  # the snapshot `same` loads, first, though no pretraining run is adopted
+        "finetune quadruped_run ddpg",  # from scratch: no pretraining of quadruped
+        "finetune walker_run same",
+        "finetune walker_walk ddpg",
+    ]
