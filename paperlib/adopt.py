@@ -277,7 +277,7 @@ def adopt(profile: Profile, build: Path, from_commit: str, jobs: int = 1, log=pr
         checks = checks_for(runs)
         log(
             f"{len(runs)} runs made with {old_commit[:10]}'s code; {len(checks)} checks, old code against new "
-            f"(profile {profile.name}'s agent, {SHORT['finetune_frames']} frames each, {jobs} runs at a time):"
+            f"(profile {profile.name}'s agent, {SHORT['finetune_frames']} frames each, {jobs} at a time):"
         )
         results = run_checks(checks, profile, old_tree, new_tree, Path(tmp) / "checks", jobs, log)
     when = dt.datetime.now().astimezone().isoformat(timespec="seconds")

@@ -30,7 +30,13 @@ def normalised_finals(finals: pd.DataFrame, paper: pd.DataFrame | None = None) -
 
 
 def _mean_se(x: pd.Series) -> tuple[float, float]:
-    return float(x.mean()), float(x.std(ddof=1) / np.sqrt(len(x))) if len(x) > 1 else 0.0
+    """Mean and standard error over seeds; the s.e. of one seed is unknown (nan), not 0."""
+    return float(x.mean()), float(x.std(ddof=1) / np.sqrt(len(x))) if len(x) > 1 else float("nan")
+
+
+def mean_pm(mean: float, se: float) -> str:
+    """'414 ± 62', or '414 (one seed)' where no s.e. can be estimated."""
+    return f"{mean:.0f} (one seed)" if np.isnan(se) else f"{mean:.0f} ± {se:.0f}"
 
 
 def table_a1(finals: pd.DataFrame, methods, paper: pd.DataFrame | None = None) -> pd.DataFrame:
@@ -51,7 +57,7 @@ def table_a1(finals: pd.DataFrame, methods, paper: pd.DataFrame | None = None) -
             ours = finals[(finals["task"] == p["task"]) & (finals["method"] == m)]["episode_return"]
             if len(ours):
                 mean, se = _mean_se(ours)
-                row[f"ours_{m}"] = f"{mean:.0f}±{se:.0f}"
+                row[f"ours_{m}"] = f"{mean:.0f}" if np.isnan(se) else f"{mean:.0f}±{se:.0f}"
                 row[f"ours_{m}_mean"], row[f"ours_{m}_se"], row[f"ours_{m}_seeds"] = mean, se, len(ours)
         rows.append(row)
     return pd.DataFrame(rows)
@@ -114,9 +120,10 @@ def performance_profile(scores: dict, thresholds: np.ndarray, reps: int):
 
 
 def combined_z(mean_a, se_a, mean_b, se_b) -> float:
-    """a's mean minus b's in combined standard errors; nan without an s.e. (one seed)."""
+    """a's mean minus b's in combined standard errors; nan if either side has no s.e. (one seed: an s.e. of
+    the other side alone would overstate the gap) or both have none to speak of (every seed alike)."""
     se = float(np.hypot(se_a, se_b))
-    return (mean_a - mean_b) / se if se > 0 else float("nan")
+    return (mean_a - mean_b) / se if se > 0 else float("nan")  # hypot propagates a nan
 
 
 def task_z(table: pd.DataFrame, a: str, b: str) -> list[float]:
@@ -128,7 +135,7 @@ def task_z(table: pd.DataFrame, a: str, b: str) -> list[float]:
 
 
 def _where(z: float) -> str:
-    return "no s.e. (one seed)" if np.isnan(z) else "above" if z > 2 else "below" if z < -2 else "level"
+    return "no s.e." if np.isnan(z) else "above" if z > 2 else "below" if z < -2 else "level"
 
 
 def verdict_12_tasks(
@@ -156,40 +163,56 @@ def verdict_12_tasks(
         "",
         f"Over {n} tasks: {a} above {b} on {n_above}, level on {int(count.get('level', 0))}, below on "
         f"{n_below}"
-        + (
-            f", without an s.e. on {int(count.get('no s.e. (one seed)', 0))}"
-            if count.get("no s.e. (one seed)", 0)
-            else ""
-        )
+        + (f", without an s.e. (one seed) on {int(count['no s.e.'])}" if count.get("no s.e.", 0) else "")
         + ".",
         "",
     ]
+    seeds = int(table[[f"ours_{a}_seeds", f"ours_{b}_seeds"]].to_numpy().min())
     lines += ["**Aggregates** (expert-normalised, rliable, 95% stratified-bootstrap intervals):", ""]
-    lines += [f"- {r.method} {r.metric}: {r.value:.2f} [{r.ci_low:.2f}, {r.ci_high:.2f}]" for r in agg.itertuples()]
+    lines += [
+        f"- {r.method} {r.metric}: {r.value:.2f} "
+        + (f"[{r.ci_low:.2f}, {r.ci_high:.2f}]" if seeds >= 2 else "(one seed: no interval)")
+        for r in agg.itertuples()
+    ]
 
     def interval(m, metric):
         row = agg[(agg["method"] == m) & (agg["metric"] == metric)].iloc[0]
         return row["value"], row["ci_low"], row["ci_high"]
 
+    # The thesis's own claims are read off its Table A.1 (3 seeds): `a`'s mean above `b`'s on 12 of 12 tasks,
+    # by more than 2 combined s.e. on fewer. A claim here agrees where no task is clearly below and at least
+    # as many are clearly above as in the thesis's own table: the bar the thesis itself clears.
+    paper_z = pd.Series(
+        [combined_z(r[f"{a}_mean"], r[f"{a}_se"], r[f"{b}_mean"], r[f"{b}_se"]) for _, r in paper.iterrows()],
+        index=paper["task"],
+    )
     paper_mean = {m: float((paper[f"{m}_mean"] / paper["expert"]).mean()) for m in (a, b)}
     va, la, ha = interval(a, "mean")
     vb, lb, hb = interval(b, "mean")
-    seeds = int(table[[f"ours_{a}_seeds", f"ours_{b}_seeds"]].to_numpy().min())
     mean_word = "cannot tell" if seeds < 2 else "agrees" if la > hb else "disagrees" if ha < lb else "cannot tell"
-    tasks_word = "agrees" if n_above == n else "disagrees" if n_below else "cannot tell"
+
+    def tasks_claim(label: str, d: pd.DataFrame) -> str:
+        up, down = int((d["where"] == "above").sum()), int((d["where"] == "below").sum())
+        bar = int((paper_z.loc[d["task"]] > 2).sum())
+        word = "disagrees" if down else "agrees" if up >= bar else "cannot tell"
+        return (
+            f"- {label}: the thesis has {a} above {b} on all {len(d)} (by more than 2 s.e. on {bar}): **{word}** "
+            f"(here above by more than 2 s.e. on {up}, below on {down})"
+        )
+
     lines += [
         "",
-        "**Against the thesis** (Table A.1 and figure 4.4), one claim at a time:",
+        "**Against the thesis** (Table A.1 and figure 4.4), one claim at a time. Each is read off the thesis's "
+        "Table A.1; a claim **agrees** where no task has "
+        f"{a} below {b} by more than 2 s.e. and at least as many have it above as in the thesis's own table, "
+        "**disagrees** where a task has it below:",
         "",
-        f"- {a} beats {b} on 12 of 12 tasks: **{tasks_word}** ({a} above on {n_above}, below on {n_below} "
-        f"of {n}, by more than 2 s.e.)",
-        f"- expert-normalised mean {paper_mean[a]:.2f} ({a}) against {paper_mean[b]:.2f} ({b}): "
-        f"**{mean_word}** (here {va:.2f} [{la:.2f}, {ha:.2f}] against {vb:.2f} [{lb:.2f}, {hb:.2f}]; "
+        tasks_claim(f"{n} tasks", per),
+        f"- {a}'s expert-normalised mean above {b}'s (the thesis: {paper_mean[a]:.2f} against "
+        f"{paper_mean[b]:.2f}): **{mean_word}** (here {va:.2f} [{la:.2f}, {ha:.2f}] against {vb:.2f} "
+        f"[{lb:.2f}, {hb:.2f}]; "
         + ("'agrees' needs the intervals apart)" if seeds >= 2 else "one seed: no interval to tell them apart)"),
     ]
-    for domain, d in per.groupby("domain"):
-        up, down = int((d["where"] == "above").sum()), int((d["where"] == "below").sum())
-        word = "agrees" if up == len(d) else "disagrees" if down else "cannot tell"
-        lines.append(f"- {domain}: {a} beats {b} on all {len(d)} tasks: **{word}** (above on {up}, below on {down})")
+    lines += [tasks_claim(domain, d) for domain, d in per.groupby("domain", sort=False)]
     lines += ["", "Why a claim may not be told: " + scale_note]
     return "\n".join(lines) + "\n"

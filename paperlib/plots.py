@@ -14,6 +14,7 @@ import seaborn as sns
 
 from . import evaluation
 from .config import Profile
+from .evaluation import mean_pm
 from .methods import METHODS
 from .results import aggregate_over_seeds, atomic_write, final_returns, write_table, write_text
 
@@ -103,8 +104,8 @@ def _compare(a: str, b: str, stats: pd.DataFrame) -> tuple[float, float, str]:
     ma, sa = stats.loc[a, "mean"], stats.loc[a, "se"]
     mb, sb = stats.loc[b, "mean"], stats.loc[b, "se"]
     z = evaluation.combined_z(ma, sa, mb, sb)
-    spread = "no s.e. from one seed" if np.isnan(z) else f"{z:+.1f} s.e."
-    return ma - mb, z, f"{a} {ma:.0f} ± {sa:.0f} vs {b} {mb:.0f} ± {sb:.0f}: {ma - mb:+.0f}, {spread}"
+    spread = "no s.e. to weigh it by" if np.isnan(z) else f"{z:+.1f} s.e."
+    return ma - mb, z, f"{a} {mean_pm(ma, sa)} vs {b} {mean_pm(mb, sb)}: {ma - mb:+.0f}, {spread}"
 
 
 def _claim(a: str, b: str, stats: pd.DataFrame, z_needed: float = 2.0) -> str:
@@ -123,7 +124,7 @@ def final_stats(curves: pd.DataFrame) -> pd.DataFrame:
     out = pd.DataFrame(
         dict(
             mean=g["episode_return"].mean(),
-            se=g["episode_return"].sem().fillna(0.0),
+            se=g["episode_return"].sem(),  # nan for one seed: no s.e., not 0
             seeds=g["seed"].nunique(),
             frame=g["frame"].max(),
         )
@@ -138,15 +139,28 @@ def _scale_note(profile: Profile) -> str:
         f"({paper_pretrain / profile.pretrain_frames:.0f}x shorter than its 2M), networks of width "
         f"{profile.agent.hidden_dim} ({paper_hidden / profile.agent.hidden_dim:.0f}x narrower than its 1024), "
         f"{len(profile.seeds)} seeds (it: 3). With so few seeds a standard error is a rough guide: "
-        f"'agrees' needs a gap of more than 2 combined standard errors."
+        f"'agrees' (or 'disagrees') needs a gap of more than 2 combined standard errors"
+        + (
+            f", which with {n} seeds a side is about {_confidence(2.0, 2 * n - 2):.0%} two-sided confidence "
+            f"(Student's t, {2 * n - 2} degrees of freedom), not 95%."
+            if (n := len(profile.seeds)) >= 2
+            else "; one seed has none."
+        )
     )
+
+
+def _confidence(z: float, dof: int) -> float:
+    """Two-sided confidence that a gap of `z` standard errors is not chance, by Student's t."""
+    from scipy import stats
+
+    return 1 - 2 * stats.t.sf(z, dof)
 
 
 def _finals_line(stats: pd.DataFrame) -> str:
     """The final returns of `final_stats`, best first."""
     return (
         f"**Final return at {int(stats['frame'].max()):,} fine-tuning frames** (mean ± s.e. over seeds), best first: "
-        + "; ".join(f"{m} {r['mean']:.0f} ± {r['se']:.0f} (n={int(r['seeds'])})" for m, r in stats.iterrows())
+        + "; ".join(f"{m} {mean_pm(r['mean'], r['se'])} (n={int(r['seeds'])})" for m, r in stats.iterrows())
         + "."
     )
 
@@ -155,24 +169,20 @@ def verdict_4_2(stats: pd.DataFrame, profile: Profile) -> str:
     """What figure 4.2's data shows, and the thesis's ordering (same ≈ simple > controllers ≈ orig_diayn >
     ddpg > urlb_diayn at 100k frames) claim by claim."""
     lines = [_finals_line(stats), ""]
-    if "urlb_diayn" in stats.index:
-        for m in ("same", "simple"):
-            if m in stats.index:
-                diff, _, phrase = _compare(m, "urlb_diayn", stats)
-                lines.append(f"- {m} {'is above' if diff > 0 else 'is not above'} urlb_diayn: {phrase}.")
-    if "ddpg" in stats.index:
-        for m in stats.index.drop("ddpg"):
-            _, z, phrase = _compare(m, "ddpg", stats)
-            where = (
-                "not comparable without seeds to estimate an s.e. with"
-                if np.isnan(z)
-                else "above"
-                if z > 2
-                else "below"
-                if z < -2
-                else "level with (within 2 s.e.)"
-            )
-            lines.append(f"- {m} is {where} DDPG from scratch: {phrase}.")
+    pairs = [(m, "urlb_diayn") for m in ("same", "simple") if m in stats.index and "urlb_diayn" in stats.index]
+    pairs += [(m, "ddpg") for m in stats.index.drop("ddpg")] if "ddpg" in stats.index else []
+    for m, other in pairs:
+        _, z, phrase = _compare(m, other, stats)
+        where = (
+            "not comparable (no s.e.) with"
+            if np.isnan(z)
+            else "above"
+            if z > 2
+            else "below"
+            if z < -2
+            else "level with (within 2 s.e.)"
+        )
+        lines.append(f"- {m} is {where} {'DDPG from scratch' if other == 'ddpg' else other}: {phrase}")
     lines += ["", "**Against the thesis's figure 4.2** (same ≈ simple > controllers ≈ orig_diayn > ddpg > urlb_diayn):"]
     claims = [
         ("same", "urlb_diayn"),
@@ -245,7 +255,7 @@ def pretraining_length_stats(curves: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(
         dict(
             mean=g.mean(),
-            se=g.sem().fillna(0.0),
+            se=g.sem(),  # nan for one seed: no s.e., not 0
             seeds=g.count(),
             frame=finals.groupby(["method", "snapshot_frame"])["frame"].max(),
         )
@@ -262,7 +272,7 @@ def verdict_pretraining(stats: pd.DataFrame, profile: Profile) -> str:
         "",
     ]
     for (method, snap), r in stats.set_index(["method", "snapshot_frame"]).iterrows():
-        lines.append(f"- {method}, {snap:,} pretraining frames: {r['mean']:.0f} ± {r['se']:.0f} (n={int(r['seeds'])})")
+        lines.append(f"- {method}, {snap:,} pretraining frames: {mean_pm(r['mean'], r['se'])} (n={int(r['seeds'])})")
     lines.append("")
     for method in [m for m in METHODS if m in set(stats["method"]) and m != "ddpg"]:
         s = stats[stats["method"] == method].set_index("snapshot_frame").sort_index()
@@ -272,7 +282,7 @@ def verdict_pretraining(stats: pd.DataFrame, profile: Profile) -> str:
         diff = s.loc[hi, "mean"] - s.loc[lo, "mean"]
         z = evaluation.combined_z(s.loc[hi, "mean"], s.loc[hi, "se"], s.loc[lo, "mean"], s.loc[lo, "se"])
         word = (
-            "cannot tell (no s.e. from one seed)"
+            "cannot tell (no s.e. to weigh it by)"
             if np.isnan(z)
             else "**grows**"
             if z > 2
@@ -377,6 +387,9 @@ def figure_4_4(data: FigureInputs, folder: Path) -> list[Path]:
     agg = evaluation.aggregates(scores, reps)
     thresholds = np.linspace(0.0, 1.2, 61)
     prof, prof_ci = evaluation.performance_profile(scores, thresholds, reps)
+    # one seed per task: the stratified bootstrap redraws the same run, so an interval would be [v, v]
+    one_seed = min(len(x) for x in scores.values()) < 2
+    interval_note = "one seed: no interval" if one_seed else "95% stratified-bootstrap CI"
 
     fig = plt.figure(figsize=(15, 8.5))
     grid = fig.add_gridspec(2, 12, hspace=0.45, wspace=1.2)  # top: 3 domains x 4 columns; bottom: 4 x 3
@@ -413,7 +426,8 @@ def figure_4_4(data: FigureInputs, folder: Path) -> list[Path]:
             xerr=[a["value"] - a["ci_low"], a["ci_high"] - a["value"]],
             color=[palette[m] for m in a["method"]],
         )
-        ax.set(title=metric, xlabel="expert-normalised score\n(95% stratified-bootstrap CI)")
+        better = "lower" if metric == "optimality gap" else "higher"
+        ax.set(title=f"{metric} ({better} is better)", xlabel=f"expert-normalised score\n({interval_note})")
         if j:
             ax.set_yticklabels([])
     ax = fig.add_subplot(grid[1, 9:12])

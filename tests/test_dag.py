@@ -62,7 +62,7 @@ def test_twelve_task_table_and_figure(tiny_dag):
     assert len(table) == 12 and table["ours_same_seeds"].eq(1).all()
     verdict = (figs / "table-A.1_verdict.md").read_text()
     assert "above urlb_diayn's on" in verdict and "Against the thesis" in verdict and "IQM" in verdict
-    assert verdict.count("\n- walker_") == 4 and "- jaco: same beats urlb_diayn on all 4 tasks" in verdict
+    assert verdict.count("\n- walker_") == 4 and "- jaco: the thesis has same above urlb_diayn on all 4" in verdict
     assert len(pd.read_csv(figs / "table-A.1_provenance.csv")) == len(pd.read_csv(figs / "figure-4.4_provenance.csv"))
     norm = pd.read_csv(figs / "figure-4.4_normalised.csv")
     assert len(norm) == 12 * 3  # tasks x methods x 1 seed

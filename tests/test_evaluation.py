@@ -87,6 +87,26 @@ def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path):
     assert set(agg["metric"]) == {"IQM", "mean", "optimality gap"}
 
 
+def test_one_seed_has_no_standard_error_and_weighs_no_claim():
+    from paperlib import plots
+
+    # one seed against two: an s.e. of the two-seed side alone would make +95 look like +19 s.e.
+    assert np.isnan(evaluation.combined_z(500.0, float("nan"), 405.0, 5.0))
+    curves = pd.DataFrame(
+        [dict(task="walker_run", method="same", seed=0, frame=100, episode_return=500.0)]
+        + [
+            dict(task="walker_run", method="urlb_diayn", seed=s, frame=100, episode_return=400.0 + 10 * s)
+            for s in (0, 1)
+        ]
+    )
+    stats = plots.final_stats(curves)
+    assert np.isnan(stats.loc["same", "se"])
+    text = plots.verdict_4_2(stats, get_profile("small"))
+    assert "same 500 (one seed) (n=1)" in text and "- same > urlb_diayn: **cannot tell**" in text, text
+    t = evaluation.table_a1(fake_finals(lambda t, m, s: 100.0).query("seed == 0"), ["same"], evaluation.paper_table())
+    assert (t["ours_same"] == "100").all()
+
+
 def test_figure_4_2_verdict_weighs_each_claim_of_the_thesis():
     from paperlib import plots
 
@@ -110,28 +130,48 @@ def test_figure_4_2_verdict_weighs_each_claim_of_the_thesis():
 
 
 @pytest.mark.parametrize(
-    "reversed_task, words",
+    "reversed_task, level_tasks, words",
     [
         (
             None,
+            (),
             [
-                "12 of 12 tasks: **agrees**",
-                "0.76 (same) against 0.42 (urlb_diayn): **agrees**",
-                "- walker: same beats urlb_diayn on all 4 tasks: **agrees**",
+                "- 12 tasks: the thesis has same above urlb_diayn on all 12 (by more than 2 s.e. on 10): **agrees**",
+                "- same's expert-normalised mean above urlb_diayn's (the thesis: 0.76 against 0.42): **agrees**",
+                "- walker: the thesis has same above urlb_diayn on all 4 (by more than 2 s.e. on 4): **agrees**",
             ],
         ),
         (
             "quadruped_run",
+            (),
             [
-                "12 of 12 tasks: **disagrees**",
-                "- quadruped: same beats urlb_diayn on all 4 tasks: **disagrees**",
-                "- walker: same beats urlb_diayn on all 4 tasks: **agrees**",
+                "- 12 tasks: the thesis has same above urlb_diayn on all 12 (by more than 2 s.e. on 10): **disagrees**",
+                "- quadruped: the thesis has same above urlb_diayn on all 4 (by more than 2 s.e. on 2): **disagrees**",
+                "- walker: the thesis has same above urlb_diayn on all 4 (by more than 2 s.e. on 4): **agrees**",
                 "- quadruped_run: -",
+            ],
+        ),
+        (  # level where the thesis's own table is level: the thesis's bar is met
+            None,
+            ("quadruped_stand", "quadruped_jump"),
+            [
+                "- 12 tasks: the thesis has same above urlb_diayn on all 12 (by more than 2 s.e. on 10): **agrees**",
+                "- quadruped: the thesis has same above urlb_diayn on all 4 (by more than 2 s.e. on 2): **agrees** "
+                "(here above by more than 2 s.e. on 2, below on 0)",
+                "- quadruped_stand: +0 (+0.0 s.e.): level",
+            ],
+        ),
+        (  # and one more level task: short of it
+            None,
+            ("quadruped_stand", "quadruped_jump", "walker_stand"),
+            [
+                "- 12 tasks: the thesis has same above urlb_diayn on all 12 (by more than 2 s.e. on 10): **cannot tell**",
+                "- walker: the thesis has same above urlb_diayn on all 4 (by more than 2 s.e. on 4): **cannot tell**",
             ],
         ),
     ],
 )
-def test_twelve_task_verdict_weighs_each_claim_of_the_thesis(reversed_task, words):
+def test_twelve_task_verdict_weighs_each_claim_of_the_thesis(reversed_task, level_tasks, words):
     paper = evaluation.paper_table()
     expert = paper.set_index("task")["expert"]
 
@@ -139,6 +179,8 @@ def test_twelve_task_verdict_weighs_each_claim_of_the_thesis(reversed_task, word
         share = {"same": 0.8, "urlb_diayn": 0.3, "ddpg": 0.2}[m]
         if t == reversed_task and m != "ddpg":
             share = 1.1 - share
+        if t in level_tasks and m == "same":
+            share = 0.3
         return expert[t] * (share + 0.01 * s)
 
     finals = fake_finals(value)
