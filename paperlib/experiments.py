@@ -216,6 +216,24 @@ def provenance_of(runs, build, profile: Profile) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def _refuse_unfinished(tuned, curves: pd.DataFrame, build, profile: Profile) -> None:
+    """A figure's final returns are at each run's last frame: a run still going (its eval table written up to
+    where it is) would pass for finished. Name every such run and the frame it is at."""
+    if curves.empty:
+        return
+    last = curves.groupby(["task", "method", "seed", "snapshot_frame"])["frame"].max()
+    short = [
+        f"{r.name} at frame {int(last.get((r.task, r.method, r.seed, r.snapshot_frame), 0)):,}"
+        for r in tuned
+        if last.get((r.task, r.method, r.seed, r.snapshot_frame), 0) < r.budget
+    ]
+    if short:
+        raise ValueError(
+            f"unfinished runs: {'; '.join(short)}; their eval tables stop short of their frames. "
+            f"Finish them first (make status PROFILE={profile.name} shows where each is)"
+        )
+
+
 def figure_inputs(figure_id: str, profile: str | Profile, build: str | Path = "build") -> plots.FigureInputs:
     """The figure's record and its runs' results (a missing result is an error naming its file)."""
     profile = get_profile(profile) if isinstance(profile, str) else profile
@@ -223,12 +241,14 @@ def figure_inputs(figure_id: str, profile: str | Profile, build: str | Path = "b
     runs = fig.runs(profile)
     tuned = [r for r in runs if isinstance(r, FinetuneRun)]
     zero = [r for r in runs if isinstance(r, ContrastiveRun)]
+    curves = read_eval_curves([r.eval_table(build, profile) for r in tuned]) if tuned else pd.DataFrame()
+    _refuse_unfinished(tuned, curves, build, profile)
     return plots.FigureInputs(
         figure_id=fig.id,
         title=fig.title,
         profile=profile,
         description=describe(profile, runs),
-        curves=read_eval_curves([r.eval_table(build, profile) for r in tuned]) if tuned else pd.DataFrame(),
+        curves=curves,
         zero_shot=read_eval_curves([r.zero_shot_table(build, profile) for r in zero]) if zero else pd.DataFrame(),
         methods=list(dict.fromkeys(r.method for r in tuned)),  # in the order the record lists its runs
         provenance=provenance_of(list(dict.fromkeys([n for r in runs for n in r.needs()] + runs)), build, profile),

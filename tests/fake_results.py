@@ -10,8 +10,8 @@ def write_eval_tables(runs, build, profile, rng: np.random.Generator) -> None:
         f = r.eval_table(build, profile)
         f.parent.mkdir(parents=True, exist_ok=True)
         rows = [
-            dict(phase="finetune", task=r.task, method=r.method, seed=r.seed, profile=profile.name, frame=frame,
-                 episode_return=rng.uniform(0, 100))
+            dict(phase="finetune", task=r.task, method=r.method, seed=r.seed, profile=profile.name,
+                 snapshot_frame=r.snapshot_frame, frame=frame, episode_return=rng.uniform(0, 100))
             for frame in (0, r.budget)
         ]  # fmt: skip
         pd.DataFrame(rows).to_csv(f, index=False)

@@ -1,5 +1,7 @@
 """The 12-task evaluation: normalisation, table A.1 against the paper's data file, rliable aggregates."""
 
+import re
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -85,6 +87,13 @@ def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path):
     assert png.stat().st_size > 20_000
     agg = pd.read_csv(next(p for p in fig if p.name.endswith("_aggregates.csv")))
     assert set(agg["metric"]) == {"IQM", "mean", "optimality gap"}
+
+    # a run still going: its eval table stops short of its frames, and no figure passes it for finished
+    run = experiments.get_figure_runs("table-A.1", profile)[5]
+    table = pd.read_csv(run.eval_table(tmp_path, profile))
+    table[table["frame"] == 0].to_csv(run.eval_table(tmp_path, profile), index=False)
+    with pytest.raises(ValueError, match=rf"unfinished runs: {re.escape(run.name)} at frame 0; .*make status"):
+        experiments.make_figure("figure-4.4", profile, tmp_path)
 
 
 def test_one_seed_has_no_standard_error_and_weighs_no_claim():
