@@ -116,7 +116,8 @@ report: $(VENV_STAMP)
 # Copy the figures this profile has built into figures/, the profile in each name (tiny is never
 # published). Only current figures are published: each figure with files here must be up to date for make
 # (`make -q`: every run done, with the code and settings of this checkout, and the figure drawn since);
-# one that is not stops the whole publish, naming it, before anything is copied.
+# one that is not stops the whole publish, naming it, before anything is copied; so does a report page
+# older than a figure.
 FIGURES_DIR = $(BUILD)/$(PROFILE)/figures
 .PHONY: publish
 publish:
@@ -132,8 +133,11 @@ publish:
 	  echo "error: nothing published: not current:$$stale (a run missing, unfinished, or made with other code or" \
 	    "settings, or the figure older than its runs). Make them first: make$$stale PROFILE=$(PROFILE)" \
 	    "(make status PROFILE=$(PROFILE) lists the runs)" >&2; exit 1; fi; \
-	for f in "$${files[@]}"; do b=$$(basename "$$f"); cp "$$f" "figures/$${b%.*}_$(PROFILE).$${b##*.}"; done
-	@if [ -e $(REPORT) ]; then cp $(REPORT) figures/report_$(PROFILE).html; fi
+	if [ -e $(REPORT) ]; then for t in $(FIGURE_TARGETS); do \
+	  if [ $$t -nt $(REPORT) ]; then echo "error: nothing published: the report page is older than" \
+	    "$$(basename $$t .ipynb); make report PROFILE=$(PROFILE) first" >&2; exit 1; fi; done; fi; \
+	for f in "$${files[@]}"; do b=$$(basename "$$f"); cp "$$f" "figures/$${b%.*}_$(PROFILE).$${b##*.}"; done; \
+	if [ -e $(REPORT) ]; then cp $(REPORT) figures/report_$(PROFILE).html; fi
 	@echo "published $(PROFILE) figures into figures/"
 
 # A figure's re-made eval curves against those published at AGAINST, run by run: identical at every eval

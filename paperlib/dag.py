@@ -25,15 +25,19 @@ VARIABLES = {
     "FIGURES": "make status: only the runs of these figures (default: every figure's)",
     "FIGURE": "make reproducibility: the figure whose curves to compare (default figure-4.2)",
     "AGAINST": "make reproducibility: the git revision of the published curves (default HEAD)",
+    "SOAK_KERNELS": "make soak-kernels: notebooks at once (default 16); SOAK_ROUNDS: rounds (default 10)",
+    "SLURM_GOALS": "make test-slurm: the DAG goals to run through the cluster (default all, at tiny)",
+    "PYTHON, VENV": "the Python that builds the environment (python3) and where it goes (.venv)",
 }
 TOOLS = {
     "all": "every figure and table of the profile",
-    "status": "the profile's runs: done / running / interrupted / missing, and the time left",
+    "status": "the profile's runs: done / running / interrupted / stale (and why) / missing, and the time left",
     "adopt": "FROM=<commit>: carry finished runs over a code change checked not to alter results",
     "report": "one HTML page with every figure and table of the profile and its provenance",
     "reproducibility": "FIGURE's re-made eval curves against the published ones: identical, or where they part",
     "publish": "copy the profile's figures, tables and report into figures/, the profile in each name; current ones only",
-    "test": "unit tests + the tiny DAG end to end (the CI command)",
+    "test": "unit tests + the tiny DAG end to end (CI runs it, with lint, the browser test and test-slurm)",
+    "unit": "the unit tests alone (no DAG, no browser)",
     "lint": "ruff: the linter and the formatter's check; CITATION.cff validated by cffconvert",
     "test-browser": "JupyterLab in headless Chromium: the notebooks run and show their plots",
     "lab": "JupyterLab with the kernel 'Python (paperlib)'",
@@ -41,8 +45,10 @@ TOOLS = {
     "bench-learning": "the optimised paths learn what the plain one does",
     "test-slurm": "the tiny DAG through a throw-away one-node Slurm cluster",
     "soak-kernels": "SOAK_KERNELS notebooks at once (16), SOAK_ROUNDS times (10): kernels never collide",
+    "venv": "build .venv from environment.lock (every goal does it first when the lock changed)",
     "lock": "regenerate environment.lock from requirements.in",
     "clean": "delete BUILD/PROFILE",
+    "help": "this list",
 }
 
 

@@ -39,7 +39,8 @@ class Figure:
     thesis: str = ""  # what the thesis reports there, for the report page
 
     def fingerprint(self, profile: Profile) -> dict:
-        """What shapes the drawing: the profile numbers it reads and the plotting code (never the training code)."""
+        """What shapes the drawing: the profile numbers it reads and the plotting code with all it imports (the
+        training code too, through `runs`: a change there re-runs the runs anyway)."""
         settings = dict(figure=self.id, bootstrap_reps=profile.bootstrap_reps, seeds=list(profile.seeds))
         code = fingerprint.code(FIGURE_CODE)
         return dict(digest=fingerprint.digest([settings, code["digest"]]), settings=settings, code=code)

@@ -1,5 +1,6 @@
 """`make reproducibility`: re-made eval curves against published ones, bit for bit, run by run."""
 
+import os
 import subprocess
 
 import numpy as np
@@ -108,6 +109,17 @@ def test_make_reproducibility_compares_with_the_committed_curves_and_publish_car
     assert read_exactly(repo / "figures" / "figure-4.2_curves_small.csv").equals(
         read_exactly(build_figures / "figure-4.2_curves.csv")
     )
+    # a report page older than a figure is not published with it, nor is anything else
+    report = repo / "build" / "small" / "report" / "index.html"
+    report.parent.mkdir(parents=True)
+    report.write_text("<html>the page</html>")
+    os.utime(report, (0, 0))
+    r = make_in(repo, "publish", "PROFILE=small")
+    assert r.returncode != 0 and "the report page is older than figure-4.2; make report PROFILE=small" in r.stderr
+    assert not (repo / "figures" / "report_small.html").exists()
+    report.touch()
+    assert make_in(repo, "publish", "PROFILE=small").returncode == 0
+    assert (repo / "figures" / "report_small.html").read_text() == "<html>the page</html>"
     # the training code changed since the runs were made: the figure is no longer current, nor published
     with open(repo / "paperlib" / "training.py", "a") as f:
         f.write("\nCHANGED = True\n")
