@@ -311,6 +311,7 @@ def verdict_pretraining(stats: pd.DataFrame, profile: Profile) -> str:
 def figure_pretraining(data: FigureInputs, folder: Path) -> list[Path]:
     """Final fine-tuned return against pretraining frames, one line per method; DDPG from scratch at 0."""
     stats = pretraining_length_stats(data.curves)
+    paper = evaluation.paper_table().set_index("task").loc["walker_run"]
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     scratch = stats[stats["method"] == "ddpg"]
     for method in [m for m in METHODS if m in set(stats["method"]) and m != "ddpg"]:
@@ -322,8 +323,11 @@ def figure_pretraining(data: FigureInputs, folder: Path) -> list[Path]:
             marker="o",
             capsize=3,
             color=METHOD_COLOURS[method],
-            label=f"{METHODS[method].label} (from DDPG at 0)",
+            label=METHODS[method].label,
         )
+        if f"{method}_mean" in paper:  # the thesis's value after 2M frames, off this axis: a reference line
+            ax.axhline(paper[f"{method}_mean"], color=METHOD_COLOURS[method], ls="--", lw=1,
+                       label=f"{METHODS[method].label}: the thesis, after 2M frames")  # fmt: skip
     if len(scratch):
         ax.errorbar(
             scratch["snapshot_frame"],
@@ -336,12 +340,12 @@ def figure_pretraining(data: FigureInputs, folder: Path) -> list[Path]:
             label=METHODS["ddpg"].label,
         )
     ax.set(
-        xlabel="pretraining frames (DIAYN)",
+        xlabel="pretraining frames (DIAYN; at 0, DDPG from scratch)",
         ylabel=f"return after {int(stats['frame'].max()):,} fine-tuning frames",
         title=f"{data.title}\n{data.description}, mean ± s.e.",
     )
     ax.title.set_fontsize(10)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2)  # clear of the lines
     return [
         *_save(fig, folder, data.figure_id),
         write_table(stats, _out(folder, data.figure_id, "_final.csv")),
