@@ -116,8 +116,8 @@ report: $(VENV_STAMP)
 # Copy the figures this profile has built into figures/, the profile in each name (tiny is never
 # published). Only current figures are published: each figure with files here must be up to date for make
 # (`make -q`: every run done, with the code and settings of this checkout, and the figure drawn since);
-# one that is not stops the whole publish, naming it, before anything is copied; so does a report page
-# older than a figure.
+# one that is not stops the whole publish, naming it, before anything is copied; so does a report page, or
+# a figure's reproducibility report, older than the figure.
 FIGURES_DIR = $(BUILD)/$(PROFILE)/figures
 .PHONY: publish
 publish:
@@ -128,6 +128,9 @@ publish:
 	    case $$f in *.png|*.pdf|*.md|*.tex|*.csv) mine+=("$$f");; esac; done; \
 	  [ $${#mine[@]} -gt 0 ] || continue; \
 	  if $(MAKE) -q --no-print-directory $$t; then files+=("$${mine[@]}"); else stale="$$stale $$id"; fi; \
+	  for f in $(FIGURES_DIR)/$${id}_reproducibility.*; do if [ $$t -nt $$f ]; then \
+	    echo "error: nothing published: $$(basename $$f) is older than $$id; make reproducibility" \
+	      "PROFILE=$(PROFILE) FIGURE=$$id first" >&2; exit 1; fi; done; \
 	done; \
 	if [ -n "$$stale" ]; then \
 	  echo "error: nothing published: not current:$$stale (a run missing, unfinished, or made with other code or" \

@@ -40,7 +40,13 @@ SHORT = dict(
     checkpoint_every_seconds=1e9,
 )
 TIMING_COLUMNS = {"fps", "wall_s"}  # how long things took, never what was learned
-TABLES = ("metrics.csv", "eval.csv", "zero_shot.csv")  # training's own record first: it differs first
+# What each kind of run must write, training's own record first (it differs first): a check compares all of
+# them, and a table missing under either code refuses (a check that compared nothing would pass).
+TABLES = {
+    "pretrain": ("metrics.csv", "eval.csv"),
+    "finetune": ("metrics.csv", "eval.csv"),
+    "contrastive": ("metrics.csv", "eval.csv", "zero_shot.csv"),
+}
 
 
 class Refused(Exception):
@@ -162,7 +168,7 @@ def first_difference(a: pd.DataFrame, b: pd.DataFrame) -> str | None:
 
 def run_side(check: Check, profile: Profile, tree: Path, build: Path) -> Path:
     """Run `check` under one tree's code into `build`; the folder of the run it made."""
-    out = json.loads(_python(tree, _CHECK, check.spec(profile, build)))
+    out = json.loads(_python(tree, _CHECK, check.spec(profile, build)))  # _python refuses a failed run
     if not out["paperlib"].startswith(str(tree)):  # the other tree's code ran: the check would be void
         raise Refused(f"the check of {check.name} imported paperlib from {out['paperlib']}, not {tree}")
     return Path(out["folder"])
@@ -172,12 +178,11 @@ def compare(check: Check, folders: dict) -> dict:
     """The tables of `check`'s old and new runs, bit for bit (timings aside); a Refused names the first
     difference."""
     digests = {}
-    for table in TABLES:
+    for table in TABLES[check.kind]:
         old, new = folders["old"] / table, folders["new"] / table
-        if not old.exists() and not new.exists():
-            continue
-        if not (old.exists() and new.exists()):
-            raise Refused(f"{check.name}: {table} is written by one code and not the other")
+        missing = [side for side, f in (("old", old), ("new", new)) if not f.exists()]
+        if missing:
+            raise Refused(f"{check.name}: the short run under the {' and the '.join(missing)} code wrote no {table}")
         diff = first_difference(read_exactly(old), read_exactly(new))
         if diff:
             raise Refused(f"{check.name}: the short run's {table} differs between the two codes, {diff}")
@@ -204,18 +209,20 @@ def run_checks(checks, profile: Profile, old_tree: Path, new_tree: Path, work: P
                 for c in phase
                 for side, tree in (("old", old_tree), ("new", new_tree))
             }
+            c = None
             try:
                 for c in phase:
                     results[c] = compare(c, {side: sides[(c, side)].result() for side in ("old", "new")})
                     log(f"  {c.name}: identical ({', '.join(results[c]['identical'])})")
-            except Refused:
-                for f in sides.values():
-                    f.cancel()
-                raise
+            except BaseException as e:  # a refusal, Ctrl-C, or a failure of our own: start no further run
+                pool.shutdown(wait=False, cancel_futures=True)
+                if isinstance(e, (Refused, KeyboardInterrupt)):
+                    raise
+                raise Refused(f"the check of {c.name if c else 'the first run'} failed: {e!r}") from e
     return results
 
 
-def _without_method_code(settings: dict) -> dict:
+def without_method_code(settings: dict) -> dict:
     """A run's settings less the source digests of its method's parts (those are code, checked by running)."""
     s = dict(settings)
     if isinstance(s.get("method"), dict):
@@ -239,7 +246,7 @@ def plan(profile: Profile, build: Path, old: dict, new: dict) -> tuple[list, lis
         if digest != old[key]["digest"] or digest == new[key]["digest"]:
             continue
         diff = fingerprint.differences(
-            _without_method_code(old[key]["settings"]), _without_method_code(new[key]["settings"])
+            without_method_code(old[key]["settings"]), without_method_code(new[key]["settings"])
         )
         if diff:
             refusals.append(f"{run.name}: its settings changed ({'; '.join(diff)}); adoption is for code only")

@@ -207,8 +207,9 @@ def provenance_of(runs, build, profile: Profile) -> pd.DataFrame:
                 finished=dt.datetime.fromtimestamp(run_json.stat().st_mtime).strftime("%Y-%m-%d %H:%M"),
                 settings=(info.get("fingerprint") or {}).get("digest", "not recorded"),
             )
-        if adopted.exists():
-            last = json.loads(adopted.read_text())[-1]
+        last = json.loads(adopted.read_text())[-1] if adopted.exists() else None
+        made = paths.made_with_file(folder)
+        if last and made.exists() and json.loads(made.read_text()).get("digest") == last["new_digest"]:
             row.update(
                 settings=last["new_digest"],
                 adopted=f"made at {last['from'][:10]}, adopted at {last['to'][:10]} ({last['check']['summary']})",

@@ -18,6 +18,21 @@ from .results import read_exactly, write_table, write_text
 REPOSITORY = Path(__file__).resolve().parents[1]
 RUN_KEYS = ("task", "method", "seed", "snapshot_frame")  # those both tables have name one run
 COMPARED = ("episode_return", "return_std", "episodes")  # what an evaluation measured (never its wall time)
+REQUIRED = ("task", "method", "seed", "frame", "episode_return")  # without these there is nothing to compare
+
+
+def _check_table(t: pd.DataFrame, name: str, keys: list[str]) -> None:
+    """A table to compare names each run's eval frame once, with the columns a comparison needs."""
+    missing = [c for c in REQUIRED if c not in t.columns]
+    if missing:
+        raise ValueError(f"the {name} curves have no column {', '.join(missing)} (columns: {', '.join(t.columns)})")
+    repeated = t[t.duplicated(keys + ["frame"], keep=False)]
+    if len(repeated):
+        r = repeated.iloc[0]
+        raise ValueError(
+            f"the {name} curves have {len(repeated)} rows that repeat a run's eval frame, e.g. "
+            + ", ".join(f"{k}={r[k]}" for k in [*keys, "frame"])
+        )
 
 
 def _unequal(a: pd.Series, b: pd.Series) -> pd.Series:
@@ -30,6 +45,8 @@ def compare_curves(published: pd.DataFrame, rebuilt: pd.DataFrame) -> pd.DataFra
     and its two values), or 'only published' / 'only rebuilt'."""
     keys = [k for k in RUN_KEYS if k in published.columns and k in rebuilt.columns]
     values = [c for c in COMPARED if c in published.columns and c in rebuilt.columns]
+    _check_table(published, "published", keys)
+    _check_table(rebuilt, "re-made", keys)
     both = published[keys + ["frame"] + values].merge(
         rebuilt[keys + ["frame"] + values],
         on=keys + ["frame"],
@@ -38,7 +55,7 @@ def compare_curves(published: pd.DataFrame, rebuilt: pd.DataFrame) -> pd.DataFra
         indicator=True,
     )
     rows = []
-    for run, g in both.groupby(keys, sort=True):
+    for run, g in both.groupby(keys, sort=True, dropna=False):  # a run with a missing key is still a run
         g = g.sort_values("frame")
         row = dict(zip(keys, run if isinstance(run, tuple) else (run,)))
         matched = g[g["_merge"] == "both"]
@@ -78,7 +95,9 @@ def compare_curves(published: pd.DataFrame, rebuilt: pd.DataFrame) -> pd.DataFra
         )
     columns = [*keys, "state", "frames_compared", "first_frame", "only_in", "column", "published_value",
                "rebuilt_value", "max_return_difference", "final_frame", "published_final", "rebuilt_final"]  # fmt: skip
-    return pd.DataFrame(rows).reindex(columns=columns)
+    out = pd.DataFrame(rows).reindex(columns=columns)
+    out.attrs.update(run_keys=keys, compared=values)  # what the report says was compared
+    return out
 
 
 def _git(*args: str) -> str:
@@ -112,13 +131,17 @@ def report(
     """The comparison in words: counts, then each run, then what a difference at frame 0 means."""
     published = f"figures/{figure_id}_curves_{profile.name}.csv"
     n_same = int((comparison["state"] == "identical").sum())
+    compared = comparison.attrs.get("compared", list(COMPARED))
+    left = [c for c in COMPARED if c not in compared]
     lines = [
         f"# {figure_id} at `{profile.name}`: re-made eval curves against the published ones",
         "",
         f"- Published: `{published}` as committed at `{revision}` (last changed in {changed_in}); "
         f"its runs' commits: {commits['published']}.",
         f"- Re-made: `{figure_id}_curves.csv` of this build; its runs' commits: {commits['rebuilt']}.",
-        f"- Compared at each eval frame: {', '.join(COMPARED)} (wall time never).",
+        f"- Compared at each eval frame: {', '.join(compared)}"
+        + (f"; not {', '.join(left)}, which one table lacks" if left else "")
+        + f" (never wall time); a run is named by its {', '.join(comparison.attrs.get('run_keys', RUN_KEYS))}.",
         "",
         f"**{n_same} of {len(comparison)} runs identical** at every eval frame.",
         "",

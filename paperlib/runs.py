@@ -242,6 +242,7 @@ def _recording(run, profile: Profile, build):
     fp = run.fingerprint(profile)
     made = paths.made_with_file(run.folder(build, profile))
     made.unlink(missing_ok=True)  # a result being remade is not yet made with anything
+    paths.adopted_file(run.folder(build, profile)).unlink(missing_ok=True)  # nor carried over from anything
     yield
     write_json(fp, made)
 

@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 from . import experiments, fingerprint, paths
+from .adopt import without_method_code
 from .config import get_profile
 from .envs import domain_of
 from .launch import holder
@@ -45,7 +46,7 @@ def run_state(run, build, profile) -> dict:
         run_json = folder / "run.json"
         info = json.loads(run_json.read_text()) if run_json.exists() else {}
         if row["state"] == "stale":
-            row["why"] = why_stale(recorded, current, (info.get("code") or {}).get("commit"))
+            row["why"] = why_stale(recorded, current, made_at(folder, recorded, info))
         if info:
             row.update(fps=info.get("frames_per_second"), train_s=info.get("train_seconds"))
             # the notebook's own time (papermill records it): start-up, evaluation tables, plots
@@ -59,20 +60,38 @@ def run_state(run, build, profile) -> dict:
     return row
 
 
+def made_at(folder: Path, recorded: dict, info: dict) -> str | None:
+    """The commit whose code the run's record stands for: the last adoption's, if the record is the one it
+    stamped, else the commit the run was made at ('+dirty' for uncommitted code); None if unknown."""
+    adopted = paths.adopted_file(folder)
+    if adopted.exists():
+        last = json.loads(adopted.read_text())[-1]
+        if last.get("new_digest") == recorded.get("digest"):
+            return last["to"]
+    code = info.get("code") or {}
+    return code["commit"] + ("+dirty" if code.get("dirty") else "") if code.get("commit") else None
+
+
 def why_stale(recorded: dict, current: dict, commit: str | None) -> str:
     """What makes a finished run out of date, from its record and the current fingerprint, and the way on:
-    a settings change re-runs it; a code change may instead be carried over by `make adopt`."""
+    a settings change re-runs it; a code change (a method's source included) may instead be carried over
+    by `make adopt`, from the commit that made it."""
     if not recorded:
         return "no record of what made it: make re-runs it"
-    changed = fingerprint.differences(recorded.get("settings", {}), current["settings"])
+    then_settings, now_settings = recorded.get("settings", {}), current["settings"]
+    changed = fingerprint.differences(without_method_code(then_settings), without_method_code(now_settings))
     if changed:
         more = f" (and {len(changed) - 2} more)" if len(changed) > 2 else ""
         return f"settings changed: {'; '.join(changed[:2])}{more}: make re-runs it"
     then, now = (recorded.get("code") or {}).get("modules", {}), current["code"]["modules"]
-    modules = sorted(m for m in then.keys() | now.keys() if then.get(m) != now.get(m))
+    code = sorted(m for m in then.keys() | now.keys() if then.get(m) != now.get(m))
+    code += [k for k in fingerprint.differences(then_settings, now_settings)]  # a method's source
+    what = ", ".join(c.split(":")[0] for c in code) or "its digest"
+    if commit and commit.endswith("+dirty"):
+        return f"code changed since {commit[:10]} with uncommitted changes: {what}; make re-runs it (no commit to adopt from)"
     since = f" since {commit[:10]}" if commit else ""
     adopt = f"make adopt FROM={commit[:10]}" if commit else "make adopt FROM=<the commit that made it>"
-    return f"code changed{since}: {', '.join(modules) or 'its digest'}; make re-runs it, {adopt} can carry it over"
+    return f"code changed{since}: {what}; make re-runs it, {adopt} can carry it over"
 
 
 def _duration(seconds: float) -> str:

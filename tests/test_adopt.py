@@ -146,3 +146,43 @@ def test_checks_cover_the_pretraining_that_fine_tuning_checks_load():
         "finetune walker_run same",
         "finetune walker_walk ddpg",
     ]
+
+
+def test_a_check_that_compared_nothing_refuses(tmp_path):
+    from paperlib import adopt
+
+    for side in ("old", "new"):
+        (tmp_path / side).mkdir()
+        for table in ("metrics.csv", "eval.csv"):
+            (tmp_path / side / table).write_text("frame,value\n0,1.5\n")
+    folders = {side: tmp_path / side for side in ("old", "new")}
+    check = adopt.Check("contrastive", "walker", objective="nce")
+    with pytest.raises(
+        adopt.Refused,
+        match="contrastive walker nce: the short run under the old and the new code wrote no zero_shot.csv",
+    ):
+        adopt.compare(check, folders)
+    assert adopt.compare(adopt.Check("pretrain", "walker"), folders)["identical"] == ["eval.csv", "metrics.csv"]
+
+
+def test_a_run_made_anew_is_no_longer_shown_as_adopted(tmp_path):
+    from paperlib import experiments, paths, runs
+    from paperlib.config import get_profile
+
+    p = get_profile("tiny")
+    run = runs.PretrainRun("walker", 0)
+    folder = run.folder(tmp_path, p)
+    folder.mkdir(parents=True)
+    record = [
+        {"from": "a" * 40, "to": "b" * 40, "new_digest": run.fingerprint(p)["digest"], "check": {"summary": "ok"}}
+    ]
+    paths.adopted_file(folder).write_text(json.dumps(record))
+    paths.made_with_file(folder).write_text(json.dumps(run.fingerprint(p)))
+    assert experiments.provenance_of([run], tmp_path, p)["adopted"].tolist() == [
+        "made at aaaaaaaaaa, adopted at bbbbbbbbbb (ok)"
+    ]
+    paths.made_with_file(folder).write_text(json.dumps({"digest": "made by later code"}))  # a record it did not stamp
+    assert "adopted" not in experiments.provenance_of([run], tmp_path, p)
+    with runs._recording(run, p, tmp_path):  # a run made anew drops its adoption record as it starts
+        assert not paths.adopted_file(folder).exists()
+    assert json.loads(paths.made_with_file(folder).read_text()) == run.fingerprint(p)

@@ -91,7 +91,7 @@ def test_status_tells_done_running_interrupted_and_missing(tmp_path):
         status.status("tiny", str(tmp_path), figure_ids=["figure-9"])
 
 
-def test_status_says_why_a_run_is_stale_and_the_way_on():
+def test_status_says_why_a_run_is_stale_and_the_way_on(tmp_path):
     p = get_profile("tiny")
     run = next(r for r in experiments.all_runs(p) if isinstance(r, runs.FinetuneRun))
     now = run.fingerprint(p)
@@ -106,6 +106,19 @@ def test_status_says_why_a_run_is_stale_and_the_way_on():
         "code changed since 96a8b4d608: replay; make re-runs it, make adopt FROM=96a8b4d608 can carry it over"
     )
     assert status.why_stale({}, now, None) == "no record of what made it: make re-runs it"
+    other_head = json.loads(json.dumps(now))  # a method's source only: code, which adoption can check
+    other_head["settings"]["method"]["head"] = other_head["settings"]["method"]["head"].split(":")[0] + ":0"
+    assert status.why_stale(other_head, now, "96a8b4d608aa+dirty") == (
+        "code changed since 96a8b4d608 with uncommitted changes: method.head; make re-runs it (no commit to adopt from)"
+    )
+    # the commit a record stands for: the last adoption's when it stamped this record, else the run's own
+    folder = tmp_path / "run"
+    folder.mkdir()
+    info = dict(code=dict(commit="aaaa", dirty=False))
+    assert status.made_at(folder, now, info) == "aaaa"
+    paths.adopted_file(folder).write_text(json.dumps([dict(to="bbbb", new_digest=now["digest"])]))
+    assert status.made_at(folder, now, info) == "bbbb"
+    assert status.made_at(folder, {"digest": "other"}, info) == "aaaa"
 
 
 def test_time_left_is_sized_by_the_done_runs_of_the_same_kind_and_domain():

@@ -5,6 +5,7 @@ import subprocess
 
 import numpy as np
 import pandas as pd
+import pytest
 from fake_results import pretend_made
 from repo_copy import copy_of_the_repository, make_in
 
@@ -45,6 +46,24 @@ def test_identical_curves_are_identical_whatever_their_wall_times_and_written_th
     comparison = compare_curves(read_exactly(tmp_path / "published.csv"), read_exactly(tmp_path / "rebuilt.csv"))
     assert set(states(comparison).values()) == {"identical"} and len(comparison) == 4
     assert (comparison["frames_compared"] == 3).all() and (comparison["final_frame"] == 2000).all()
+
+
+def test_a_table_that_cannot_be_compared_is_refused_and_a_missing_key_is_still_a_run():
+    published = curves()
+    with pytest.raises(ValueError, match=r"the published curves have 2 rows that repeat a run's eval frame, e\.g\. "
+                       r"task=walker_run, method=ddpg, seed=0, frame=0"):  # fmt: skip
+        compare_curves(pd.concat([published.iloc[:1], published]), curves())
+    with pytest.raises(ValueError, match="the re-made curves have no column episode_return"):
+        compare_curves(published, curves().drop(columns="episode_return"))
+    # a column one table lacks is left out, and the report says so
+    c = compare_curves(published, curves().drop(columns="return_std"))
+    text = reproducibility.report("figure-4.2", get_profile("small"), "abc", "abc", c, dict(published="?", rebuilt="?"))
+    assert "Compared at each eval frame: episode_return, episodes; not return_std, which one table lacks" in text
+    # a run whose snapshot frame is unknown on both sides is compared, not dropped
+    unknown = curves().assign(snapshot_frame=float("nan"))
+    rebuilt = unknown.copy()
+    rebuilt.loc[0, "episode_return"] += 1
+    assert set(states(compare_curves(unknown, rebuilt)).values()) == {"identical", "differs"}
 
 
 def test_the_first_differing_frame_and_column_of_each_run():
@@ -100,6 +119,7 @@ def test_make_reproducibility_compares_with_the_committed_curves_and_publish_car
     assert r.returncode != 0 and "error: nothing published: not current: figure-4.2 (a run missing" in r.stderr
     assert sorted(p.name for p in (repo / "figures").iterdir()) == ["figure-4.2_curves_small.csv"], "nothing copied"
     pretend_made(repo / "build", get_profile("small"), ["figure-4.2"])
+    assert make_in(repo, "reproducibility", "PROFILE=small").returncode == 0  # after the figure, as it goes
     r = make_in(repo, "publish", "PROFILE=small")
     assert r.returncode == 0, r.stderr
     assert "warning" not in r.stderr, "publish's `make -q` shares the jobs of the make that runs it"
@@ -109,6 +129,15 @@ def test_make_reproducibility_compares_with_the_committed_curves_and_publish_car
     assert read_exactly(repo / "figures" / "figure-4.2_curves_small.csv").equals(
         read_exactly(build_figures / "figure-4.2_curves.csv")
     )
+    # a reproducibility report older than its figure is not published, nor is anything else
+    for suffix in ("md", "csv"):
+        os.utime(build_figures / f"figure-4.2_reproducibility.{suffix}", (0, 0))
+    r = make_in(repo, "publish", "PROFILE=small")
+    assert r.returncode != 0 and "figure-4.2_reproducibility.csv is older than figure-4.2; make reproducibility" in (
+        r.stderr
+    )
+    for suffix in ("md", "csv"):
+        (build_figures / f"figure-4.2_reproducibility.{suffix}").touch()
     # a report page older than a figure is not published with it, nor is anything else
     report = repo / "build" / "small" / "report" / "index.html"
     report.parent.mkdir(parents=True)
