@@ -121,7 +121,16 @@ def status(profile_name: str, build: str, jobs: int | None = None, figure_ids=No
     """Every run of the profile (or of the figures named) with its state, and a one-paragraph summary with
     the estimated time left."""
     profile = get_profile(profile_name)
-    rows = [run_state(r, build, profile) for r in experiments.all_runs(profile, figure_ids)]
+    runs = experiments.all_runs(profile, figure_ids)
+    rows = [run_state(r, build, profile) for r in runs]
+    by_name = {r["run"]: r for r in rows}
+    for run, row in zip(runs, rows):  # done, but on a pretraining that make re-makes first (or made since)
+        for need in run.needs() if row["state"] == "done" else ():
+            state = by_name[need.name]["state"]
+            if state != "done":
+                row.update(state="stale", why=f"{need.name} is {state}: make re-makes it, then this")
+            elif target(need, build, profile).stat().st_mtime > target(run, build, profile).stat().st_mtime:
+                row.update(state="stale", why=f"{need.name} was made again since: make re-runs this")
     counts = {s: sum(r["state"] == s for r in rows) for s in ("done", "running", "interrupted", "stale", "missing")}
     jobs = jobs or os.cpu_count() or 1
     left = sum(

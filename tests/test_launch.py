@@ -79,6 +79,21 @@ def test_status_tells_done_running_interrupted_and_missing(tmp_path):
     assert by_name[interrupted.name]["state"] == "interrupted" and by_name[interrupted.name]["frame"] == 500
     assert sum(r["state"] == "missing" for r in rows) == len(rows) - 3
     assert "1 done, 1 running, 1 interrupted" in summary and "left at 2 runs at a time" in summary
+    # done, but on a pretraining that is missing, then on one made again since: stale, and why
+    tuned = next(r for r in experiments.all_runs(p) if isinstance(r, runs.FinetuneRun) and r.needs())
+    (pre,) = tuned.needs()
+    for r in (pre, tuned):  # each recorded as made with the current code, the fine-tuning second
+        r.folder(tmp_path, p).mkdir(parents=True, exist_ok=True)
+        paths.made_with_file(r.folder(tmp_path, p)).write_text(json.dumps(r.fingerprint(p)))
+    runs.target(tuned, tmp_path, p).write_text("{}")
+    row = {r["run"]: r for r in status.status("tiny", str(tmp_path))[0]}[tuned.name]
+    assert (row["state"], row["why"]) == ("stale", "pretrain walker seed 0 is missing: make re-makes it, then this")
+    runs.target(pre, tmp_path, p).write_text("{}")
+    os.utime(runs.target(tuned, tmp_path, p), (1, 1))
+    row = {r["run"]: r for r in status.status("tiny", str(tmp_path))[0]}[tuned.name]
+    assert (row["state"], row["why"]) == ("stale", "pretrain walker seed 0 was made again since: make re-runs this")
+    os.utime(runs.target(pre, tmp_path, p), (0, 0))
+    assert {r["run"]: r for r in status.status("tiny", str(tmp_path))[0]}[tuned.name]["state"] == "done"
     # the run done with other settings is stale
     paths.made_with_file(done.folder(tmp_path, p)).write_text(json.dumps({"digest": "other"}))
     assert {r["run"]: r for r in status.status("tiny", str(tmp_path))[0]}[done.name]["state"] == "stale"
