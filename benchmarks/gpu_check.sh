@@ -6,7 +6,7 @@
 set -uo pipefail
 out=${1:-build}
 mkdir -p "$out"
-export PYTHONPATH=$PWD PYTHONUNBUFFERED=1
+export PYTHONPATH=$PWD PYTHONUNBUFFERED=1 PAPERLIB_REQUIRE_CUDA=1  # the CUDA tests fail here, never skip
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$out/gpu.txt"
 python3 -m pytest --noconftest -p no:cacheprovider -q -rs tests/test_agents.py tests/test_replay.py \
     2>&1 | tee "$out/gpu_tests.log"

@@ -56,6 +56,24 @@ def _run(job: dict) -> dict:
     return dict(path=job["path"], seed=job["seed"], final_return=final, seconds=round(time.perf_counter() - t0, 1))
 
 
+def summarise(rows: list[dict], paths: list[str]) -> dict:
+    """Per path: the final return's mean and s.e. over seeds, its difference from `plain`, and whether that
+    difference is within 2 combined standard errors (`learns_the_same`; None for plain itself)."""
+    summary = {}
+    for p in paths:
+        returns = [r["final_return"] for r in rows if r["path"] == p]
+        summary[p] = dict(
+            mean=statistics.fmean(returns), se=statistics.stdev(returns) / math.sqrt(len(returns)), n=len(returns)
+        )
+    base = summary["plain"]
+    for p in paths:
+        s = summary[p]
+        s["diff_vs_plain"] = s["mean"] - base["mean"]
+        s["se_diff"] = math.sqrt(s["se"] ** 2 + base["se"] ** 2)
+        s["learns_the_same"] = bool(abs(s["diff_vs_plain"]) <= 2 * s["se_diff"]) if p != "plain" else None
+    return summary
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--profile", default="small", help=f"one of {', '.join(PROFILES)} (default small)")
@@ -111,18 +129,7 @@ def main(argv=None) -> dict:
                 rows.append(r)
     rows.sort(key=lambda r: (paths.index(r["path"]), r["seed"]))
 
-    summary = {}
-    for p in paths:
-        returns = [r["final_return"] for r in rows if r["path"] == p]
-        summary[p] = dict(
-            mean=statistics.fmean(returns), se=statistics.stdev(returns) / math.sqrt(len(returns)), n=len(returns)
-        )
-    base = summary["plain"]
-    for p in paths:
-        s = summary[p]
-        s["diff_vs_plain"] = s["mean"] - base["mean"]
-        s["se_diff"] = math.sqrt(s["se"] ** 2 + base["se"] ** 2)
-        s["learns_the_same"] = bool(abs(s["diff_vs_plain"]) <= 2 * s["se_diff"]) if p != "plain" else None
+    summary = summarise(rows, paths)
 
     print(f"\nfinal return of {METHOD} on {TASK}, profile {profile.name}, seeds {seeds}, mean ± s.e.:")
     print(f"{'path':>10} | {'return':>14} | {'minus plain':>14} | same as plain (|diff| <= 2 s.e.)")

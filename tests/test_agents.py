@@ -1,6 +1,7 @@
 """DDPG + DIAYN: targets, losses, noise, soft updates and the intrinsic reward on hand-built batches."""
 
 import math
+import os
 
 import pytest
 import torch
@@ -8,6 +9,11 @@ import torch.nn.functional as F
 
 from paperlib.agents import ACTION_LIMIT, DDPGAgent, TwinQHeads, clipped_noise_action
 from paperlib.config import AgentConfig
+
+# Skipped without CUDA, unless PAPERLIB_REQUIRE_CUDA=1 (benchmarks/gpu_check.sh), where they must run.
+needs_cuda = pytest.mark.skipif(
+    not torch.cuda.is_available() and os.environ.get("PAPERLIB_REQUIRE_CUDA") != "1", reason="needs a CUDA device"
+)
 
 OBS, ACT, SKILLS = 5, 2, 4
 
@@ -169,7 +175,7 @@ def test_optimised_paths_match_the_plain_losses(path, rel):
         assert losses["optimised"][k] == pytest.approx(losses["plain"][k], rel=rel, abs=1e-4), k
 
 
-@pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA graphs need a CUDA device")
+@needs_cuda  # CUDA graphs need a CUDA device
 def test_graphed_update_gives_the_eager_updates():
     """Warm-up calls, the capturing call and replays each do exactly one update, the eager one."""
 
@@ -189,7 +195,7 @@ def test_graphed_update_gives_the_eager_updates():
         torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-6)
 
 
-@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+@needs_cuda
 @pytest.mark.parametrize("graphed", [False, True])
 def test_an_update_does_not_wait_for_the_gpu(graphed):
     """No .item(), no device-to-host copy: torch's sync debug mode turns any such wait into an error."""

@@ -67,6 +67,18 @@ def test_learning_compares_each_path_with_plain(tiny_build, tmp_path):
     assert result["summary"]["optimised"]["learns_the_same"] is True
 
 
+def test_learning_tells_a_path_that_learns_less_from_one_within_the_noise():
+    rows = [
+        dict(path=p, seed=seed, final_return=base + 10 * seed)
+        for p, base in (("plain", 500.0), ("level", 505.0), ("worse", 300.0))
+        for seed in (0, 1)
+    ]
+    summary = learning.summarise(rows, ["plain", "level", "worse"])
+    assert summary["plain"]["learns_the_same"] is None and summary["plain"]["se"] == pytest.approx(5.0)
+    assert summary["level"]["learns_the_same"] is True  # +5, 0.7 combined s.e.
+    assert summary["worse"]["learns_the_same"] is False and summary["worse"]["diff_vs_plain"] == -200.0
+
+
 def test_peak_is_the_fastest_matmul_seen_in_the_run():
     """A peak measured in a slow minute would overstate every '% of peak': the start, the end and
     (for bf16, the probes' dtype) the speed probes all count."""

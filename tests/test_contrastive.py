@@ -262,16 +262,20 @@ def test_nce_update_uses_the_stored_z_and_actor_leaves_psi_alone():
 
 
 def test_fb_targets_move_tau_of_the_way():
+    # the update's arithmetic is test_agents'; here: both of FB's target pairs are registered for it
     torch.manual_seed(0)
     agent = CA.ContrastiveAgent(5, 2, ContrastiveConfig(objective="fb", z_dim=4, hidden_dim=16, batch_size=8))
+    pairs = [(agent.forward_net, agent.forward_target), (agent.backward_net, agent.backward_target)]
     with torch.no_grad():
-        for p in agent.forward_net.parameters():
-            p.add_(1.0)
-    before = [p.clone() for p in agent.forward_target.parameters()]
+        for online, _ in pairs:
+            for p in online.parameters():
+                p.add_(1.0)
+    before = [[p.clone() for p in target.parameters()] for _, target in pairs]
     agent.soft_update_target()
     tau = agent.cfg.tau
-    for old, new, online in zip(before, agent.forward_target.parameters(), agent.forward_net.parameters()):
-        assert torch.allclose(new, (1 - tau) * old + tau * online, atol=1e-6)
+    for (online, target), old_params in zip(pairs, before):
+        for old, new, on in zip(old_params, target.parameters(), online.parameters()):
+            assert torch.allclose(new, (1 - tau) * old + tau * on, atol=1e-6)
     assert torch.allclose(agent.phi(torch.randn(3, 5)).norm(dim=-1), torch.full((3,), 2.0))  # FB: |B| = sqrt(d)
 
 
@@ -357,9 +361,12 @@ def test_unknown_objective_refused_before_any_output(tmp_path):
         CA.ContrastiveAgent(5, 2, ContrastiveConfig(objective="infonce"))
 
 
-def test_random_policy_returns():
-    res = rollouts.random_policy_returns("walker_run", 0, episodes=1)
-    assert res["task"] == "walker_run" and len(res["returns"]) == 1 and 0 <= res["mean"] < 1000
+def test_random_policy_returns_are_seeded_and_a_floor():
+    res = rollouts.random_policy_returns("walker_run", 0, episodes=2)
+    assert res["task"] == "walker_run" and len(res["returns"]) == 2 and res["mean"] == np.mean(res["returns"])
+    assert rollouts.random_policy_returns("walker_run", 0, episodes=2) == res, "a seed gives its returns again"
+    assert rollouts.random_policy_returns("walker_run", 1, episodes=2)["returns"] != res["returns"]
+    assert 0 <= res["mean"] < 100, "random actions stay far below the expert's 796"
 
 
 @pytest.mark.parametrize("objective", ["nce", "fb"])

@@ -66,13 +66,21 @@ def test_a_higher_mean_within_the_noise_is_not_counted_as_a_clear_win():
 
 
 def test_rliable_aggregates_and_profile():
-    scores = {"a": np.full((3, 12), 0.5), "b": np.linspace(0, 1, 36).reshape(3, 12)}
+    from scipy import stats
+
+    b = np.linspace(0, 1.2, 36).reshape(3, 12) ** 3  # skewed, some above the expert: each metric its own value
+    scores = {"a": np.full((3, 12), 0.5), "b": b}
     agg = evaluation.aggregates(scores, reps=20)
     a = agg[agg["method"] == "a"].set_index("metric")["value"]
     assert a["IQM"] == pytest.approx(0.5) and a["mean"] == pytest.approx(0.5)
     assert a["optimality gap"] == pytest.approx(0.5)
+    got = agg[agg["method"] == "b"].set_index("metric")["value"]
+    assert got["IQM"] == pytest.approx(stats.trim_mean(b.ravel(), 0.25)) and got["IQM"] != pytest.approx(b.mean())
+    assert got["mean"] == pytest.approx(b.mean())
+    assert got["optimality gap"] == pytest.approx(np.mean(1 - np.minimum(b, 1)))  # gap to the expert, capped
     prof, _ = evaluation.performance_profile(scores, np.array([0.25, 0.75]), reps=20)
     assert prof["a"].tolist() == [1.0, 0.0]
+    assert prof["b"].tolist() == pytest.approx([(b > 0.25).mean(), (b > 0.75).mean()])
 
 
 def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path):

@@ -19,6 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_paperlib_has_no_import_circle():
     graph = {p.stem: fingerprint.local_imports(p.stem) for p in (ROOT / "paperlib").glob("*.py")}
     assert "networks" in graph and not graph["networks"], "the shared networks import no other module"
+    assert {"networks", "config"} <= graph["agents"] and "training" in graph["runs"], "the graph has its edges"
 
     def visit(m, path):
         assert m not in path, "import circle: " + " -> ".join([*path[path.index(m) :], m])

@@ -3,6 +3,7 @@
 import fcntl
 import json
 import os
+import re
 import subprocess
 import time
 from pathlib import Path
@@ -159,10 +160,11 @@ def test_make_lab_starts_for_root_too():
 def test_make_runs_one_run_per_core_unless_told(tmp_path):
     mk = tmp_path / "probe.mk"
     mk.write_text("include Makefile\nprobe:\n\t@echo 'flags: $(MAKEFLAGS)'\n")
+    cores = len(os.sched_getaffinity(0))  # what nproc counts: the cores this process may run on
     out, _ = _make("-f", str(mk), "probe", "PROFILE=tiny", f"BUILD={tmp_path}").communicate(timeout=120)
-    assert f"-j{os.cpu_count()}" in out, out
+    assert f"-j{cores}" in out, out
     out, _ = _make("-f", str(mk), "-j1", "probe", "PROFILE=tiny", f"BUILD={tmp_path}").communicate(timeout=120)
-    assert f"-j{os.cpu_count()}" not in out or os.cpu_count() == 1, out
+    assert re.findall(r"-j(\d+)", out) in ([], ["1"]), out  # -j1 as given, never one per core added
 
 
 def test_an_unknown_target_is_named_and_the_targets_listed(tmp_path):

@@ -1,10 +1,17 @@
 """Replay buffer: n-step returns at episode ends, terminals, wrap-around, future-state sampling."""
 
+import os
+
 import numpy as np
 import pytest
 import torch
 
 from paperlib.replay import DeviceMirror, ReplayBuffer
+
+# Skipped without CUDA, unless PAPERLIB_REQUIRE_CUDA=1 (benchmarks/gpu_check.sh), where they must run.
+needs_cuda = pytest.mark.skipif(
+    not torch.cuda.is_available() and os.environ.get("PAPERLIB_REQUIRE_CUDA") != "1", reason="needs a CUDA device"
+)
 
 GAMMA = 0.9
 
@@ -153,7 +160,7 @@ def test_device_mirror_tops_up_across_wraps_and_reloads():
     same()
 
 
-@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+@needs_cuda
 def test_tensor_batch_on_cuda_is_the_numpy_batch():
     buf = wrapped_buffer()
     for draw in range(3):  # the device copy is topped up between batches
