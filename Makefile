@@ -136,7 +136,7 @@ publish:
 	  echo "error: nothing published: not current:$$stale (a run missing, unfinished, or made with other code or" \
 	    "settings, or the figure older than its runs). Make them first: make$$stale PROFILE=$(PROFILE)" \
 	    "(make status PROFILE=$(PROFILE) lists the runs)" >&2; exit 1; fi; \
-	if [ -e $(REPORT) ]; then for t in $(FIGURE_TARGETS); do \
+	if [ -e $(REPORT) ]; then for t in $(FIGURE_TARGETS) $(FIGURES_DIR)/*_reproducibility.md; do \
 	  if [ $$t -nt $(REPORT) ]; then echo "error: nothing published: the report page is older than" \
 	    "$$(basename $$t .ipynb); make report PROFILE=$(PROFILE) first" >&2; exit 1; fi; done; fi; \
 	for f in "$${files[@]}"; do b=$$(basename "$$f"); cp "$$f" "figures/$${b%.*}_$(PROFILE).$${b##*.}"; done; \

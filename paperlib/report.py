@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from . import evaluation, experiments
+from . import evaluation, experiments, paths
 from .config import Profile, get_profile
 
 REPOSITORY = Path(__file__).resolve().parents[1]
@@ -76,6 +76,10 @@ def show(profile: str | Profile, build) -> None:
                 display(Image(filename=str(f)))
             elif f.suffix == ".md":
                 display(Markdown(f.read_text()))
+        compared = paths.figures_dir(build, profile.name) / f"{fig.id}_reproducibility.md"
+        if files and compared.exists():  # `make reproducibility`: these curves against the published ones
+            text = compared.read_text()
+            display(Markdown("###" + text[1:] if text.startswith("# ") else text))  # a heading under the figure's
     display(
         Markdown(
             "## Provenance of every run\n\ncommit: the code that trained it; settings: the digest of the "

@@ -129,9 +129,17 @@ def test_unknown_profile_is_refused_with_the_valid_ones(tmp_path):
 
 def test_report_page_from_the_finished_runs(tiny_dag):
     before = {p: p.stat().st_mtime for p in tiny_dag.rglob("eval.csv")}
-    r = make("report", "PROFILE=tiny", f"BUILD={tiny_dag.parent}")
+    compared = tiny_dag / "figures" / "figure-4.2_reproducibility.md"  # as `make reproducibility` writes it
+    compared.write_text(
+        "# figure-4.2 at `tiny`: re-made eval curves against the published ones\n\n**9 of 9 runs identical**\n"
+    )
+    try:
+        r = make("report", "PROFILE=tiny", f"BUILD={tiny_dag.parent}")
+    finally:
+        compared.unlink()
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     page = (tiny_dag / "report" / "index.html").read_text()
+    assert "9 of 9 runs identical" in page and "<h3" in page.split("re-made eval curves")[0][-300:]
     pngs = list((tiny_dag / "figures").glob("*.png"))
     drawn = sum(".png" in f.outputs for f in experiments.FIGURES.values())
     assert page.count('src="data:image/png;base64,') == len(pngs) == drawn == 5  # embedded: readable without a server
