@@ -74,10 +74,12 @@ define notebook
 	  -p profile $(PROFILE) -p build_dir $(BUILD) $(2)
 endef
 
-# Regenerated when any module changes; it also (re)writes each run's fingerprint file, whose change
-# (settings or training code) is what makes a finished run out of date.
+# Regenerated when any module, notebook or the lock changes; it also (re)writes each run's fingerprint file,
+# whose change (settings, training code, the run's notebook or the lock, by content) is what makes a finished
+# run out of date. A run's notebook and the environment are order-only prerequisites: a fresh clone or a
+# rebuilt environment, newer by date, re-runs nothing.
 DAG_MK := $(BUILD)/$(PROFILE)/dag.mk
-$(DAG_MK): $(VENV_STAMP) $(wildcard paperlib/*.py)
+$(DAG_MK): $(VENV_STAMP) $(wildcard paperlib/*.py) $(wildcard notebooks/*.ipynb) environment.lock
 	@mkdir -p $(dir $@)
 	@$(PY) -m paperlib.dag --profile $(PROFILE) --build $(BUILD) > $@.tmp && mv $@.tmp $@
 

@@ -60,10 +60,19 @@ def git(*args: str, cwd: Path = REPOSITORY) -> str:
     return r.stdout.strip()
 
 
+# What a run reads from the repository: the package, and (fingerprinted by content) the notebooks and the lock.
+EXPORTED = ("paperlib", "notebooks", "environment.lock")
+# The short checks run the package, not the notebooks, in this environment: these must not differ.
+UNCHECKED = ("notebooks/pretrain.ipynb", "notebooks/finetune.ipynb", "notebooks/contrastive.ipynb", "environment.lock")
+
+
 def export(commit: str, dst: Path) -> Path:
-    """The committed package at `commit` (paperlib, its data included), unpacked into `dst`."""
+    """The committed package at `commit` (paperlib, its data included), with the notebooks and the lock that
+    fingerprints read, unpacked into `dst`."""
+    there = set(git("ls-tree", "--name-only", commit).split())
     archive = subprocess.run(
-        ["git", "-C", str(REPOSITORY), "archive", "--format=tar", commit, "paperlib"], capture_output=True
+        ["git", "-C", str(REPOSITORY), "archive", "--format=tar", commit, *[p for p in EXPORTED if p in there]],
+        capture_output=True,
     )
     if archive.returncode:
         raise Refused(f"cannot read commit {commit}: {archive.stderr.decode().strip()}")
@@ -268,6 +277,12 @@ def adopt(profile: Profile, build: Path, from_commit: str, jobs: int = 1, log=pr
         raise Refused("the working tree has uncommitted changes: commit them first (adoption stamps a commit)")
     if subprocess.run(["git", "-C", str(REPOSITORY), "merge-base", "--is-ancestor", old_commit, head]).returncode:
         raise Refused(f"{from_commit} is not an ancestor of HEAD ({head[:10]}): adoption follows history forward")
+    changed = git("diff", "--name-only", old_commit, head, "--", *UNCHECKED).split()
+    if changed:
+        raise Refused(
+            f"{', '.join(changed)} changed between {from_commit} and HEAD: the short checks run the package in "
+            f"this environment, not the notebooks nor another lock, so they cannot show the results unchanged"
+        )
     with tempfile.TemporaryDirectory(prefix="paperlib-adopt-") as tmp:
         old_tree, new_tree = export(old_commit, Path(tmp) / "old"), export(head, Path(tmp) / "new")
         old_fp = json.loads(_python(old_tree, _FINGERPRINTS, profile.name))

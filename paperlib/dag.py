@@ -111,7 +111,8 @@ def _rule(tgt: Path, notebook: str, params: str, deps: list[Path], slurm: str, n
         f"{tgt}: SLURM_ARGS = {slurm}",
         f"{tgt}: RUN_NAME = {name}",
         f"{tgt}: RUN_INDEX = {index}",
-        f"{tgt}: notebooks/{notebook}.ipynb $(VENV_STAMP)" + "".join(f" {d}" for d in deps),
+        # the notebook and the environment by content (in the fingerprint file), not by date: order-only here
+        f"{tgt}: " + " ".join(str(d) for d in deps) + f" | notebooks/{notebook}.ipynb $(VENV_STAMP)",
         f"\t$(call notebook,notebooks/{notebook}.ipynb,{params})",
         "",
     ]

@@ -42,8 +42,7 @@ class Figure:
         """What shapes the drawing: the profile numbers it reads and the plotting code with all it imports (the
         training code too, through `runs`: a change there re-runs the runs anyway)."""
         settings = dict(figure=self.id, bootstrap_reps=profile.bootstrap_reps, seeds=list(profile.seeds))
-        code = fingerprint.code(FIGURE_CODE)
-        return dict(digest=fingerprint.digest([settings, code["digest"]]), settings=settings, code=code)
+        return fingerprint.with_inputs(dict(settings=settings, code=fingerprint.code(FIGURE_CODE)), "figures")
 
     def made_with_file(self, build, profile: Profile) -> Path:
         return paths.figures_dir(build, profile.name) / f"{self.id}.made_with.json"

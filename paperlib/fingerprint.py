@@ -66,6 +66,30 @@ def code(entry_modules) -> dict:
     return dict(digest=digest(per), modules=per)
 
 
+REPOSITORY = PACKAGE.parent
+
+
+def inputs(notebook: str) -> dict:
+    """Digests of what a run reads besides the package, by content (never by date: a fresh clone or a
+    rebuilt environment changes no result): its notebook's code cells and the environment lock."""
+    nb = REPOSITORY / "notebooks" / f"{notebook}.ipynb"
+    lock = REPOSITORY / "environment.lock"
+    cells = (
+        [c["source"] for c in json.loads(nb.read_text())["cells"] if c["cell_type"] == "code"] if nb.exists() else None
+    )
+    return {
+        f"notebooks/{notebook}.ipynb": digest(cells),
+        "environment.lock": digest(lock.read_text() if lock.exists() else None),
+    }
+
+
+def with_inputs(fp: dict, notebook: str) -> dict:
+    """A run fingerprint (settings + code) with `inputs(notebook)` counted as code."""
+    modules = {**fp["code"]["modules"], **inputs(notebook)}
+    code = dict(digest=digest(modules), modules=modules)
+    return dict(digest=digest([fp["settings"], code["digest"]]), settings=fp["settings"], code=code)
+
+
 def flatten(d: dict, prefix: str = "") -> dict:
     out = {}
     for k, v in d.items():

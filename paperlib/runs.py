@@ -9,6 +9,7 @@ from pathlib import Path
 from . import paths
 from .config import Profile, get_profile
 from .envs import DOMAINS, domain_of
+from .fingerprint import with_inputs
 from .methods import METHODS, get_method
 from .results import write_json
 
@@ -62,7 +63,9 @@ class PretrainRun:
     def fingerprint(self, profile: str | Profile) -> dict:
         t, profile = _training(), _profile(profile)
         algorithm = t.DIAYN()
-        return t.run_fingerprint(t.pretrain_settings(profile, algorithm), algorithm.code_modules)
+        return with_inputs(
+            t.run_fingerprint(t.pretrain_settings(profile, algorithm), algorithm.code_modules), self.notebook
+        )
 
     def execute(self, profile: str | Profile, build, progress: bool = True):
         """Pretrain; returns the training metrics."""
@@ -152,9 +155,10 @@ class FinetuneRun:
 
     def fingerprint(self, profile: str | Profile) -> dict:
         t, profile = _training(), _profile(profile)
-        return t.run_fingerprint(
+        fp = t.run_fingerprint(
             t.finetune_settings(profile, METHODS[self.method], self.budget, self.snapshot_frame), t.TRAINING_CODE
         )
+        return with_inputs(fp, self.notebook)
 
     def execute(self, profile: str | Profile, build, progress: bool = True, pretrain_if_missing: bool = False):
         """Fine-tune (after pretraining first, if asked and its snapshot is missing); returns the eval curve."""
@@ -217,7 +221,7 @@ class ContrastiveRun:
         settings = dict(
             **t.pretrain_settings(algorithm.adjust(profile), algorithm), zero_shot_episodes=profile.eval_episodes
         )
-        return t.run_fingerprint(settings, (*algorithm.code_modules, "zero_shot"))
+        return with_inputs(t.run_fingerprint(settings, (*algorithm.code_modules, "zero_shot")), self.notebook)
 
     def execute(self, profile: str | Profile, build, progress: bool = True):
         """Pretrain, then the zero-shot table on every task of the domain; returns the table."""

@@ -186,3 +186,15 @@ def test_a_run_made_anew_is_no_longer_shown_as_adopted(tmp_path):
     with runs._recording(run, p, tmp_path):  # a run made anew drops its adoption record as it starts
         assert not paths.adopted_file(folder).exists()
     assert json.loads(paths.made_with_file(folder).read_text()) == run.fingerprint(p)
+
+
+def test_a_changed_notebook_or_lock_is_refused_before_any_check(repo):
+    repo, first = repo
+    nb = repo / "notebooks" / "finetune.ipynb"
+    nb.write_text(nb.read_text().replace('"cells": [', '"cells": [{"cell_type": "code", "execution_count": null, '
+                                         '"metadata": {}, "outputs": [], "source": ["x = 1"]}, ', 1))  # fmt: skip
+    _commit(repo, "a cell in the fine-tuning notebook")
+    before = _records(repo)
+    r = _make(repo, "adopt", f"FROM={first}")
+    assert r.returncode != 0 and "notebooks/finetune.ipynb changed between" in r.stderr, r.stderr
+    assert "checks, old code against new" not in r.stdout and _records(repo) == before

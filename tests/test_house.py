@@ -149,6 +149,28 @@ def test_make_reports_exactly_the_runs_a_change_makes_stale(tmp_path):
     training_py.write_text(training_py.read_text() + "\n# a comment\n")
     assert _would_run(repo) == set()
 
+    # a fresh clone or a rebuilt environment: notebooks and the environment newer by date, the same by content
+    for f in [*(repo / "notebooks").glob("*.ipynb"), repo / ".venv-stamp"]:
+        f.touch()
+    assert _would_run(repo) == set()
+    # a notebook's code: every run it executes, and the figures drawn from them
+    nb = repo / "notebooks" / "finetune.ipynb"
+    cells = json.loads(nb.read_text())
+    code = next(
+        c for c in cells["cells"] if c["cell_type"] == "code" and "parameters" not in c["metadata"].get("tags", [])
+    )
+    code["source"] = [*code["source"], "\n", "assert True"]
+    nb.write_text(json.dumps(cells))
+    p = get_profile("tiny")
+    tuned = {str(runs.target(r, repo / "build", p).relative_to(repo / "build" / "tiny")) for r in experiments.all_runs(p)
+             if isinstance(r, runs.FinetuneRun)}  # fmt: skip
+    drawn_from_them = {
+        f"figures/{f.id}.ipynb"
+        for f in experiments.FIGURES.values()
+        if any(isinstance(r, runs.FinetuneRun) for r in f.runs(p))
+    }
+    assert _would_run(repo) == tuned | drawn_from_them
+
 
 def test_a_build_folder_inside_another_checkout_is_refused_before_anything_is_written(tmp_path):
     (tmp_path / "here").mkdir()
