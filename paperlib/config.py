@@ -31,6 +31,10 @@ class AgentConfig:
     cuda_graph: bool = False
 
 
+# Method B's objectives (contrastive.py): here, without torch, so that a run is checked as it is named.
+OBJECTIVES: tuple[str, ...] = ("nce", "fb")
+
+
 @dataclass(frozen=True)
 class ContrastiveConfig:
     """Method B (thesis Sec. 3.2): psi(s,a,z)ᵀphi(s') representations; defaults follow FB's published facts."""

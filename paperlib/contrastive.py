@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-OBJECTIVES: tuple[str, ...] = ("nce", "fb")
+from .config import OBJECTIVES  # noqa: F401 (part of this module's interface)
 
 # ------------------------------------------------------------------------------------------------
 # The two objectives, as functions of features so that the tabular tests call exactly this code.

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from . import paths
-from .config import Profile, get_profile
+from .config import OBJECTIVES, Profile, get_profile
 from .envs import DOMAINS, domain_of
 from .fingerprint import with_inputs
 from .methods import METHODS, get_method
@@ -192,6 +192,12 @@ class ContrastiveRun:
     @property
     def name(self) -> str:
         return f"contrastive {self.domain} {self.objective} seed {self.seed}"
+
+    def __post_init__(self):
+        if self.domain not in DOMAINS:
+            raise ValueError(f"unknown domain {self.domain!r}; valid domains: {', '.join(DOMAINS)}")
+        if self.objective not in OBJECTIVES:
+            raise ValueError(f"unknown objective {self.objective!r}; valid objectives: {', '.join(OBJECTIVES)}")
 
     def folder(self, build, profile: str | Profile) -> Path:
         return paths.contrastive_dir(build, _profile(profile).name, self.domain, self.objective, self.seed)

@@ -390,3 +390,12 @@ def test_bf16_updates_are_finite(objective):
         metrics = agent.learn(buf, rng)
     assert all(torch.isfinite(v) and v.dtype == torch.float32 for v in metrics.values())
     assert agent.act(np.zeros(5, np.float32), np.ones(4, np.float32), explore=True).dtype == np.float32
+
+
+def test_a_contrastive_run_of_an_unknown_objective_or_domain_is_refused_as_it_is_named():
+    from paperlib import runs
+
+    with pytest.raises(ValueError, match="unknown objective 'infonce'; valid objectives: nce, fb"):
+        runs.ContrastiveRun("walker", "infonce", 0)
+    with pytest.raises(ValueError, match="unknown domain 'cheetah'; valid domains: walker, quadruped, jaco"):
+        runs.ContrastiveRun("cheetah", "nce", 0)
