@@ -189,7 +189,7 @@ def provenance_of(runs, build, profile: Profile) -> pd.DataFrame:
     rows = []
     for r in runs:
         folder = r.folder(build, profile)
-        run_json, adopted = folder / "run.json", paths.adopted_file(folder)
+        run_json = folder / "run.json"
         row = dict(
             run=r.name,
             state="done" if target(r, build, profile).exists() else "not built",
@@ -206,9 +206,9 @@ def provenance_of(runs, build, profile: Profile) -> pd.DataFrame:
                 finished=dt.datetime.fromtimestamp(run_json.stat().st_mtime).strftime("%Y-%m-%d %H:%M"),
                 settings=(info.get("fingerprint") or {}).get("digest", "not recorded"),
             )
-        last = json.loads(adopted.read_text())[-1] if adopted.exists() else None
         made = paths.made_with_file(folder)
-        if last and made.exists() and json.loads(made.read_text()).get("digest") == last["new_digest"]:
+        last = paths.current_adoption(folder, json.loads(made.read_text()).get("digest") if made.exists() else None)
+        if last:
             row.update(
                 settings=last["new_digest"],
                 adopted=f"made at {last['from'][:10]}, adopted at {last['to'][:10]} ({last['check']['summary']})",

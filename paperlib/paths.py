@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 
@@ -56,3 +57,11 @@ def made_with_file(folder: str | Path) -> Path:
 def adopted_file(folder: str | Path) -> Path:
     """Written by `make adopt`: each time the run's result was carried over a verified code change."""
     return Path(folder) / "adopted.json"
+
+
+def current_adoption(folder: str | Path, digest: str | None) -> dict | None:
+    """The run's last adoption if it stamped the record the run now has (`digest`, its made_with.json's);
+    None for a run never adopted, made again since, or whose stamping was cut short."""
+    record = adopted_file(folder)
+    last = json.loads(record.read_text())[-1] if record.exists() else None
+    return last if last and digest and last.get("new_digest") == digest else None

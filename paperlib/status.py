@@ -63,11 +63,9 @@ def run_state(run, build, profile) -> dict:
 def made_at(folder: Path, recorded: dict, info: dict) -> str | None:
     """The commit whose code the run's record stands for: the last adoption's, if the record is the one it
     stamped, else the commit the run was made at ('+dirty' for uncommitted code); None if unknown."""
-    adopted = paths.adopted_file(folder)
-    if adopted.exists():
-        last = json.loads(adopted.read_text())[-1]
-        if last.get("new_digest") == recorded.get("digest"):
-            return last["to"]
+    last = paths.current_adoption(folder, recorded.get("digest"))
+    if last:
+        return last["to"]
     code = info.get("code") or {}
     return code["commit"] + ("+dirty" if code.get("dirty") else "") if code.get("commit") else None
 
