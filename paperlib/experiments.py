@@ -15,7 +15,7 @@ from .config import Profile, get_profile
 from .envs import TASKS
 from .methods import METHODS
 from .results import read_eval_curves, write_json
-from .runs import ContrastiveRun, FinetuneRun, target
+from .runs import ContrastiveRun, FinetuneRun, build_folder, target
 
 # The code figures are drawn by (a change there redraws figures, never re-trains).
 FIGURE_CODE = ("experiments", "plots", "evaluation", "results")
@@ -258,6 +258,7 @@ def figure_inputs(figure_id: str, profile: str | Profile, build: str | Path = "b
 
 def make_figure(figure_id: str, profile: str | Profile, build: str | Path = "build") -> list[Path]:
     """Draw `figure_id` for `profile` from its runs' results; returns the files written."""
+    build = build_folder(build)
     data, fig = figure_inputs(figure_id, profile, build), get_figure(figure_id)
     made = fig.made_with_file(build, data.profile)
     made.unlink(missing_ok=True)

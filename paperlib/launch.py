@@ -14,6 +14,7 @@ import signal
 import subprocess
 import sys
 import time
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 
 
@@ -21,6 +22,37 @@ def lock_path(target: Path) -> Path:
     """The lock of the run that writes `target` (one per target: the figures share a folder)."""
     target = Path(target)
     return target.parent / f".{target.name}.lock"
+
+
+# Set for a run's command: the target whose lock this process holds for it (a notebook's run under make
+# then neither takes the lock again nor is refused it; see runs.execute).
+HELD = "PAPERLIB_LOCK_HELD"
+
+
+class Busy(RuntimeError):
+    """The run's lock is held by another process: `who` names it."""
+
+    def __init__(self, who: str):
+        super().__init__(who)
+        self.who = who
+
+
+@contextmanager
+def locked(target: Path):
+    """The lock of the run that writes `target`, held for the block (its open file is given) and stamped with
+    this process; Busy, naming the holder, if another process has it."""
+    target = Path(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with open(lock_path(target), "a+") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            lock.seek(0)
+            raise Busy(lock.read().strip() or "another process") from None
+        lock.truncate(0)
+        lock.write(f"pid {os.getpid()} on {os.uname().nodename}, since {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
+        lock.flush()
+        yield lock
 
 
 def holder(target: Path) -> str | None:
@@ -74,11 +106,11 @@ def stopped_at(folder: Path) -> str:
     return f"checkpoint at frame {int(ckpts[-1].stem.split('_')[1])}"
 
 
-def run_passing_on_stops(command: list[str], out, lock) -> tuple[int, str | None]:
+def run_passing_on_stops(command: list[str], out, lock, target: Path) -> tuple[int, str | None]:
     """Run `command` in a session of its own; the first SIGTERM/SIGINT here is passed on to it as SIGUSR1,
     which papermill's engine takes as a stop (paperlib.kernels) and srun forwards to its job as it is (a
     SIGTERM srun would turn into SIGKILL), and the command is waited for. The lock's file is handed down,
-    so a command that outlives this process still holds the run."""
+    so a command that outlives this process still holds the run, and its environment names the target (HELD)."""
     stop: list[str] = []
 
     def pass_on(signum, _frame):
@@ -87,7 +119,12 @@ def run_passing_on_stops(command: list[str], out, lock) -> tuple[int, str | None
             proc.send_signal(signal.SIGUSR1)
 
     proc = subprocess.Popen(
-        command, stdout=out, stderr=subprocess.STDOUT, start_new_session=True, pass_fds=(lock.fileno(),)
+        command,
+        stdout=out,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+        pass_fds=(lock.fileno(),),
+        env={**os.environ, HELD: str(Path(target).resolve())},
     )
     previous = {s: signal.signal(s, pass_on) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
@@ -110,26 +147,20 @@ def main(argv=None) -> int:
     command = args.command[1:] if args.command[:1] == ["--"] else args.command  # only the separator
     tmp, log = Path(f"{target}.tmp.ipynb"), Path(f"{target}.log")
     tag = f"[{args.index}] {args.name}" if args.index else args.name
-    folder.mkdir(parents=True, exist_ok=True)
-    with open(lock_path(target), "a+") as lock:
+    with ExitStack() as held:
         try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            lock.seek(0)
-            who = lock.read().strip() or "another process"
+            lock = held.enter_context(locked(target))
+        except Busy as busy:
             say(
-                f"error: {tag}: {target} is being written by {who}; that run is left alone "
+                f"error: {tag}: {target} is being written by {busy.who}; that run is left alone "
                 f"(wait for it, or stop it and run make again)",
                 sys.stderr,
             )
             return 1
-        lock.truncate(0)
-        lock.write(f"pid {os.getpid()} on {os.uname().nodename}, since {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
-        lock.flush()
         say(f"{tag}: started (log: {log})")
         start = time.perf_counter()
         with open(log, "w") as out:
-            rc, stop = run_passing_on_stops(shlex.split(args.launch) + command, out, lock)
+            rc, stop = run_passing_on_stops(shlex.split(args.launch) + command, out, lock, target)
         wall = time.perf_counter() - start
         if stop is not None and rc != 0:
             tmp.unlink(missing_ok=True)

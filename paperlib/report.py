@@ -10,6 +10,7 @@ import pandas as pd
 
 from . import evaluation, experiments, paths
 from .config import Profile, get_profile
+from .runs import build_folder
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 
@@ -53,6 +54,7 @@ def show(profile: str | Profile, build) -> None:
     from IPython.display import HTML, Image, Markdown, display
 
     profile = get_profile(profile) if isinstance(profile, str) else profile
+    build = build_folder(build)
     prov = provenance(profile, build)
     done = prov[prov["state"] == "done"]
     display(

@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
-from contextlib import contextmanager
+import json
+import os
+from contextlib import ExitStack, contextmanager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
-from . import paths
+from . import launch, paths
 from .config import OBJECTIVES, Profile, get_profile
 from .envs import DOMAINS, domain_of
-from .fingerprint import with_inputs
+from .fingerprint import REPOSITORY, with_inputs
 from .methods import METHODS, get_method
-from .results import write_json
+from .results import read_exactly, write_json
 
 # training (torch, the simulator) is imported inside the functions that need it: the DAG generator
 # reads the run kinds' paths without it.
@@ -19,6 +21,15 @@ from .results import write_json
 
 def _profile(profile: str | Profile) -> Profile:
     return get_profile(profile) if isinstance(profile, str) else profile
+
+
+def build_folder(build) -> Path:
+    """Where a build folder is. A relative one is taken from the checkout's root, where make runs, also in a
+    kernel that JupyterLab started in notebooks/ (a notebook's kernel runs in the notebook's folder)."""
+    build = Path(build)
+    if not build.is_absolute() and Path.cwd() == REPOSITORY / "notebooks":
+        return REPOSITORY / build
+    return build
 
 
 def _training():
@@ -40,12 +51,16 @@ class PretrainRun:
         return f"pretrain {self.domain} seed {self.seed}"
 
     def folder(self, build, profile: str | Profile) -> Path:
-        return paths.pretrain_dir(build, _profile(profile).name, self.domain, self.seed)
+        return paths.pretrain_dir(build_folder(build), _profile(profile).name, self.domain, self.seed)
 
     def snapshot(self, build, profile: str | Profile, frame: int = 0) -> Path:
         """The snapshot at `frame` (0: the one at the end of pretraining, which fine-tuning loads by default)."""
         profile = _profile(profile)
-        return paths.snapshot_path(build, profile.name, self.domain, self.seed, frame or profile.pretrain_frames)
+        return paths.snapshot_path_in(self.folder(build, profile), frame or profile.pretrain_frames)
+
+    def result_table(self, build, profile: str | Profile) -> Path:
+        """What `execute` returns, as its file: the training metrics."""
+        return self.folder(build, profile) / "metrics.csv"
 
     def params(self) -> str:
         return f"-p domain {self.domain} -p seed {self.seed}"
@@ -67,11 +82,16 @@ class PretrainRun:
             t.run_fingerprint(t.pretrain_settings(profile, algorithm), algorithm.code_modules), self.notebook
         )
 
-    def execute(self, profile: str | Profile, build, progress: bool = True):
-        """Pretrain; returns the training metrics."""
+    def execute(self, profile: str | Profile, build, progress: bool = True, rerun: bool = False):
+        """Pretrain; returns the training metrics (read back if already `made`, unless `rerun`)."""
         profile = _profile(profile)
-        with _recording(self, profile, build):
-            return _training().pretrain(self.domain, self.seed, profile, self.folder(build, profile), progress)
+        return _execute(
+            self,
+            profile,
+            build,
+            rerun,
+            lambda: _training().pretrain(self.domain, self.seed, profile, self.folder(build, profile), progress),
+        )
 
 
 @dataclass(frozen=True)
@@ -93,11 +113,21 @@ class FinetuneRun:
 
     def folder(self, build, profile: str | Profile) -> Path:
         return paths.finetune_dir(
-            build, _profile(profile).name, self.task, self.method, self.seed, self.budget, self.snapshot_frame
+            build_folder(build),
+            _profile(profile).name,
+            self.task,
+            self.method,
+            self.seed,
+            self.budget,
+            self.snapshot_frame,
         )
 
     def eval_table(self, build, profile: str | Profile) -> Path:
         return self.folder(build, profile) / "eval.csv"
+
+    def result_table(self, build, profile: str | Profile) -> Path:
+        """What `execute` returns, as its file: the eval curve."""
+        return self.eval_table(build, profile)
 
     def params(self) -> str:
         return (
@@ -160,15 +190,27 @@ class FinetuneRun:
         )
         return with_inputs(fp, self.notebook)
 
-    def execute(self, profile: str | Profile, build, progress: bool = True, pretrain_if_missing: bool = False):
-        """Fine-tune (after pretraining first, if asked and its snapshot is missing); returns the eval curve."""
+    def execute(
+        self,
+        profile: str | Profile,
+        build,
+        progress: bool = True,
+        pretrain_if_missing: bool = False,
+        rerun: bool = False,
+    ):
+        """Fine-tune (after pretraining first, if asked and its snapshot is missing); returns the eval curve
+        (read back if already `made`, unless `rerun`)."""
         profile = _profile(profile)
         pre = self.pretraining()
         snapshot = pre.snapshot(build, profile, self.snapshot_frame) if pre else None
         if pre and pretrain_if_missing and not snapshot.exists():
             pre.execute(profile, build, progress)
-        with _recording(self, profile, build):
-            return _training().finetune(
+        return _execute(
+            self,
+            profile,
+            build,
+            rerun,
+            lambda: _training().finetune(
                 self.task,
                 self.method,
                 self.seed,
@@ -177,7 +219,8 @@ class FinetuneRun:
                 snapshot=snapshot,
                 frames=self.budget,
                 progress=progress,
-            )
+            ),
+        )
 
 
 @dataclass(frozen=True)
@@ -200,13 +243,19 @@ class ContrastiveRun:
             raise ValueError(f"unknown objective {self.objective!r}; valid objectives: {', '.join(OBJECTIVES)}")
 
     def folder(self, build, profile: str | Profile) -> Path:
-        return paths.contrastive_dir(build, _profile(profile).name, self.domain, self.objective, self.seed)
+        return paths.contrastive_dir(
+            build_folder(build), _profile(profile).name, self.domain, self.objective, self.seed
+        )
 
     def snapshot(self, build, profile: str | Profile) -> Path:
         return paths.snapshot_path_in(self.folder(build, profile), _profile(profile).pretrain_frames)
 
     def zero_shot_table(self, build, profile: str | Profile) -> Path:
         return self.folder(build, profile) / "zero_shot.csv"
+
+    def result_table(self, build, profile: str | Profile) -> Path:
+        """What `execute` returns, as its file: the zero-shot table."""
+        return self.zero_shot_table(build, profile)
 
     def params(self) -> str:
         return f"-p domain {self.domain} -p objective {self.objective} -p seed {self.seed}"
@@ -229,13 +278,15 @@ class ContrastiveRun:
         )
         return with_inputs(t.run_fingerprint(settings, (*algorithm.code_modules, "zero_shot")), self.notebook)
 
-    def execute(self, profile: str | Profile, build, progress: bool = True):
-        """Pretrain, then the zero-shot table on every task of the domain; returns the table."""
+    def execute(self, profile: str | Profile, build, progress: bool = True, rerun: bool = False):
+        """Pretrain, then the zero-shot table on every task of the domain; returns the table (read back if
+        already `made`, unless `rerun`)."""
         profile = _profile(profile)
-        from . import zero_shot
 
-        out = self.folder(build, profile)
-        with _recording(self, profile, build):
+        def train():
+            from . import zero_shot
+
+            out = self.folder(build, profile)
             _training().pretrain(self.domain, self.seed, profile, out, progress, algorithm=self._algorithm())
             return zero_shot.zero_shot_table(
                 self.snapshot(build, profile),
@@ -245,16 +296,66 @@ class ContrastiveRun:
                 self.zero_shot_table(build, profile),
             )
 
+        return _execute(self, profile, build, rerun, train)
+
+
+def made(run, build, profile: str | Profile) -> bool:
+    """Whether the run's result is there, made (or carried over by `make adopt`) with the settings and code
+    it has now, and after the runs it needs, themselves made so, last wrote theirs."""
+    profile = _profile(profile)
+    table, record = run.result_table(build, profile), paths.made_with_file(run.folder(build, profile))
+    if not (table.exists() and record.exists()):
+        return False
+    try:
+        digest = json.loads(record.read_text()).get("digest")
+    except ValueError:
+        return False
+    return digest == run.fingerprint(profile)["digest"] and all(
+        made(n, build, profile) and n.result_table(build, profile).stat().st_mtime <= table.stat().st_mtime
+        for n in run.needs()
+    )
+
+
+def _lock(run, profile: Profile, build):
+    """The run's lock for the block, as make's runs take it (`paperlib.launch`), so that a notebook and make
+    never write one run at once; under make, whose launcher holds it already for this run, nothing more."""
+    tgt = target(run, build, profile)
+    if os.environ.get(launch.HELD) == str(tgt.resolve()):
+        return nullcontext()
+    return launch.locked(tgt)
+
+
+def _execute(run, profile: Profile, build, rerun: bool, train):
+    """The run's result table: read back, saying so, if the run is `made` and not `rerun`; else `train()`'s,
+    recorded. Under the run's lock; a run that another process is writing is refused, naming it."""
+    with ExitStack() as held:
+        try:
+            held.enter_context(_lock(run, profile, build))
+        except launch.Busy as busy:
+            raise RuntimeError(
+                f"{run.name}: {run.folder(build, profile)} is being written by {busy.who}; wait for it, "
+                f"or stop it (`make status PROFILE={profile.name}` lists what runs)"
+            ) from None
+        if not rerun and made(run, build, profile):
+            print(
+                f"{run.name}: already made with these settings and code; its results are read from "
+                f"{run.folder(build, profile)} (rerun=True trains it again)",
+                flush=True,
+            )
+            return read_exactly(run.result_table(build, profile))
+        with _recording(run, profile, build):
+            return train()
+
 
 @contextmanager
 def _recording(run, profile: Profile, build):
     """Around a run: its fingerprint, taken before it starts, is written to made_with.json once it succeeded."""
     fp = run.fingerprint(profile)
-    made = paths.made_with_file(run.folder(build, profile))
-    made.unlink(missing_ok=True)  # a result being remade is not yet made with anything
+    record = paths.made_with_file(run.folder(build, profile))
+    record.unlink(missing_ok=True)  # a result being remade is not yet made with anything
     paths.adopted_file(run.folder(build, profile)).unlink(missing_ok=True)  # nor carried over from anything
     yield
-    write_json(fp, made)
+    write_json(fp, record)
 
 
 def target(run, build, profile: str | Profile) -> Path:
