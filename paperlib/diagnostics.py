@@ -20,6 +20,10 @@ def skill_rollouts(
     Returns {"joint_names": [...], "qpos": [skills, steps, nq], "images": [skills, frames, H, W, 3] or None}.
     Images need headless rendering (EGL); without it `images` is None and `render_error` says why.
     """
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+        raise ValueError(f"steps must be a positive whole number of steps per skill, got {steps!r}")
+    if isinstance(frames_per_skill, bool) or not isinstance(frames_per_skill, int) or not 0 <= frames_per_skill:
+        raise ValueError(f"frames_per_skill must be 0 (no images) or a positive whole number, got {frames_per_skill!r}")
     if not isinstance(snapshot, dict):
         snapshot = torch.load(snapshot, map_location="cpu", weights_only=False)
     cfg = snapshot["agent_config"]

@@ -218,3 +218,11 @@ def test_run_json_names_the_commit_the_run_started_from(tmp_path, monkeypatch):
     monkeypatch.setattr(training, "evaluate", evaluate_while_head_moves)
     training.finetune("walker_run", "ddpg", 0, "tiny", tmp_path, progress=False)
     assert json.loads((tmp_path / "run.json").read_text())["code"] == dict(commit="at-start", dirty=False)
+
+
+@pytest.mark.parametrize("kwargs", [dict(steps=0), dict(steps=2.5), dict(steps=10, frames_per_skill=-1)])
+def test_skill_rollouts_refuse_a_bad_length_before_loading_anything(kwargs, tmp_path):
+    from paperlib import diagnostics
+
+    with pytest.raises(ValueError, match="positive whole number"):
+        diagnostics.skill_rollouts(tmp_path / "no-snapshot.pt", **kwargs)
