@@ -29,6 +29,7 @@ def _make(*args, **kw):
     )
 
 
+@pytest.mark.dag  # a pretraining notebook through make
 def test_two_makes_never_write_the_same_run(tmp_path):
     p = get_profile("tiny")
     run = runs.PretrainRun("walker", 0)
