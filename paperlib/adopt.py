@@ -21,9 +21,9 @@ import pandas as pd
 
 from . import fingerprint, paths
 from .config import Profile, get_profile
+from .fingerprint import REPOSITORY
 from .results import read_exactly, write_json
 
-REPOSITORY = Path(__file__).resolve().parents[1]
 # The short configuration of a check: the profile's own agent (its widths, fused Adam, precision) and
 # run settings, with frame counts that take seconds. Two walker episodes; half of them with updates.
 SHORT = dict(

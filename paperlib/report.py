@@ -10,9 +10,8 @@ import pandas as pd
 
 from . import evaluation, experiments, paths
 from .config import Profile, get_profile
+from .fingerprint import REPOSITORY
 from .runs import build_folder
-
-REPOSITORY = Path(__file__).resolve().parents[1]
 
 
 def provenance(profile: str | Profile, build) -> pd.DataFrame:

@@ -13,9 +13,9 @@ import pandas as pd
 
 from . import experiments, paths
 from .config import Profile, get_profile
+from .fingerprint import REPOSITORY
 from .results import read_exactly, write_table, write_text
 
-REPOSITORY = Path(__file__).resolve().parents[1]
 RUN_KEYS = ("task", "method", "seed", "snapshot_frame")  # those both tables have name one run
 COMPARED = ("episode_return", "return_std", "episodes")  # what an evaluation measured (never its wall time)
 REQUIRED = ("task", "method", "seed", "frame", "episode_return")  # without these there is nothing to compare
