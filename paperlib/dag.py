@@ -93,7 +93,7 @@ def write_fingerprints(profile: Profile, build: str) -> None:
 
 
 def figure_target(fig, build, profile: Profile) -> Path:
-    return paths.figures_dir(build, profile.name) / f"{fig.id}.ipynb"
+    return fig.target(build, profile)
 
 
 def figure_fingerprint_file(fig, build, profile: Profile) -> Path:

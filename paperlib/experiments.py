@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from . import fingerprint, paths, plots
+from . import fingerprint, launch, paths, plots
 from .config import Profile, get_profile
 from .envs import TASKS
 from .methods import METHODS
@@ -46,6 +46,10 @@ class Figure:
 
     def made_with_file(self, build, profile: Profile) -> Path:
         return paths.figures_dir(build, profile.name) / f"{self.id}.made_with.json"
+
+    def target(self, build, profile: Profile) -> Path:
+        """Its Make target: the executed figures notebook."""
+        return paths.figures_dir(build, profile.name) / f"{self.id}.ipynb"
 
     def files(self, build, profile: Profile) -> list[Path]:
         folder = paths.figures_dir(build, profile.name)
@@ -260,9 +264,16 @@ def make_figure(figure_id: str, profile: str | Profile, build: str | Path = "bui
     """Draw `figure_id` for `profile` from its runs' results; returns the files written."""
     build = build_folder(build)
     data, fig = figure_inputs(figure_id, profile, build), get_figure(figure_id)
-    made = fig.made_with_file(build, data.profile)
-    made.unlink(missing_ok=True)
-    fp = fig.fingerprint(data.profile)
-    written = fig.draw(data, paths.figures_dir(build, data.profile.name))
-    write_json(fp, made)
-    return written
+    tgt = fig.target(build, data.profile)
+    try:
+        with launch.writing(tgt) as under_make:
+            if not under_make:  # drawn here, not by make's notebook: make draws it again (its target made last)
+                tgt.unlink(missing_ok=True)
+            made = fig.made_with_file(build, data.profile)
+            made.unlink(missing_ok=True)
+            fp = fig.fingerprint(data.profile)
+            written = fig.draw(data, paths.figures_dir(build, data.profile.name))
+            write_json(fp, made)
+            return written
+    except launch.Busy as busy:
+        raise RuntimeError(f"{figure_id}: {tgt.parent} is being written by {busy.who}; wait for it") from None

@@ -55,6 +55,27 @@ def locked(target: Path):
         yield lock
 
 
+def _held_here(target: Path) -> bool:
+    """Whether this process runs under the launcher that holds `target`'s lock (HELD names the same lock file)."""
+    held = os.environ.get(HELD)
+    try:
+        return bool(held) and os.path.samefile(lock_path(Path(held)), lock_path(target))
+    except OSError:  # no such lock file: not this run's
+        return False
+
+
+@contextmanager
+def writing(target: Path):
+    """For code that writes a run's results, the block holding its lock; yields whether make runs it. Under
+    make the launcher holds the lock already for this very run; anywhere else (a notebook in JupyterLab) it is
+    taken here, and Busy, naming the holder, if another process has it."""
+    if _held_here(target):
+        yield True
+        return
+    with locked(target):
+        yield False
+
+
 def holder(target: Path) -> str | None:
     """The process holding the lock of the run that writes `target` ("pid 123 on host, since ..."), or None."""
     path = lock_path(target)

@@ -3,8 +3,7 @@
 from __future__ import annotations
 
 import json
-import os
-from contextlib import ExitStack, contextmanager, nullcontext
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,7 +26,7 @@ def build_folder(build) -> Path:
     """Where a build folder is. A relative one is taken from the checkout's root, where make runs, also in a
     kernel that JupyterLab started in notebooks/ (a notebook's kernel runs in the notebook's folder)."""
     build = Path(build)
-    if not build.is_absolute() and Path.cwd() == REPOSITORY / "notebooks":
+    if not build.is_absolute() and build.parts[:1] != ("..",) and Path.cwd() == REPOSITORY / "notebooks":
         return REPOSITORY / build
     return build
 
@@ -61,6 +60,11 @@ class PretrainRun:
     def result_table(self, build, profile: str | Profile) -> Path:
         """What `execute` returns, as its file: the training metrics."""
         return self.folder(build, profile) / "metrics.csv"
+
+    def outputs(self, build, profile: str | Profile) -> list[Path]:
+        """What the run must have written to be made: its metrics and every snapshot fine-tuning may load."""
+        profile = _profile(profile)
+        return [self.result_table(build, profile), *(self.snapshot(build, profile, f) for f in profile.snapshot_frames)]
 
     def params(self) -> str:
         return f"-p domain {self.domain} -p seed {self.seed}"
@@ -128,6 +132,9 @@ class FinetuneRun:
     def result_table(self, build, profile: str | Profile) -> Path:
         """What `execute` returns, as its file: the eval curve."""
         return self.eval_table(build, profile)
+
+    def outputs(self, build, profile: str | Profile) -> list[Path]:
+        return [self.result_table(build, profile)]
 
     def params(self) -> str:
         return (
@@ -203,7 +210,7 @@ class FinetuneRun:
         profile = _profile(profile)
         pre = self.pretraining()
         snapshot = pre.snapshot(build, profile, self.snapshot_frame) if pre else None
-        if pre and pretrain_if_missing and not snapshot.exists():
+        if pre and pretrain_if_missing and not made(pre, build, profile):
             pre.execute(profile, build, progress)
         return _execute(
             self,
@@ -257,6 +264,9 @@ class ContrastiveRun:
         """What `execute` returns, as its file: the zero-shot table."""
         return self.zero_shot_table(build, profile)
 
+    def outputs(self, build, profile: str | Profile) -> list[Path]:
+        return [self.result_table(build, profile), self.snapshot(build, profile)]
+
     def params(self) -> str:
         return f"-p domain {self.domain} -p objective {self.objective} -p seed {self.seed}"
 
@@ -300,49 +310,53 @@ class ContrastiveRun:
 
 
 def made(run, build, profile: str | Profile) -> bool:
-    """Whether the run's result is there, made (or carried over by `make adopt`) with the settings and code
-    it has now, and after the runs it needs, themselves made so, last wrote theirs."""
+    """Whether the run's outputs are there, made (or carried over by `make adopt`) with the settings and code it
+    has now, and after the runs it needs, themselves made so, last wrote their results. (A pretraining made
+    again while a fine-tuning from it ran, and finished first, is not told apart: nothing records when a run
+    started.)"""
     profile = _profile(profile)
-    table, record = run.result_table(build, profile), paths.made_with_file(run.folder(build, profile))
-    if not (table.exists() and record.exists()):
-        return False
     try:
-        digest = json.loads(record.read_text()).get("digest")
-    except ValueError:
+        if not all(f.exists() for f in run.outputs(build, profile)):
+            return False
+        digest = json.loads(paths.made_with_file(run.folder(build, profile)).read_text()).get("digest")
+        ended = run.result_table(build, profile).stat().st_mtime
+        return digest == run.fingerprint(profile)["digest"] and all(
+            made(n, build, profile) and n.result_table(build, profile).stat().st_mtime <= ended for n in run.needs()
+        )
+    except (OSError, ValueError, AttributeError):  # missing, or being rewritten now, or no fingerprint record
         return False
-    return digest == run.fingerprint(profile)["digest"] and all(
-        made(n, build, profile) and n.result_table(build, profile).stat().st_mtime <= table.stat().st_mtime
-        for n in run.needs()
-    )
-
-
-def _lock(run, profile: Profile, build):
-    """The run's lock for the block, as make's runs take it (`paperlib.launch`), so that a notebook and make
-    never write one run at once; under make, whose launcher holds it already for this run, nothing more."""
-    tgt = target(run, build, profile)
-    if os.environ.get(launch.HELD) == str(tgt.resolve()):
-        return nullcontext()
-    return launch.locked(tgt)
 
 
 def _execute(run, profile: Profile, build, rerun: bool, train):
-    """The run's result table: read back, saying so, if the run is `made` and not `rerun`; else `train()`'s,
-    recorded. Under the run's lock; a run that another process is writing is refused, naming it."""
+    """The run's result table, under the run's lock (a run another process writes is refused, naming it).
+    Under make, `train()`'s: make decided the run is to be made. In a notebook, read back (saying so) if the
+    run is `made` and not `rerun`; else trained, once the runs it needs are made, with make's target deleted
+    first (what is written now is not what that target was made with: make re-runs it and what follows)."""
+    tgt = target(run, build, profile)
     with ExitStack() as held:
         try:
-            held.enter_context(_lock(run, profile, build))
+            under_make = held.enter_context(launch.writing(tgt))
         except launch.Busy as busy:
             raise RuntimeError(
                 f"{run.name}: {run.folder(build, profile)} is being written by {busy.who}; wait for it, "
                 f"or stop it (`make status PROFILE={profile.name}` lists what runs)"
             ) from None
-        if not rerun and made(run, build, profile):
-            print(
-                f"{run.name}: already made with these settings and code; its results are read from "
-                f"{run.folder(build, profile)} (rerun=True trains it again)",
-                flush=True,
-            )
-            return read_exactly(run.result_table(build, profile))
+        if not under_make:
+            if not rerun and made(run, build, profile):
+                print(
+                    f"{run.name}: already made with these settings and code; its results are read from "
+                    f"{run.folder(build, profile)} (rerun=True trains it again)",
+                    flush=True,
+                )
+                return read_exactly(run.result_table(build, profile))
+            missing = [n.name for n in run.needs() if not made(n, build, profile)]
+            if missing:
+                raise RuntimeError(
+                    f"{run.name}: first {' and '.join(missing)}, which is not made with the settings and code it "
+                    f"has now: `make {' '.join(f'pretrain-{n.domain}' for n in run.needs())} PROFILE={profile.name}`, "
+                    f"or pretrain_if_missing=True"
+                )
+            tgt.unlink(missing_ok=True)
         with _recording(run, profile, build):
             return train()
 

@@ -1,7 +1,9 @@
 """A notebook executed again, as a researcher does in JupyterLab: a run already made is read back, not
-trained again; one that make is writing is refused; a relative build folder is the checkout's."""
+trained again; one trained there makes make re-run it; one that make is writing is refused; a relative
+build folder is the checkout's."""
 
 import os
+import sys
 
 import pandas as pd
 import pytest
@@ -21,17 +23,23 @@ def made_pretraining(tmp_path):
     return run, metrics
 
 
-def test_a_made_run_is_read_back_and_rerun_trains_it(tmp_path, made_pretraining, monkeypatch, capsys):
+def test_a_made_run_is_read_back_and_one_trained_again_is_make_s_to_redo(
+    tmp_path, made_pretraining, monkeypatch, capsys
+):
     run, metrics = made_pretraining
     monkeypatch.setattr(training, "pretrain", _trained_again)
     again = run.execute("tiny", tmp_path, progress=False)
     assert "already made with these settings and code" in capsys.readouterr().out
     pd.testing.assert_frame_equal(again, metrics.reset_index(drop=True))
+    tgt = runs.target(run, tmp_path, "tiny")
+    tgt.write_text("{}")  # as make left it
     with pytest.raises(AssertionError, match="trained again"):
         run.execute("tiny", tmp_path, progress=False, rerun=True)
+    assert not tgt.exists(), "make's target outlived a result written without make"
+    assert not runs.made(run, tmp_path, "tiny"), "a rerun cut short left its run looking made"
 
 
-def test_a_run_made_with_other_code_or_before_its_pretraining_is_not_made(tmp_path, made_pretraining):
+def test_made_needs_every_output_this_code_and_settings_and_a_pretraining_made_first(tmp_path, made_pretraining):
     pre, _ = made_pretraining
     assert runs.made(pre, tmp_path, "tiny")
     ft = runs.FinetuneRun.of("walker_run", "urlb_diayn", 0, "tiny")
@@ -44,30 +52,59 @@ def test_a_run_made_with_other_code_or_before_its_pretraining_is_not_made(tmp_pa
     assert not runs.made(ft, tmp_path, "tiny")
     record.write_text(f'{{"digest": "{ft.fingerprint("tiny")["digest"]}"}}')
     assert runs.made(ft, tmp_path, "tiny")
+
+    pre_record = paths.made_with_file(pre.folder(tmp_path, "tiny"))
+    current = pre_record.read_text()
+    pre_record.write_text('{"digest": "of other code"}')  # its pretraining is not current
+    assert not runs.made(ft, tmp_path, "tiny")
+    pre_record.write_text(current)
     later = ft.eval_table(tmp_path, "tiny").stat().st_mtime + 10
     os.utime(pre.result_table(tmp_path, "tiny"), (later, later))  # its pretraining made again since
     assert not runs.made(ft, tmp_path, "tiny")
+    pre.snapshot(tmp_path, "tiny").unlink()  # what fine-tuning loads
+    assert not runs.made(pre, tmp_path, "tiny")
 
 
-def test_a_run_another_process_writes_is_refused_and_left_as_it_is(tmp_path, made_pretraining, monkeypatch):
+def test_a_fine_tuning_whose_pretraining_is_not_made_is_refused_before_training(tmp_path, monkeypatch):
+    monkeypatch.setattr(training, "finetune", _trained_again)
+    ft = runs.FinetuneRun.of("walker_run", "same", 0, "tiny")
+    with pytest.raises(RuntimeError, match=r"first pretrain walker seed 0, .*`make pretrain-walker PROFILE=tiny`"):
+        ft.execute("tiny", tmp_path, progress=False)
+
+
+def test_a_run_another_process_writes_is_refused_and_under_make_a_made_run_trains(
+    tmp_path, made_pretraining, monkeypatch
+):
     run, _ = made_pretraining
     tgt = runs.target(run, tmp_path, "tiny")
     record = paths.made_with_file(run.folder(tmp_path, "tiny")).read_text()
+    monkeypatch.setattr(training, "pretrain", _trained_again)
     with launch.locked(tgt):  # as make's launcher holds it (another open file: flock refuses this process too)
         with pytest.raises(RuntimeError, match=r"pretrain walker seed 0: .* is being written by pid \d+"):
             run.execute("tiny", tmp_path, progress=False)
         assert paths.made_with_file(run.folder(tmp_path, "tiny")).read_text() == record
-        # the notebook of that very run, under make: its launcher names the target it holds
-        monkeypatch.setenv(launch.HELD, str(tgt.resolve()))
-        monkeypatch.setattr(training, "pretrain", _trained_again)
-        run.execute("tiny", tmp_path, progress=False)
+        # the notebook of that very run, under make (its launcher names the lock it holds): make decided
+        monkeypatch.setenv(launch.HELD, str(tgt))
+        with pytest.raises(AssertionError, match="trained again"):
+            run.execute("tiny", tmp_path, progress=False)
+
+
+def test_the_launcher_names_the_run_it_holds_to_its_command(tmp_path):
+    tgt = tmp_path / "run" / "pretrain.ipynb"
+    probe = (
+        "import os, sys; from pathlib import Path; from paperlib import launch; "
+        f"ok = launch._held_here(Path({str(tgt)!r})); "
+        f"Path({str(tgt)!r} + '.tmp.ipynb').write_text(str(ok)); sys.exit(0 if ok else 3)"
+    )
+    rc = launch.main(["--target", str(tgt), "--name", "probe", "--", sys.executable, "-c", probe])
+    assert rc == 0 and tgt.read_text() == "True"
 
 
 def test_a_relative_build_folder_is_the_checkouts_in_a_kernel_started_in_notebooks(tmp_path, monkeypatch):
     run = runs.PretrainRun("walker", 0)
     monkeypatch.chdir(REPOSITORY / "notebooks")
     assert run.folder("build", "tiny") == REPOSITORY / "build" / "tiny" / "pretrain" / "walker" / "seed0"
+    assert run.folder("../build", "tiny") == paths.pretrain_dir("../build", "tiny", "walker", 0)
     assert run.folder(tmp_path, "tiny") == tmp_path / "tiny" / "pretrain" / "walker" / "seed0"
     monkeypatch.chdir(tmp_path)
     assert run.folder("build", "tiny") == paths.pretrain_dir("build", "tiny", "walker", 0)
-    assert not run.folder("build", "tiny").is_absolute()
