@@ -55,9 +55,10 @@ lock:
 # LAUNCH=slurm: each run is `srun` with the per-run SLURM_ARGS that dag.mk derives from the profile
 # (CPUs, memory, GPU, time limit); srun streams the job's output into the run's log and exits with
 # the job's status, so a failed job fails its target and nothing else. SRUN_EXTRA adds options
-# (partition, account, ...).
+# (partition, account, ...). --export=ALL: the job runs in the launcher's environment (RUN_ENV, and the
+# lock the launcher holds for it, paperlib.launch.HELD) even where the cluster's default exports nothing.
 ifeq ($(LAUNCH),slurm)
-override LAUNCH = srun --quiet --job-name=paperlib-$(PROFILE) $(SLURM_ARGS) $(SRUN_EXTRA)
+override LAUNCH = srun --quiet --export=ALL --job-name=paperlib-$(PROFILE) $(SLURM_ARGS) $(SRUN_EXTRA)
 endif
 # Jupyter, IPython and matplotlib keep state under $HOME by default; a job must not need a shared home.
 # PAPERLIB_PROGRESS=text: a run's progress bar as text lines in its log (tail -f), not a notebook widget.

@@ -71,11 +71,19 @@ REPOSITORY = PACKAGE.parent
 
 def inputs(notebook: str) -> dict:
     """Digests of what a run reads besides the package, by content (never by date: a fresh clone or a
-    rebuilt environment changes no result): its notebook's code cells and the environment lock."""
+    rebuilt environment changes no result): its notebook's code and the environment lock. The code is that of
+    every code cell but the one tagged `parameters`: make passes each parameter that shapes a result, so a
+    default edited (and saved) in JupyterLab is no change."""
     nb = REPOSITORY / "notebooks" / f"{notebook}.ipynb"
     lock = REPOSITORY / "environment.lock"
     cells = (
-        [c["source"] for c in json.loads(nb.read_text())["cells"] if c["cell_type"] == "code"] if nb.exists() else None
+        [
+            "".join(c["source"])  # a cell's source is one string or a list of lines: the same code either way
+            for c in json.loads(nb.read_text())["cells"]
+            if c["cell_type"] == "code" and "parameters" not in c.get("metadata", {}).get("tags", [])
+        ]
+        if nb.exists()
+        else None
     )
     return {
         f"notebooks/{notebook}.ipynb": digest(cells),

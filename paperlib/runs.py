@@ -311,19 +311,34 @@ class ContrastiveRun:
 
 def made(run, build, profile: str | Profile) -> bool:
     """Whether the run's outputs are there, made (or carried over by `make adopt`) with the settings and code it
-    has now, and after the runs it needs, themselves made so, last wrote their results. (A pretraining made
+    has now, and after the runs it needs, themselves made so and not being made again, last wrote their
+    results. (A pretraining made
     again while a fine-tuning from it ran, and finished first, is not told apart: nothing records when a run
     started.)"""
     profile = _profile(profile)
     try:
         if not all(f.exists() for f in run.outputs(build, profile)):
             return False
-        digest = json.loads(paths.made_with_file(run.folder(build, profile)).read_text()).get("digest")
+        record = json.loads(paths.made_with_file(run.folder(build, profile)).read_text())
         ended = run.result_table(build, profile).stat().st_mtime
-        return digest == run.fingerprint(profile)["digest"] and all(
-            made(n, build, profile) and n.result_table(build, profile).stat().st_mtime <= ended for n in run.needs()
+    except (OSError, ValueError):  # missing, or being rewritten now
+        return False
+    return (
+        isinstance(record, dict)
+        and record.get("digest") == run.fingerprint(profile)["digest"]
+        and all(_made_before(n, build, profile, ended) for n in run.needs())
+    )
+
+
+def _made_before(need, build, profile: Profile, ended: float) -> bool:
+    """A run's need: made, not being made again now, and its results written by `ended`."""
+    try:
+        return (
+            launch.holder(target(need, build, profile)) is None
+            and made(need, build, profile)
+            and need.result_table(build, profile).stat().st_mtime <= ended
         )
-    except (OSError, ValueError, AttributeError):  # missing, or being rewritten now, or no fingerprint record
+    except OSError:
         return False
 
 
@@ -349,12 +364,12 @@ def _execute(run, profile: Profile, build, rerun: bool, train):
                     flush=True,
                 )
                 return read_exactly(run.result_table(build, profile))
-            missing = [n.name for n in run.needs() if not made(n, build, profile)]
+            missing = [n.name for n in run.needs() if not _made_before(n, build, profile, float("inf"))]
             if missing:
+                goals = " ".join(f"pretrain-{n.domain}" for n in run.needs())
                 raise RuntimeError(
-                    f"{run.name}: first {' and '.join(missing)}, which is not made with the settings and code it "
-                    f"has now: `make {' '.join(f'pretrain-{n.domain}' for n in run.needs())} PROFILE={profile.name}`, "
-                    f"or pretrain_if_missing=True"
+                    f"{run.name}: first {' and '.join(missing)}, which is being made, or not made with the "
+                    f"settings and code it has now: `make {goals} PROFILE={profile.name}`, or pretrain_if_missing=True"
                 )
             tgt.unlink(missing_ok=True)
         with _recording(run, profile, build):

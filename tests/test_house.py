@@ -212,3 +212,45 @@ def test_make_n_after_a_deleted_fingerprint_file_lists_what_make_runs(tmp_path):
     uses = {f"figures/{f.id}.ipynb" for f in experiments.FIGURES.values() if run in f.runs(p)}
     assert _would_run(repo) == {str(tgt.relative_to(repo / "build" / "tiny")), *uses}
     assert len(uses) >= 4
+
+
+def _parameters_cell(notebook: dict) -> dict:
+    return next(c for c in notebook["cells"] if "parameters" in c.get("metadata", {}).get("tags", []))
+
+
+def test_a_notebooks_parameters_are_no_change_to_its_runs_but_its_code_is(tmp_path, monkeypatch):
+    (tmp_path / "notebooks").mkdir()
+    nb = json.loads((ROOT / "notebooks" / "finetune.ipynb").read_text())
+    copy = tmp_path / "notebooks" / "finetune.ipynb"
+    monkeypatch.setattr(fingerprint, "REPOSITORY", tmp_path)
+
+    def digest_after(edit):
+        edit(nb)
+        copy.write_text(json.dumps(nb))
+        return fingerprint.inputs("finetune")["notebooks/finetune.ipynb"]
+
+    before = digest_after(lambda nb: None)
+    params = _parameters_cell(nb)
+    assert digest_after(lambda nb: params.update(source=["profile = 'medium'\n", "seed = 3\n"])) == before
+    code = next(c for c in nb["cells"] if c["cell_type"] == "code" and c is not params)
+    assert digest_after(lambda nb: code.update(source="".join(code["source"]))) == before  # a string, not lines
+    assert digest_after(lambda nb: code.update(source=code["source"] + "\nassert True")) != before
+
+
+# Parameters of a run notebook that make leaves at their defaults: none of them shapes a result.
+NOT_RESULTS = {"diagnostic_steps"}  # pretrain.ipynb: the length of its skill rollouts, drawn after training
+
+
+def test_make_passes_every_parameter_that_shapes_a_result():
+    """The parameters cell is not fingerprinted, so each parameter a result depends on must come from make."""
+    import ast
+
+    p = get_profile("tiny")
+    kinds = {type(r): r for r in experiments.all_runs(p)}
+    assert set(kinds) == {runs.PretrainRun, runs.FinetuneRun, runs.ContrastiveRun}
+    for run in kinds.values():
+        nb = json.loads((ROOT / "notebooks" / f"{run.notebook}.ipynb").read_text())
+        tree = ast.parse("".join(_parameters_cell(nb)["source"]))
+        names = {n.target.id if isinstance(n, ast.AnnAssign) else n.targets[0].id for n in tree.body}
+        passed = {"profile", "build_dir", *run.params().split()[1::3]}  # "-p name value ..."
+        assert names - passed <= NOT_RESULTS, f"{run.notebook}.ipynb: make leaves {names - passed - NOT_RESULTS}"

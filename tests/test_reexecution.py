@@ -33,6 +33,12 @@ def test_a_made_run_is_read_back_and_one_trained_again_is_make_s_to_redo(
     pd.testing.assert_frame_equal(again, metrics.reset_index(drop=True))
     tgt = runs.target(run, tmp_path, "tiny")
     tgt.write_text("{}")  # as make left it
+
+    def trained_under_its_lock(*args, **kwargs):
+        assert launch.holder(tgt) is not None, "trained without the run's lock"
+        _trained_again()
+
+    monkeypatch.setattr(training, "pretrain", trained_under_its_lock)
     with pytest.raises(AssertionError, match="trained again"):
         run.execute("tiny", tmp_path, progress=False, rerun=True)
     assert not tgt.exists(), "make's target outlived a result written without make"
@@ -65,11 +71,22 @@ def test_made_needs_every_output_this_code_and_settings_and_a_pretraining_made_f
     assert not runs.made(pre, tmp_path, "tiny")
 
 
-def test_a_fine_tuning_whose_pretraining_is_not_made_is_refused_before_training(tmp_path, monkeypatch):
+def test_a_fine_tuning_whose_pretraining_is_not_made_is_refused_or_pretrains_first(
+    tmp_path, made_pretraining, monkeypatch
+):
+    pre, _ = made_pretraining
+    paths.made_with_file(pre.folder(tmp_path, "tiny")).write_text('{"digest": "of other code"}')  # snapshot kept
     monkeypatch.setattr(training, "finetune", _trained_again)
     ft = runs.FinetuneRun.of("walker_run", "same", 0, "tiny")
+    tgt = runs.target(ft, tmp_path, "tiny")
+    tgt.parent.mkdir(parents=True)
+    tgt.write_text("{}")
     with pytest.raises(RuntimeError, match=r"first pretrain walker seed 0, .*`make pretrain-walker PROFILE=tiny`"):
         ft.execute("tiny", tmp_path, progress=False)
+    assert tgt.exists(), "a refused run lost make's target"
+    monkeypatch.setattr(training, "pretrain", lambda *a, **k: _trained_again())
+    with pytest.raises(AssertionError, match="trained again"):  # the stale pretraining is made again first
+        ft.execute("tiny", tmp_path, progress=False, pretrain_if_missing=True)
 
 
 def test_a_run_another_process_writes_is_refused_and_under_make_a_made_run_trains(
@@ -108,3 +125,21 @@ def test_a_relative_build_folder_is_the_checkouts_in_a_kernel_started_in_noteboo
     assert run.folder(tmp_path, "tiny") == tmp_path / "tiny" / "pretrain" / "walker" / "seed0"
     monkeypatch.chdir(tmp_path)
     assert run.folder("build", "tiny") == paths.pretrain_dir("build", "tiny", "walker", 0)
+
+
+def test_a_figure_drawn_in_a_notebook_is_make_s_to_redraw_and_refused_while_make_draws_it(tmp_path, monkeypatch):
+    from paperlib import experiments
+    from paperlib.config import get_profile
+
+    fig = experiments.get_figure("table-3.1")  # drawn from no runs
+    tgt = fig.target(tmp_path, get_profile("tiny"))
+    tgt.parent.mkdir(parents=True)
+    tgt.write_text("{}")
+    assert experiments.make_figure("table-3.1", "tiny", tmp_path) and not tgt.exists()
+    tgt.write_text("{}")
+    with launch.locked(tgt):
+        with pytest.raises(RuntimeError, match=r"table-3.1: .* is being written by pid \d+"):
+            experiments.make_figure("table-3.1", "tiny", tmp_path)
+        monkeypatch.setenv(launch.HELD, str(tgt))  # make's own figures notebook
+        experiments.make_figure("table-3.1", "tiny", tmp_path)
+    assert tgt.exists()
