@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 import os
 import time
@@ -125,6 +126,14 @@ def train(
                 f"{state['frame']}) was written under other settings or code, and resuming would mix two versions in "
                 f"one result. Settings: {'; '.join(diff) or 'the same'}. Code changed in: {', '.join(changed) or 'none'}"
                 f". It is left as it is; delete {ckpt.folder} to start this run afresh."
+            )
+        trained_from = state.get("info", {}).get("snapshot_sha256")
+        if trained_from != run.info.get("snapshot_sha256"):
+            raise RuntimeError(
+                f"{run.label}: the checkpoint in {ckpt.folder} (frame {state['frame']}) was trained from another "
+                f"pretraining snapshot than {run.info.get('snapshot')} is now (it was made again since), and "
+                f"resuming would mix two in one result. It is left as it is; delete {ckpt.folder} to start this "
+                f"run afresh."
             )
         replay.load_state_dict(state["replay"])
         checkpoint.set_rng_state(rng, state["rng"])
@@ -486,6 +495,8 @@ def finetune(
     if snap is not None:
         run.info["snapshot"] = str(snapshot)
         run.info["snapshot_fingerprint"] = snap.get("fingerprint")
+        # its bytes: a snapshot made again under the same settings and code has the same fingerprint
+        run.info["snapshot_sha256"] = hashlib.sha256(Path(snapshot).read_bytes()).hexdigest()
 
     def best_skill() -> int:
         return select_best_skill(agent, eval_env, profile.agent.skill_dim, profile.orig_diayn_select_episodes, run)

@@ -118,3 +118,43 @@ def test_full_disk_fails_before_training(tmp_path, monkeypatch):
     with pytest.raises(OSError, match="not enough disk space.*GiB needed"):
         training.pretrain("walker", 0, "tiny", tmp_path / "run", progress=False)
     assert not (tmp_path / "run" / "eval.csv").exists()
+
+
+FINETUNE_RUNNER = """
+import dataclasses, sys
+from paperlib import training
+from paperlib.config import get_profile
+p = dataclasses.replace(get_profile("tiny"), checkpoint_every_frames=1000, checkpoint_every_seconds=1e9)
+training.finetune("walker_run", "same", 0, p, sys.argv[1], snapshot=sys.argv[2], frames=4000, progress=False)
+"""
+
+
+def test_a_fine_tuning_is_not_resumed_from_another_snapshot_than_it_was_trained_from(tmp_path, walker_snapshot):
+    import dataclasses
+
+    from paperlib.config import get_profile
+
+    snapshot = tmp_path / "snapshot.pt"
+    snapshot.write_bytes(walker_snapshot.read_bytes())
+    out = tmp_path / "run"
+    env = {"OMP_NUM_THREADS": "1", "PATH": "/usr/bin:/bin"}
+    proc = subprocess.Popen(
+        [sys.executable, "-c", FINETUNE_RUNNER, str(out), str(snapshot)],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    wait_for_checkpoint(proc, out / "checkpoints")
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=120) != 0
+    original = snapshot.read_bytes()
+    made_again = torch.load(snapshot, weights_only=False)
+    torch.save({**made_again, "made": "again"}, snapshot)  # the same settings and code: the same fingerprint
+    p = dataclasses.replace(get_profile("tiny"), checkpoint_every_frames=1000, checkpoint_every_seconds=1e9)
+    with pytest.raises(RuntimeError, match="trained from another pretraining snapshot .* left as it is"):
+        training.finetune("walker_run", "same", 0, p, out, snapshot=snapshot, frames=4000, progress=False)
+    assert list((out / "checkpoints").glob("ckpt_*.pt"))
+    snapshot.write_bytes(original)  # the one it was trained from: it resumes
+    training.finetune("walker_run", "same", 0, p, out, snapshot=snapshot, frames=4000, progress=False)
+    assert (out / "eval.csv").exists()
