@@ -14,16 +14,17 @@ from . import experiments, fingerprint, paths
 from .adopt import without_method_code
 from .config import get_profile
 from .envs import domain_of
-from .launch import holder
+from .launch import holder, lock_path
 from .runs import target
 
 _PROGRESS = re.compile(r"(\d+)/(\d+) \[")
 
 
 def latest_frame(folder: Path, tgt: Path) -> int | None:
-    """The newest frame a run in progress reports: its log's progress bar, else its newest checkpoint."""
-    log = Path(f"{tgt}.log")
-    if log.exists():
+    """The newest frame a run in progress reports: its log's progress bar, else its newest checkpoint. A log
+    older than the run's lock was taken is an earlier make's (a notebook in JupyterLab writes none)."""
+    log, lock = Path(f"{tgt}.log"), lock_path(tgt)
+    if log.exists() and not (lock.exists() and log.stat().st_mtime < lock.stat().st_mtime):
         found = _PROGRESS.findall(log.read_text(errors="replace")[-20_000:])
         if found:
             return int(found[-1][0])

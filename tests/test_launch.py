@@ -58,14 +58,15 @@ def test_status_tells_done_running_interrupted_and_missing(tmp_path):
     runs.target(done, tmp_path, p).write_text(json.dumps({"metadata": {"papermill": {"duration": 30.0}}}))
     (f / "run.json").write_text(json.dumps({"frames_per_second": 100.0, "train_seconds": 10.0}))
     paths.made_with_file(f).write_text(json.dumps(done.fingerprint(p)))
-    # running: its lock held, its log's progress bar at frame 600
+    # running: its lock held, then its log's progress bar at frame 600
     f = running.folder(tmp_path, p)
     f.mkdir(parents=True)
-    Path(f"{runs.target(running, tmp_path, p)}.log").write_text("finetune:  60%|██   | 600/1000 [00:06<00:04]\n")
     lock = open(launch.lock_path(runs.target(running, tmp_path, p)), "a+")
     fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
     lock.write("pid 4242 on here\n")
     lock.flush()
+    log = Path(f"{runs.target(running, tmp_path, p)}.log")
+    log.write_text("finetune:  60%|██   | 600/1000 [00:06<00:04]\n")
     # interrupted: a checkpoint and no lock
     f = interrupted.folder(tmp_path, p) / "checkpoints"
     f.mkdir(parents=True)
@@ -77,6 +78,11 @@ def test_status_tells_done_running_interrupted_and_missing(tmp_path):
     by_name = {r["run"]: r for r in rows}
     assert by_name[done.name]["state"] == "done"
     assert by_name[running.name]["state"] == "running" and by_name[running.name]["frame"] == 600
+    # a log older than the lock is an earlier make's (a notebook writing the run keeps none): its checkpoint
+    os.utime(log, (0, 0))
+    (f / "checkpoints").mkdir()
+    (f / "checkpoints" / "ckpt_000000300.pt").write_bytes(b"")
+    assert status.latest_frame(f, runs.target(running, tmp_path, p)) == 300
     assert "pid 4242" in by_name[running.name]["by"]
     assert by_name[interrupted.name]["state"] == "interrupted" and by_name[interrupted.name]["frame"] == 500
     assert sum(r["state"] == "missing" for r in rows) == len(rows) - 3
