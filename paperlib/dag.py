@@ -45,7 +45,7 @@ TOOLS = {
     "bench-learning": "the optimised paths learn what the plain one does",
     "test-slurm": "the tiny DAG through a throw-away one-node Slurm cluster",
     "soak-kernels": "SOAK_KERNELS notebooks at once (16), SOAK_ROUNDS times (10): kernels never collide",
-    "venv": "build .venv from environment.lock (every goal does it first when the lock changed)",
+    "venv": "build .venv from environment.lock (goals that run code do it first when it or pyproject.toml changed)",
     "lock": "regenerate environment.lock from requirements.in",
     "clean": "delete BUILD/PROFILE",
     "help": "this list",
