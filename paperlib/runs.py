@@ -205,8 +205,8 @@ class FinetuneRun:
         pretrain_if_missing: bool = False,
         rerun: bool = False,
     ):
-        """Fine-tune (after pretraining first, if asked and its snapshot is missing); returns the eval curve
-        (read back if already `made`, unless `rerun`)."""
+        """Fine-tune (after pretraining first, if asked and the pretraining is not `made`); returns the eval
+        curve (read back if already `made`, unless `rerun`)."""
         profile = _profile(profile)
         pre = self.pretraining()
         snapshot = pre.snapshot(build, profile, self.snapshot_frame) if pre else None
@@ -312,9 +312,8 @@ class ContrastiveRun:
 def made(run, build, profile: str | Profile) -> bool:
     """Whether the run's outputs are there, made (or carried over by `make adopt`) with the settings and code it
     has now, and after the runs it needs, themselves made so and not being made again, last wrote their
-    results. (A pretraining made
-    again while a fine-tuning from it ran, and finished first, is not told apart: nothing records when a run
-    started.)"""
+    results. (A pretraining made again while a fine-tuning from it ran, and finished first, is not told
+    apart: nothing records when a run started.)"""
     profile = _profile(profile)
     try:
         if not all(f.exists() for f in run.outputs(build, profile)):
