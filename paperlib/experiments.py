@@ -265,15 +265,12 @@ def make_figure(figure_id: str, profile: str | Profile, build: str | Path = "bui
     build = build_folder(build)
     data, fig = figure_inputs(figure_id, profile, build), get_figure(figure_id)
     tgt = fig.target(build, data.profile)
-    try:
-        with launch.writing(tgt) as under_make:
-            if not under_make:  # drawn here, not by make's notebook: make draws it again (its target made last)
-                tgt.unlink(missing_ok=True)
-            made = fig.made_with_file(build, data.profile)
-            made.unlink(missing_ok=True)
-            fp = fig.fingerprint(data.profile)
-            written = fig.draw(data, paths.figures_dir(build, data.profile.name))
-            write_json(fp, made)
-            return written
-    except launch.Busy as busy:
-        raise RuntimeError(f"{figure_id}: {tgt.parent} is being written by {busy.who}; wait for it") from None
+    with launch.writing(tgt, figure_id) as under_make:
+        if not under_make:  # drawn here, not by make's notebook: make draws it again (its target made last)
+            tgt.unlink(missing_ok=True)
+        made = fig.made_with_file(build, data.profile)
+        made.unlink(missing_ok=True)
+        fp = fig.fingerprint(data.profile)
+        written = fig.draw(data, paths.figures_dir(build, data.profile.name))
+        write_json(fp, made)
+        return written

@@ -32,8 +32,8 @@ HELD = "PAPERLIB_LOCK_HELD"
 class Busy(RuntimeError):
     """The run's lock is held by another process: `who` names it."""
 
-    def __init__(self, who: str):
-        super().__init__(who)
+    def __init__(self, who: str, message: str = ""):
+        super().__init__(message or who)
         self.who = who
 
 
@@ -65,14 +65,22 @@ def _held_here(target: Path) -> bool:
 
 
 @contextmanager
-def writing(target: Path):
-    """For code that writes a run's results, the block holding its lock; yields whether make runs it. Under
-    make the launcher holds the lock already for this very run; anywhere else (a notebook in JupyterLab) it is
-    taken here, and Busy, naming the holder, if another process has it."""
+def writing(target: Path, name: str):
+    """For code that writes run (or figure) `name`'s results, the block holding its lock; yields whether make
+    runs it. Under make the launcher holds the lock already for this very run; anywhere else (a notebook in
+    JupyterLab) it is taken here, and Busy, naming the run and the holder, if another process has it."""
     if _held_here(target):
         yield True
         return
-    with locked(target):
+    with ExitStack() as held:
+        try:
+            held.enter_context(locked(target))
+        except Busy as busy:
+            raise Busy(
+                busy.who,
+                f"{name}: {target.parent} is being written by {busy.who}; wait for it, or stop it "
+                f"(`make status` lists what runs)",
+            ) from None
         yield False
 
 

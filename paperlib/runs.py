@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from contextlib import ExitStack, contextmanager
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -347,14 +347,7 @@ def _execute(run, profile: Profile, build, rerun: bool, train):
     run is `made` and not `rerun`; else trained, once the runs it needs are made, with make's target deleted
     first (what is written now is not what that target was made with: make re-runs it and what follows)."""
     tgt = target(run, build, profile)
-    with ExitStack() as held:
-        try:
-            under_make = held.enter_context(launch.writing(tgt))
-        except launch.Busy as busy:
-            raise RuntimeError(
-                f"{run.name}: {run.folder(build, profile)} is being written by {busy.who}; wait for it, "
-                f"or stop it (`make status PROFILE={profile.name}` lists what runs)"
-            ) from None
+    with launch.writing(tgt, run.name) as under_make:
         if not under_make:
             if not rerun and made(run, build, profile):
                 print(
