@@ -37,6 +37,11 @@ class Busy(RuntimeError):
         self.who = who
 
 
+# A lock probe (`holder`) holds the lock, shared, for microseconds: a writer retries this long before it is
+# refused, so that `make status` or a notebook reading a run back never fails a run make starts beside it.
+PROBE_GRACE_S = 1.0
+
+
 @contextmanager
 def locked(target: Path):
     """The lock of the run that writes `target`, held for the block (its open file is given) and stamped with
@@ -44,18 +49,23 @@ def locked(target: Path):
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
     with open(lock_path(target), "a+") as lock:
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            lock.seek(0)
-            raise Busy(lock.read().strip() or "another process") from None
+        deadline = time.monotonic() + PROBE_GRACE_S
+        while True:
+            try:
+                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() >= deadline:
+                    lock.seek(0)
+                    raise Busy(lock.read().strip() or "another process") from None
+                time.sleep(0.02)
         lock.truncate(0)
         lock.write(f"pid {os.getpid()} on {os.uname().nodename}, since {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
         lock.flush()
         yield lock
 
 
-def _held_here(target: Path) -> bool:
+def held_here(target: Path) -> bool:
     """Whether this process runs under the launcher that holds `target`'s lock (HELD names the same lock file)."""
     held = os.environ.get(HELD)
     try:
@@ -69,7 +79,7 @@ def writing(target: Path, name: str):
     """For code that writes run (or figure) `name`'s results, the block holding its lock; yields whether make
     runs it. Under make the launcher holds the lock already for this very run; anywhere else (a notebook in
     JupyterLab) it is taken here, and Busy, naming the run and the holder, if another process has it."""
-    if _held_here(target):
+    if held_here(target):
         yield True
         return
     with ExitStack() as held:
@@ -85,15 +95,17 @@ def writing(target: Path, name: str):
 
 
 def holder(target: Path) -> str | None:
-    """The process holding the lock of the run that writes `target` ("pid 123 on host, since ..."), or None."""
-    path = lock_path(target)
-    if not path.exists():
+    """The process holding the lock of the run that writes `target` ("pid 123 on host, since ..."), or None.
+    A probe only reads: it creates no lock file (a build folder may be read-only) and takes the lock shared,
+    so that probes never refuse each other."""
+    try:
+        f = open(lock_path(target))
+    except FileNotFoundError:
         return None
-    with open(path, "a+") as f:
+    with f:
         try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(f, fcntl.LOCK_SH | fcntl.LOCK_NB)
         except BlockingIOError:
-            f.seek(0)
             return f.read().strip() or "another process"
         fcntl.flock(f, fcntl.LOCK_UN)
     return None

@@ -6,6 +6,7 @@ import json
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from . import launch, paths
 from .config import OBJECTIVES, Profile, get_profile
@@ -13,6 +14,9 @@ from .envs import DOMAINS, domain_of
 from .fingerprint import REPOSITORY, with_inputs
 from .methods import METHODS, get_method
 from .results import read_exactly, write_json
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 # training (torch, the simulator) is imported inside the functions that need it: the DAG generator
 # reads the run kinds' paths without it.
@@ -342,20 +346,21 @@ def _made_before(need, build, profile: Profile, ended: float) -> bool:
 
 
 def _execute(run, profile: Profile, build, rerun: bool, train):
-    """The run's result table, under the run's lock (a run another process writes is refused, naming it).
-    Under make, `train()`'s: make decided the run is to be made. In a notebook, read back (saying so) if the
-    run is `made` and not `rerun`; else trained, once the runs it needs are made, with make's target deleted
-    first (what is written now is not what that target was made with: make re-runs it and what follows)."""
+    """The run's result table. Under make, `train()`'s, under the lock make's launcher holds: make decided the
+    run is to be made. In a notebook, read back (saying so) if the run is `made` and not `rerun`; else trained
+    under the run's lock (a run another process writes is refused, naming it), once the runs it needs are
+    made, with make's target deleted first (what is written now is not what that target was made with: make
+    re-runs it and what follows)."""
     tgt = target(run, build, profile)
+    if not rerun and not launch.held_here(tgt):
+        table = _read_back(run, build, profile)
+        if table is not None:
+            return table
     with launch.writing(tgt, run.name) as under_make:
         if not under_make:
-            if not rerun and made(run, build, profile):
-                print(
-                    f"{run.name}: already made with these settings and code; its results are read from "
-                    f"{run.folder(build, profile)} (rerun=True trains it again)",
-                    flush=True,
-                )
-                return read_exactly(run.result_table(build, profile))
+            table = None if rerun else _read_back(run, build, profile, locked=True)  # made by another just now
+            if table is not None:
+                return table
             missing = [n.name for n in run.needs() if not _made_before(n, build, profile, float("inf"))]
             if missing:
                 goals = " ".join(f"pretrain-{n.domain}" for n in run.needs())
@@ -366,6 +371,31 @@ def _execute(run, profile: Profile, build, rerun: bool, train):
             tgt.unlink(missing_ok=True)
         with _recording(run, profile, build):
             return train()
+
+
+def _read_back(run, build, profile: Profile, locked: bool = False) -> pd.DataFrame | None:
+    """A made run's result table, read without its lock unless this process holds it (`locked`), so that a
+    read-only build folder can be read and two kernels read one run at once; None if it is not made or is being
+    written, or was rewritten while read (a writer deletes made_with.json before anything else: the same record
+    before and after is the same run)."""
+    record = paths.made_with_file(run.folder(build, profile))
+    try:
+        being_written = not locked and launch.holder(target(run, build, profile)) is not None
+        if being_written or not made(run, build, profile):
+            return None
+        before = record.stat()
+        table = read_exactly(run.result_table(build, profile))
+        after = record.stat()
+    except (OSError, ValueError):  # deleted or half-written under our feet: a writer has started
+        return None
+    if (before.st_ino, before.st_mtime_ns) != (after.st_ino, after.st_mtime_ns):
+        return None
+    print(
+        f"{run.name}: already made with these settings and code; its results are read from "
+        f"{run.folder(build, profile)} (rerun=True trains it again)",
+        flush=True,
+    )
+    return table
 
 
 @contextmanager

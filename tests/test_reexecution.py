@@ -110,7 +110,7 @@ def test_the_launcher_names_the_run_it_holds_to_its_command(tmp_path):
     tgt = tmp_path / "run" / "pretrain.ipynb"
     probe = (
         "import os, sys; from pathlib import Path; from paperlib import launch; "
-        f"ok = launch._held_here(Path({str(tgt)!r})); "
+        f"ok = launch.held_here(Path({str(tgt)!r})); "
         f"Path({str(tgt)!r} + '.tmp.ipynb').write_text(str(ok)); sys.exit(0 if ok else 3)"
     )
     rc = launch.main(["--target", str(tgt), "--name", "probe", "--", sys.executable, "-c", probe])
@@ -143,3 +143,43 @@ def test_a_figure_drawn_in_a_notebook_is_make_s_to_redraw_and_refused_while_make
         monkeypatch.setenv(launch.HELD, str(tgt))  # make's own figures notebook
         experiments.make_figure("table-3.1", "tiny", tmp_path)
     assert tgt.exists()
+
+
+def test_a_read_back_takes_no_lock_so_readers_neither_refuse_each_other_nor_write_the_build(
+    tmp_path, made_pretraining, monkeypatch
+):
+    import fcntl
+    import threading
+
+    run, metrics = made_pretraining
+    monkeypatch.setattr(training, "pretrain", _trained_again)
+    tgt = runs.target(run, tmp_path, "tiny")
+    lock = launch.lock_path(tgt)
+    lock.unlink()
+    pd.testing.assert_frame_equal(run.execute("tiny", tmp_path, progress=False), metrics.reset_index(drop=True))
+    assert not lock.exists(), "a read-back wrote the build folder (a read-only one would refuse it)"
+    lock.touch()
+    with open(lock) as other_reader:  # another kernel probing the same run, as readers do: shared
+        fcntl.flock(other_reader, fcntl.LOCK_SH)
+        assert len(run.execute("tiny", tmp_path, progress=False)) == len(metrics)
+        # make starting that run meanwhile is not refused for a probe: it waits it out
+        threading.Timer(0.3, fcntl.flock, (other_reader, fcntl.LOCK_UN)).start()
+        with launch.locked(tgt):
+            pass
+
+
+def test_a_table_read_while_its_run_is_made_again_is_not_taken_for_the_made_one(
+    tmp_path, made_pretraining, monkeypatch
+):
+    run, _ = made_pretraining
+    record = paths.made_with_file(run.folder(tmp_path, "tiny"))
+    read = runs.read_exactly
+
+    def read_as_a_writer_starts(path):
+        record.unlink(missing_ok=True)  # what a writer does first
+        return read(path)
+
+    monkeypatch.setattr(runs, "read_exactly", read_as_a_writer_starts)
+    monkeypatch.setattr(training, "pretrain", _trained_again)
+    with pytest.raises(AssertionError, match="trained again"):  # not made any more: trained, not read back
+        run.execute("tiny", tmp_path, progress=False)
