@@ -15,7 +15,7 @@ from .adopt import without_method_code
 from .config import get_profile
 from .envs import domain_of
 from .launch import holder, lock_path
-from .runs import target
+from .runs import made, target
 
 _PROGRESS = re.compile(r"(\d+)/(\d+) \[")
 
@@ -37,12 +37,12 @@ def run_state(run, build, profile) -> dict:
     domain = getattr(run, "domain", None) or domain_of(run.task)
     row = dict(run=run.name, kind=type(run).__name__, domain=domain, frames=run.frames(profile), folder=str(folder))
     who = holder(tgt)
-    made = paths.made_with_file(folder)
+    record = paths.made_with_file(folder)
     if who is not None:
         row.update(state="running", by=who, frame=latest_frame(folder, tgt))
     elif tgt.exists():
         current = run.fingerprint(profile)
-        recorded = json.loads(made.read_text()) if made.exists() else {}
+        recorded = json.loads(record.read_text()) if record.exists() else {}
         row.update(state="done" if recorded.get("digest") == current["digest"] else "stale")
         run_json = folder / "run.json"
         info = json.loads(run_json.read_text()) if run_json.exists() else {}
@@ -54,6 +54,8 @@ def run_state(run, build, profile) -> dict:
             nb_seconds = json.loads(tgt.read_text()).get("metadata", {}).get("papermill", {}).get("duration")
             if nb_seconds and row["train_s"]:
                 row["overhead_s"] = max(0.0, nb_seconds - row["train_s"])
+    elif made(run, build, profile):  # made, but with no executed notebook: outside make
+        row.update(state="stale", why="trained in a notebook, not by make (no executed notebook): make re-runs it")
     elif (folder / "checkpoints").exists() and any((folder / "checkpoints").glob("ckpt_*.pt")):
         row.update(state="interrupted", frame=latest_frame(folder, tgt))
     else:

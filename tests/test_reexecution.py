@@ -183,3 +183,12 @@ def test_a_table_read_while_its_run_is_made_again_is_not_taken_for_the_made_one(
     monkeypatch.setattr(training, "pretrain", _trained_again)
     with pytest.raises(AssertionError, match="trained again"):  # not made any more: trained, not read back
         run.execute("tiny", tmp_path, progress=False)
+
+
+def test_make_status_tells_a_run_trained_in_a_notebook_from_a_missing_one(tmp_path, made_pretraining):
+    from paperlib import status
+    from paperlib.config import get_profile
+
+    run, _ = made_pretraining  # trained outside make: no executed notebook, which make re-runs it for
+    row = status.run_state(run, tmp_path, get_profile("tiny"))
+    assert row["state"] == "stale" and "trained in a notebook" in row["why"]
