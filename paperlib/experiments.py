@@ -187,9 +187,16 @@ def describe(profile: Profile, runs) -> str:
     )
 
 
+def machine_name(m: dict) -> str:
+    """'AMD EPYC, AVX2, 1 thread' (and its GPU): what of a run's machine its arithmetic depends on."""
+    threads = m.get("threads")
+    parts = [m.get("cpu") or "?", m.get("cpu_capability") or "?", f"{threads} thread{'s' * (threads != 1)}"]
+    return ", ".join(parts + ([m["gpu"]] if m.get("gpu") else []))
+
+
 def provenance_of(runs, build, profile: Profile) -> pd.DataFrame:
-    """One row per run: what made it (commit, settings digest, an adoption over a verified code change) and how
-    it went (seed, frames, wall time, fps, date)."""
+    """One row per run: what made it (commit, settings digest, an adoption over a verified code change, the
+    machine) and how it went (seed, frames, wall time, fps, date)."""
     rows = []
     for r in runs:
         folder = r.folder(build, profile)
@@ -209,6 +216,7 @@ def provenance_of(runs, build, profile: Profile) -> pd.DataFrame:
                 commit=(code.get("commit") or "?")[:10] + ("+dirty" if code.get("dirty") else ""),
                 finished=dt.datetime.fromtimestamp(run_json.stat().st_mtime).strftime("%Y-%m-%d %H:%M"),
                 settings=(info.get("fingerprint") or {}).get("digest", "not recorded"),
+                machine=" then ".join(map(machine_name, info.get("machines", []))) or "not recorded",
             )
         made = paths.made_with_file(folder)
         last = paths.current_adoption(folder, json.loads(made.read_text()).get("digest") if made.exists() else None)

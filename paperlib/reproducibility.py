@@ -118,15 +118,22 @@ def published_table(relative: str, revision: str) -> tuple[pd.DataFrame, str] | 
     return read_exactly(io.StringIO(text)), changed_in
 
 
-def _commits(provenance: pd.DataFrame | None) -> str:
-    if provenance is None or "commit" not in provenance.columns:
+def _counted(provenance: pd.DataFrame | None, column: str) -> str:
+    """'7370cd5053 (16 runs)': the values of a provenance column, with how many runs have each."""
+    if provenance is None or column not in provenance.columns:
         return "not recorded"
-    counts = provenance["commit"].astype(str).str[:10].value_counts()
+    counts = provenance[column].astype(str).value_counts()
     return ", ".join(f"{c} ({n} runs)" for c, n in counts.items())
 
 
 def report(
-    figure_id: str, profile: Profile, revision: str, changed_in: str, comparison: pd.DataFrame, commits: dict
+    figure_id: str,
+    profile: Profile,
+    revision: str,
+    changed_in: str,
+    comparison: pd.DataFrame,
+    commits: dict,
+    machines: dict,
 ) -> str:
     """The comparison in words: counts, then each run, then what a difference at frame 0 means."""
     published = f"figures/{figure_id}_curves_{profile.name}.csv"
@@ -139,6 +146,7 @@ def report(
         f"- Published: `{published}` as committed at `{revision}` (last changed in {changed_in}); "
         f"its runs' commits: {commits['published']}.",
         f"- Re-made: `{figure_id}_curves.csv` of this build; its runs' commits: {commits['rebuilt']}.",
+        f"- Machines: published on {machines['published']}; re-made on {machines['rebuilt']}.",
         f"- Compared at each eval frame: {', '.join(compared)}"
         + (f"; not {', '.join(left)}, which one table lacks" if left else "")
         + f" (never wall time); a run is named by its {', '.join(comparison.attrs.get('run_keys', RUN_KEYS))}.",
@@ -168,7 +176,9 @@ def report(
         lines += [
             "",
             "Frame 0 is evaluated before any update: a run that differs there differs in its evaluation or its "
-            "initial networks, not in what it learned.",
+            "initial networks, not in what it learned, or in the machine's arithmetic: one run's frame-0 return "
+            "moves with the thread count and the CPU kernels torch dispatches to (`benchmarks/arithmetic.py`), "
+            "so curves are bit-identical only between runs of one machine and thread count.",
         ]
     return "\n".join(lines) + "\n"
 
@@ -193,12 +203,15 @@ def reproducibility(figure_id: str, profile: Profile, build: Path, revision: str
         raise ValueError(f"{rebuilt_file} not found: build it first (make {figure_id} PROFILE={profile.name})")
     published_provenance = published_table(f"figures/{figure_id}_provenance_{profile.name}.csv", revision)
     provenance_file = figures / f"{figure_id}_provenance.csv"
-    commits = dict(
-        published=_commits(published_provenance[0] if published_provenance else None),
-        rebuilt=_commits(pd.read_csv(provenance_file) if provenance_file.exists() else None),
+    both = dict(
+        published=published_provenance[0] if published_provenance else None,
+        rebuilt=pd.read_csv(provenance_file) if provenance_file.exists() else None,
     )
+    commits = {side: _counted(t, "commit") for side, t in both.items()}
+    machines = {side: _counted(t, "machine") for side, t in both.items()}
     comparison = compare_curves(published, read_exactly(rebuilt_file))
-    text = report(figure_id, profile, _git("rev-parse", "--short", revision).strip(), changed_in, comparison, commits)
+    revision = _git("rev-parse", "--short", revision).strip()
+    text = report(figure_id, profile, revision, changed_in, comparison, commits, machines)
     return [
         write_text(text, figures / f"{figure_id}_reproducibility.md"),
         write_table(comparison, figures / f"{figure_id}_reproducibility.csv"),

@@ -59,6 +59,31 @@ def code_version() -> dict:
     return dict(commit=commit or "unknown", dirty=dirty if commit else None)
 
 
+def machine() -> dict:
+    """The arithmetic a run's numbers came from: the CPU, the CPU kernels torch dispatches to, its threads and
+    the numerical libraries' versions. Two runs bit-identical on one machine need not be on another (see
+    benchmarks/arithmetic.py), so a comparison of runs can say whether they shared it."""
+    import platform
+
+    import mujoco
+    import torch
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        cpu = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name"))
+    except (OSError, StopIteration):  # not Linux: platform's name is what there is
+        pass
+    return dict(
+        cpu=cpu,
+        cpu_capability=torch.backends.cpu.get_cpu_capability(),
+        threads=torch.get_num_threads(),
+        gpu=torch.cuda.get_device_name() if torch.cuda.is_available() else None,
+        torch=torch.__version__,
+        numpy=np.__version__,
+        mujoco=mujoco.__version__,
+    )
+
+
 def write_table(df: pd.DataFrame, path: str | Path) -> Path:
     return atomic_write(path, lambda tmp: df.to_csv(tmp, index=False))
 

@@ -20,7 +20,7 @@ from .checkpoint import Checkpointer, check_disk_space, check_writable
 from .config import Profile, get_profile
 from .methods import Method, get_method
 from .replay import ReplayBuffer
-from .results import atomic_write, code_version, write_json, write_table
+from .results import atomic_write, code_version, machine, write_json, write_table
 from .rollouts import eval_seed, evaluate
 from .skills import FixedSkill, Schedule, UniformOneHot, one_hot
 
@@ -143,6 +143,8 @@ def train(
         eval_env.set_rng_state(state["eval_env_rng"])
         curve, logged, frame, elapsed = state["curve"], state["logged"], state["frame"], state["elapsed"]
         run.info.update(state["info"])
+    here = machine()  # a run resumed elsewhere lists each machine it ran on
+    run.info["machines"] = [*(m for m in run.info.get("machines", []) if m != here), here]
     start = time.perf_counter() - elapsed
 
     def record_eval(frame):

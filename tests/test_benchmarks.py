@@ -9,6 +9,7 @@ import pytest
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+import arithmetic  # noqa: E402
 import bench  # noqa: E402
 import learning  # noqa: E402
 import matmul_ceiling  # noqa: E402
@@ -25,6 +26,8 @@ import update_throughput  # noqa: E402
         (learning.main, ["--paths", "warp"], "unknown path 'warp'"),
         (learning.main, ["--profile", "huge"], "unknown profile 'huge'"),
         (learning.main, ["--seeds", "3"], "at least two distinct seeds"),
+        (arithmetic.main, ["--profile", "huge"], "unknown profile 'huge'"),
+        (arithmetic.main, ["--task", "walker_fly"], "unknown task 'walker_fly'"),
     ],
 )
 def test_bad_arguments_are_refused_with_the_valid_choices(main, argv, says, capsys):

@@ -57,7 +57,15 @@ def test_a_table_that_cannot_be_compared_is_refused_and_a_missing_key_is_still_a
         compare_curves(published, curves().drop(columns="episode_return"))
     # a column one table lacks is left out, and the report says so
     c = compare_curves(published, curves().drop(columns="return_std"))
-    text = reproducibility.report("figure-4.2", get_profile("small"), "abc", "abc", c, dict(published="?", rebuilt="?"))
+    text = reproducibility.report(
+        "figure-4.2",
+        get_profile("small"),
+        "abc",
+        "abc",
+        c,
+        dict(published="?", rebuilt="?"),
+        dict(published="?", rebuilt="?"),
+    )
     assert "Compared at each eval frame: episode_return, episodes; not return_std, which one table lacks" in text
     # a run whose snapshot frame is unknown on both sides is compared, not dropped
     unknown = curves().assign(snapshot_frame=float("nan"))
@@ -107,9 +115,12 @@ def test_make_reproducibility_compares_with_the_committed_curves_and_publish_car
     rebuilt.loc[(rebuilt["method"] == "same") & (rebuilt["frame"] == 2000), "episode_return"] += 0.5
     build_figures = repo / "build" / "small" / "figures"
     write_table(rebuilt, build_figures / "figure-4.2_curves.csv")
+    provenance = pd.DataFrame(dict(run=["a", "b"], commit="abc", machine=["AMD EPYC, AVX2, 1 thread"] * 2))
+    write_table(provenance, build_figures / "figure-4.2_provenance.csv")
 
     r = make_in(repo, "reproducibility", "PROFILE=small")
     assert r.returncode == 0, r.stderr
+    assert "- Machines: published on not recorded; re-made on AMD EPYC, AVX2, 1 thread (2 runs)." in r.stdout
     assert "**2 of 4 runs identical** at every eval frame" in r.stdout
     assert "walker_run same seed 0: **differs from frame 2,000**, in episode_return" in r.stdout
     assert (build_figures / "figure-4.2_reproducibility.md").read_text() == r.stdout

@@ -205,7 +205,7 @@ def test_bad_frame_numbers_are_refused_before_any_work_naming_the_valid_ones(kwa
     assert "pretrain500" in str(run.folder("b", "tiny")) and "500-frame snapshot" in run.name
 
 
-def test_run_json_names_the_commit_the_run_started_from(tmp_path, monkeypatch):
+def test_run_json_names_the_commit_the_run_started_from_and_the_machine_it_ran_on(tmp_path, monkeypatch):
     # HEAD may move while a run trains (a commit in the checkout it runs from): the record is of its start
     head = {"commit": "at-start"}
     monkeypatch.setattr(training, "code_version", lambda: dict(commit=head["commit"], dirty=False))
@@ -217,7 +217,10 @@ def test_run_json_names_the_commit_the_run_started_from(tmp_path, monkeypatch):
 
     monkeypatch.setattr(training, "evaluate", evaluate_while_head_moves)
     training.finetune("walker_run", "ddpg", 0, "tiny", tmp_path, progress=False)
-    assert json.loads((tmp_path / "run.json").read_text())["code"] == dict(commit="at-start", dirty=False)
+    info = json.loads((tmp_path / "run.json").read_text())
+    assert info["code"] == dict(commit="at-start", dirty=False)
+    # its numbers are bit-identical only on the same arithmetic: a comparison of runs says whether they shared it
+    assert info["machines"] == [training.machine()] and info["machines"][0]["threads"] == torch.get_num_threads()
 
 
 @pytest.mark.parametrize("kwargs", [dict(steps=0), dict(steps=2.5), dict(steps=10, frames_per_skill=-1)])
