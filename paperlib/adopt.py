@@ -268,9 +268,6 @@ def adopt(profile: Profile, build: Path, from_commit: str, jobs: int = 1, log=pr
     """Carry the finished runs made with `from_commit`'s code over to the current commit's, if every check
     agrees bit for bit (`jobs` short runs at a time); otherwise raise Refused and change nothing. Returns the
     adopted runs."""
-    from . import dag
-    from .runs import target
-
     head = git("rev-parse", "HEAD")
     old_commit = git("rev-parse", "--verify", f"{from_commit}^{{commit}}")
     if git("status", "--porcelain", "--untracked-files=no"):
@@ -302,9 +299,21 @@ def adopt(profile: Profile, build: Path, from_commit: str, jobs: int = 1, log=pr
             f"(profile {profile.name}'s agent, {SHORT['finetune_frames']} frames each, {jobs} at a time):"
         )
         results = run_checks(checks, profile, old_tree, new_tree, Path(tmp) / "checks", jobs, log)
+    return stamp(runs, profile, build, old_commit, head, old_fp, new_fp, results, log)
+
+
+def stamp(runs, profile: Profile, build: Path, old_commit: str, head: str, old_fp, new_fp, results, log=print) -> list:
+    """Stamp each checked run as made with `head`'s code, recording the adoption, each under the run's lock
+    and only if it is still the run that was checked (made with the old code, its target there): one made
+    again, or being made, while the checks ran is left as it is, and named. Returns the runs stamped."""
+    from . import dag, launch
+    from .runs import target
+
     when = dt.datetime.now().astimezone().isoformat(timespec="seconds")
+    stamped, left = [], []
     for r in runs:
-        folder, key = r.folder(build, profile), str(r.folder("", profile))
+        folder, key, tgt = r.folder(build, profile), str(r.folder("", profile)), target(r, build, profile)
+        made = paths.made_with_file(folder)
         c = results[check_of(r)]
         entry = dict(
             **{
@@ -318,19 +327,31 @@ def adopt(profile: Profile, build: Path, from_commit: str, jobs: int = 1, log=pr
                 summary=f"{c['check']} identical", configuration=SHORT, agent=dataclasses.asdict(profile.agent), **c
             ),
         )
-        record = paths.adopted_file(folder)
-        history = json.loads(record.read_text()) if record.exists() else []
-        write_json([*history, entry], record)
-        write_json(new_fp[key], paths.made_with_file(folder))
-        # the fingerprint file: the new one, dated before the run's target, as a current run's is
-        dag.write_fingerprint(
-            paths.fingerprint_file(folder), new_fp[key], target(r, build, profile), paths.made_with_file(folder)
-        )
+        try:
+            with launch.writing(tgt, r.name):
+                try:
+                    unchanged = tgt.exists() and json.loads(made.read_text()).get("digest") == entry["old_digest"]
+                except (OSError, ValueError):
+                    unchanged = False
+                if not unchanged:
+                    left.append(f"{r.name} (made again while the checks ran)")
+                    continue
+                record = paths.adopted_file(folder)
+                history = json.loads(record.read_text()) if record.exists() else []
+                write_json([*history, entry], record)
+                write_json(new_fp[key], made)
+                # the fingerprint file: the new one, dated before the run's target, as a current run's is
+                dag.write_fingerprint(paths.fingerprint_file(folder), new_fp[key], tgt, made)
+        except launch.Busy as busy:
+            left.append(f"{r.name} (being written by {busy.who})")
+            continue
+        stamped.append(r)
     log(
-        f"adopted {len(runs)} runs: made with {old_commit[:10]}, now stamped as made with {head[:10]} "
+        f"adopted {len(stamped)} runs: made with {old_commit[:10]}, now stamped as made with {head[:10]} "
         f"(recorded in each run's {paths.adopted_file('').name})"
+        + (f"; not adopted, left as they are: {', '.join(left)}" if left else "")
     )
-    return runs
+    return stamped
 
 
 def main(argv=None) -> int:

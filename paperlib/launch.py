@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import errno
 import fcntl
 import json
 import os
@@ -45,7 +46,7 @@ PROBE_GRACE_S = 1.0
 @contextmanager
 def locked(target: Path):
     """The lock of the run that writes `target`, held for the block (its open file is given) and stamped with
-    this process; Busy, naming the holder, if another process has it."""
+    this process; Busy, naming the holder, if another process still has it after PROBE_GRACE_S."""
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
     with open(lock_path(target), "a+") as lock:
@@ -91,23 +92,31 @@ def writing(target: Path, name: str):
                 f"{name}: {target.parent} is being written by {busy.who}; wait for it, or stop it "
                 f"(`make status` lists what runs)",
             ) from None
+        except OSError as e:
+            if e.errno not in (errno.EACCES, errno.EPERM, errno.EROFS):
+                raise
+            raise PermissionError(
+                e.errno,
+                f"{name}: {target.parent} may not be written here ({e.strerror}); what is made there is read "
+                f"back, but writing it needs a writable build folder",
+            ) from None
         yield False
 
 
 def holder(target: Path) -> str | None:
-    """The process holding the lock of the run that writes `target` ("pid 123 on host, since ..."), or None.
-    A probe only reads: it creates no lock file (a build folder may be read-only) and takes the lock shared,
-    so that probes never refuse each other."""
+    """The process holding the lock of the run that writes `target` ("pid 123 on host, since ..."), or None:
+    also when no lock can be probed here (no lock file, or one this process may not read or lock). A probe
+    only reads: it creates no lock file (a build folder may be read-only) and takes the lock shared, so that
+    probes never refuse each other."""
     try:
-        f = open(lock_path(target))
-    except FileNotFoundError:
+        with open(lock_path(target)) as f:
+            try:
+                fcntl.flock(f, fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except BlockingIOError:
+                return f.read().strip() or "another process"
+            fcntl.flock(f, fcntl.LOCK_UN)
+    except OSError:  # no lock file, not readable, or no locks on this file system
         return None
-    with f:
-        try:
-            fcntl.flock(f, fcntl.LOCK_SH | fcntl.LOCK_NB)
-        except BlockingIOError:
-            return f.read().strip() or "another process"
-        fcntl.flock(f, fcntl.LOCK_UN)
     return None
 
 

@@ -358,7 +358,7 @@ def _execute(run, profile: Profile, build, rerun: bool, train):
             return table
     with launch.writing(tgt, run.name) as under_make:
         if not under_make:
-            table = None if rerun else _read_back(run, build, profile, locked=True)  # made by another just now
+            table = None if rerun else _read_back(run, build, profile, lock_held=True)  # made by another just now
             if table is not None:
                 return table
             missing = [n.name for n in run.needs() if not _made_before(n, build, profile, float("inf"))]
@@ -373,22 +373,25 @@ def _execute(run, profile: Profile, build, rerun: bool, train):
             return train()
 
 
-def _read_back(run, build, profile: Profile, locked: bool = False) -> pd.DataFrame | None:
-    """A made run's result table, read without its lock unless this process holds it (`locked`), so that a
-    read-only build folder can be read and two kernels read one run at once; None if it is not made or is being
-    written, or was rewritten while read (a writer deletes made_with.json before anything else: the same record
-    before and after is the same run)."""
+def _read_back(run, build, profile: Profile, lock_held: bool = False) -> pd.DataFrame | None:
+    """A made run's result table, read without its lock unless this process holds it (`lock_held`), so that a
+    read-only build folder can be read and two kernels read one run at once; None if it is not made or is
+    being written, or was rewritten while read (a writer deletes made_with.json before anything else, and
+    every write is a rename: the same record file before and after is the same run)."""
     record = paths.made_with_file(run.folder(build, profile))
+
+    def identity(st):
+        return st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns
+
     try:
-        being_written = not locked and launch.holder(target(run, build, profile)) is not None
+        before = identity(record.stat())
+        being_written = not lock_held and launch.holder(target(run, build, profile)) is not None
         if being_written or not made(run, build, profile):
             return None
-        before = record.stat()
         table = read_exactly(run.result_table(build, profile))
-        after = record.stat()
-    except (OSError, ValueError):  # deleted or half-written under our feet: a writer has started
-        return None
-    if (before.st_ino, before.st_mtime_ns) != (after.st_ino, after.st_mtime_ns):
+        if identity(record.stat()) != before:
+            return None
+    except (OSError, ValueError):  # its record deleted: a writer has started
         return None
     print(
         f"{run.name}: already made with these settings and code; its results are read from "

@@ -198,3 +198,43 @@ def test_a_changed_notebook_or_lock_is_refused_before_any_check(repo):
     r = _make(repo, "adopt", f"FROM={first}")
     assert r.returncode != 0 and "notebooks/finetune.ipynb changed between" in r.stderr, r.stderr
     assert "checks, old code against new" not in r.stdout and _records(repo) == before
+
+
+def test_a_run_made_again_or_being_made_while_the_checks_ran_is_left_as_it_is(tmp_path, monkeypatch):
+    from paperlib import adopt, launch, paths, runs
+    from paperlib.config import get_profile
+
+    monkeypatch.setattr(launch, "PROBE_GRACE_S", 0.05)
+    p = get_profile("tiny")
+    checked = [runs.PretrainRun("walker", 0)] + [runs.FinetuneRun.of("walker_run", m, 0, p) for m in ("ddpg", "same")]
+    old_fp, new_fp = {}, {}
+    for i, r in enumerate(checked):
+        key = str(r.folder("", p))
+        old_fp[key], new_fp[key] = dict(digest=f"old {i}", settings={}), dict(digest=f"new {i}", settings={})
+        tgt = runs.target(r, tmp_path, p)
+        tgt.parent.mkdir(parents=True)
+        tgt.write_text("{}")
+        paths.made_with_file(tgt.parent).write_text(json.dumps(old_fp[key]))
+    made_again = checked[1].folder(tmp_path, p)
+    paths.made_with_file(made_again).write_text('{"digest": "a notebook\'s rerun"}')
+    said = []
+    with launch.locked(runs.target(checked[2], tmp_path, p)):  # being made by make now
+        stamped = adopt.stamp(
+            checked,
+            p,
+            tmp_path,
+            "a" * 40,
+            "b" * 40,
+            old_fp,
+            new_fp,
+            {adopt.check_of(r): {"check": "c"} for r in checked},
+            said.append,
+        )
+    assert stamped == checked[:1]
+    assert json.loads(paths.made_with_file(checked[0].folder(tmp_path, p)).read_text())["digest"] == "new 0"
+    assert paths.adopted_file(checked[0].folder(tmp_path, p)).exists()
+    for r in checked[1:]:
+        assert not paths.adopted_file(r.folder(tmp_path, p)).exists()
+    assert json.loads(paths.made_with_file(made_again).read_text())["digest"] == "a notebook's rerun"
+    assert "adopted 1 runs" in said[0] and f"{checked[1].name} (made again while the checks ran)" in said[0]
+    assert f"{checked[2].name} (being written by pid" in said[0]

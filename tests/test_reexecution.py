@@ -2,6 +2,7 @@
 trained again; one trained there makes make re-run it; one that make is writing is refused; a relative
 build folder is the checkout's."""
 
+import json
 import os
 import sys
 
@@ -9,7 +10,9 @@ import pandas as pd
 import pytest
 
 from paperlib import launch, paths, runs, training
+from paperlib.config import get_profile
 from paperlib.fingerprint import REPOSITORY
+from paperlib.results import write_json
 
 
 def _trained_again(*args, **kwargs):
@@ -96,6 +99,7 @@ def test_a_run_another_process_writes_is_refused_and_under_make_a_made_run_train
     tgt = runs.target(run, tmp_path, "tiny")
     record = paths.made_with_file(run.folder(tmp_path, "tiny")).read_text()
     monkeypatch.setattr(training, "pretrain", _trained_again)
+    monkeypatch.setattr(launch, "PROBE_GRACE_S", 0.05)
     with launch.locked(tgt):  # as make's launcher holds it (another open file: flock refuses this process too)
         with pytest.raises(RuntimeError, match=r"pretrain walker seed 0: .* is being written by pid \d+"):
             run.execute("tiny", tmp_path, progress=False)
@@ -129,7 +133,6 @@ def test_a_relative_build_folder_is_the_checkouts_in_a_kernel_started_in_noteboo
 
 def test_a_figure_drawn_in_a_notebook_is_make_s_to_redraw_and_refused_while_make_draws_it(tmp_path, monkeypatch):
     from paperlib import experiments
-    from paperlib.config import get_profile
 
     fig = experiments.get_figure("table-3.1")  # drawn from no runs
     tgt = fig.target(tmp_path, get_profile("tiny"))
@@ -163,9 +166,13 @@ def test_a_read_back_takes_no_lock_so_readers_neither_refuse_each_other_nor_writ
         fcntl.flock(other_reader, fcntl.LOCK_SH)
         assert len(run.execute("tiny", tmp_path, progress=False)) == len(metrics)
         # make starting that run meanwhile is not refused for a probe: it waits it out
-        threading.Timer(0.3, fcntl.flock, (other_reader, fcntl.LOCK_UN)).start()
-        with launch.locked(tgt):
-            pass
+        unlock = threading.Timer(0.3, fcntl.flock, (other_reader, fcntl.LOCK_UN))
+        unlock.start()
+        try:
+            with launch.locked(tgt):
+                pass
+        finally:
+            unlock.join()
 
 
 def test_a_table_read_while_its_run_is_made_again_is_not_taken_for_the_made_one(
@@ -179,6 +186,12 @@ def test_a_table_read_while_its_run_is_made_again_is_not_taken_for_the_made_one(
         record.unlink(missing_ok=True)  # what a writer does first
         return read(path)
 
+    def read_as_a_rerun_ends(path):
+        write_json(json.loads(record.read_text()), record)  # the same record, written anew: another run
+        return read(path)
+
+    monkeypatch.setattr(runs, "read_exactly", read_as_a_rerun_ends)
+    assert runs._read_back(run, tmp_path, get_profile("tiny")) is None
     monkeypatch.setattr(runs, "read_exactly", read_as_a_writer_starts)
     monkeypatch.setattr(training, "pretrain", _trained_again)
     with pytest.raises(AssertionError, match="trained again"):  # not made any more: trained, not read back
@@ -187,8 +200,24 @@ def test_a_table_read_while_its_run_is_made_again_is_not_taken_for_the_made_one(
 
 def test_make_status_tells_a_run_trained_in_a_notebook_from_a_missing_one(tmp_path, made_pretraining):
     from paperlib import status
-    from paperlib.config import get_profile
 
     run, _ = made_pretraining  # trained outside make: no executed notebook, which make re-runs it for
     row = status.run_state(run, tmp_path, get_profile("tiny"))
     assert row["state"] == "stale" and "trained in a notebook" in row["why"]
+    never_run = runs.FinetuneRun.of("walker_run", "same", 0, "tiny")
+    assert status.run_state(never_run, tmp_path, get_profile("tiny"))["state"] == "missing"
+
+
+def test_a_run_to_be_made_in_a_build_folder_that_may_not_be_written_is_refused_naming_it(tmp_path, monkeypatch):
+    import errno
+    from contextlib import contextmanager
+
+    @contextmanager
+    def read_only(target):
+        raise OSError(errno.EROFS, "Read-only file system")
+        yield
+
+    monkeypatch.setattr(launch, "locked", read_only)
+    monkeypatch.setattr(training, "pretrain", _trained_again)
+    with pytest.raises(PermissionError, match=r"pretrain walker seed 0: .* may not be written here \(Read-only file"):
+        runs.PretrainRun("walker", 0).execute("tiny", tmp_path, progress=False)
