@@ -54,7 +54,8 @@ def run_state(run, build, profile) -> dict:
             nb_seconds = json.loads(tgt.read_text()).get("metadata", {}).get("papermill", {}).get("duration")
             if nb_seconds and row["train_s"]:
                 row["overhead_s"] = max(0.0, nb_seconds - row["train_s"])
-    elif record.exists():  # a result, but no executed notebook: trained outside make (a notebook in JupyterLab)
+    elif record.exists() and all(f.exists() for f in run.outputs(build, profile)):
+        # a result, but no executed notebook: trained outside make (a notebook in JupyterLab)
         row.update(state="stale", why="trained in a notebook, not by make (no executed notebook): make re-runs it")
     elif (folder / "checkpoints").exists() and any((folder / "checkpoints").glob("ckpt_*.pt")):
         row.update(state="interrupted", frame=latest_frame(folder, tgt))
