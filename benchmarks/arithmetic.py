@@ -24,6 +24,7 @@ from pathlib import Path
 
 from paperlib.config import get_profile
 from paperlib.envs import domain_of
+from paperlib.experiments import machine_name
 
 # (name, environment): what differs between the variants; every other variable is this process's
 VARIANTS = (
@@ -75,10 +76,7 @@ def main(argv=None) -> dict:
     for name, env in VARIANTS:
         r = frame_0(profile.name, args.task, env)
         rows.append(dict(variant=name, env=env, **r))
-        m, plural = r["machine"], "s" * (r["machine"]["threads"] != 1)
-        print(
-            f"{name:<28} frame-0 return {r['frame_0_return']!r:<22} ({m['cpu_capability']}, {m['threads']} thread{plural})"
-        )
+        print(f"{name:<28} frame-0 return {r['frame_0_return']!r:<22} ({machine_name(r['machine'])})")
     base = rows[0]["frame_0_return"]
     same = [r["variant"] for r in rows[1:] if r["frame_0_return"] == base]
     other = [r["variant"] for r in rows[1:] if r["frame_0_return"] != base]

@@ -116,7 +116,7 @@ def holder(target: Path) -> str | None:
                 return f.read().strip() or "another process"
             fcntl.flock(f, fcntl.LOCK_UN)
     except OSError:  # no lock file, not readable, or no locks on this file system
-        return None
+        pass
     return None
 
 
