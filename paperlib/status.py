@@ -1,4 +1,5 @@
-"""`make status`: each run of a profile as done / running / interrupted / stale / missing, and the time left."""
+"""`make status`: each run of a profile as done / running / interrupted / stale / missing, the time left, and
+the final returns of the fine-tunings done so far."""
 
 from __future__ import annotations
 
@@ -10,12 +11,14 @@ import statistics
 import sys
 from pathlib import Path
 
+import pandas as pd
+
 from . import experiments, fingerprint, paths
 from .adopt import without_method_code
-from .config import get_profile
+from .config import Profile, get_profile
 from .envs import domain_of
 from .launch import holder, lock_path
-from .runs import target
+from .runs import FinetuneRun, target
 
 _PROGRESS = re.compile(r"(\d+)/(\d+) \[")
 
@@ -48,6 +51,10 @@ def run_state(run, build, profile) -> dict:
         info = json.loads(run_json.read_text()) if run_json.exists() else {}
         if row["state"] == "stale":
             row["why"] = why_stale(recorded, current, made_at(folder, recorded, info))
+        if row["state"] == "done" and isinstance(run, FinetuneRun) and run.eval_table(build, profile).exists():
+            last = pd.read_csv(run.eval_table(build, profile)).iloc[-1]
+            row.update(task=run.task, column=condition(run, profile))
+            row.update(final=float(last["episode_return"]), final_frame=int(last["frame"]))
         if info:
             row.update(fps=info.get("frames_per_second"), train_s=info.get("train_seconds"))
             # the notebook's own time (papermill records it): start-up, evaluation tables, plots
@@ -62,6 +69,16 @@ def run_state(run, build, profile) -> dict:
     else:
         row.update(state="missing")
     return row
+
+
+def condition(run: FinetuneRun, profile: Profile) -> str:
+    """A fine-tuning's method, and its snapshot and budget where they are not the profile's protocol."""
+    label = run.method
+    if run.snapshot_frame not in (0, profile.snapshot_frames[-1]):
+        label += f" from {run.snapshot_frame:,}"
+    if run.budget != profile.finetune_frames:
+        label += f" for {run.budget:,}"
+    return label
 
 
 def made_at(folder: Path, recorded: dict, info: dict) -> str | None:
@@ -119,10 +136,9 @@ def expected_fps(row: dict, rows: list[dict], profile) -> float:
     return _median(rows, row, "fps", profile.resources.frames_per_second)
 
 
-def status(profile_name: str, build: str, jobs: int | None = None, figure_ids=None) -> tuple[list[dict], str]:
+def status(profile: Profile, build: str, jobs: int | None = None, figure_ids=None) -> tuple[list[dict], str]:
     """Every run of the profile (or of the figures named) with its state, and a one-paragraph summary with
     the estimated time left."""
-    profile = get_profile(profile_name)
     runs = experiments.all_runs(profile, figure_ids)
     rows = [run_state(r, build, profile) for r in runs]
     by_name = {r["run"]: r for r in rows}
@@ -155,6 +171,19 @@ def status(profile_name: str, build: str, jobs: int | None = None, figure_ids=No
     return rows, summary
 
 
+def interim_finals(rows: list[dict]) -> pd.DataFrame:
+    """The final return of the fine-tunings done (stale ones left out: other code or settings made them),
+    task by method, as the mean over the seeds done and their count: a look at a long run on its way, not a
+    result (a figure's make checks every run it needs and reads them with their provenance)."""
+    done = pd.DataFrame([r for r in rows if r["state"] == "done" and "final" in r], columns=["task", "column", "final"])
+    if done.empty:
+        return done
+    table = done.groupby(["task", "column"])["final"].agg(["mean", "count"])
+    cells = table.apply(lambda r: f"{r['mean']:.0f} ({r['count']:.0f})", axis=1).unstack("column").fillna("")
+    cells.columns.name, cells.index.name = None, None
+    return cells
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--profile", required=True)
@@ -163,7 +192,8 @@ def main(argv=None) -> None:
     ap.add_argument("--figures", nargs="*", default=None, help="only the runs of these figures (default: all)")
     args = ap.parse_args(argv)
     try:
-        rows, summary = status(args.profile, args.build, args.jobs, args.figures or None)
+        profile = get_profile(args.profile)
+        rows, summary = status(profile, args.build, args.jobs, args.figures or None)
     except ValueError as e:
         sys.exit(f"error: {e}")
     for r in rows:
@@ -174,10 +204,18 @@ def main(argv=None) -> None:
             extra += f"  ({r['by']})"
         if r["state"] == "done" and r.get("fps"):
             extra = f"  {r['fps']:.0f} fps"
+        if "final" in r:
+            extra += f"  final return {r['final']:.1f} at frame {r['final_frame']:,}"
         if r["state"] == "stale":
             extra = f"  ({r['why']})"
         print(f"{r['state']:<12} {r['run']}{extra}")
     print(summary)
+    finals = interim_finals(rows)
+    if not finals.empty:
+        print(
+            "\nFinal returns of the fine-tunings done, mean (seeds done): a look on the way, not a result "
+            f"(make the figure for that)\n{finals.to_string()}"
+        )
 
 
 if __name__ == "__main__":

@@ -72,7 +72,7 @@ def test_status_tells_done_running_interrupted_and_missing(tmp_path):
     f.mkdir(parents=True)
     (f / "ckpt_000000500.pt").write_bytes(b"")
     try:
-        rows, summary = status.status("tiny", str(tmp_path), jobs=2)
+        rows, summary = status.status(p, str(tmp_path), jobs=2)
     finally:
         lock.close()
     by_name = {r["run"]: r for r in rows}
@@ -94,24 +94,71 @@ def test_status_tells_done_running_interrupted_and_missing(tmp_path):
         r.folder(tmp_path, p).mkdir(parents=True, exist_ok=True)
         paths.made_with_file(r.folder(tmp_path, p)).write_text(json.dumps(r.fingerprint(p)))
     runs.target(tuned, tmp_path, p).write_text("{}")
-    row = {r["run"]: r for r in status.status("tiny", str(tmp_path))[0]}[tuned.name]
+    row = {r["run"]: r for r in status.status(p, str(tmp_path))[0]}[tuned.name]
     assert (row["state"], row["why"]) == ("stale", "pretrain walker seed 0 is missing: make re-makes it, then this")
     runs.target(pre, tmp_path, p).write_text("{}")
     os.utime(runs.target(tuned, tmp_path, p), (1, 1))
-    row = {r["run"]: r for r in status.status("tiny", str(tmp_path))[0]}[tuned.name]
+    row = {r["run"]: r for r in status.status(p, str(tmp_path))[0]}[tuned.name]
     assert (row["state"], row["why"]) == ("stale", "pretrain walker seed 0 was made again since: make re-runs this")
     os.utime(runs.target(pre, tmp_path, p), (0, 0))
-    assert {r["run"]: r for r in status.status("tiny", str(tmp_path))[0]}[tuned.name]["state"] == "done"
+    assert {r["run"]: r for r in status.status(p, str(tmp_path))[0]}[tuned.name]["state"] == "done"
     # the run done with other settings is stale
     paths.made_with_file(done.folder(tmp_path, p)).write_text(json.dumps({"digest": "other"}))
-    assert {r["run"]: r for r in status.status("tiny", str(tmp_path))[0]}[done.name]["state"] == "stale"
+    assert {r["run"]: r for r in status.status(p, str(tmp_path))[0]}[done.name]["state"] == "stale"
     # the runs of some figures only: figure 4.2's fine-tuning runs and the pretraining they need
-    rows, summary = status.status("tiny", str(tmp_path), figure_ids=["figure-4.2"])
+    rows, summary = status.status(p, str(tmp_path), figure_ids=["figure-4.2"])
     fig = experiments.get_figure_runs("figure-4.2", p)
     assert {r["run"] for r in rows} == {r.name for r in fig} | {n.name for r in fig for n in r.needs()}
     assert summary.startswith(f"tiny (figure-4.2): {len(rows)} runs:")
     with pytest.raises(ValueError, match="unknown figure 'figure-9'; valid figures: figure-4.2"):
-        status.status("tiny", str(tmp_path), figure_ids=["figure-9"])
+        status.status(p, str(tmp_path), figure_ids=["figure-9"])
+
+
+def test_status_shows_the_final_returns_of_the_fine_tunings_done_and_only_those(tmp_path, capsys):
+    p = get_profile("tiny")
+    by_name = {r.name: r for r in experiments.all_runs(p)}
+
+    def made(run, returns=None, seconds=0):
+        f = run.folder(tmp_path, p)
+        f.mkdir(parents=True, exist_ok=True)
+        paths.made_with_file(f).write_text(json.dumps(run.fingerprint(p)))
+        if returns is not None:
+            frames = [i * p.eval_every for i in range(len(returns))]
+            (f / "eval.csv").write_text(
+                "frame,episode_return\n" + "".join(f"{t},{g}\n" for t, g in zip(frames, returns))
+            )
+        runs.target(run, tmp_path, p).write_text("{}")
+        os.utime(runs.target(run, tmp_path, p), (seconds, seconds))
+
+    made(by_name["pretrain walker seed 0"])
+    made(by_name["finetune walker_run same seed 0 (1000 frames, from the 1000-frame snapshot)"], [1.0, 5.0, 40.25], 9)
+    made(by_name["finetune walker_run ddpg seed 0 (1000 frames)"], [1.0, 2.0, 7.5], 9)
+    made(by_name["finetune walker_run same seed 0 (1000 frames, from the 500-frame snapshot)"], [1.0, 3.0], 9)
+    made(
+        by_name["finetune walker_run same seed 0 (1500 frames, from the 1000-frame snapshot)"], [1.0, 3.0, 4.0, 60.0], 9
+    )
+    stale = by_name["finetune walker_run simple seed 0 (1000 frames, from the 1000-frame snapshot)"]
+    made(stale, [1.0, 2.0, 999.0], 9)  # made by other code: its return is not shown as current
+    paths.made_with_file(stale.folder(tmp_path, p)).write_text(json.dumps({"digest": "other"}))
+    status.main(["--profile", "tiny", "--build", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert (
+        "done         finetune walker_run same seed 0 (1000 frames, from the 1000-frame snapshot)  final return 40.2 at frame 1,000"
+        in out
+    )
+    assert "999" not in out
+    rows, _ = status.status(p, str(tmp_path))
+    finals = status.interim_finals(rows)
+    assert finals.loc["walker_run"].to_dict() == {
+        "ddpg": "8 (1)",
+        "same": "40 (1)",
+        "same for 1,500": "60 (1)",
+        "same from 500": "3 (1)",
+    }
+    assert finals.to_string() in out and "not a result" in out
+    # a done run whose pretraining was made again since is stale too, and leaves the table
+    os.utime(runs.target(by_name["pretrain walker seed 0"], tmp_path, p), (99, 99))
+    assert status.interim_finals(status.status(p, str(tmp_path))[0]).loc["walker_run"].to_dict() == {"ddpg": "8 (1)"}
 
 
 def test_status_says_why_a_run_is_stale_and_the_way_on(tmp_path):
