@@ -138,22 +138,15 @@ def _scale_note(profile: Profile) -> str:
         f"Scale against the thesis: pretraining {profile.pretrain_frames:,} frames "
         f"({paper_pretrain / profile.pretrain_frames:.0f}x shorter than its 2M), networks of width "
         f"{profile.agent.hidden_dim} ({paper_hidden / profile.agent.hidden_dim:.0f}x narrower than its 1024), "
-        f"{len(profile.seeds)} seeds (it: 3). With so few seeds a standard error is a rough guide: "
-        f"'agrees' (or 'disagrees') needs a gap of more than 2 combined standard errors"
+        f"{len(profile.seeds)} seeds (it: 3). With so few seeds a standard error is a rough guide"
         + (
-            f", which with {n} seeds a side is about {_confidence(2.0, 2 * n - 2):.0%} two-sided confidence "
-            f"(Student's t, {2 * n - 2} degrees of freedom), not 95%."
+            f": with {n} seeds a side, chance alone puts one method more than 2 combined standard errors ahead "
+            f"of an equal one {evaluation.chance_beyond(2.0, n, n):.0%} of the time each way, where a normal "
+            "distribution would say 2%."
             if (n := len(profile.seeds)) >= 2
             else "; one seed has none."
         )
     )
-
-
-def _confidence(z: float, dof: int) -> float:
-    """Two-sided confidence that a gap of `z` standard errors is not chance, by Student's t."""
-    from scipy import stats
-
-    return 1 - 2 * stats.t.sf(z, dof)
 
 
 def _finals_line(stats: pd.DataFrame) -> str:
@@ -262,6 +255,10 @@ def pretraining_length_stats(curves: pd.DataFrame) -> pd.DataFrame:
     ).reset_index()
 
 
+def _where_word(z: float) -> str:
+    return "**ahead**" if z > 2 else "**behind**" if z < -2 else "**cannot tell** (within 2 s.e.)"
+
+
 def verdict_pretraining(stats: pd.DataFrame, profile: Profile) -> str:
     """Does fine-tuned return grow with pretraining length, and how far is it from the thesis's 2M frames?"""
     paper = evaluation.paper_table().set_index("task").loc["walker_run"]
@@ -288,7 +285,7 @@ def verdict_pretraining(stats: pd.DataFrame, profile: Profile) -> str:
             if z > 2
             else "**falls**"
             if z < -2
-            else "**no measurable change** (within 2 s.e.)"
+            else "**cannot tell** (within 2 s.e.)"
         )
         thesis = paper.get(f"{method}_mean")
         lines.append(
@@ -297,11 +294,20 @@ def verdict_pretraining(stats: pd.DataFrame, profile: Profile) -> str:
             + f": {word}"
             + (f"; the thesis has {thesis:.0f} ± {paper[f'{method}_se']:.0f} after 2,000,000." if thesis else ".")
         )
+    if "ddpg" in set(stats["method"]):  # what pretraining of each length buys over none
+        scratch = stats[stats["method"] == "ddpg"].iloc[0]
+        for (method, snap), r in stats[stats["method"] != "ddpg"].set_index(["method", "snapshot_frame"]).iterrows():
+            z = evaluation.combined_z(r["mean"], r["se"], scratch["mean"], scratch["se"])
+            where = "cannot tell (no s.e.)" if np.isnan(z) else _where_word(z)
+            lines.append(
+                f"- {method} from {snap:,} pretraining frames against DDPG from scratch: "
+                f"{r['mean'] - scratch['mean']:+.0f}" + ("" if np.isnan(z) else f" ({z:+.1f} s.e.)") + f": {where}"
+            )
     lines += [
         "",
-        "If the return grows with pretraining here, part of our distance from the thesis's values is "
-        "plausibly the thesis's longer pretraining (2M frames); if it does not, the distance lies elsewhere (network width, "
-        "seeds, or the method itself).",
+        "A return that grows with pretraining here makes the thesis's longer pretraining (2M frames) a plausible "
+        "part of our distance from its values; a fall points elsewhere (network width, seeds, the method "
+        "itself); 'cannot tell', with this few seeds, leaves both open.",
         "",
         _scale_note(profile),
     ]
@@ -374,7 +380,7 @@ def table_a1(data: FigureInputs, folder: Path) -> list[Path]:
         f"(1e5 fine-tuning frames after 2e6 pretraining, 3 seeds) beside ours, mean ± s.e. over seeds. " + verdict
     )
     norm = evaluation.normalised_finals(final_returns(data.curves), paper)
-    agg = evaluation.aggregates(evaluation.score_matrix(norm, data.methods), data.profile.bootstrap_reps)
+    agg = evaluation.aggregates_by_domain(norm, data.methods, data.profile.bootstrap_reps)
     claims = evaluation.verdict_12_tasks(t, agg, paper, _scale_note(data.profile))
     return [
         *_write_tables(t[shown], folder, data.figure_id, caption, "tab:twelve-tasks"),
@@ -388,7 +394,7 @@ def figure_4_4(data: FigureInputs, folder: Path) -> list[Path]:
     methods, reps = data.methods, data.profile.bootstrap_reps
     norm = evaluation.normalised_finals(final_returns(data.curves))
     scores = evaluation.score_matrix(norm, methods)
-    agg = evaluation.aggregates(scores, reps)
+    agg = evaluation.aggregates_by_domain(norm, methods, reps)  # the bars: all tasks; the CSV: each domain too
     thresholds = np.linspace(0.0, 1.2, 61)
     prof, prof_ci = evaluation.performance_profile(scores, thresholds, reps)
     # one seed per task: the stratified bootstrap redraws the same run, so an interval would be [v, v]
@@ -423,7 +429,7 @@ def figure_4_4(data: FigureInputs, folder: Path) -> list[Path]:
             ax.get_legend().remove()
     for j, metric in enumerate(("IQM", "mean", "optimality gap")):
         ax = fig.add_subplot(grid[1, 3 * j : 3 * j + 3])
-        a = agg[agg["metric"] == metric]
+        a = agg[(agg["domain"] == "all") & (agg["metric"] == metric)]
         ax.barh(
             a["method"],
             a["value"],

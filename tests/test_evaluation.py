@@ -95,6 +95,7 @@ def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path):
     assert png.stat().st_size > 20_000
     agg = pd.read_csv(next(p for p in fig if p.name.endswith("_aggregates.csv")))
     assert set(agg["metric"]) == {"IQM", "mean", "optimality gap"}
+    assert set(agg["domain"]) == {"all", "walker", "quadruped", "jaco"}  # over all tasks and per domain
 
     # a run still going: its eval table stops short of its frames, and no figure passes it for finished
     run = experiments.get_figure_runs("table-A.1", profile)[5]
@@ -154,7 +155,7 @@ def test_figure_4_2_verdict_weighs_each_claim_of_the_thesis():
             (),
             [
                 "- 12 tasks: the thesis has same above urlb_diayn on all 12 (by more than 2 s.e. on 10): **agrees**",
-                "- same's expert-normalised mean above urlb_diayn's (the thesis: 0.76 against 0.42): **agrees**",
+                "- all tasks: same's expert-normalised mean above urlb_diayn's (the thesis: 0.76 against 0.42): **agrees**",
                 "- walker: the thesis has same above urlb_diayn on all 4 (by more than 2 s.e. on 4): **agrees**",
             ],
         ),
@@ -168,22 +169,24 @@ def test_figure_4_2_verdict_weighs_each_claim_of_the_thesis():
                 "- quadruped_run: -",
             ],
         ),
-        (  # level where the thesis's own table is level: the thesis's bar is met
+        (  # level on some tasks, far ahead on the others: ahead beyond chance, behind nowhere
             None,
             ("quadruped_stand", "quadruped_jump"),
             [
                 "- 12 tasks: the thesis has same above urlb_diayn on all 12 (by more than 2 s.e. on 10): **agrees**",
                 "- quadruped: the thesis has same above urlb_diayn on all 4 (by more than 2 s.e. on 2): **agrees** "
-                "(here above by more than 2 s.e. on 2, below on 0)",
+                "(here the mean is above on 2 of 4; above by more than 2 s.e. on 2 (p = ",
                 "- quadruped_stand: +0 (+0.0 s.e.): level",
+                "- quadruped: same's expert-normalised mean above urlb_diayn's (the thesis: 0.78 against 0.59): ",
             ],
         ),
-        (  # and one more level task: short of it
+        (  # level everywhere in a domain: nothing to tell there
             None,
-            ("quadruped_stand", "quadruped_jump", "walker_stand"),
+            ("walker_stand", "walker_walk", "walker_run", "walker_flip"),
             [
-                "- 12 tasks: the thesis has same above urlb_diayn on all 12 (by more than 2 s.e. on 10): **cannot tell**",
                 "- walker: the thesis has same above urlb_diayn on all 4 (by more than 2 s.e. on 4): **cannot tell**",
+                "- walker: same's expert-normalised mean above urlb_diayn's (the thesis: 0.85 against 0.58): "
+                "**cannot tell**",
             ],
         ),
     ],
@@ -203,7 +206,28 @@ def test_twelve_task_verdict_weighs_each_claim_of_the_thesis(reversed_task, leve
     finals = fake_finals(value)
     table = evaluation.table_a1(finals, list(experiments.TWELVE_TASK_METHODS), paper)
     norm = evaluation.normalised_finals(finals, paper)
-    agg = evaluation.aggregates(evaluation.score_matrix(norm, list(experiments.TWELVE_TASK_METHODS)), 200)
+    agg = evaluation.aggregates_by_domain(norm, list(experiments.TWELVE_TASK_METHODS), 200)
     text = evaluation.verdict_12_tasks(table, agg, paper, "scale")
     for w in words:
         assert w in text, (w, text)
+
+
+def test_chance_gaps_of_few_seeds_and_the_claims_they_allow():
+    from scipy import stats
+
+    # many seeds: the simulated chance of a 2-s.e. gap is Student's t's (Welch, equal sizes: about 2n - 2 dof)
+    assert evaluation.chance_beyond(2.0, 30, 30) == pytest.approx(stats.t.sf(2.0, 58), abs=0.002)
+    # 2 seeds a side: the tails are far heavier, 9% each way, not the 2% a normal table gives
+    assert 0.085 < evaluation.chance_beyond(2.0, 2, 2) < 0.10 and evaluation.chance_beyond(-2.0, 2, 2) > 0.085
+    assert np.isnan(evaluation.chance_beyond(2.0, 1, 2))
+    assert evaluation.at_least(3, [0.2] * 7) == pytest.approx(stats.binom.sf(2, 7, 0.2))
+    # the rule's level: with two methods equal on every task, a task-count claim comes out 'behind beyond
+    # chance' (disagrees) in about 5% of 12-task experiments or fewer, never most of them as one task 2 s.e.
+    # below did (68%)
+    rng = np.random.default_rng(1)
+    a, b = rng.standard_normal((2000, 12, 2)), rng.standard_normal((2000, 12, 2))
+    se = np.hypot(a.std(axis=2, ddof=1), b.std(axis=2, ddof=1)) / np.sqrt(2)
+    z = (a.mean(axis=2) - b.mean(axis=2)) / se
+    told = [evaluation.beyond_chance(list(zs), [(2, 2)] * 12, -1)[1] < 0.05 for zs in z]
+    one_below = [(zs < -2).any() for zs in z]
+    assert np.mean(told) < 0.06 and np.mean(one_below) > 0.6
