@@ -149,7 +149,8 @@ publish:
 # A figure's re-made eval curves against those published at AGAINST, run by run: identical at every eval
 # frame, or the first frame where they part (paperlib/reproducibility.py). It writes
 # FIGURE_reproducibility.{md,csv} into the build's figures, which `make publish` then publishes with the
-# figure. It reads the published curves from git, so it still compares with them after `make publish`.
+# figure. It reads the published curves from git, so it still compares with them after `make publish`;
+# once those are committed, it refuses to compare a figure with itself and names the AGAINST to give.
 FIGURE  ?= figure-4.2
 AGAINST ?= HEAD
 .PHONY: reproducibility

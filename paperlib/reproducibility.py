@@ -4,6 +4,7 @@ at every eval frame, or the first frame where they differ."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import io
 import subprocess
 import sys
@@ -19,6 +20,29 @@ from .results import read_exactly, write_table, write_text
 RUN_KEYS = ("task", "method", "seed", "snapshot_frame")  # those both tables have name one run
 COMPARED = ("episode_return", "return_std", "episodes")  # what an evaluation measured (never its wall time)
 REQUIRED = ("task", "method", "seed", "frame", "episode_return")  # without these there is nothing to compare
+
+
+@dataclasses.dataclass(frozen=True)
+class KnownChange:
+    """A deliberate change of what a method's runs measure: runs made before `commit` differ from runs made
+    after it, and that is the change, not a failure to reproduce."""
+
+    method: str
+    commit: str
+    what: str
+    checked: str  # what was verified to be unchanged, and where
+
+
+KNOWN_CHANGES = (
+    KnownChange(
+        "urlb_diayn",
+        "ce9cc6d",
+        "its evaluation holds one uniform skill for all episodes of an evaluation, as URLB's finetune.py does "
+        "(before: a skill redrawn at every episode start and every 50 steps)",
+        "its training is unchanged: short runs under the code before and after gave identical metrics.csv "
+        "(README, a5cb91e)",
+    ),
+)
 
 
 def _check_table(t: pd.DataFrame, name: str, keys: list[str]) -> None:
@@ -134,8 +158,11 @@ def report(
     comparison: pd.DataFrame,
     commits: dict,
     machines: dict,
+    expected: dict | None = None,
 ) -> str:
-    """The comparison in words: counts, then each run, then what a difference at frame 0 means."""
+    """The comparison in words: counts, then each run (a difference that a known change of its method explains
+    says so: `expected`, method -> KnownChange), then what a difference at frame 0 means."""
+    expected = expected or {}
     published = f"figures/{figure_id}_curves_{profile.name}.csv"
     n_same = int((comparison["state"] == "identical").sum())
     compared = comparison.attrs.get("compared", list(COMPARED))
@@ -150,6 +177,7 @@ def report(
         f"- Compared at each eval frame: {', '.join(compared)}"
         + (f"; not {', '.join(left)}, which one table lacks" if left else "")
         + f" (never wall time); a run is named by its {', '.join(comparison.attrs.get('run_keys', RUN_KEYS))}.",
+        "- Training metrics (`metrics.csv`) are not published, so they are not compared here.",
         "",
         f"**{n_same} of {len(comparison)} runs identical** at every eval frame.",
         "",
@@ -169,18 +197,55 @@ def report(
                 f"({r['published_value']!r} published, {r['rebuilt_value']!r} re-made); returns at most "
                 f"{r['max_return_difference']:.3g} apart over the {int(r['frames_compared'])} frames; final "
                 f"{r['published_final']:.1f} published, {r['rebuilt_final']:.1f} re-made"
+                + (
+                    f"; expected since {change.commit}: {change.what}; {change.checked}"
+                    if (change := expected.get(r["method"]))
+                    else ""
+                )
             )
         else:
             lines.append(f"- {run}: {r['state']}")
-    if ((comparison["state"] == "differs") & (comparison["first_frame"] == 0)).any():
+    at_zero = comparison[(comparison["state"] == "differs") & (comparison["first_frame"] == 0)]
+    if len(at_zero):
+        unexplained = at_zero[~at_zero["method"].isin(list(expected))]
         lines += [
             "",
             "Frame 0 is evaluated before any update: a run that differs there differs in its evaluation or its "
             "initial networks, not in what it learned, or in the machine's arithmetic: one run's frame-0 return "
             "moves with the thread count and the CPU kernels torch dispatches to (`benchmarks/arithmetic.py`), "
-            "so curves are bit-identical only between runs of one machine and thread count.",
+            "so curves are bit-identical only between runs of one machine and thread count."
+            + (
+                f" {len(unexplained)} of the {len(at_zero)} runs that differ from frame 0 are of methods without a "
+                f"known change ({', '.join(sorted(set(unexplained['method'])))}): for those, the machine's "
+                "arithmetic, or a change this report does not know of."
+                if len(unexplained)
+                else ""
+            ),
         ]
     return "\n".join(lines) + "\n"
+
+
+def _changed_between(change: str, published: pd.DataFrame | None, rebuilt: pd.DataFrame | None, revision: str) -> bool:
+    """Whether the published runs were made before `change` and the re-made ones after it, by the commits
+    their provenance names (without a provenance: the revision published at, and this checkout). A commit
+    this repository does not know counts as before."""
+
+    def commits(provenance, otherwise: str) -> set[str]:
+        if provenance is None or "commit" not in provenance.columns:
+            return {otherwise}
+        return {str(c).removesuffix("+dirty") for c in provenance["commit"].dropna()}
+
+    return not any(_has(change, c) for c in commits(published, revision)) and all(
+        _has(change, c) for c in commits(rebuilt, "HEAD")
+    )
+
+
+def _has(change: str, commit: str) -> bool:
+    """Whether `commit` contains `change` (False for a commit this repository does not know)."""
+    r = subprocess.run(
+        ["git", "-C", str(REPOSITORY), "merge-base", "--is-ancestor", change, commit], capture_output=True
+    )
+    return r.returncode == 0
 
 
 def reproducibility(figure_id: str, profile: Profile, build: Path, revision: str = "HEAD") -> list[Path]:
@@ -205,13 +270,21 @@ def reproducibility(figure_id: str, profile: Profile, build: Path, revision: str
     provenance_file = figures / f"{figure_id}_provenance.csv"
     both = dict(
         published=published_provenance[0] if published_provenance else None,
-        rebuilt=pd.read_csv(provenance_file) if provenance_file.exists() else None,
+        rebuilt=read_exactly(provenance_file) if provenance_file.exists() else None,
     )
+    if both["published"] is not None and both["rebuilt"] is not None:
+        if both["published"].astype(str).equals(both["rebuilt"].astype(str)):
+            raise ValueError(
+                f"the curves published at {revision} (changed in {changed_in}) are this build's own, from the same "
+                f"runs: compare with the revision before they were published, e.g. "
+                f"AGAINST={changed_in.split()[0]}~1"
+            )
     commits = {side: _counted(t, "commit") for side, t in both.items()}
     machines = {side: _counted(t, "machine") for side, t in both.items()}
     comparison = compare_curves(published, read_exactly(rebuilt_file))
+    expected = {c.method: c for c in KNOWN_CHANGES if _changed_between(c.commit, *both.values(), revision)}
     revision = _git("rev-parse", "--short", revision).strip()
-    text = report(figure_id, profile, revision, changed_in, comparison, commits, machines)
+    text = report(figure_id, profile, revision, changed_in, comparison, commits, machines, expected)
     return [
         write_text(text, figures / f"{figure_id}_reproducibility.md"),
         write_table(comparison, figures / f"{figure_id}_reproducibility.csv"),

@@ -1,6 +1,7 @@
 """`make reproducibility`: re-made eval curves against published ones, bit for bit, run by run."""
 
 import os
+import re
 import subprocess
 
 import numpy as np
@@ -103,6 +104,34 @@ def test_the_first_differing_frame_and_column_of_each_run():
     assert (r["state"], r["first_frame"], r["only_in"], r["frames_compared"]) == ("differs", 2000, "published", 2)
     assert c.loc[("same", 0), "state"] == "only published"
     assert c.loc[("urlb_diayn", 1), "state"] == "identical"
+    # a known change of urlb_diayn's evaluation explains its difference, and the report says so; the others
+    # that differ from frame 0 would be named as unexplained
+    change = {c.method: c for c in reproducibility.KNOWN_CHANGES}["urlb_diayn"]
+    comparison = compare_curves(published, rebuilt)
+    text = reproducibility.report(
+        "figure-4.2", get_profile("medium"), "abc", "abc", comparison, dict(published="?", rebuilt="?"),
+        dict(published="?", rebuilt="?"), {"urlb_diayn": change},
+    )  # fmt: skip
+    line = next(x for x in text.splitlines() if x.startswith("- walker_run urlb_diayn seed 0"))
+    assert f"expected since {change.commit}: its evaluation holds one uniform skill" in line
+    assert "metrics.csv" in text and "without a known change" not in text
+    text = reproducibility.report(
+        "figure-4.2", get_profile("medium"), "abc", "abc", comparison, dict(published="?", rebuilt="?"),
+        dict(published="?", rebuilt="?"),
+    )  # fmt: skip
+    assert "expected since" not in text and "1 of the 1 runs that differ from frame 0 are of methods without a " in text
+
+
+def test_a_known_change_applies_between_runs_made_before_and_after_it():
+    have = lambda c: subprocess.run(["git", "cat-file", "-e", f"{c}^{{commit}}"], capture_output=True).returncode == 0  # noqa: E731
+    if not all(have(c) for c in ("7370cd5053", "961fd94", "ce9cc6d")):
+        pytest.skip("this checkout lacks the project's history")
+    made_at = lambda *commits: pd.DataFrame(dict(commit=list(commits)))  # noqa: E731
+    assert reproducibility._changed_between("ce9cc6d", made_at("7370cd5053"), made_at("961fd94"), "HEAD")
+    assert not reproducibility._changed_between("ce9cc6d", made_at("961fd94"), made_at("961fd94"), "HEAD")
+    assert not reproducibility._changed_between("ce9cc6d", made_at("7370cd5053"), made_at("7370cd5053"), "HEAD")
+    # a commit unknown here counts as before the change
+    assert reproducibility._changed_between("ce9cc6d", made_at("not recorded"), None, "HEAD")
 
 
 def test_make_reproducibility_compares_with_the_committed_curves_and_publish_carries_the_answer(tmp_path):
@@ -177,6 +206,17 @@ def test_make_reproducibility_compares_with_the_committed_curves_and_publish_car
         )
         in r.stderr
     )
+    # the published figure committed: HEAD's curves are this build's own, and comparing them with themselves
+    # is refused, naming the revision to compare with instead
+    subprocess.run(["git", "-C", str(repo), "add", "figures"], check=True)
+    subprocess.run(
+        ["git", "-C", str(repo), "-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "p"], check=True
+    )
+    r = make_in(repo, "reproducibility", "PROFILE=small")
+    assert r.returncode != 0 and "are this build's own, from the same runs" in r.stderr, r.stderr
+    against = re.search(r"AGAINST=(\S+)", r.stderr).group(1)
+    r = make_in(repo, "reproducibility", "PROFILE=small", f"AGAINST={against}")
+    assert r.returncode == 0 and "**2 of 4 runs identical**" in r.stdout, r.stderr
 
 
 def test_unknown_figures_and_curves_never_published_are_refused_with_the_valid_ones(tmp_path, capsys):
