@@ -50,11 +50,14 @@ def table_a1(finals: pd.DataFrame, methods, paper: pd.DataFrame | None = None) -
             task=p["task"],
             expert=p["expert"],
             paper_other_best=f"{p['other_best_mean']:.0f}±{p['other_best_se']:.0f}",
+            paper_other_best_mean=p["other_best_mean"],  # the numbers, for the full CSV
+            paper_other_best_se=p["other_best_se"],
         )
         for m in methods:
             if m in PAPER_METHODS:
                 c = PAPER_METHODS[m]
                 row[f"paper_{m}"] = f"{p[c + '_mean']:.0f}±{p[c + '_se']:.0f}"
+                row[f"paper_{m}_mean"], row[f"paper_{m}_se"] = p[c + "_mean"], p[c + "_se"]
             ours = finals[(finals["task"] == p["task"]) & (finals["method"] == m)]["episode_return"]
             if len(ours):
                 mean, se = _mean_se(ours)

@@ -377,7 +377,8 @@ def table_a1(data: FigureInputs, folder: Path) -> list[Path]:
     verdict = evaluation.verdict(evaluation.wins(t, paper))
     caption = (
         f"Table A.1 reproduced: return after fine-tuning ({data.description}); paper values "
-        f"(1e5 fine-tuning frames after 2e6 pretraining, 3 seeds) beside ours, mean ± s.e. over seeds. " + verdict
+        f"(1e5 fine-tuning frames after 2e6 pretraining; the thesis's same over 3 seeds, URLB DIAYN and the "
+        f"other best as URLB reported them) beside ours, mean ± s.e. over seeds. " + verdict
     )
     norm = evaluation.normalised_finals(final_returns(data.curves), paper)
     agg = evaluation.aggregates_by_domain(norm, data.methods, data.profile.bootstrap_reps)

@@ -77,6 +77,8 @@ def show(profile: str | Profile, build) -> None:
                 display(Image(filename=str(f)))
             elif f.suffix == ".md":
                 display(Markdown(f.read_text()))
+            elif f.name.endswith("_aggregates.csv"):  # figure 4.4's numbers, beside its bars
+                display(HTML(pd.read_csv(f).round(3).to_html(index=False)))
         compared = paths.figures_dir(build, profile.name) / f"{fig.id}_reproducibility.md"
         if files and compared.exists():  # `make reproducibility`: these curves against the published ones
             text = compared.read_text()

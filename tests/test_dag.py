@@ -146,4 +146,7 @@ def test_report_page_from_the_finished_runs(tiny_dag):
     head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout[:10]
     assert page.count("<tr>") >= 1 + 49 and head in page  # a provenance row per run, naming the commit
     assert "Not built for this profile" not in page and "same 537 ± 22" in page
+    assert page.count("<td>optimality gap</td>") == 4 * len(
+        experiments.TWELVE_TASK_METHODS
+    )  # figure 4.4's aggregates as a table: all tasks, each domain
     assert {p: p.stat().st_mtime for p in tiny_dag.rglob("eval.csv")} == before, "the report trains nothing"

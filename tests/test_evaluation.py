@@ -90,6 +90,13 @@ def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path):
     table = experiments.make_figure("table-A.1", profile, tmp_path)
     md = next(p for p in table if p.suffix == ".md").read_text()
     assert "profile=tiny" in md and "above urlb_diayn's on" in md and md.count("\n|") == 2 + 12  # header, rule, 12 rows
+    full = pd.read_csv(next(p for p in table if p.name.endswith("_full.csv"))).set_index("task")
+    assert full.loc["walker_run", ["paper_same_mean", "paper_same_se", "paper_urlb_diayn_mean"]].tolist() == [
+        537,
+        22,
+        242,
+    ]
+    assert "paper_same_mean" not in md  # the numbers are in the full CSV, the table shows mean±s.e.
     fig = experiments.make_figure("figure-4.4", profile, tmp_path)
     png = next(p for p in fig if p.suffix == ".png")
     assert png.stat().st_size > 20_000
