@@ -181,6 +181,11 @@ def task_z(table: pd.DataFrame, a: str, b: str) -> list[float]:
     ]
 
 
+def in_se(z: float) -> str:
+    """'+2.6 s.e.'; two decimals next to the 2 s.e. line, so that a gap just short of it never reads as on it."""
+    return f"{z:+.2f} s.e." if 1.95 <= abs(z) < 2.05 else f"{z:+.1f} s.e."
+
+
 def _where(z: float) -> str:
     return "no s.e." if np.isnan(z) else "above" if z > 2 else "below" if z < -2 else "level"
 
@@ -227,8 +232,7 @@ def verdict_12_tasks(
         "",
     ]
     lines += [
-        f"- {r.task}: {r.diff:+.0f} ({'no s.e.' if np.isnan(r.z) else f'{r.z:+.1f} s.e.'}): {r.where}"
-        for r in per.itertuples()
+        f"- {r.task}: {r.diff:+.0f} ({'no s.e.' if np.isnan(r.z) else in_se(r.z)}): {r.where}" for r in per.itertuples()
     ]
     lines += [
         "",

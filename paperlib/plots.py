@@ -104,7 +104,7 @@ def _compare(a: str, b: str, stats: pd.DataFrame) -> tuple[float, float, str]:
     ma, sa = stats.loc[a, "mean"], stats.loc[a, "se"]
     mb, sb = stats.loc[b, "mean"], stats.loc[b, "se"]
     z = evaluation.combined_z(ma, sa, mb, sb)
-    spread = "no s.e. to weigh it by" if np.isnan(z) else f"{z:+.1f} s.e."
+    spread = "no s.e. to weigh it by" if np.isnan(z) else evaluation.in_se(z)
     return ma - mb, z, f"{a} {mean_pm(ma, sa)} vs {b} {mean_pm(mb, sb)}: {ma - mb:+.0f}, {spread}"
 
 
@@ -290,7 +290,7 @@ def verdict_pretraining(stats: pd.DataFrame, profile: Profile) -> str:
         thesis = paper.get(f"{method}_mean")
         lines.append(
             f"- {method}, {lo:,} → {hi:,} pretraining frames: {diff:+.0f}"
-            + ("" if np.isnan(z) else f" ({z:+.1f} s.e.)")
+            + ("" if np.isnan(z) else f" ({evaluation.in_se(z)})")
             + f": {word}"
             + (f"; the thesis has {thesis:.0f} ± {paper[f'{method}_se']:.0f} after 2,000,000." if thesis else ".")
         )
@@ -301,7 +301,9 @@ def verdict_pretraining(stats: pd.DataFrame, profile: Profile) -> str:
             where = "cannot tell (no s.e.)" if np.isnan(z) else _where_word(z)
             lines.append(
                 f"- {method} from {snap:,} pretraining frames against DDPG from scratch: "
-                f"{r['mean'] - scratch['mean']:+.0f}" + ("" if np.isnan(z) else f" ({z:+.1f} s.e.)") + f": {where}"
+                f"{r['mean'] - scratch['mean']:+.0f}"
+                + ("" if np.isnan(z) else f" ({evaluation.in_se(z)})")
+                + f": {where}"
             )
     lines += [
         "",

@@ -228,6 +228,12 @@ def test_chance_gaps_of_few_seeds_and_the_claims_they_allow():
     assert 0.085 < evaluation.chance_beyond(2.0, 2, 2) < 0.10 and evaluation.chance_beyond(-2.0, 2, 2) > 0.085
     assert np.isnan(evaluation.chance_beyond(2.0, 1, 2))
     assert evaluation.at_least(3, [0.2] * 7) == pytest.approx(stats.binom.sf(2, 7, 0.2))
+    # a gap next to the 2 s.e. line is printed to two decimals: +1.96 never reads as +2.0 beside a verdict of 2
+    assert (evaluation.in_se(1.96), evaluation.in_se(-2.04), evaluation.in_se(2.6)) == (
+        "+1.96 s.e.",
+        "-2.04 s.e.",
+        "+2.6 s.e.",
+    )
     # the rule's level: with two methods equal on every task, a task-count claim comes out 'behind beyond
     # chance' (disagrees) in about 5% of 12-task experiments or fewer, never most of them as one task 2 s.e.
     # below did (68%)
