@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import functools
 from importlib import resources
 
 import numpy as np
@@ -130,47 +129,54 @@ def combined_z(mean_a, se_a, mean_b, se_b) -> float:
     return (mean_a - mean_b) / se if se > 0 else float("nan")  # hypot propagates a nan
 
 
-@functools.cache
-def _chance_z(n_a: int, n_b: int, draws: int = 1_000_000) -> np.ndarray:
-    """`combined_z` of n_a against n_b seeds drawn from one normal distribution, sorted: the gaps that chance
-    alone makes, when the two methods do equally well. With 2 seeds a side its tails are far heavier than a
-    normal's (each s.e. rests on one degree of freedom), so this, not a normal or t table, says how rare a gap is."""
-    rng = np.random.default_rng(0)
-    a, b = rng.standard_normal((draws, n_a)), rng.standard_normal((draws, n_b))
-    se = np.hypot(a.std(axis=1, ddof=1) / np.sqrt(n_a), b.std(axis=1, ddof=1) / np.sqrt(n_b))
-    return np.sort((a.mean(axis=1) - b.mean(axis=1)) / se)
+def chance_beyond(z: float, n_a: int, n_b: int) -> tuple[float, float]:
+    """How often chance alone puts a method at least |z| combined s.e. ahead of an equal one, one-sided, with
+    n_a and n_b seeds: (where the two vary alike across seeds: Student's t, n_a + n_b - 2 degrees of freedom,
+    exact for equal seed counts; the most it can be, however unlike their spreads: min(n) - 1, Welch's
+    bound). nan where a side has one seed (no s.e.)."""
+    from scipy import stats
+
+    if min(n_a, n_b) < 2 or np.isnan(z):
+        return float("nan"), float("nan")
+    return float(stats.t.sf(abs(z), n_a + n_b - 2)), float(stats.t.sf(abs(z), min(n_a, n_b) - 1))
 
 
-def chance_beyond(z: float, n_a: int, n_b: int) -> float:
-    """How often chance alone puts `a` at least |z| combined s.e. ahead of `b` (or, for a negative z, behind):
-    one-sided, with n_a and n_b seeds; nan where a side has one seed (no s.e.)."""
-    if n_a < 2 or n_b < 2 or np.isnan(z):
-        return float("nan")
-    null = _chance_z(n_a, n_b)
-    return float(1 - np.searchsorted(null, abs(z), side="left") / len(null))
+def paired_differences(norm: pd.DataFrame, a: str, b: str) -> pd.DataFrame:
+    """`a`'s expert-normalised final return minus `b`'s, per task and seed: the two runs of one seed fine-tune
+    from one pretraining snapshot, so they are a pair. Seeds that only one method has are left out."""
+    both = norm[norm["method"].isin([a, b])]
+    wide = both.pivot_table(index=["domain", "task", "seed"], columns="method", values="normalised").dropna()
+    if a not in wide.columns or b not in wide.columns:
+        return pd.DataFrame(columns=["domain", "task", "seed", "d"])
+    return (wide[a] - wide[b]).rename("d").reset_index()
 
 
-def at_least(k: int, probs) -> float:
-    """P(at least k of independent events with these probabilities happen) (the Poisson binomial tail)."""
-    dist = np.ones(1)
-    for q in probs:
-        dist = np.append(dist * (1 - q), 0.0) + np.insert(dist * q, 0, 0.0)
-    return float(dist[k:].sum())
+def sign_flip_p(pairs: pd.DataFrame, statistic: str, draws: int = 50_000, seed: int = 0) -> tuple[float, float]:
+    """One-sided p-values (a ahead, a behind) of a paired sign-flip test: under "the two methods are
+    exchangeable on each task and snapshot", each pair's difference is as likely negated, so the statistic
+    over every pattern of flips (all of them up to 2^16, else `draws` at random) is its chance distribution.
+    No normality, no equal spreads, ties counted against the claim. `statistic`: "mean" (the mean difference
+    over tasks, each task its seeds' mean) or "wins" (the tasks whose mean difference is positive)."""
+    if pairs.empty:
+        return float("nan"), float("nan")
+    d = pairs["d"].to_numpy(float)
+    tasks = pd.factorize(pairs["task"])[0]
+    per_task = np.zeros((tasks.max() + 1, len(d)))
+    per_task[tasks, np.arange(len(d))] = 1.0
+    per_task /= per_task.sum(axis=1, keepdims=True)  # each task's seeds' mean
 
+    def value(x: np.ndarray) -> np.ndarray:  # x: [patterns, pairs]
+        task_means = x @ per_task.T
+        return task_means.mean(axis=1) if statistic == "mean" else (task_means > 0).sum(axis=1).astype(float)
 
-def beyond_chance(z: list[float], seeds: list[tuple[int, int]], direction: int) -> tuple[int, float]:
-    """Tasks where `a` is more than 2 combined s.e. ahead of `b` (direction +1) or behind (-1), and the chance
-    of a result at least that far that way if the two did equally well on every task: the smaller p of two
-    tests, doubled (a union bound keeps the pair at its level): the count of such tasks (Poisson binomial,
-    each task's chance from its seeds), and the farthest task alone, times the tasks (Bonferroni)."""
-    told = [(zi, n) for zi, n in zip(z, seeds) if not np.isnan(zi) and min(n) >= 2]
-    if not told:
-        return 0, float("nan")
-    count = sum(direction * zi > 2 for zi, _ in told)
-    p_count = at_least(count, [chance_beyond(2.0, *n) for _, n in told]) if count else 1.0
-    farthest, n = max(told, key=lambda t: direction * t[0])
-    p_farthest = len(told) * chance_beyond(farthest, *n) if direction * farthest > 0 else 1.0
-    return count, min(1.0, 2 * min(p_count, p_farthest))
+    if len(d) <= 16:
+        signs = 1 - 2 * ((np.arange(2 ** len(d))[:, None] >> np.arange(len(d))) & 1)
+    else:
+        signs = np.random.default_rng(seed).choice([-1.0, 1.0], size=(draws, len(d)))
+        signs[0] = 1.0  # the observed pattern is one of them
+    chance, observed = value(signs * d), value(d[None])[0]
+    tol = 1e-12 * max(1.0, abs(observed))
+    return float(np.mean(chance >= observed - tol)), float(np.mean(chance <= observed + tol))
 
 
 def task_z(table: pd.DataFrame, a: str, b: str) -> list[float]:
@@ -183,7 +189,9 @@ def task_z(table: pd.DataFrame, a: str, b: str) -> list[float]:
 
 def in_se(z: float) -> str:
     """'+2.6 s.e.'; two decimals next to the 2 s.e. line, so that a gap just short of it never reads as on it."""
-    return f"{z:+.2f} s.e." if 1.95 <= abs(z) < 2.05 else f"{z:+.1f} s.e."
+    if 1.95 <= abs(z) < 2.05:
+        return f"{np.trunc(z * 100) / 100:+.2f} s.e."  # truncated: 1.999 reads 1.99, never 2.00
+    return f"{z:+.1f} s.e."
 
 
 def _where(z: float) -> str:
@@ -200,10 +208,17 @@ def aggregates_by_domain(norm: pd.DataFrame, methods, reps: int) -> pd.DataFrame
 
 
 def verdict_12_tasks(
-    table: pd.DataFrame, agg: pd.DataFrame, paper: pd.DataFrame, scale_note: str, a: str = "same", b: str = "urlb_diayn"
+    table: pd.DataFrame,
+    norm: pd.DataFrame,
+    agg: pd.DataFrame,
+    paper: pd.DataFrame,
+    scale_note: str,
+    a: str = "same",
+    b: str = "urlb_diayn",
 ) -> str:
     """Table A.1 and figure 4.4 against the thesis, claim by claim: `a` against `b` per task in combined
-    standard errors, the rliable aggregates with their intervals (`aggregates_by_domain`), and each domain."""
+    standard errors (descriptive), each claim over all tasks and per domain judged by a paired sign-flip test
+    on the expert-normalised finals `norm` (`sign_flip_p`), and the rliable aggregates (`aggregates_by_domain`)."""
     rows = [
         dict(
             domain=r["domain"],
@@ -218,14 +233,15 @@ def verdict_12_tasks(
     per = pd.DataFrame(rows)
     count = per["where"].value_counts()
     n_above, n_below, n = int(count.get("above", 0)), int(count.get("below", 0)), len(per)
-    fewest = min(min(s) for s in per["seeds"])
-    chance = chance_beyond(2.0, fewest, fewest)
+    seeds = min(min(s) for s in per["seeds"])
+    alike, bound = chance_beyond(2.0, seeds, seeds)
     lines = [
         f"**{a} against {b}, task by task** (final return, difference in combined standard errors over "
         f"seeds; above or below: more than 2 s.e."
         + (
-            f", which chance alone gives a task with probability {chance:.1%} each way at {fewest} seeds a side"
-            if not np.isnan(chance)
+            f"; with {seeds} seeds a side chance alone goes that far one way {alike:.0%} of the time where the "
+            f"two vary alike across seeds, up to {bound:.0%} where they do not: a label, not a test"
+            if not np.isnan(alike)
             else ""
         )
         + "):",
@@ -242,7 +258,6 @@ def verdict_12_tasks(
         + ".",
         "",
     ]
-    seeds = fewest
     lines += [
         "**Aggregates** (expert-normalised, rliable, 95% stratified-bootstrap intervals"
         + (
@@ -270,11 +285,10 @@ def verdict_12_tasks(
         [combined_z(r[f"{a}_mean"], r[f"{a}_se"], r[f"{b}_mean"], r[f"{b}_se"]) for _, r in paper.iterrows()],
         index=paper["task"],
     )
+    pairs = paired_differences(norm, a, b)
 
-    def tasks_claim(label: str, d: pd.DataFrame) -> str:
-        up, p_up = beyond_chance(list(d["z"]), list(d["seeds"]), +1)
-        down, p_down = beyond_chance(list(d["z"]), list(d["seeds"]), -1)
-        word = (
+    def word(p_up: float, p_down: float) -> str:
+        return (
             "cannot tell"
             if np.isnan(p_up)
             else "disagrees"
@@ -283,35 +297,40 @@ def verdict_12_tasks(
             if p_up < 0.05
             else "cannot tell"
         )
+
+    def tasks_claim(label: str, d: pd.DataFrame) -> str:
+        p_up, p_down = sign_flip_p(pairs[pairs["task"].isin(d["task"])], "wins")
         wins = int((d["diff"] > 0).sum())
-        odds = "" if np.isnan(p_up) else f" (p = {p_up:.2g})", "" if np.isnan(p_down) else f" (p = {p_down:.2g})"
         return (
             f"- {label}: the thesis has {a} above {b} on all {len(d)} (by more than 2 s.e. on "
-            f"{int((paper_z.loc[d['task']] > 2).sum())}): **{word}** (here the mean is above on {wins} of "
-            f"{len(d)}; above by more than 2 s.e. on {up}{odds[0]}, below on {down}{odds[1]})"
+            f"{int((paper_z.loc[d['task']] > 2).sum())}): **{word(p_up, p_down)}** (here above on {wins} of "
+            f"{len(d)}: p = {p_up:.2g} for that many or more, {p_down:.2g} for that few or fewer; by more than 2 "
+            f"s.e. above on {int((d['where'] == 'above').sum())}, below on {int((d['where'] == 'below').sum())})"
         )
 
     def mean_claim(label: str, domain: str) -> str:
         tasks = paper if domain == "all" else paper[paper["domain"] == domain]
         thesis = {m: float((tasks[f"{m}_mean"] / tasks["expert"]).mean()) for m in (a, b)}
+        p_up, p_down = sign_flip_p(pairs if domain == "all" else pairs[pairs["domain"] == domain], "mean")
         va, la, ha = interval(domain, a, "mean")
         vb, lb, hb = interval(domain, b, "mean")
-        word = "cannot tell" if seeds < 2 else "agrees" if la > hb else "disagrees" if ha < lb else "cannot tell"
         return (
             f"- {label}: {a}'s expert-normalised mean above {b}'s (the thesis: {thesis[a]:.2f} against "
-            f"{thesis[b]:.2f}): **{word}** (here {va:.2f} [{la:.2f}, {ha:.2f}] against {vb:.2f} [{lb:.2f}, {hb:.2f}]"
-            + ("; 'agrees' needs the intervals apart)" if seeds >= 2 else "; one seed: no interval to tell them apart)")
+            f"{thesis[b]:.2f}): **{word(p_up, p_down)}** (here {va:.2f} [{la:.2f}, {ha:.2f}] against {vb:.2f} "
+            f"[{lb:.2f}, {hb:.2f}]: p = {p_up:.2g} for a mean gap that large or larger, {p_down:.2g} for one "
+            "that small or smaller)"
         )
 
     lines += [
         "",
         "**Against the thesis** (Table A.1 and figure 4.4), one claim at a time, each read off the thesis's Table "
-        f"A.1. A task-count claim **disagrees** where {a} is behind {b} further than chance explains, **agrees** "
-        f"where it is ahead further than chance explains and behind nowhere so, and cannot tell otherwise; p is "
-        f"the chance of a result at least that far that way if the two did equally well on every task (the "
-        f"smaller of two tests, the number of tasks beyond 2 s.e. and the farthest task times the tasks, "
-        f"doubled), and below 0.05 counts. A mean claim agrees (disagrees) where the two intervals are apart "
-        f"with {a} above (below).",
+        f"A.1. Each is judged by a paired sign-flip test: the two runs of one seed fine-tune from one pretraining "
+        f"snapshot, and if {a} and {b} were interchangeable, each such pair's difference would be as likely "
+        f"reversed; p is the share of all those reversals giving a result at least as far that way (for a task "
+        f"count, the tasks where {a}'s mean is above; for a mean, the expert-normalised mean difference). A claim "
+        f"**agrees** where p < 0.05 with {a} ahead, **disagrees** where p < 0.05 with {a} behind, and cannot tell "
+        f"otherwise. With {seeds} seeds a task's mean is above by chance half the time, so 4 tasks of 4 "
+        f"(p about 1/16) cannot make a domain's task count agree; its mean can.",
         "",
         tasks_claim(f"{n} tasks", per),
         mean_claim("all tasks", "all"),

@@ -133,17 +133,18 @@ def final_stats(curves: pd.DataFrame) -> pd.DataFrame:
 
 
 def _scale_note(profile: Profile) -> str:
-    paper_pretrain, paper_hidden = 2_000_000, 1024
+    paper_pretrain, paper_hidden, n = 2_000_000, 1024, len(profile.seeds)
+    alike, bound = evaluation.chance_beyond(2.0, n, n)
     return (
         f"Scale against the thesis: pretraining {profile.pretrain_frames:,} frames "
         f"({paper_pretrain / profile.pretrain_frames:.0f}x shorter than its 2M), networks of width "
         f"{profile.agent.hidden_dim} ({paper_hidden / profile.agent.hidden_dim:.0f}x narrower than its 1024), "
-        f"{len(profile.seeds)} seeds (it: 3). With so few seeds a standard error is a rough guide"
+        f"{n} seeds (it: 3). With so few seeds a standard error is a rough guide"
         + (
             f": with {n} seeds a side, chance alone puts one method more than 2 combined standard errors ahead "
-            f"of an equal one {evaluation.chance_beyond(2.0, n, n):.0%} of the time each way, where a normal "
-            "distribution would say 2%."
-            if (n := len(profile.seeds)) >= 2
+            f"of an equal one {alike:.0%} of the time each way where the two vary alike across seeds (Student's "
+            f"t), up to {bound:.0%} where they do not (Welch's bound), against 2% for a normal distribution."
+            if n >= 2
             else "; one seed has none."
         )
     )
@@ -384,7 +385,7 @@ def table_a1(data: FigureInputs, folder: Path) -> list[Path]:
     )
     norm = evaluation.normalised_finals(final_returns(data.curves), paper)
     agg = evaluation.aggregates_by_domain(norm, data.methods, data.profile.bootstrap_reps)
-    claims = evaluation.verdict_12_tasks(t, agg, paper, _scale_note(data.profile))
+    claims = evaluation.verdict_12_tasks(t, norm, agg, paper, _scale_note(data.profile))
     return [
         *_write_tables(t[shown], folder, data.figure_id, caption, "tab:twelve-tasks"),
         write_table(t, _out(folder, data.figure_id, "_full.csv")),

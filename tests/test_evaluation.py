@@ -154,42 +154,46 @@ def test_figure_4_2_verdict_weighs_each_claim_of_the_thesis():
     assert "40x shorter" in text and "4x narrower" in text
 
 
+QUADRUPED = ("quadruped_jump", "quadruped_run", "quadruped_stand", "quadruped_walk")
+WALKER = ("walker_flip", "walker_run", "walker_stand", "walker_walk")
+
+
 @pytest.mark.parametrize(
-    "reversed_task, level_tasks, words",
+    "reversed_tasks, level_tasks, words",
     [
-        (
-            None,
+        (  # same ahead everywhere: the 12-task count and every mean agree; 4 of 4 tasks is chance 1 in 16
+            (),
             (),
             [
                 "- 12 tasks: the thesis has same above urlb_diayn on all 12 (by more than 2 s.e. on 10): **agrees**",
                 "- all tasks: same's expert-normalised mean above urlb_diayn's (the thesis: 0.76 against 0.42): **agrees**",
-                "- walker: the thesis has same above urlb_diayn on all 4 (by more than 2 s.e. on 4): **agrees**",
+                "- walker: the thesis has same above urlb_diayn on all 4 (by more than 2 s.e. on 4): **cannot tell** "
+                "(here above on 4 of 4: p = 0.062 for that many or more",
+                "- walker: same's expert-normalised mean above urlb_diayn's (the thesis: 0.85 against 0.58): **agrees**",
             ],
         ),
-        (
-            "quadruped_run",
+        (  # one task far the other way is no disagreement: 11 of 12 is still ahead beyond chance
+            ("quadruped_run",),
             (),
             [
-                "- 12 tasks: the thesis has same above urlb_diayn on all 12 (by more than 2 s.e. on 10): **disagrees**",
-                "- quadruped: the thesis has same above urlb_diayn on all 4 (by more than 2 s.e. on 2): **disagrees**",
-                "- walker: the thesis has same above urlb_diayn on all 4 (by more than 2 s.e. on 4): **agrees**",
+                "- 12 tasks: the thesis has same above urlb_diayn on all 12 (by more than 2 s.e. on 10): **agrees**",
                 "- quadruped_run: -",
+                "- quadruped: the thesis has same above urlb_diayn on all 4 (by more than 2 s.e. on 2): **cannot tell**",
             ],
         ),
-        (  # level on some tasks, far ahead on the others: ahead beyond chance, behind nowhere
-            None,
-            ("quadruped_stand", "quadruped_jump"),
+        (  # a whole domain the other way: its mean disagrees; the 12-task count (8 of 12) cannot tell
+            QUADRUPED,
+            (),
             [
-                "- 12 tasks: the thesis has same above urlb_diayn on all 12 (by more than 2 s.e. on 10): **agrees**",
-                "- quadruped: the thesis has same above urlb_diayn on all 4 (by more than 2 s.e. on 2): **agrees** "
-                "(here the mean is above on 2 of 4; above by more than 2 s.e. on 2 (p = ",
-                "- quadruped_stand: +0 (+0.0 s.e.): level",
-                "- quadruped: same's expert-normalised mean above urlb_diayn's (the thesis: 0.78 against 0.59): ",
+                "- quadruped: same's expert-normalised mean above urlb_diayn's (the thesis: 0.78 against 0.59): "
+                "**disagrees**",
+                "- 12 tasks: the thesis has same above urlb_diayn on all 12 (by more than 2 s.e. on 10): **cannot tell**",
+                "- walker: same's expert-normalised mean above urlb_diayn's (the thesis: 0.85 against 0.58): **agrees**",
             ],
         ),
         (  # level everywhere in a domain: nothing to tell there
-            None,
-            ("walker_stand", "walker_walk", "walker_run", "walker_flip"),
+            (),
+            WALKER,
             [
                 "- walker: the thesis has same above urlb_diayn on all 4 (by more than 2 s.e. on 4): **cannot tell**",
                 "- walker: same's expert-normalised mean above urlb_diayn's (the thesis: 0.85 against 0.58): "
@@ -198,49 +202,62 @@ def test_figure_4_2_verdict_weighs_each_claim_of_the_thesis():
         ),
     ],
 )
-def test_twelve_task_verdict_weighs_each_claim_of_the_thesis(reversed_task, level_tasks, words):
+def test_twelve_task_verdict_weighs_each_claim_of_the_thesis(reversed_tasks, level_tasks, words):
     paper = evaluation.paper_table()
     expert = paper.set_index("task")["expert"]
 
-    def value(t, m, s):  # same at 0.8 of the expert, urlb_diayn at 0.3 (0.9 and 0.2 on the reversed task)
+    def value(t, m, s):  # same at 0.8 of the expert, urlb_diayn at 0.3 (0.3 and 0.8 on a reversed task)
         share = {"same": 0.8, "urlb_diayn": 0.3, "ddpg": 0.2}[m]
-        if t == reversed_task and m != "ddpg":
+        if t in reversed_tasks and m != "ddpg":
             share = 1.1 - share
         if t in level_tasks and m == "same":
             share = 0.3
-        return expert[t] * (share + 0.01 * s)
+        return expert[t] * (share + {"same": 0.01, "urlb_diayn": 0.02, "ddpg": 0.0}[m] * s)  # pairs unalike
 
     finals = fake_finals(value)
     table = evaluation.table_a1(finals, list(experiments.TWELVE_TASK_METHODS), paper)
     norm = evaluation.normalised_finals(finals, paper)
     agg = evaluation.aggregates_by_domain(norm, list(experiments.TWELVE_TASK_METHODS), 200)
-    text = evaluation.verdict_12_tasks(table, agg, paper, "scale")
+    text = evaluation.verdict_12_tasks(table, norm, agg, paper, "scale")
     for w in words:
         assert w in text, (w, text)
 
 
-def test_chance_gaps_of_few_seeds_and_the_claims_they_allow():
+def test_chance_gaps_of_few_seeds_and_the_sign_flip_test():
     from scipy import stats
 
-    # many seeds: the simulated chance of a 2-s.e. gap is Student's t's (Welch, equal sizes: about 2n - 2 dof)
-    assert evaluation.chance_beyond(2.0, 30, 30) == pytest.approx(stats.t.sf(2.0, 58), abs=0.002)
-    # 2 seeds a side: the tails are far heavier, 9% each way, not the 2% a normal table gives
-    assert 0.085 < evaluation.chance_beyond(2.0, 2, 2) < 0.10 and evaluation.chance_beyond(-2.0, 2, 2) > 0.085
-    assert np.isnan(evaluation.chance_beyond(2.0, 1, 2))
-    assert evaluation.at_least(3, [0.2] * 7) == pytest.approx(stats.binom.sf(2, 7, 0.2))
-    # a gap next to the 2 s.e. line is printed to two decimals: +1.96 never reads as +2.0 beside a verdict of 2
-    assert (evaluation.in_se(1.96), evaluation.in_se(-2.04), evaluation.in_se(2.6)) == (
+    # a 2 s.e. gap at 2 seeds a side: Student's t with 2 dof where the two vary alike, Welch's bound (1 dof) at most
+    assert evaluation.chance_beyond(2.0, 2, 2) == pytest.approx((stats.t.sf(2, 2), stats.t.sf(2, 1)))
+    assert 0.09 < evaluation.chance_beyond(-2.0, 2, 2)[0] < 0.1 and np.isnan(evaluation.chance_beyond(2.0, 1, 2)[0])
+    # a gap next to the 2 s.e. line is printed to two decimals, truncated: it never reads as on the line
+    assert [evaluation.in_se(z) for z in (1.96, -2.04, 1.999, 2.6)] == [
         "+1.96 s.e.",
         "-2.04 s.e.",
+        "+1.99 s.e.",
         "+2.6 s.e.",
-    )
-    # the rule's level: with two methods equal on every task, a task-count claim comes out 'behind beyond
-    # chance' (disagrees) in about 5% of 12-task experiments or fewer, never most of them as one task 2 s.e.
-    # below did (68%)
+    ]
+    # the sign-flip test, exactly: 3 tasks, one pair each, all ahead: 1 pattern of 8 is that far
+    pairs = pd.DataFrame(dict(domain="x", task=["a", "b", "c"], seed=0, d=[1.0, 2.0, 3.0]))
+    assert evaluation.sign_flip_p(pairs, "mean") == (1 / 8, 1.0)
+    assert evaluation.sign_flip_p(pairs, "wins") == (1 / 8, 1.0)
+    assert evaluation.sign_flip_p(pairs.assign(d=[1.0, -2.0, 3.0]), "mean") == (3 / 8, 6 / 8)  # sums 6, 4, 2 of 8
+    # its level and its power, on 12 tasks x 2 seeds of differences with unlike spreads per task
     rng = np.random.default_rng(1)
-    a, b = rng.standard_normal((2000, 12, 2)), rng.standard_normal((2000, 12, 2))
-    se = np.hypot(a.std(axis=2, ddof=1), b.std(axis=2, ddof=1)) / np.sqrt(2)
-    z = (a.mean(axis=2) - b.mean(axis=2)) / se
-    told = [evaluation.beyond_chance(list(zs), [(2, 2)] * 12, -1)[1] < 0.05 for zs in z]
-    one_below = [(zs < -2).any() for zs in z]
-    assert np.mean(told) < 0.06 and np.mean(one_below) > 0.6
+    scale = np.repeat(rng.uniform(0.1, 3.0, 12), 2)
+    frame = pd.DataFrame(dict(domain="x", task=np.repeat(np.arange(12), 2), seed=np.tile([0, 1], 12)))
+
+    def told(shift: float) -> float:
+        return np.mean(
+            [
+                evaluation.sign_flip_p(frame.assign(d=scale * (rng.standard_normal(24) + shift)), "mean", draws=2000)[0]
+                < 0.05
+                for _ in range(200)
+            ]
+        )
+
+    assert told(0.0) < 0.09 and told(1.0) > 0.8
+    # pairs from one seed's snapshot: a seed only one method has is no pair
+    norm = pd.DataFrame(
+        dict(domain="x", task="a", method=["same", "same", "urlb_diayn"], seed=[0, 1, 0], normalised=[0.5, 0.6, 0.2])
+    )
+    assert evaluation.paired_differences(norm, "same", "urlb_diayn")[["seed", "d"]].values.tolist() == [[0, 0.3]]
