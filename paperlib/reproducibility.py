@@ -159,6 +159,7 @@ def report(
     commits: dict,
     machines: dict,
     expected: dict | None = None,
+    same_runs: list[str] | None = None,
 ) -> str:
     """The comparison in words: counts, then each run (a difference that a known change of its method explains
     says so: `expected`, method -> KnownChange), then what a difference at frame 0 means."""
@@ -182,6 +183,12 @@ def report(
         f"**{n_same} of {len(comparison)} runs identical** at every eval frame.",
         "",
     ]
+    if tuned := [r for r in same_runs or [] if r.startswith("finetune ")]:
+        lines += [
+            f"{len(tuned)} of these are the same runs on both sides (the same provenance row: not re-made), so "
+            f"their comparison says nothing: {'; '.join(tuned)}.",
+            "",
+        ]
     for _, r in comparison.iterrows():
         run = f"{r['task']} {r['method']} seed {int(r['seed'])}"
         if r["state"] == "identical":
@@ -200,6 +207,7 @@ def report(
                 + (
                     f"; expected since {change.commit}: {change.what}; {change.checked}"
                     if (change := expected.get(r["method"]))
+                    and r["first_frame"] == 0  # an evaluation change shows at 0
                     else ""
                 )
             )
@@ -225,19 +233,32 @@ def report(
     return "\n".join(lines) + "\n"
 
 
-def _changed_between(change: str, published: pd.DataFrame | None, rebuilt: pd.DataFrame | None, revision: str) -> bool:
-    """Whether the published runs were made before `change` and the re-made ones after it, by the commits
-    their provenance names (without a provenance: the revision published at, and this checkout). A commit
-    this repository does not know counts as before."""
+def _changed_between(
+    change: KnownChange, published: pd.DataFrame | None, rebuilt: pd.DataFrame | None, revision: str
+) -> bool:
+    """Whether the change's method's published runs were made before `change` and its re-made ones after it,
+    by the commits their provenance rows name (without any: the revision published at, and this checkout).
+    A commit this repository does not know counts as before."""
 
     def commits(provenance, otherwise: str) -> set[str]:
-        if provenance is None or "commit" not in provenance.columns:
+        if provenance is None or not {"commit", "run"} <= set(provenance.columns):
             return {otherwise}
-        return {str(c).removesuffix("+dirty") for c in provenance["commit"].dropna()}
+        mine = provenance[provenance["run"].astype(str).str.contains(f" {change.method} ", regex=False)]
+        found = {str(c).removesuffix("+dirty") for c in mine["commit"].dropna()}
+        return found or {otherwise}
 
-    return not any(_has(change, c) for c in commits(published, revision)) and all(
-        _has(change, c) for c in commits(rebuilt, "HEAD")
+    return not any(_has(change.commit, c) for c in commits(published, revision)) and all(
+        _has(change.commit, c) for c in commits(rebuilt, "HEAD")
     )
+
+
+def _same_runs(published: pd.DataFrame | None, rebuilt: pd.DataFrame | None) -> list[str]:
+    """The runs whose provenance row is the same on both sides: not re-made, so comparing them says nothing."""
+    if published is None or rebuilt is None or "run" not in published.columns or "run" not in rebuilt.columns:
+        return []
+    columns = [c for c in published.columns if c in rebuilt.columns]
+    mine = {r["run"]: tuple(r) for _, r in rebuilt[columns].astype(str).iterrows()}
+    return [r["run"] for _, r in published[columns].astype(str).iterrows() if mine.get(r["run"]) == tuple(r)]
 
 
 def _has(change: str, commit: str) -> bool:
@@ -272,19 +293,20 @@ def reproducibility(figure_id: str, profile: Profile, build: Path, revision: str
         published=published_provenance[0] if published_provenance else None,
         rebuilt=read_exactly(provenance_file) if provenance_file.exists() else None,
     )
-    if both["published"] is not None and both["rebuilt"] is not None:
-        if both["published"].astype(str).equals(both["rebuilt"].astype(str)):
-            raise ValueError(
-                f"the curves published at {revision} (changed in {changed_in}) are this build's own, from the same "
-                f"runs: compare with the revision before they were published, e.g. "
-                f"AGAINST={changed_in.split()[0]}~1"
-            )
+    same_runs = _same_runs(*both.values())
+    if same_runs and len(same_runs) == len(both["rebuilt"]):
+        provenance_changed_in = published_provenance[1]
+        raise ValueError(
+            f"the curves published at {revision} are this build's own, from the same runs (their provenance "
+            f"last changed in {provenance_changed_in}): compare with the revision before they were published, "
+            f"e.g. AGAINST={provenance_changed_in.split()[0]}~1"
+        )
     commits = {side: _counted(t, "commit") for side, t in both.items()}
     machines = {side: _counted(t, "machine") for side, t in both.items()}
     comparison = compare_curves(published, read_exactly(rebuilt_file))
-    expected = {c.method: c for c in KNOWN_CHANGES if _changed_between(c.commit, *both.values(), revision)}
+    expected = {c.method: c for c in KNOWN_CHANGES if _changed_between(c, *both.values(), revision)}
     revision = _git("rev-parse", "--short", revision).strip()
-    text = report(figure_id, profile, revision, changed_in, comparison, commits, machines, expected)
+    text = report(figure_id, profile, revision, changed_in, comparison, commits, machines, expected, same_runs)
     return [
         write_text(text, figures / f"{figure_id}_reproducibility.md"),
         write_table(comparison, figures / f"{figure_id}_reproducibility.csv"),

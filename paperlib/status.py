@@ -74,7 +74,7 @@ def run_state(run, build, profile) -> dict:
 def condition(run: FinetuneRun, profile: Profile) -> str:
     """A fine-tuning's method, and its snapshot and budget where they are not the profile's protocol."""
     label = run.method
-    if run.snapshot_frame not in (0, profile.snapshot_frames[-1]):
+    if run.snapshot_frame not in (0, profile.pretrain_frames):  # the snapshot `FinetuneRun.of` loads
         label += f" from {run.snapshot_frame:,}"
     if run.budget != profile.finetune_frames:
         label += f" for {run.budget:,}"
@@ -149,6 +149,8 @@ def status(profile: Profile, build: str, jobs: int | None = None, figure_ids=Non
                 row.update(state="stale", why=f"{need.name} is {state}: make re-makes it, then this")
             elif target(need, build, profile).stat().st_mtime > target(run, build, profile).stat().st_mtime:
                 row.update(state="stale", why=f"{need.name} was made again since: make re-runs this")
+            if row["state"] == "stale":  # not a current result: no final return to show
+                row.pop("final", None)
     counts = {s: sum(r["state"] == s for r in rows) for s in ("done", "running", "interrupted", "stale", "missing")}
     jobs = jobs or os.cpu_count() or 1
     left = sum(

@@ -3,6 +3,7 @@
 import os
 import re
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -120,18 +121,44 @@ def test_the_first_differing_frame_and_column_of_each_run():
         dict(published="?", rebuilt="?"),
     )  # fmt: skip
     assert "expected since" not in text and "1 of the 1 runs that differ from frame 0 are of methods without a " in text
+    # the change explains a difference from frame 0 only: one that starts later is not put down to it
+    later = published.copy()
+    later.loc[
+        (later["method"] == "urlb_diayn") & (later["seed"] == 1) & (later["frame"] >= 1000), "episode_return"
+    ] += 1
+    text = reproducibility.report(
+        "figure-4.2", get_profile("medium"), "abc", "abc", compare_curves(published, later),
+        dict(published="?", rebuilt="?"), dict(published="?", rebuilt="?"), {"urlb_diayn": change},
+        ["finetune walker_run ddpg seed 0 (2000 frames)", "pretrain walker seed 0"],
+    )  # fmt: skip
+    line = next(x for x in text.splitlines() if x.startswith("- walker_run urlb_diayn seed 1"))
+    assert "differs from frame 1,000" in line and "expected since" not in line
+    # runs whose provenance is the same on both sides were not re-made, and the report names them
+    assert "1 of these are the same runs on both sides" in text and "finetune walker_run ddpg seed 0" in text
 
 
 def test_a_known_change_applies_between_runs_made_before_and_after_it():
-    have = lambda c: subprocess.run(["git", "cat-file", "-e", f"{c}^{{commit}}"], capture_output=True).returncode == 0  # noqa: E731
-    if not all(have(c) for c in ("7370cd5053", "961fd94", "ce9cc6d")):
+    root = Path(__file__).resolve().parents[1]
+    git = ["git", "-C", str(root), "cat-file", "-e"]
+    if any(
+        subprocess.run([*git, f"{c}^{{commit}}"], capture_output=True).returncode
+        for c in ("7370cd5053", "961fd94", "ce9cc6d")
+    ):
         pytest.skip("this checkout lacks the project's history")
-    made_at = lambda *commits: pd.DataFrame(dict(commit=list(commits)))  # noqa: E731
-    assert reproducibility._changed_between("ce9cc6d", made_at("7370cd5053"), made_at("961fd94"), "HEAD")
-    assert not reproducibility._changed_between("ce9cc6d", made_at("961fd94"), made_at("961fd94"), "HEAD")
-    assert not reproducibility._changed_between("ce9cc6d", made_at("7370cd5053"), made_at("7370cd5053"), "HEAD")
+    change = {c.method: c for c in reproducibility.KNOWN_CHANGES}["urlb_diayn"]
+
+    def made_at(*commits, method="urlb_diayn"):
+        runs = [f"finetune walker_run {method} seed {i} (100000 frames)" for i in range(len(commits))]
+        return pd.DataFrame(dict(run=runs, commit=list(commits)))
+
+    assert reproducibility._changed_between(change, made_at("7370cd5053"), made_at("961fd94"), "HEAD")
+    assert not reproducibility._changed_between(change, made_at("961fd94"), made_at("961fd94"), "HEAD")
+    assert not reproducibility._changed_between(change, made_at("7370cd5053"), made_at("7370cd5053"), "HEAD")
+    # only the change's method's runs count: another method's runs, carried over from an old commit, hide nothing
+    rebuilt = pd.concat([made_at("961fd94"), made_at("7370cd5053", method="same")])
+    assert reproducibility._changed_between(change, made_at("7370cd5053"), rebuilt, "HEAD")
     # a commit unknown here counts as before the change
-    assert reproducibility._changed_between("ce9cc6d", made_at("not recorded"), None, "HEAD")
+    assert reproducibility._changed_between(change, made_at("not recorded"), None, "HEAD")
 
 
 def test_make_reproducibility_compares_with_the_committed_curves_and_publish_carries_the_answer(tmp_path):
