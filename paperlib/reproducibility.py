@@ -263,10 +263,11 @@ def _same_runs(published: pd.DataFrame | None, rebuilt: pd.DataFrame | None) -> 
 
 def _has(change: str, commit: str) -> bool:
     """Whether `commit` contains `change` (False for a commit this repository does not know)."""
-    r = subprocess.run(
-        ["git", "-C", str(REPOSITORY), "merge-base", "--is-ancestor", change, commit], capture_output=True
-    )
-    return r.returncode == 0
+    try:
+        _git("merge-base", "--is-ancestor", change, commit)
+    except ValueError:  # not an ancestor, or an unknown commit
+        return False
+    return True
 
 
 def reproducibility(figure_id: str, profile: Profile, build: Path, revision: str = "HEAD") -> list[Path]:
