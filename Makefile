@@ -17,8 +17,10 @@ PY      := $(VENV)/bin/python
 VENV_STAMP := $(VENV)/.installed
 
 # One run per core by default (`make all` as typed uses the machine); -j N on the command line wins.
-# Only at the top level: a recursive make (publish's `make -q`) shares its parent's jobs.
-NPROC := $(shell nproc 2>/dev/null || echo 1)
+# Only at the top level: a recursive make (publish's `make -q`) shares its parent's jobs. The cores
+# this process may run on: nproc without OMP_NUM_THREADS/OMP_THREAD_LIMIT, which it would obey
+# instead (OMP_NUM_THREADS=1 is common in a shell set up for one-thread runs).
+NPROC := $(shell env -u OMP_NUM_THREADS -u OMP_THREAD_LIMIT nproc 2>/dev/null || echo 1)
 ifeq ($(MAKELEVEL),0)
 ifeq ($(filter -j%,$(MAKEFLAGS)),)
 MAKEFLAGS += -j$(NPROC)

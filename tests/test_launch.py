@@ -211,10 +211,11 @@ def test_make_lab_starts_for_root_too():
     assert ("--allow-root" in line) == (os.geteuid() == 0), line
 
 
-def test_make_runs_one_run_per_core_unless_told(tmp_path):
+def test_make_runs_one_run_per_core_unless_told(tmp_path, monkeypatch):
     mk = tmp_path / "probe.mk"
     mk.write_text("include Makefile\nprobe:\n\t@echo 'flags: $(MAKEFLAGS)'\n")
-    cores = len(os.sched_getaffinity(0))  # what nproc counts: the cores this process may run on
+    cores = len(os.sched_getaffinity(0))  # the cores this process may run on
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")  # a shell set up for one-thread runs; plain nproc would say 1
     out, _ = _make("-f", str(mk), "probe", "PROFILE=tiny", f"BUILD={tmp_path}").communicate(timeout=120)
     assert f"-j{cores}" in out, out
     out, _ = _make("-f", str(mk), "-j1", "probe", "PROFILE=tiny", f"BUILD={tmp_path}").communicate(timeout=120)

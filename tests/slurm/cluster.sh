@@ -114,7 +114,7 @@ stop() {
 write_conf() {
   local node cpus mem_total mem ctld_port slurmd_port
   node=$(hostname -s)
-  cpus=$(nproc)
+  cpus=$(env -u OMP_NUM_THREADS -u OMP_THREAD_LIMIT nproc)
   mem_total=$(free -m | awk '/^Mem:/ {print $2}')
   mem=$(( mem_total - (mem_total / 10 > 1024 ? mem_total / 10 : 1024) ))  # leave 10% (>= 1 GiB) to the OS
   ctld_port=${SLURMCTLD_PORT:-$(free_port)}
@@ -217,7 +217,7 @@ start() {
     fi
     sleep 0.5
   done
-  log "cluster up in $DIR: node $(hostname -s) idle, $(nproc) CPUs; export SLURM_CONF=$CONF"
+  log "cluster up in $DIR: node $(hostname -s) idle, $(env -u OMP_NUM_THREADS -u OMP_THREAD_LIMIT nproc) CPUs; export SLURM_CONF=$CONF"
 }
 
 fail() {

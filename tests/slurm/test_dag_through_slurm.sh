@@ -141,4 +141,4 @@ echo "ok: stopped at its checkpoint at frame 1000 (make exit $rc), then continue
 
 status=0
 step "PASS"
-echo "wall time, tiny DAG (${GOALS[*]}), make -j $JOBS, $n runs: slurm ${t_slurm}s, local ${t_local}s ($(nproc) CPUs)"
+echo "wall time, tiny DAG (${GOALS[*]}), make -j $JOBS, $n runs: slurm ${t_slurm}s, local ${t_local}s ($(env -u OMP_NUM_THREADS -u OMP_THREAD_LIMIT nproc) CPUs)"
