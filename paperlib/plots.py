@@ -139,7 +139,7 @@ def _scale_note(profile: Profile) -> str:
         f"Scale against the thesis: pretraining {profile.pretrain_frames:,} frames "
         f"({paper_pretrain / profile.pretrain_frames:.0f}x shorter than its 2M), networks of width "
         f"{profile.agent.hidden_dim} ({paper_hidden / profile.agent.hidden_dim:.0f}x narrower than its 1024), "
-        f"{n} seeds (it: 3). With so few seeds a standard error is a rough guide"
+        f"{n} seed{'s' if n != 1 else ''} (it: 3). With so few seeds a standard error is a rough guide"
         + (
             f": with {n} seeds a side, chance alone puts one method more than 2 combined standard errors ahead "
             f"of an equal one {alike:.0%} of the time each way where the two vary alike across seeds (Student's "
@@ -150,11 +150,22 @@ def _scale_note(profile: Profile) -> str:
     )
 
 
+def _mean_seeds(r) -> str:
+    """'414 ± 62 (n=2)' for a stats row; '500 (one seed)' says its count already."""
+    return mean_pm(r["mean"], r["se"]) + ("" if int(r["seeds"]) < 2 else f" (n={int(r['seeds'])})")
+
+
+def _signed(x: float) -> str:
+    """'+12', '-3'; a gap that rounds to nothing reads '+0', never '-0'."""
+    text = f"{x:+.0f}"
+    return "+0" if text == "-0" else text
+
+
 def _finals_line(stats: pd.DataFrame) -> str:
     """The final returns of `final_stats`, best first."""
     return (
         f"**Final return at {int(stats['frame'].max()):,} fine-tuning frames** (mean ± s.e. over seeds), best first: "
-        + "; ".join(f"{m} {mean_pm(r['mean'], r['se'])} (n={int(r['seeds'])})" for m, r in stats.iterrows())
+        + "; ".join(f"{m} {_mean_seeds(r)}" for m, r in stats.iterrows())
         + "."
     )
 
@@ -270,8 +281,9 @@ def verdict_pretraining(stats: pd.DataFrame, profile: Profile) -> str:
         "",
     ]
     for (method, snap), r in stats.set_index(["method", "snapshot_frame"]).iterrows():
-        lines.append(f"- {method}, {snap:,} pretraining frames: {mean_pm(r['mean'], r['se'])} (n={int(r['seeds'])})")
+        lines.append(f"- {method}, {snap:,} pretraining frames: {_mean_seeds(r)}")
     lines.append("")
+    by_chance = []  # per labelled comparison: (Student's t, Welch's bound) chance of a label with no true gap
     for method in [m for m in METHODS if m in set(stats["method"]) and m != "ddpg"]:
         s = stats[stats["method"] == method].set_index("snapshot_frame").sort_index()
         if len(s) < 2:
@@ -279,6 +291,7 @@ def verdict_pretraining(stats: pd.DataFrame, profile: Profile) -> str:
         lo, hi = s.index[0], s.index[-1]
         diff = s.loc[hi, "mean"] - s.loc[lo, "mean"]
         z = evaluation.combined_z(s.loc[hi, "mean"], s.loc[hi, "se"], s.loc[lo, "mean"], s.loc[lo, "se"])
+        by_chance.append(evaluation.chance_beyond(2.0, s.loc[hi, "seeds"], s.loc[lo, "seeds"]))
         word = (
             "cannot tell (no s.e. to weigh it by)"
             if np.isnan(z)
@@ -290,7 +303,7 @@ def verdict_pretraining(stats: pd.DataFrame, profile: Profile) -> str:
         )
         thesis = paper.get(f"{method}_mean")
         lines.append(
-            f"- {method}, {lo:,} → {hi:,} pretraining frames: {diff:+.0f}"
+            f"- {method}, {lo:,} → {hi:,} pretraining frames: {_signed(diff)}"
             + ("" if np.isnan(z) else f" ({evaluation.in_se(z)})")
             + f": {word}"
             + (f"; the thesis has {thesis:.0f} ± {paper[f'{method}_se']:.0f} after 2,000,000." if thesis else ".")
@@ -299,13 +312,24 @@ def verdict_pretraining(stats: pd.DataFrame, profile: Profile) -> str:
         scratch = stats[stats["method"] == "ddpg"].iloc[0]
         for (method, snap), r in stats[stats["method"] != "ddpg"].set_index(["method", "snapshot_frame"]).iterrows():
             z = evaluation.combined_z(r["mean"], r["se"], scratch["mean"], scratch["se"])
+            by_chance.append(evaluation.chance_beyond(2.0, r["seeds"], scratch["seeds"]))
             where = "cannot tell (no s.e.)" if np.isnan(z) else _where_word(z)
             lines.append(
                 f"- {method} from {snap:,} pretraining frames against DDPG from scratch: "
-                f"{r['mean'] - scratch['mean']:+.0f}"
+                f"{_signed(r['mean'] - scratch['mean'])}"
                 + ("" if np.isnan(z) else f" ({evaluation.in_se(z)})")
                 + f": {where}"
             )
+    weighed = [c for c in by_chance if not np.isnan(c[0])]
+    if weighed:  # several labels at once: how many would chance alone give?
+        alike, bound = (2 * sum(c[i] for c in weighed) for i in (0, 1))  # two-sided: either label
+        lines += [
+            "",
+            f"Each label above is one comparison at 2 combined s.e. With no true difference anywhere, chance "
+            f"alone would label about {alike:.1f} of these {len(weighed)} comparisons (Student's t; up to "
+            f"{bound:.1f} by Welch's bound), so one label alone is weak evidence; labels that agree across "
+            f"methods and snapshots are stronger.",
+        ]
     lines += [
         "",
         "A return that grows with pretraining here makes the thesis's longer pretraining (2M frames) a plausible "

@@ -127,7 +127,8 @@ def test_one_seed_has_no_standard_error_and_weighs_no_claim():
     stats = plots.final_stats(curves)
     assert np.isnan(stats.loc["same", "se"])
     text = plots.verdict_4_2(stats, get_profile("small"))
-    assert "same 500 (one seed) (n=1)" in text and "- same > urlb_diayn: **cannot tell**" in text, text
+    assert "same 500 (one seed);" in text and "(n=1)" not in text, text
+    assert "- same > urlb_diayn: **cannot tell**" in text, text
     t = evaluation.table_a1(fake_finals(lambda t, m, s: 100.0).query("seed == 0"), ["same"], evaluation.paper_table())
     assert (t["ours_same"] == "100").all()
 
@@ -261,3 +262,38 @@ def test_chance_gaps_of_few_seeds_and_the_sign_flip_test():
         dict(domain="x", task="a", method=["same", "same", "urlb_diayn"], seed=[0, 1, 0], normalised=[0.5, 0.6, 0.2])
     )
     assert evaluation.paired_differences(norm, "same", "urlb_diayn")[["seed", "d"]].values.tolist() == [[0, 0.3]]
+
+
+def test_pretraining_length_verdict_labels_each_comparison_and_counts_what_chance_would_label():
+    from paperlib import plots
+
+    def runs(method, snap, values):
+        return [
+            dict(task="walker_run", method=method, snapshot_frame=snap, seed=s, frame=100_000, episode_return=v)
+            for s, v in enumerate(values)
+        ]
+
+    curves = pd.DataFrame(
+        runs("ddpg", 0, [140.0, 160.0])
+        + runs("same", 100_000, [190.0, 210.0])  # 200 ± 10
+        + runs("same", 300_000, [390.0, 410.0])  # 400 ± 10: grows, far past 2 s.e.
+        + runs("urlb_diayn", 100_000, [150.0, 250.0])  # 200 ± 50
+        + runs("urlb_diayn", 300_000, [160.0, 260.0])  # 210 ± 50: within 2 s.e.
+    )
+    text = plots.verdict_pretraining(plots.pretraining_length_stats(curves), get_profile("medium"))
+    assert "- same, 100,000 pretraining frames: 200 ± 10 (n=2)" in text, text
+    assert "- same, 100,000 → 300,000 pretraining frames: +200 (+14.1 s.e.): **grows**" in text, text
+    assert "- urlb_diayn, 100,000 → 300,000 pretraining frames: +10 (+0.1 s.e.): **cannot tell**" in text, text
+    assert "- same from 300,000 pretraining frames against DDPG from scratch: +250 (+17.7 s.e.): **ahead**" in text
+    assert "- urlb_diayn from 100,000 pretraining frames against DDPG from scratch: +50 (+1.0 s.e.): **cannot" in text
+    # six comparisons of 2 seeds against 2: 2 x 9.2% each (t, 2 dof), up to 2 x 14.8% (t, 1 dof)
+    assert "chance alone would label about 1.1 of these 6 comparisons (Student's t; up to 1.8 by Welch" in text, text
+    assert "2 seeds (it: 3)" in text
+
+    # one seed a side: no s.e., no label, nothing for chance to count; a gap that rounds to nothing is +0
+    one = curves[curves["seed"] == 0].copy()
+    one.loc[one["method"] == "urlb_diayn", "episode_return"] = [150.2, 149.9]
+    text = plots.verdict_pretraining(plots.pretraining_length_stats(one), get_profile("medium"))
+    assert "- same, 100,000 pretraining frames: 190 (one seed)\n" in text, text
+    assert "pretraining frames: +0: cannot tell (no s.e. to weigh it by)" in text and "-0" not in text, text
+    assert "chance alone would label" not in text
