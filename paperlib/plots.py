@@ -117,6 +117,26 @@ def _claim(a: str, b: str, stats: pd.DataFrame, z_needed: float = 2.0) -> str:
     return f"- {a} > {b}: **{word}** ({phrase})"
 
 
+def _chance_line(seed_counts) -> list[str]:
+    """How many of these comparisons chance alone would put past 2 combined s.e., with no true difference
+    anywhere: each word is one such gap, and a verdict of many words has some by chance (seed counts a, b)."""
+    chances = [c for c in (evaluation.chance_beyond(2.0, a, b) for a, b in seed_counts) if not np.isnan(c[0])]
+    if not chances:
+        return []
+    alike, bound = (2 * sum(c[i] for c in chances) for i in (0, 1))  # either way: ahead or behind
+    return [
+        "",
+        f"Each of the {len(chances)} comparisons just above is weighed at 2 combined s.e. With no true "
+        f"difference anywhere, chance alone would put about {alike:.1f} of these {len(chances)} comparisons past "
+        f"that line (Student's t; up to {bound:.1f} by Welch's bound): one word alone is weak evidence; words "
+        f"that agree across comparisons are stronger.",
+    ]
+
+
+def _seed_counts(pairs, stats: pd.DataFrame) -> list[tuple[int, int]]:
+    return [(stats.loc[a, "seeds"], stats.loc[b, "seeds"]) for a, b in pairs if a in stats.index and b in stats.index]
+
+
 def final_stats(curves: pd.DataFrame) -> pd.DataFrame:
     """Per method: mean, s.e. and seeds of the return at the last evaluated frame."""
     finals = final_returns(curves)
@@ -204,6 +224,7 @@ def verdict_4_2(stats: pd.DataFrame, profile: Profile) -> str:
         ("diayn_ctrl", "ddpg"),
     ]
     lines += [_claim(a, b, stats) for a, b in claims]
+    lines += _chance_line(_seed_counts(claims, stats))
     return "\n".join(lines + ["", _scale_note(profile)]) + "\n"
 
 
@@ -219,16 +240,15 @@ def verdict_4_3(stats: pd.DataFrame, profile: Profile) -> str:
         f"{frame / 2_000_000:.1%} of the thesis's length, so whether the controllers overtake later cannot be "
         f"seen here; what can be seen is the early phase, where the thesis has the mixes ahead:",
     ]
-    lines += [
-        _claim(a, b, stats)
-        for a, b in [
-            ("same", "scratch_ctrl"),
-            ("same", "diayn_ctrl"),
-            ("simple", "scratch_ctrl"),
-            ("simple", "diayn_ctrl"),
-            ("diayn_ctrl", "scratch_ctrl"),
-        ]
+    claims = [
+        ("same", "scratch_ctrl"),
+        ("same", "diayn_ctrl"),
+        ("simple", "scratch_ctrl"),
+        ("simple", "diayn_ctrl"),
+        ("diayn_ctrl", "scratch_ctrl"),
     ]
+    lines += [_claim(a, b, stats) for a, b in claims]
+    lines += _chance_line(_seed_counts(claims, stats))
     return "\n".join(lines + ["", _scale_note(profile)]) + "\n"
 
 
@@ -283,7 +303,7 @@ def verdict_pretraining(stats: pd.DataFrame, profile: Profile) -> str:
     for (method, snap), r in stats.set_index(["method", "snapshot_frame"]).iterrows():
         lines.append(f"- {method}, {snap:,} pretraining frames: {_mean_seeds(r)}")
     lines.append("")
-    by_chance = []  # per labelled comparison: (Student's t, Welch's bound) chance of a label with no true gap
+    seed_counts = []  # of each comparison given a word
     for method in [m for m in METHODS if m in set(stats["method"]) and m != "ddpg"]:
         s = stats[stats["method"] == method].set_index("snapshot_frame").sort_index()
         if len(s) < 2:
@@ -291,7 +311,7 @@ def verdict_pretraining(stats: pd.DataFrame, profile: Profile) -> str:
         lo, hi = s.index[0], s.index[-1]
         diff = s.loc[hi, "mean"] - s.loc[lo, "mean"]
         z = evaluation.combined_z(s.loc[hi, "mean"], s.loc[hi, "se"], s.loc[lo, "mean"], s.loc[lo, "se"])
-        by_chance.append(evaluation.chance_beyond(2.0, s.loc[hi, "seeds"], s.loc[lo, "seeds"]))
+        seed_counts.append((s.loc[hi, "seeds"], s.loc[lo, "seeds"]))
         word = (
             "cannot tell (no s.e. to weigh it by)"
             if np.isnan(z)
@@ -312,7 +332,7 @@ def verdict_pretraining(stats: pd.DataFrame, profile: Profile) -> str:
         scratch = stats[stats["method"] == "ddpg"].iloc[0]
         for (method, snap), r in stats[stats["method"] != "ddpg"].set_index(["method", "snapshot_frame"]).iterrows():
             z = evaluation.combined_z(r["mean"], r["se"], scratch["mean"], scratch["se"])
-            by_chance.append(evaluation.chance_beyond(2.0, r["seeds"], scratch["seeds"]))
+            seed_counts.append((r["seeds"], scratch["seeds"]))
             where = "cannot tell (no s.e.)" if np.isnan(z) else _where_word(z)
             lines.append(
                 f"- {method} from {snap:,} pretraining frames against DDPG from scratch: "
@@ -320,16 +340,7 @@ def verdict_pretraining(stats: pd.DataFrame, profile: Profile) -> str:
                 + ("" if np.isnan(z) else f" ({evaluation.in_se(z)})")
                 + f": {where}"
             )
-    weighed = [c for c in by_chance if not np.isnan(c[0])]
-    if weighed:  # several labels at once: how many would chance alone give?
-        alike, bound = (2 * sum(c[i] for c in weighed) for i in (0, 1))  # two-sided: either label
-        lines += [
-            "",
-            f"Each label above is one comparison at 2 combined s.e. With no true difference anywhere, chance "
-            f"alone would label about {alike:.1f} of these {len(weighed)} comparisons (Student's t; up to "
-            f"{bound:.1f} by Welch's bound), so one label alone is weak evidence; labels that agree across "
-            f"methods and snapshots are stronger.",
-        ]
+    lines += _chance_line(seed_counts)
     lines += [
         "",
         "A return that grows with pretraining here makes the thesis's longer pretraining (2M frames) a plausible "

@@ -153,6 +153,8 @@ def test_figure_4_2_verdict_weighs_each_claim_of_the_thesis():
     assert "- same > scratch_ctrl: not run" in text
     assert "urlb_diayn is below DDPG from scratch" in text
     assert "40x shorter" in text and "4x narrower" in text
+    # five claims run, 2 seeds a side: chance alone gives a word to 2 x 9.2% of them (t), 2 x 14.8% (Welch)
+    assert "chance alone would put about 0.9 of these 5 comparisons past that line (Student's t; up to 1.5" in text
 
 
 QUADRUPED = ("quadruped_jump", "quadruped_run", "quadruped_stand", "quadruped_walk")
@@ -287,7 +289,7 @@ def test_pretraining_length_verdict_labels_each_comparison_and_counts_what_chanc
     assert "- same from 300,000 pretraining frames against DDPG from scratch: +250 (+17.7 s.e.): **ahead**" in text
     assert "- urlb_diayn from 100,000 pretraining frames against DDPG from scratch: +50 (+1.0 s.e.): **cannot" in text
     # six comparisons of 2 seeds against 2: 2 x 9.2% each (t, 2 dof), up to 2 x 14.8% (t, 1 dof)
-    assert "chance alone would label about 1.1 of these 6 comparisons (Student's t; up to 1.8 by Welch" in text, text
+    assert "chance alone would put about 1.1 of these 6 comparisons past that line (Student's t; up to 1.8" in text
     assert "2 seeds (it: 3)" in text
 
     # one seed a side: no s.e., no label, nothing for chance to count; a gap that rounds to nothing is +0
@@ -296,4 +298,4 @@ def test_pretraining_length_verdict_labels_each_comparison_and_counts_what_chanc
     text = plots.verdict_pretraining(plots.pretraining_length_stats(one), get_profile("medium"))
     assert "- same, 100,000 pretraining frames: 190 (one seed)\n" in text, text
     assert "pretraining frames: +0: cannot tell (no s.e. to weigh it by)" in text and "-0" not in text, text
-    assert "chance alone would label" not in text
+    assert "chance alone would put" not in text
