@@ -179,7 +179,7 @@ PROFILES["medium"] = dataclasses.replace(
     checkpoint_every_seconds=600,
     resources=Resources(cpus=1, mem_gb=6, frames_per_second=150),
     description="laptop: URLB's fine-tuning protocol (100k frames after 300k pretraining) with the small networks: "
-    "walker's figure 4.2 in about 1.5 hours, the 12 tasks in about 9-12 hours of 2 cores",
+    "walker's figure 4.2 in about 1.5 hours, the 12 tasks in about 9-12 hours of 2 fast cores (22 measured on slower ones)",
 )
 PROFILES = {k: PROFILES[k] for k in ("tiny", "small", "medium", "paper")}  # the order the errors list them
 
