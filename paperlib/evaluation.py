@@ -141,6 +141,14 @@ def chance_beyond(z: float, n_a: int, n_b: int) -> tuple[float, float]:
     return float(stats.t.sf(abs(z), n_a + n_b - 2)), float(stats.t.sf(abs(z), min(n_a, n_b) - 1))
 
 
+def expected_beyond(seed_counts, z: float = 2.0) -> tuple[int, float, float]:
+    """Of comparisons with these seed counts (n_a, n_b), how many have an s.e. (2 seeds or more a side), and
+    how many of those chance alone would put past z combined s.e. either way with no true difference
+    anywhere: (count, Student's t, Welch's bound). An expected count: it holds however the gaps correlate."""
+    chances = [c for c in (chance_beyond(z, a, b) for a, b in seed_counts) if not np.isnan(c[0])]
+    return len(chances), 2 * sum(c[0] for c in chances), 2 * sum(c[1] for c in chances)
+
+
 def paired_differences(norm: pd.DataFrame, a: str, b: str) -> pd.DataFrame:
     """`a`'s expert-normalised final return minus `b`'s, per task and seed: the two runs of one seed fine-tune
     from one pretraining snapshot, so they are a pair. Seeds that only one method has are left out."""
@@ -235,6 +243,7 @@ def verdict_12_tasks(
     n_above, n_below, n = int(count.get("above", 0)), int(count.get("below", 0)), len(per)
     seeds = min(min(s) for s in per["seeds"])
     alike, bound = chance_beyond(2.0, seeds, seeds)
+    weighed, by_t, by_welch = expected_beyond(per["seeds"])
     lines = [
         f"**{a} against {b}, task by task** (final return, difference in combined standard errors over "
         f"seeds; above or below: more than 2 s.e."
@@ -255,6 +264,12 @@ def verdict_12_tasks(
         f"Over {n} tasks: {a} above {b} on {n_above}, level on {int(count.get('level', 0))}, below on "
         f"{n_below}"
         + (f", without an s.e. (one seed) on {int(count['no s.e.'])}" if count.get("no s.e.", 0) else "")
+        + (
+            f"; with no true difference on any task, chance alone would put about {by_t:.1f} of these "
+            f"{weighed} above or below (up to {by_welch:.1f} by Welch's bound)"
+            if weighed
+            else ""
+        )
         + ".",
         "",
     ]

@@ -120,14 +120,13 @@ def _claim(a: str, b: str, stats: pd.DataFrame, z_needed: float = 2.0) -> str:
 def _chance_line(seed_counts) -> list[str]:
     """How many of these comparisons chance alone would put past 2 combined s.e., with no true difference
     anywhere: each word is one such gap, and a verdict of many words has some by chance (seed counts a, b)."""
-    chances = [c for c in (evaluation.chance_beyond(2.0, a, b) for a, b in seed_counts) if not np.isnan(c[0])]
-    if not chances:
+    n, alike, bound = evaluation.expected_beyond(seed_counts)
+    if not n:
         return []
-    alike, bound = (2 * sum(c[i] for c in chances) for i in (0, 1))  # either way: ahead or behind
     return [
         "",
-        f"Each of the {len(chances)} comparisons just above is weighed at 2 combined s.e. With no true "
-        f"difference anywhere, chance alone would put about {alike:.1f} of these {len(chances)} comparisons past "
+        f"Each of the {n} comparisons just above is weighed at 2 combined s.e. With no true "
+        f"difference anywhere, chance alone would put about {alike:.1f} of these {n} comparisons past "
         f"that line (Student's t; up to {bound:.1f} by Welch's bound): one word alone is weak evidence; words "
         f"that agree across comparisons are stronger.",
     ]

@@ -170,6 +170,8 @@ WALKER = ("walker_flip", "walker_run", "walker_stand", "walker_walk")
             [
                 "- 12 tasks: the thesis has same above urlb_diayn on all 12 (by more than 2 s.e. on 10): **agrees**",
                 "- all tasks: same's expert-normalised mean above urlb_diayn's (the thesis: 0.76 against 0.42): **agrees**",
+                "; with no true difference on any task, chance alone would put about 2.2 of these 12 above or below "
+                "(up to 3.5 by Welch's bound).",
                 "- walker: the thesis has same above urlb_diayn on all 4 (by more than 2 s.e. on 4): **cannot tell** "
                 "(here above on 4 of 4: p = 0.062 for that many or more",
                 "- walker: same's expert-normalised mean above urlb_diayn's (the thesis: 0.85 against 0.58): **agrees**",
@@ -232,6 +234,10 @@ def test_chance_gaps_of_few_seeds_and_the_sign_flip_test():
     # a 2 s.e. gap at 2 seeds a side: Student's t with 2 dof where the two vary alike, Welch's bound (1 dof) at most
     assert evaluation.chance_beyond(2.0, 2, 2) == pytest.approx((stats.t.sf(2, 2), stats.t.sf(2, 1)))
     assert 0.09 < evaluation.chance_beyond(-2.0, 2, 2)[0] < 0.1 and np.isnan(evaluation.chance_beyond(2.0, 1, 2)[0])
+    # how many of several comparisons chance puts past 2 s.e. either way: one-seed sides have no s.e. and no count
+    n, by_t, by_welch = evaluation.expected_beyond([(2, 2), (1, 3), (3, 2)])
+    assert n == 2 and by_t == pytest.approx(2 * (stats.t.sf(2, 2) + stats.t.sf(2, 3)))
+    assert by_welch == pytest.approx(4 * stats.t.sf(2, 1))
     # a gap next to the 2 s.e. line is printed to two decimals, truncated: it never reads as on the line
     assert [evaluation.in_se(z) for z in (1.96, -2.04, 1.999, 2.6)] == [
         "+1.96 s.e.",
