@@ -105,7 +105,7 @@ def _compare(a: str, b: str, stats: pd.DataFrame) -> tuple[float, float, str]:
     mb, sb = stats.loc[b, "mean"], stats.loc[b, "se"]
     z = evaluation.combined_z(ma, sa, mb, sb)
     spread = "no s.e. to weigh it by" if np.isnan(z) else evaluation.in_se(z)
-    return ma - mb, z, f"{a} {mean_pm(ma, sa)} vs {b} {mean_pm(mb, sb)}: {ma - mb:+.0f}, {spread}"
+    return ma - mb, z, f"{a} {mean_pm(ma, sa)} vs {b} {mean_pm(mb, sb)}: {_signed(ma - mb)}, {spread}"
 
 
 def _claim(a: str, b: str, stats: pd.DataFrame, z_needed: float = 2.0) -> str:
