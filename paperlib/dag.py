@@ -31,7 +31,7 @@ VARIABLES = {
 }
 TOOLS = {
     "all": "every figure and table of the profile",
-    "status": "the profile's runs: done / running / interrupted / stale (and why) / missing, the time left, finals so far",
+    "status": "runs: done / running / interrupted / stale (and why) / missing, time left, finals so far, runs done per figure",
     "adopt": "FROM=<commit>: carry finished runs over a code change checked not to alter results",
     "report": "one HTML page with every figure and table of the profile and its provenance",
     "reproducibility": "FIGURE's re-made eval curves against the published ones: identical, or where they part",

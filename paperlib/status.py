@@ -136,6 +136,29 @@ def expected_fps(row: dict, rows: list[dict], profile) -> float:
     return _median(rows, row, "fps", profile.resources.frames_per_second)
 
 
+def seconds_left(these: list[dict], rows: list[dict], profile: Profile) -> float:
+    """The run time `these` runs still need, one after another: each run's frames to go at its expected
+    frames per second (from all of `rows`), plus the notebook's own overhead."""
+    return sum(
+        (r["frames"] - (r.get("frame") or 0)) / expected_fps(r, rows, profile) + _median(rows, r, "overhead_s", 0.0)
+        for r in these
+        if r["state"] != "done"
+    )
+
+
+def by_figure(profile: Profile, rows: list[dict], figure_ids=None, jobs: int | None = None) -> list[dict]:
+    """For each figure (or those named): how many of the runs it needs are done, and the time its runs alone
+    still need at `jobs` at a time; a figure with every run done can be drawn (and published) already."""
+    by_name = {r["run"]: r for r in rows}
+    jobs = jobs or os.cpu_count() or 1
+    out = []
+    for figure_id in figure_ids or list(experiments.FIGURES):
+        mine = [by_name[r.name] for r in experiments.all_runs(profile, [figure_id])]
+        done = sum(r["state"] == "done" for r in mine)
+        out.append(dict(figure=figure_id, done=done, runs=len(mine), left_s=seconds_left(mine, rows, profile) / jobs))
+    return out
+
+
 def status(profile: Profile, build: str, jobs: int | None = None, figure_ids=None) -> tuple[list[dict], str]:
     """Every run of the profile (or of the figures named) with its state, and a one-paragraph summary with
     the estimated time left."""
@@ -153,11 +176,7 @@ def status(profile: Profile, build: str, jobs: int | None = None, figure_ids=Non
                 row.pop("final", None)
     counts = {s: sum(r["state"] == s for r in rows) for s in ("done", "running", "interrupted", "stale", "missing")}
     jobs = jobs or os.cpu_count() or 1
-    left = sum(
-        (r["frames"] - (r.get("frame") or 0)) / expected_fps(r, rows, profile) + _median(rows, r, "overhead_s", 0.0)
-        for r in rows
-        if r["state"] != "done"
-    )
+    left = seconds_left(rows, rows, profile)
     measured = any(r.get("fps") for r in rows)
     which = f" ({', '.join(figure_ids)})" if figure_ids else ""
     summary = (
@@ -212,6 +231,21 @@ def main(argv=None) -> None:
             extra = f"  ({r['why']})"
         print(f"{r['state']:<12} {r['run']}{extra}")
     print(summary)
+    figures = by_figure(profile, rows, args.figures or None, args.jobs)
+    width = max(len(f["figure"]) for f in figures)
+    print("\nBy figure, the runs it needs (each drawn once all are done):")
+    for f in figures:
+        draws = f"make {f['figure']} PROFILE={profile.name} draws it"
+        if not f["runs"]:
+            line = f"no runs: {draws}"
+        elif f["done"] < f["runs"]:
+            jobs = args.jobs or os.cpu_count() or 1
+            line = (
+                f"{f['done']} of {f['runs']} done; about {_duration(f['left_s'])} of its runs left at {jobs} at a time"
+            )
+        else:
+            line = f"{f['done']} of {f['runs']} done: {draws}"
+        print(f"  {f['figure']:<{width}}  {line}")
     finals = interim_finals(rows)
     if not finals.empty:
         print(

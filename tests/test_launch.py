@@ -161,6 +161,30 @@ def test_status_shows_the_final_returns_of_the_fine_tunings_done_and_only_those(
     assert status.interim_finals(status.status(p, str(tmp_path))[0]).loc["walker_run"].to_dict() == {"ddpg": "8 (1)"}
 
 
+def test_status_counts_each_figures_runs_done_and_says_which_can_be_drawn(tmp_path, capsys):
+    p = get_profile("tiny")
+    drawable = experiments.all_runs(p, ["figure-4.3"])
+    for run in drawable:  # every run figure 4.3 needs, done with the current code (pretrainings first)
+        run.folder(tmp_path, p).mkdir(parents=True, exist_ok=True)
+        paths.made_with_file(run.folder(tmp_path, p)).write_text(json.dumps(run.fingerprint(p)))
+        runs.target(run, tmp_path, p).write_text("{}")
+    rows, _ = status.status(p, str(tmp_path), jobs=2)
+    figures = {f["figure"]: f for f in status.by_figure(p, rows, jobs=2)}
+    assert figures["figure-4.3"] == dict(figure="figure-4.3", done=len(drawable), runs=len(drawable), left_s=0.0)
+    # figure 4.2 shares some of those runs (walker's pretraining, ddpg, same) and needs more
+    of_4_2 = {r.name for r in experiments.all_runs(p, ["figure-4.2"])}
+    shared = of_4_2 & {r.name for r in drawable}
+    assert 0 < figures["figure-4.2"]["done"] == len(shared) < figures["figure-4.2"]["runs"] == len(of_4_2)
+    to_go = [r for r in rows if r["run"] in of_4_2]
+    left = status.seconds_left(to_go, rows, p)
+    assert left > 0 and figures["figure-4.2"]["left_s"] == pytest.approx(left / 2)
+    status.main(["--profile", "tiny", "--build", str(tmp_path), "--jobs", "2"])
+    out = capsys.readouterr().out
+    assert f"figure-4.3          {len(drawable)} of {len(drawable)} done: make figure-4.3 PROFILE=tiny draws it" in out
+    assert f"figure-4.2          {len(shared)} of {len(of_4_2)} done; about " in out
+    assert "of its runs left at 2 at a time" in out and "table-3.1           no runs: make table-3.1" in out
+
+
 def test_status_says_why_a_run_is_stale_and_the_way_on(tmp_path):
     p = get_profile("tiny")
     run = next(r for r in experiments.all_runs(p) if isinstance(r, runs.FinetuneRun))
