@@ -11,7 +11,7 @@ from pathlib import Path
 import pandas as pd
 
 from . import fingerprint, launch, paths, plots
-from .config import Profile, get_profile
+from .config import Profile
 from .envs import TASKS
 from .methods import METHODS
 from .results import read_eval_curves, write_json
@@ -247,9 +247,8 @@ def _refuse_unfinished(tuned, curves: pd.DataFrame, build, profile: Profile) -> 
         )
 
 
-def figure_inputs(figure_id: str, profile: str | Profile, build: str | Path = "build") -> plots.FigureInputs:
+def figure_inputs(figure_id: str, profile: Profile, build: str | Path = "build") -> plots.FigureInputs:
     """The figure's record and its runs' results (a missing result is an error naming its file)."""
-    profile = get_profile(profile) if isinstance(profile, str) else profile
     fig = get_figure(figure_id)
     runs = fig.runs(profile)
     tuned = [r for r in runs if isinstance(r, FinetuneRun)]
@@ -268,7 +267,7 @@ def figure_inputs(figure_id: str, profile: str | Profile, build: str | Path = "b
     )
 
 
-def make_figure(figure_id: str, profile: str | Profile, build: str | Path = "build") -> list[Path]:
+def make_figure(figure_id: str, profile: Profile, build: str | Path = "build") -> list[Path]:
     """Draw `figure_id` for `profile` from its runs' results; returns the files written."""
     build = build_folder(build)
     data, fig = figure_inputs(figure_id, profile, build), get_figure(figure_id)

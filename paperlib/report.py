@@ -9,14 +9,13 @@ from pathlib import Path
 import pandas as pd
 
 from . import evaluation, experiments, paths
-from .config import Profile, get_profile
+from .config import Profile
 from .fingerprint import REPOSITORY
 from .runs import build_folder
 
 
-def provenance(profile: str | Profile, build) -> pd.DataFrame:
+def provenance(profile: Profile, build) -> pd.DataFrame:
     """One row per run of the profile: what made it and how it went (see experiments.provenance_of)."""
-    profile = get_profile(profile) if isinstance(profile, str) else profile
     return experiments.provenance_of(experiments.all_runs(profile), build, profile)
 
 
@@ -48,11 +47,10 @@ def _files_to_show(fig, profile: Profile, build) -> list[Path]:
     return files
 
 
-def show(profile: str | Profile, build) -> None:
+def show(profile: Profile, build) -> None:
     """Display the whole report in the notebook (nbconvert turns it into the page)."""
     from IPython.display import HTML, Image, Markdown, display
 
-    profile = get_profile(profile) if isinstance(profile, str) else profile
     build = build_folder(build)
     prov = provenance(profile, build)
     done = prov[prov["state"] == "done"]

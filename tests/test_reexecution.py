@@ -138,13 +138,13 @@ def test_a_figure_drawn_in_a_notebook_is_make_s_to_redraw_and_refused_while_make
     tgt = fig.target(tmp_path, get_profile("tiny"))
     tgt.parent.mkdir(parents=True)
     tgt.write_text("{}")
-    assert experiments.make_figure("table-3.1", "tiny", tmp_path) and not tgt.exists()
+    assert experiments.make_figure("table-3.1", get_profile("tiny"), tmp_path) and not tgt.exists()
     tgt.write_text("{}")
     with launch.locked(tgt):
         with pytest.raises(RuntimeError, match=r"table-3.1: .* is being written by pid \d+"):
-            experiments.make_figure("table-3.1", "tiny", tmp_path)
+            experiments.make_figure("table-3.1", get_profile("tiny"), tmp_path)
         monkeypatch.setenv(launch.HELD, str(tgt))  # make's own figures notebook
-        experiments.make_figure("table-3.1", "tiny", tmp_path)
+        experiments.make_figure("table-3.1", get_profile("tiny"), tmp_path)
     assert tgt.exists()
 
 
