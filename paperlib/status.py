@@ -231,7 +231,8 @@ def main(argv=None) -> None:
             extra = f"  ({r['why']})"
         print(f"{r['state']:<12} {r['run']}{extra}")
     print(summary)
-    figures = by_figure(profile, rows, args.figures or None, args.jobs)
+    jobs = args.jobs or os.cpu_count() or 1
+    figures = by_figure(profile, rows, args.figures or None, jobs)
     width = max(len(f["figure"]) for f in figures)
     print("\nBy figure, the runs it needs (each drawn once all are done):")
     for f in figures:
@@ -239,7 +240,6 @@ def main(argv=None) -> None:
         if not f["runs"]:
             line = f"no runs: {draws}"
         elif f["done"] < f["runs"]:
-            jobs = args.jobs or os.cpu_count() or 1
             line = (
                 f"{f['done']} of {f['runs']} done; about {_duration(f['left_s'])} of its runs left at {jobs} at a time"
             )
