@@ -87,15 +87,15 @@ $(DAG_MK): $(VENV_STAMP) $(wildcard paperlib/*.py) $(wildcard notebooks/*.ipynb)
 	@$(PY) -m paperlib.dag --profile $(PROFILE) --build $(BUILD) > $@.tmp && mv $@.tmp $@
 
 NO_DAG_GOALS := lock clean help status report venv test unit lab bench bench-learning test-slurm test-browser \
-  soak-kernels soak-round lint adopt reproducibility
+  soak-kernels soak-round lint adopt import reproducibility
 
 # A build folder inside another git checkout holds that checkout's runs: this checkout's DAG would rewrite
 # their fingerprint files, and make there would then re-run every one. Refused before anything is written.
-ifneq ($(filter-out $(filter-out adopt clean,$(NO_DAG_GOALS)),$(or $(MAKECMDGOALS),all)),)
+ifneq ($(filter-out $(filter-out adopt import clean,$(NO_DAG_GOALS)),$(or $(MAKECMDGOALS),all)),)
 BUILD_CHECKOUT := $(shell git -C $(BUILD) rev-parse --show-toplevel 2>/dev/null)
 ifneq ($(BUILD_CHECKOUT),)
 ifneq ($(BUILD_CHECKOUT),$(shell git rev-parse --show-toplevel 2>/dev/null))
-$(error BUILD=$(BUILD) lies in another git checkout, $(BUILD_CHECKOUT), whose runs it holds: this checkout's DAG would make them all out of date there. Run make in $(BUILD_CHECKOUT); or copy them here, cp -a $(BUILD)/$(PROFILE) build/, and carry them over with make adopt FROM=<their commit>)
+$(error BUILD=$(BUILD) lies in another git checkout, $(BUILD_CHECKOUT), whose runs it holds: this checkout's DAG would make them all out of date there. Run make in $(BUILD_CHECKOUT); or copy the ones current here with make import FROM=$(BUILD) (and those of other code with cp -a $(BUILD)/$(PROFILE) build/, then make adopt FROM=<their commit>))
 endif
 endif
 endif
@@ -231,6 +231,13 @@ clean:
 adopt: $(VENV_STAMP)
 	@if [ -z "$(FROM)" ]; then echo "error: say which commit made the runs: make adopt PROFILE=... FROM=<commit>" >&2; exit 2; fi
 	@$(PY) -m paperlib.adopt --profile $(PROFILE) --build $(BUILD) --from $(FROM)
+
+# The runs done in another build folder (a clone's long run: FROM=../clone/build) that are current here, copied
+# in without checkpoints (paperlib/transfer.py): made with this code and settings, from the same pretraining.
+.PHONY: import
+import: $(VENV_STAMP)
+	@if [ -z "$(FROM)" ]; then echo "error: say which build folder holds the runs: make import PROFILE=... FROM=<build folder>" >&2; exit 2; fi
+	@$(PY) -m paperlib.transfer --profile $(PROFILE) --build $(BUILD) --from $(FROM) $(if $(FIGURES),--figures $(FIGURES))
 
 # Each run of the profile (or of FIGURES="table-A.1 figure-4.4 ..."): done / running (its latest frame) / interrupted (a checkpoint, no lock) / stale / missing.
 .PHONY: status

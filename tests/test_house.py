@@ -179,7 +179,7 @@ def test_a_build_folder_inside_another_checkout_is_refused_before_anything_is_wr
         subprocess.run(["git", "init", "-q", str(r)], check=True)
     _fake_finished_build(other)  # that checkout's runs, in its build folder
     before = {p: p.stat().st_mtime_ns for p in (other / "build").rglob("*")}
-    for goal in ("-n", "all"), ("figure-4.2",), ("clean",), ("adopt", "FROM=HEAD"):
+    for goal in ("-n", "all"), ("figure-4.2",), ("clean",), ("adopt", "FROM=HEAD"), ("import", f"FROM={tmp_path}"):
         r = _make(repo, *goal, f"BUILD={other / 'build'}")
         assert r.returncode != 0, goal
         assert f"lies in another git checkout, {other}" in r.stderr and f"Run make in {other}" in r.stderr, goal
