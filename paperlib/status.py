@@ -136,6 +136,12 @@ def expected_fps(row: dict, rows: list[dict], profile) -> float:
     return _median(rows, row, "fps", profile.resources.frames_per_second)
 
 
+def unmeasured_domains(rows: list[dict]) -> list[str]:
+    """The domains with runs to go and none done: their time left is guessed from other domains' speed."""
+    measured = {r["domain"] for r in rows if r["state"] == "done" and r.get("fps")}
+    return sorted({r["domain"] for r in rows if r["state"] != "done"} - measured)
+
+
 def seconds_left(these: list[dict], rows: list[dict], profile: Profile) -> float:
     """The run time `these` runs still need, one after another: each run's frames to go at its expected
     frames per second (from all of `rows`), plus the notebook's own overhead."""
@@ -178,13 +184,22 @@ def status(profile: Profile, build: str, jobs: int | None = None, figure_ids=Non
     jobs = jobs or os.cpu_count() or 1
     left = seconds_left(rows, rows, profile)
     measured = any(r.get("fps") for r in rows)
+    unmeasured = unmeasured_domains(rows) if measured else []
     which = f" ({', '.join(figure_ids)})" if figure_ids else ""
     summary = (
         f"{profile.name}{which}: {len(rows)} runs: "
         + ", ".join(f"{n} {s}" for s, n in counts.items() if n)
         + (
             f". About {_duration(left / jobs)} left at {jobs} runs at a time, from the frames per second of the "
-            f"runs done" + ("" if measured else " (none yet: the profile's estimate)") + "."
+            f"runs done"
+            + ("" if measured else " (none yet: the profile's estimate)")
+            + (
+                f"; nothing is done yet in {' and '.join(unmeasured)}: "
+                f"{'its' if len(unmeasured) == 1 else 'their'} time is guessed from other domains' speed"
+                if unmeasured
+                else ""
+            )
+            + "."
             if left
             else "."
         )

@@ -87,6 +87,9 @@ def test_status_tells_done_running_interrupted_and_missing(tmp_path):
     assert by_name[interrupted.name]["state"] == "interrupted" and by_name[interrupted.name]["frame"] == 500
     assert sum(r["state"] == "missing" for r in rows) == len(rows) - 3
     assert "1 done, 1 running, 1 interrupted" in summary and "left at 2 runs at a time" in summary
+    assert summary.endswith(
+        "; nothing is done yet in jaco and quadruped: their time is guessed from other domains' speed."
+    )
     # done, but on a pretraining that is missing, then on one made again since: stale, and why
     tuned = next(r for r in experiments.all_runs(p) if isinstance(r, runs.FinetuneRun) and r.needs())
     (pre,) = tuned.needs()
