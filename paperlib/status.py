@@ -136,10 +136,15 @@ def expected_fps(row: dict, rows: list[dict], profile) -> float:
     return _median(rows, row, "fps", profile.resources.frames_per_second)
 
 
-def unmeasured_domains(rows: list[dict]) -> list[str]:
-    """The domains with runs to go and none done: their time left is guessed from other domains' speed."""
-    measured = {r["domain"] for r in rows if r["state"] == "done" and r.get("fps")}
-    return sorted({r["domain"] for r in rows if r["state"] != "done"} - measured)
+KIND_NAMES = {"PretrainRun": "pretraining", "FinetuneRun": "fine-tunings", "ContrastiveRun": "contrastive runs"}
+
+
+def unmeasured(rows: list[dict]) -> list[str]:
+    """The kinds of run to go in a domain with no speed measured there ('jaco fine-tunings'): their time is
+    a guess from other domains' runs (a jaco env step costs more than a walker one), or the profile's."""
+    measured = {(r["kind"], r["domain"]) for r in rows if r.get("fps") is not None}
+    to_go = {(r["kind"], r["domain"]) for r in rows if r["state"] != "done"} - measured
+    return [f"{domain} {KIND_NAMES.get(kind, kind)}" for kind, domain in sorted(to_go, key=lambda k: (k[1], k[0]))]
 
 
 def seconds_left(these: list[dict], rows: list[dict], profile: Profile) -> float:
@@ -184,7 +189,7 @@ def status(profile: Profile, build: str, jobs: int | None = None, figure_ids=Non
     jobs = jobs or os.cpu_count() or 1
     left = seconds_left(rows, rows, profile)
     measured = any(r.get("fps") for r in rows)
-    unmeasured = unmeasured_domains(rows) if measured else []
+    guessed = unmeasured(rows) if measured else []
     which = f" ({', '.join(figure_ids)})" if figure_ids else ""
     summary = (
         f"{profile.name}{which}: {len(rows)} runs: "
@@ -193,12 +198,7 @@ def status(profile: Profile, build: str, jobs: int | None = None, figure_ids=Non
             f". About {_duration(left / jobs)} left at {jobs} runs at a time, from the frames per second of the "
             f"runs done"
             + ("" if measured else " (none yet: the profile's estimate)")
-            + (
-                f"; nothing is done yet in {' and '.join(unmeasured)}: "
-                f"{'its' if len(unmeasured) == 1 else 'their'} time is guessed from other domains' speed"
-                if unmeasured
-                else ""
-            )
+            + (f"; not measured yet, so guessed from other runs: {', '.join(guessed)}" if guessed else "")
             + "."
             if left
             else "."

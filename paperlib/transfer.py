@@ -10,43 +10,78 @@ import shutil
 import sys
 from pathlib import Path
 
-from . import experiments, launch, paths, status
+from . import experiments, launch, paths, runs, status
 from .config import Profile, get_profile
-from .runs import target
 
 # Not carried: a run's checkpoints (a done run has none; an interrupted one is not imported), its lock, a
-# notebook being executed, and its fingerprint file, which this checkout's DAG writes for itself.
-LEFT_BEHIND = ("checkpoints", ".*.lock", "*.tmp.ipynb", paths.fingerprint_file(".").name)
+# notebook or table being written (their temporary files), and its fingerprint file, which this checkout's
+# DAG writes for itself.
+LEFT_BEHIND = ("checkpoints", ".*.lock", "*.tmp.ipynb", ".*.tmp", paths.fingerprint_file(".").name)
 
 
-def _loaded_elsewhere(run, source: Path, build: Path, profile: Profile) -> str | None:
-    """What `run` (done in `source`) needs that `build` does not have as the run loaded it: the name of a
-    pretraining whose snapshot here is not the one whose digest the run's run.json records; else None."""
+class Left(Exception):
+    """A run not imported: why."""
+
+
+def _check_loaded_here(run, source: Path, build: Path, profile: Profile) -> None:
+    """Left unless what `run` (done in `source`) needs is done here, with the snapshot it loaded (by the digest
+    its run.json records)."""
     if not run.needs():
-        return None
+        return
     info = run.folder(source, profile) / "run.json"
     loaded = json.loads(info.read_text()).get("snapshot_sha256") if info.exists() else None
+    if not loaded:
+        raise Left("its run.json records no digest of the snapshot it loaded")
     for need in run.needs():
         snapshot = need.snapshot(build, profile, run.snapshot_frame)
-        if not (loaded and snapshot.exists() and hashlib.sha256(snapshot.read_bytes()).hexdigest() == loaded):
-            return need.name
-    return None
+        if not (runs.made(need, build, profile) and runs.target(need, build, profile).exists()):
+            raise Left(f"{need.name} is not done here")
+        if hashlib.sha256(snapshot.read_bytes()).hexdigest() != loaded:
+            raise Left(f"trained from a snapshot of {need.name} that is not the one here")
 
 
-def _replace(source: Path, folder: Path, tgt: Path) -> None:
-    """`folder`'s run replaced by `source`'s: what a stale or interrupted run left here removed (not the
-    fingerprint file or the lock), then the copy, its executed notebook last: a copy cut short is no done run."""
-    keep = {paths.fingerprint_file(folder).name, launch.lock_path(tgt).name}
-    folder.mkdir(parents=True, exist_ok=True)
-    for p in folder.iterdir():
-        if p.name in keep:
-            continue
-        shutil.rmtree(p) if p.is_dir() else p.unlink()
-    skip = shutil.ignore_patterns(*LEFT_BEHIND, tgt.name)
-    # copied, not dated as there: a run imported is newer than what it needs (pretrainings go first), and
-    # a run here made from an older pretraining that an import replaces shows as made before it, so stale
-    shutil.copytree(source, folder, ignore=skip, dirs_exist_ok=True, copy_function=shutil.copy)
-    shutil.copy(source / tgt.name, tgt)
+def _digest(run, profile: Profile) -> str:
+    return run.fingerprint(profile)["digest"]
+
+
+def _dependents(run, profile: Profile) -> list:
+    return [r for r in experiments.all_runs(profile) if any(n.name == run.name for n in r.needs())]
+
+
+def _stamp(run, build: Path, profile: Profile) -> tuple:
+    """What changes when the run is written again: its record's and executed notebook's size and date."""
+    files = (paths.made_with_file(run.folder(build, profile)), runs.target(run, build, profile))
+    return tuple((f.stat().st_size, f.stat().st_mtime_ns) if f.exists() else None for f in files)
+
+
+def _replace(run, source: Path, build: Path, profile: Profile) -> None:
+    """The run here replaced by `source`'s, under its lock here: what a stale or interrupted run left removed
+    (not its fingerprint file or lock), then the copy, its record and executed notebook last, so that a copy
+    cut short is no done run; Left if the run was made here meanwhile or changes in `source` during the copy."""
+    folder, tgt, there = run.folder(build, profile), runs.target(run, build, profile), run.folder(source, profile)
+    record = paths.made_with_file(folder)
+    with launch.locked(tgt):
+        if tgt.exists() and record.exists() and json.loads(record.read_text()).get("digest") == _digest(run, profile):
+            raise Left("made here meanwhile")
+        for d in _dependents(run, profile):
+            if launch.holder(runs.target(d, build, profile)):
+                raise Left(f"{d.name}, which loads its snapshot, is being written here")
+        before = _stamp(run, source, profile)
+        if launch.holder(runs.target(run, source, profile)):
+            raise Left("being written there again")
+        keep = {paths.fingerprint_file(folder).name, launch.lock_path(tgt).name}
+        for p in folder.iterdir():
+            if p.name not in keep:
+                shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
+        skip = shutil.ignore_patterns(*LEFT_BEHIND, record.name, tgt.name)
+        # copied, not dated as there: an imported run is newer than what it needs (pretrainings go first)
+        shutil.copytree(there, folder, ignore=skip, dirs_exist_ok=True, copy_function=shutil.copy)
+        shutil.copy(paths.made_with_file(there), record)
+        shutil.copy(runs.target(run, source, profile), tgt)
+        if _stamp(run, source, profile) != before or launch.holder(runs.target(run, source, profile)):
+            tgt.unlink()
+            record.unlink()
+            raise Left("written there again during the copy")
 
 
 def import_runs(profile: Profile, source: Path, build: Path, figure_ids=None) -> list[dict]:
@@ -58,30 +93,28 @@ def import_runs(profile: Profile, source: Path, build: Path, figure_ids=None) ->
     for run in sorted(experiments.all_runs(profile, figure_ids), key=lambda r: bool(r.needs())):
         src, dst = there[run.name], here[run.name]
         row = dict(run=run.name, action="left")
-        if src["state"] == "missing":
-            row.update(action="not made there")
-        elif src["state"] == "stale":
-            row["why"] = f"stale there: {src['why']}"
-        elif src["state"] != "done":
-            at = f" at frame {src['frame']:,}" if src.get("frame") is not None else ""
-            row["why"] = f"not finished there ({src['state']}{at})"
-        elif dst["state"] == "done":
-            row.update(action="here already")
-        elif dst["state"] == "running":
-            row["why"] = f"being written here ({dst['by']})"
-        else:
-            other = _loaded_elsewhere(run, source, build, profile)
-            if other:
-                row["why"] = f"trained from a snapshot of {other} that is not the one here"
+        try:
+            if src["state"] == "missing":
+                row.update(action="not made there")
+            elif src["state"] == "stale":
+                raise Left(f"stale there: {src['why']}")
+            elif src["state"] != "done":
+                at = f" at frame {src['frame']:,}" if src.get("frame") is not None else ""
+                raise Left(f"not finished there ({src['state']}{at})")
+            elif dst["state"] == "done":
+                row.update(action="here already")
+            elif dst["state"] == "running":
+                raise Left(f"being written here ({dst['by']})")
             else:
-                tgt = target(run, build, profile)
-                try:
-                    with launch.locked(tgt):
-                        _replace(run.folder(source, profile), run.folder(build, profile), tgt)
-                except launch.Busy as busy:
-                    row["why"] = f"being written here ({busy.who})"
-                else:
-                    row.update(action="imported")
+                _check_loaded_here(run, source, build, profile)
+                _replace(run, source, build, profile)
+                row.update(action="imported")
+        except Left as why:
+            row["why"] = str(why)
+        except launch.Busy as busy:
+            row["why"] = f"being written here ({busy.who})"
+        except (OSError, ValueError) as e:  # a file that went, could not be copied or read: this run only
+            row["why"] = f"copy failed: {e}"
         rows.append(row)
     return rows
 
@@ -96,7 +129,7 @@ def check_source(profile: Profile, source: Path, build: Path) -> None:
             found = sorted(p.name for p in source.iterdir() if p.is_dir())
             hint = f"; it holds {', '.join(found) or 'nothing'}"
         raise ValueError(f"FROM={source} has no {profile.name} runs (no folder {source / profile.name}){hint}")
-    if source.resolve() == build.resolve():
+    if (source / profile.name).resolve() == (build / profile.name).resolve():
         raise ValueError(f"FROM={source} is this build folder (BUILD={build}): nothing to import")
 
 

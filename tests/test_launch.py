@@ -88,7 +88,8 @@ def test_status_tells_done_running_interrupted_and_missing(tmp_path):
     assert sum(r["state"] == "missing" for r in rows) == len(rows) - 3
     assert "1 done, 1 running, 1 interrupted" in summary and "left at 2 runs at a time" in summary
     assert summary.endswith(
-        "; nothing is done yet in jaco and quadruped: their time is guessed from other domains' speed."
+        "; not measured yet, so guessed from other runs: jaco fine-tunings, jaco pretraining, "
+        "quadruped fine-tunings, quadruped pretraining, walker contrastive runs, walker pretraining."
     )
     # done, but on a pretraining that is missing, then on one made again since: stale, and why
     tuned = next(r for r in experiments.all_runs(p) if isinstance(r, runs.FinetuneRun) and r.needs())

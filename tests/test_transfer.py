@@ -4,6 +4,7 @@ import fcntl
 import hashlib
 import json
 import os
+import re
 
 import pytest
 
@@ -124,3 +125,39 @@ def test_import_names_a_source_that_is_no_build_folder_and_imports_nothing(tmp_p
     with pytest.raises(ValueError, match="is this build folder"):
         transfer.check_source(P, tmp_path / "clone" / "build", tmp_path / "clone" / "build")
     assert not (tmp_path / "b").exists()
+
+
+def test_import_checks_again_under_the_lock_and_undoes_a_copy_the_source_rewrote(tmp_path, monkeypatch):
+    there, here = tmp_path / "clone" / "build", tmp_path / "build"
+    for run in (PRE, SAME):
+        _made(run, there)
+    # made here between the look and the copy: kept
+    _made(DDPG, here)
+    with pytest.raises(transfer.Left, match="made here meanwhile"):
+        transfer._replace(DDPG, there, here, P)
+    # a pretraining is not replaced under a fine-tuning that loads it
+    SAME.folder(here, P).mkdir(parents=True)
+    with open(launch.lock_path(runs.target(SAME, here, P)), "a+") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        with pytest.raises(transfer.Left, match=f"{re.escape(SAME.name)}, which loads its snapshot, is being written"):
+            transfer._replace(PRE, there, here, P)
+    # a run written there again during the copy: its copy here is undone
+    copytree = transfer.shutil.copytree
+
+    def rewritten_there(*args, **kw):
+        copytree(*args, **kw)
+        runs.target(PRE, there, P).write_text('{"again": 1}')
+
+    monkeypatch.setattr(transfer.shutil, "copytree", rewritten_there)
+    row = {r["run"]: r for r in transfer.import_runs(P, there, here)}[PRE.name]
+    assert row == dict(run=PRE.name, action="left", why="written there again during the copy")
+    assert _states(here)[PRE.name] == "missing" and not paths.made_with_file(PRE.folder(here, P)).exists()
+    os.utime(runs.target(PRE, there, P), (0, 0))  # there, SAME is done from it again; here, PRE is not done
+    rows = {r["run"]: r for r in transfer.import_runs(P, there, here)}
+    assert rows[SAME.name]["why"] == f"{PRE.name} is not done here"
+    # a run being written there is not finished there
+    monkeypatch.undo()
+    with open(launch.lock_path(runs.target(PRE, there, P)), "a+") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        row = {r["run"]: r for r in transfer.import_runs(P, there, here)}[PRE.name]
+    assert row["action"] == "left" and row["why"].startswith("not finished there (running")
