@@ -131,8 +131,9 @@ def _median(rows: list[dict], like: dict, key: str, default: float) -> float:
 
 
 def expected_fps(row: dict, rows: list[dict], profile) -> float:
-    """A run's frames per second to come: as its kind's done runs in its domain (a jaco env steps 7x slower
-    than a walker one), else in any domain, else the profile's estimate."""
+    """A run's frames per second to come: as its kind's done runs in its domain (a jaco env step costs 7x a
+    walker one, a jaco run about 1.3x: benchmarks/env_step.py), else in any domain, else the profile's
+    estimate."""
     return _median(rows, row, "fps", profile.resources.frames_per_second)
 
 
@@ -141,7 +142,7 @@ KIND_NAMES = {"PretrainRun": "pretraining", "FinetuneRun": "fine-tunings", "Cont
 
 def unmeasured(rows: list[dict]) -> list[str]:
     """The kinds of run to go in a domain with no speed measured there ('jaco fine-tunings'): their time is
-    a guess from other domains' runs (a jaco env step costs more than a walker one), or the profile's."""
+    a guess from other domains' runs, or the profile's."""
     measured = {(r["kind"], r["domain"]) for r in rows if r.get("fps") is not None}
     to_go = {(r["kind"], r["domain"]) for r in rows if r["state"] != "done"} - measured
     return [f"{domain} {KIND_NAMES.get(kind, kind)}" for kind, domain in sorted(to_go, key=lambda k: (k[1], k[0]))]

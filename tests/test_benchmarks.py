@@ -11,6 +11,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import arithmetic  # noqa: E402
 import bench  # noqa: E402
+import env_step  # noqa: E402
 import learning  # noqa: E402
 import matmul_ceiling  # noqa: E402
 import matmul_peak  # noqa: E402
@@ -28,6 +29,8 @@ import update_throughput  # noqa: E402
         (learning.main, ["--seeds", "3"], "at least two distinct seeds"),
         (arithmetic.main, ["--profile", "huge"], "unknown profile 'huge'"),
         (arithmetic.main, ["--task", "walker_fly"], "unknown task 'walker_fly'"),
+        (env_step.main, ["--tasks", "walker_run", "walker_fly"], "unknown task 'walker_fly'; valid tasks: walker_"),
+        (env_step.main, ["--fps", "0"], "--fps above 0"),
     ],
 )
 def test_bad_arguments_are_refused_with_the_valid_choices(main, argv, says, capsys):
