@@ -108,8 +108,8 @@ def test_executed_notebooks_carry_their_plots_and_the_project_kernel(tiny_dag):
 
 def test_second_make_does_nothing(tiny_dag):
     build = tiny_dag.parent
-    r = make("-q", "figure-4.2", "PROFILE=tiny", f"BUILD={build}")
-    assert r.returncode == 0, "figure-4.2 should be up to date: " + r.stdout
+    r = make("-q", "all", "PROFILE=tiny", f"BUILD={build}")
+    assert r.returncode == 0, "every run and figure should be up to date: " + r.stdout
 
 
 def test_failed_run_leaves_no_target(tmp_path):

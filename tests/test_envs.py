@@ -52,7 +52,7 @@ def test_unknown_task_raises_listing_valid_names():
         envs.domain_of("walker_moonwalk")
     assert "walker_moonwalk" in str(err.value)
     assert all(t in str(err.value) for t in envs.TASKS)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="unknown task 'cheetah_run'; valid tasks: walker_"):
         envs.make_env("cheetah_run", 0)
 
 

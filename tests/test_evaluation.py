@@ -78,6 +78,15 @@ def test_rliable_aggregates_and_profile():
     assert got["IQM"] == pytest.approx(stats.trim_mean(b.ravel(), 0.25)) and got["IQM"] != pytest.approx(b.mean())
     assert got["mean"] == pytest.approx(b.mean())
     assert got["optimality gap"] == pytest.approx(np.mean(1 - np.minimum(b, 1)))  # gap to the expert, capped
+    # the intervals: around each value, collapsed where every score is alike, and drawn from a seeded bootstrap
+    assert ((agg["ci_low"] <= agg["value"] + 1e-12) & (agg["value"] <= agg["ci_high"] + 1e-12)).all()
+    a_ci = agg[agg["method"] == "a"]
+    assert a_ci["ci_low"].to_numpy() == pytest.approx([0.5] * 3) and a_ci["ci_high"].to_numpy() == pytest.approx(
+        [0.5] * 3
+    )
+    b_ci = agg[agg["method"] == "b"]
+    assert (b_ci["ci_low"] < b_ci["ci_high"]).all()
+    assert evaluation.aggregates(scores, reps=20).equals(agg)
     prof, _ = evaluation.performance_profile(scores, np.array([0.25, 0.75]), reps=20)
     assert prof["a"].tolist() == [1.0, 0.0]
     assert prof["b"].tolist() == pytest.approx([(b > 0.25).mean(), (b > 0.75).mean()])

@@ -3,6 +3,7 @@ once, and a stop to make's process group reaches a running run, which checkpoint
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -12,7 +13,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from paperlib import runs
+from paperlib import launch, runs
 from paperlib.config import get_profile
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -106,6 +107,23 @@ def test_a_stop_to_make_checkpoints_the_running_run_and_the_same_make_continues_
     make = subprocess.Popen(
         cmd, cwd=ROOT, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True
     )  # its own process group, as a terminal gives it
+    # while it makes the pretraining first, a second make of that run is refused and leaves it alone
+    pre = runs.PretrainRun("walker", 0)
+    deadline = time.monotonic() + 120
+    while launch.holder(runs.target(pre, tmp_path, p)) is None:
+        assert make.poll() is None and time.monotonic() < deadline, "the first make never took the pretraining's lock"
+        time.sleep(0.2)
+    second = subprocess.run(
+        ["make", "--no-print-directory", "pretrain-walker", "PROFILE=tiny", f"BUILD={tmp_path}"],
+        cwd=ROOT,
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    said = second.stdout + second.stderr
+    assert second.returncode != 0 and "pretrain walker seed 0" in said and "is being written by pid" in said, said
+    assert "left alone" in said and launch.holder(runs.target(pre, tmp_path, p)) is not None
     deadline = time.monotonic() + 300
     while not (log.exists() and f"/{p.long_finetune_frames}" in log.read_text(errors="replace")):
         assert make.poll() is None and time.monotonic() < deadline, "the fine-tuning run never started training"
@@ -114,6 +132,8 @@ def test_a_stop_to_make_checkpoints_the_running_run_and_the_same_make_continues_
     out, _ = make.communicate(timeout=300)
     assert make.returncode != 0 and not tgt.exists()
     assert f"{run.name}: stopped by SIGTERM" in out and "checkpoint at frame 1000" in out, out
+    assert re.search(r"\[\d+/\d+\] pretrain walker seed 0: started \(log: ", out), out  # one line as it starts,
+    assert re.search(r"\] pretrain walker seed 0: \d+ (m \d+ )?s, \d+ fps\n", out), out  # one as it ends
     assert sorted(p.name for p in (run.folder(tmp_path, p) / "checkpoints").glob("ckpt_*.pt")) == ["ckpt_000001000.pt"]
 
     again = subprocess.run(cmd, cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300)

@@ -5,7 +5,6 @@ import json
 import os
 import re
 import subprocess
-import time
 from pathlib import Path
 
 import pytest
@@ -27,26 +26,6 @@ def _make(*args, **kw):
         text=True,
         **kw,
     )
-
-
-@pytest.mark.dag  # a pretraining notebook through make
-def test_two_makes_never_write_the_same_run(tmp_path):
-    p = get_profile("tiny")
-    run = runs.PretrainRun("walker", 0)
-    first = _make("pretrain-walker", "PROFILE=tiny", f"BUILD={tmp_path}")
-    deadline = time.monotonic() + 120
-    while launch.holder(runs.target(run, tmp_path, p)) is None:
-        assert first.poll() is None and time.monotonic() < deadline, "the first make never took the run's lock"
-        time.sleep(0.2)
-    second = _make("pretrain-walker", "PROFILE=tiny", f"BUILD={tmp_path}")
-    out2, _ = second.communicate(timeout=120)
-    assert second.returncode != 0
-    assert "pretrain walker seed 0" in out2 and "is being written by pid" in out2 and "left alone" in out2
-    assert launch.holder(runs.target(run, tmp_path, p)) is not None, "the running one is untouched"
-    out1, _ = first.communicate(timeout=600)
-    assert first.returncode == 0, out1
-    assert "[2/51] pretrain walker seed 0: started" in out1 and "fps" in out1.splitlines()[-1]
-    assert runs.target(run, tmp_path, p).exists() and launch.holder(runs.target(run, tmp_path, p)) is None
 
 
 def test_status_tells_done_running_interrupted_and_missing(tmp_path):
@@ -80,9 +59,10 @@ def test_status_tells_done_running_interrupted_and_missing(tmp_path):
     assert by_name[running.name]["state"] == "running" and by_name[running.name]["frame"] == 600
     # a log older than the lock is an earlier make's (a notebook writing the run keeps none): its checkpoint
     os.utime(log, (0, 0))
-    (f / "checkpoints").mkdir()
-    (f / "checkpoints" / "ckpt_000000300.pt").write_bytes(b"")
-    assert status.latest_frame(f, runs.target(running, tmp_path, p)) == 300
+    running_folder = running.folder(tmp_path, p)
+    (running_folder / "checkpoints").mkdir()
+    (running_folder / "checkpoints" / "ckpt_000000300.pt").write_bytes(b"")
+    assert status.latest_frame(running_folder, runs.target(running, tmp_path, p)) == 300
     assert "pid 4242" in by_name[running.name]["by"]
     assert by_name[interrupted.name]["state"] == "interrupted" and by_name[interrupted.name]["frame"] == 500
     assert sum(r["state"] == "missing" for r in rows) == len(rows) - 3

@@ -4,6 +4,7 @@ build folder is the checkout's."""
 
 import json
 import os
+import shutil
 import sys
 
 import pandas as pd
@@ -19,11 +20,18 @@ def _trained_again(*args, **kwargs):
     raise AssertionError("trained again")
 
 
+@pytest.fixture(scope="module")
+def pretrained_build(tmp_path_factory):
+    """One tiny walker pretraining, made once for the module (each test gets a copy of its build folder)."""
+    build = tmp_path_factory.mktemp("pretrained")
+    return build, runs.PretrainRun("walker", 0).execute("tiny", build, progress=False)
+
+
 @pytest.fixture
-def made_pretraining(tmp_path):
-    run = runs.PretrainRun("walker", 0)
-    metrics = run.execute("tiny", tmp_path, progress=False)
-    return run, metrics
+def made_pretraining(tmp_path, pretrained_build):
+    build, metrics = pretrained_build
+    shutil.copytree(build, tmp_path, dirs_exist_ok=True)  # dates kept: the made-before checks read them
+    return runs.PretrainRun("walker", 0), metrics.copy()
 
 
 def test_a_made_run_is_read_back_and_one_trained_again_is_make_s_to_redo(
@@ -87,8 +95,12 @@ def test_a_fine_tuning_whose_pretraining_is_not_made_is_refused_or_pretrains_fir
     with pytest.raises(RuntimeError, match=r"first pretrain walker seed 0, .*`make pretrain-walker PROFILE=tiny`"):
         ft.execute("tiny", tmp_path, progress=False)
     assert tgt.exists(), "a refused run lost make's target"
-    monkeypatch.setattr(training, "pretrain", lambda *a, **k: _trained_again())
-    with pytest.raises(AssertionError, match="trained again"):  # the stale pretraining is made again first
+
+    def pretrained(*a, **k):
+        raise AssertionError("pretrained")
+
+    monkeypatch.setattr(training, "pretrain", pretrained)
+    with pytest.raises(AssertionError, match="pretrained"):  # the stale pretraining is made again first
         ft.execute("tiny", tmp_path, progress=False, pretrain_if_missing=True)
 
 

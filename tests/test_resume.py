@@ -129,7 +129,7 @@ training.finetune("walker_run", "same", 0, p, sys.argv[1], snapshot=sys.argv[2],
 """
 
 
-def test_a_fine_tuning_is_not_resumed_from_another_snapshot_than_it_was_trained_from(tmp_path, walker_snapshot):
+def test_a_fine_tuning_is_not_resumed_from_another_snapshot_than_it_was_trained_from(tmp_path, walker_snapshot, capsys):
     import dataclasses
 
     from paperlib.config import get_profile
@@ -155,6 +155,9 @@ def test_a_fine_tuning_is_not_resumed_from_another_snapshot_than_it_was_trained_
     with pytest.raises(RuntimeError, match="trained from another pretraining snapshot .* left as it is"):
         training.finetune("walker_run", "same", 0, p, out, snapshot=snapshot, frames=4000, progress=False)
     assert list((out / "checkpoints").glob("ckpt_*.pt"))
-    snapshot.write_bytes(original)  # the one it was trained from: it resumes
+    snapshot.write_bytes(original)  # the one it was trained from: it resumes, not starts again
+    capsys.readouterr()
     training.finetune("walker_run", "same", 0, p, out, snapshot=snapshot, frames=4000, progress=False)
-    assert (out / "eval.csv").exists()
+    assert f"resuming from {out / 'checkpoints'}" in capsys.readouterr().out
+    curve = pd.read_csv(out / "eval.csv")
+    assert list(curve["frame"]) == list(range(0, 4001, p.eval_every)) and not (out / "checkpoints").exists()

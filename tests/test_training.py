@@ -112,6 +112,10 @@ def test_same_seed_same_curve(tiny_build, walker_snapshot):
         "walker_run", "urlb_diayn", 3, "tiny", tiny_build / "d2", snapshot=walker_snapshot, frames=600, progress=False
     )
     assert a["episode_return"].tolist() == b["episode_return"].tolist()
+    other = training.finetune(
+        "walker_run", "urlb_diayn", 4, "tiny", tiny_build / "d3", snapshot=walker_snapshot, frames=600, progress=False
+    )
+    assert other["episode_return"].tolist() != a["episode_return"].tolist(), "another seed, another run"
 
 
 @pytest.mark.parametrize(
