@@ -47,6 +47,23 @@ def _files_to_show(fig, profile: Profile, build) -> list[Path]:
     return files
 
 
+def machines(figure_id: str, prov: pd.DataFrame, profile: Profile) -> str | None:
+    """Which machines made the figure's runs done, with their counts (None if it has none): runs of two
+    machines are replicates, not copies (a run's numbers depend on its machine's arithmetic)."""
+    names = {r.name for r in experiments.all_runs(profile, [figure_id])}
+    mine = prov[prov["run"].isin(names) & (prov["state"] == "done")]
+    if mine.empty:
+        return None
+    counts = mine["machine"].fillna("").replace("", "not recorded").value_counts()
+    line = f"*Its {len(mine)} runs done were made on:* " + "; ".join(f"{m} ({n})" for m, n in counts.items()) + "."
+    if len(counts) > 1:
+        line += (
+            " Runs of different machines are replicates, not copies: their numbers part from the first "
+            "evaluation on (`benchmarks/arithmetic.py`)."
+        )
+    return line
+
+
 def show(profile: Profile, build) -> None:
     """Display the whole report in the notebook (nbconvert turns it into the page)."""
     from IPython.display import HTML, Image, Markdown, display
@@ -70,6 +87,9 @@ def show(profile: Profile, build) -> None:
         files = _files_to_show(fig, profile, build)
         if not files:
             display(Markdown(f"*Not built for this profile* (`make {fig.id} PROFILE={profile.name}`)."))
+        made_on = machines(fig.id, prov, profile) if files else None
+        if made_on:
+            display(Markdown(made_on))
         for f in files:
             if f.suffix == ".png":
                 display(Image(filename=str(f)))

@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from paperlib import experiments
+from paperlib import experiments, report
 from paperlib.config import get_profile
 from paperlib.experiments import FIGURE_4_3_METHODS
 from paperlib.methods import METHODS
@@ -146,7 +146,22 @@ def test_report_page_from_the_finished_runs(tiny_dag):
     head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout[:10]
     assert page.count("<tr>") >= 1 + 49 and head in page  # a provenance row per run, naming the commit
     assert "Not built for this profile" not in page and "same 537 ± 22" in page
+    with_runs = [f for f in experiments.FIGURES.values() if f.runs(get_profile("tiny"))]
+    assert page.count("runs done were made on:</em>") == len(with_runs) and "replicates, not copies" not in page
     assert page.count("<td>optimality gap</td>") == 4 * len(
         experiments.TWELVE_TASK_METHODS
     )  # figure 4.4's aggregates as a table: all tasks, each domain
     assert {p: p.stat().st_mtime for p in tiny_dag.rglob("eval.csv")} == before, "the report trains nothing"
+
+
+def test_the_report_names_the_machines_of_a_figures_runs_and_says_when_they_differ():
+    p = get_profile("tiny")
+    names = [r.name for r in experiments.all_runs(p, ["figure-4.3"])]
+    prov = pd.DataFrame(dict(run=names, state="done", machine="AMD EPYC, AVX2, 1 thread"))
+    assert report.machines("figure-4.3", prov, p) == (
+        f"*Its {len(names)} runs done were made on:* AMD EPYC, AVX2, 1 thread ({len(names)})."
+    )
+    prov.loc[0, "machine"], prov.loc[1, "state"] = "Intel Xeon, AVX512, 1 thread", "not built"
+    line = report.machines("figure-4.3", prov, p)
+    assert f"AMD EPYC, AVX2, 1 thread ({len(names) - 2}); Intel Xeon, AVX512, 1 thread (1)." in line
+    assert "replicates, not copies" in line and report.machines("table-3.1", prov, p) is None
