@@ -17,6 +17,7 @@ PRE = BY_NAME["pretrain walker seed 0"]
 SAME = BY_NAME["finetune walker_run same seed 0 (1000 frames, from the 1000-frame snapshot)"]
 DDPG = BY_NAME["finetune walker_run ddpg seed 0 (1000 frames)"]
 SIMPLE = BY_NAME["finetune walker_run simple seed 0 (1000 frames, from the 1000-frame snapshot)"]
+EARLY = BY_NAME["finetune walker_run same seed 0 (1000 frames, from the 500-frame snapshot)"]
 
 
 def _made(run, build, snapshot=b"weights", digest=None):
@@ -24,12 +25,13 @@ def _made(run, build, snapshot=b"weights", digest=None):
     loaded), then its executed notebook."""
     f = run.folder(build, P)
     f.mkdir(parents=True, exist_ok=True)
-    if run.needs():
-        (f / "run.json").write_text(json.dumps({"snapshot_sha256": hashlib.sha256(snapshot).hexdigest()}))
+    for need in run.needs():  # each snapshot's bytes name its frame: a run loads one of them
+        loaded = snapshot + need.snapshot(build, P, run.snapshot_frame).name.encode()
+        (f / "run.json").write_text(json.dumps({"snapshot_sha256": hashlib.sha256(loaded).hexdigest()}))
     paths.made_with_file(f).write_text(json.dumps({"digest": digest} if digest else run.fingerprint(P)))
     paths.fingerprint_file(f).write_text(f"written in {build}\n")
     for out in run.outputs(build, P):
-        out.write_bytes(snapshot if out.suffix == ".pt" else b"frame,episode_return\n0,1.0\n")
+        out.write_bytes(snapshot + out.name.encode() if out.suffix == ".pt" else b"frame,episode_return\n0,1.0\n")
     runs.target(run, build, P).write_text("{}")
 
 
@@ -39,7 +41,7 @@ def _states(build):
 
 def test_import_copies_the_runs_current_here_with_the_snapshot_they_loaded_and_nothing_else(tmp_path, capsys):
     there, here = tmp_path / "clone" / "build", tmp_path / "build"
-    for run in (PRE, SAME, DDPG, SIMPLE):
+    for run in (PRE, SAME, DDPG, SIMPLE, EARLY):
         _made(run, there)
     other_code = SIMPLE.fingerprint(P) | {"digest": "other code"}
     other_code["code"]["modules"]["replay"] = "0" * 16
@@ -57,18 +59,18 @@ def test_import_copies_the_runs_current_here_with_the_snapshot_they_loaded_and_n
     assert f"imported  {PRE.name}" in out and f"imported  {SAME.name}" in out and f"imported  {DDPG.name}" in out
     assert f"left      {SIMPLE.name}: stale there: code changed: replay; make re-runs it" in out
     assert f"left      {half.name}: not finished there (interrupted at frame 500)" in out
-    assert "3 imported, 2 left" in out and "not made there." in out
+    assert "4 imported, 2 left" in out and "not made there." in out
     states = _states(here)
-    assert states[PRE.name] == states[SAME.name] == states[DDPG.name] == "done"
+    assert states[PRE.name] == states[SAME.name] == states[DDPG.name] == states[EARLY.name] == "done"
     assert states[SIMPLE.name] == states[half.name] == "missing"
     assert not (DDPG.folder(here, P) / "checkpoints").exists()
     assert not paths.fingerprint_file(SAME.folder(here, P)).exists(), "this checkout's DAG writes its own"
-    assert PRE.snapshot(here, P).read_bytes() == b"weights"
+    assert PRE.snapshot(here, P).read_bytes() == b"weights" + PRE.snapshot(here, P).name.encode()
     assert runs.target(SAME, here, P).stat().st_mtime >= runs.target(PRE, here, P).stat().st_mtime
 
     # again: nothing to do; a clone with another pretraining: its fine-tunings are not from the one here
     assert transfer.main(["--profile", "tiny", "--build", str(here), "--from", str(there)]) == 0
-    assert "0 imported" not in (out := capsys.readouterr().out) and "3 here already" in out and "imported " not in out
+    assert "0 imported" not in (out := capsys.readouterr().out) and "4 here already" in out and "imported " not in out
     other = tmp_path / "other" / "build"
     _made(PRE, other, snapshot=b"other weights")
     _made(SIMPLE, other, snapshot=b"other weights")
@@ -105,7 +107,8 @@ def test_import_replaces_a_stale_run_whole_and_makes_its_dependents_stale(tmp_pa
     assert _states(here)[SAME.name] == "stale"
     rows = {r["run"]: r for r in transfer.import_runs(P, there, here)}
     assert rows[PRE.name]["action"] == "imported" and rows[SAME.name]["action"] == "not made there"
-    assert PRE.snapshot(here, P).read_bytes() == b"weights" and not paths.adopted_file(PRE.folder(here, P)).exists()
+    assert PRE.snapshot(here, P).read_bytes() == b"weights" + PRE.snapshot(here, P).name.encode()
+    assert not paths.adopted_file(PRE.folder(here, P)).exists()
     assert paths.fingerprint_file(PRE.folder(here, P)).read_text() == f"written in {here}\n", "here's own, kept"
     states = _states(here)
     assert states[PRE.name] == "done" and states[SAME.name] == "stale"
