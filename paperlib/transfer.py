@@ -40,10 +40,6 @@ def _check_loaded_here(run, source: Path, build: Path, profile: Profile) -> None
             raise Left(f"trained from a snapshot of {need.name} that is not the one here")
 
 
-def _digest(run, profile: Profile) -> str:
-    return run.fingerprint(profile)["digest"]
-
-
 def _dependents(run, profile: Profile) -> list:
     return [r for r in experiments.all_runs(profile) if any(n.name == run.name for n in r.needs())]
 
@@ -61,7 +57,11 @@ def _replace(run, source: Path, build: Path, profile: Profile) -> None:
     folder, tgt, there = run.folder(build, profile), runs.target(run, build, profile), run.folder(source, profile)
     record = paths.made_with_file(folder)
     with launch.locked(tgt):
-        if tgt.exists() and record.exists() and json.loads(record.read_text()).get("digest") == _digest(run, profile):
+        if (
+            tgt.exists()
+            and record.exists()
+            and json.loads(record.read_text()).get("digest") == run.fingerprint(profile)["digest"]
+        ):
             raise Left("made here meanwhile")
         for d in _dependents(run, profile):
             if launch.holder(runs.target(d, build, profile)):
