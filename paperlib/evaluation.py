@@ -76,6 +76,7 @@ def wins(table: pd.DataFrame, paper: pd.DataFrame, a: str = "same", b: str = "ur
         paper=int((paper[f"{a}_mean"] > paper[f"{b}_mean"]).sum()),
         paper_vs_other_best=int((paper[f"{a}_mean"] > paper["other_best_mean"]).sum()),
         tasks=len(table),
+        paper_tasks=len(paper),
     )
 
 
@@ -83,8 +84,8 @@ def verdict(w: dict, a: str = "same", b: str = "urlb_diayn") -> str:
     # A higher mean is not a win with 2 seeds: the sentence gives both counts, as the task-by-task verdict does.
     return (
         f"{a}'s mean return is above {b}'s on {w['ours']} of {w['tasks']} tasks in this run, by more than 2 "
-        f"combined standard errors on {w['ours_clear']}; the paper's is above on {w['paper']} of 12 "
-        f"(and above URLB's best other method on {w['paper_vs_other_best']} of 12)."
+        f"combined standard errors on {w['ours_clear']}; the paper's is above on {w['paper']} of {w['paper_tasks']} "
+        f"(and above URLB's best other method on {w['paper_vs_other_best']} of {w['paper_tasks']})."
     )
 
 
@@ -239,6 +240,8 @@ def verdict_12_tasks(
         for (_, r), z in zip(table.iterrows(), task_z(table, a, b))
     ]
     per = pd.DataFrame(rows)
+    domains = list(dict.fromkeys(per["domain"]))
+    whole = "all tasks" if len(domains) > 1 else f"{domains[0]}'s {len(per)} tasks"  # one domain: no domain lines
     count = per["where"].value_counts()
     n_above, n_below, n = int(count.get("above", 0)), int(count.get("below", 0)), len(per)
     seeds = min(min(s) for s in per["seeds"])
@@ -285,9 +288,10 @@ def verdict_12_tasks(
         "",
     ]
     lines += [
-        f"- {r.domain if r.domain != 'all' else 'all tasks'}, {r.method} {r.metric}: {r.value:.2f} "
+        f"- {r.domain if r.domain != 'all' else whole}, {r.method} {r.metric}: {r.value:.2f} "
         + (f"[{r.ci_low:.2f}, {r.ci_high:.2f}]" if seeds >= 2 else "(one seed: no interval)")
         for r in agg.itertuples()
+        if len(domains) > 1 or r.domain == "all"
     ]
 
     def interval(domain, m, metric):
@@ -348,9 +352,9 @@ def verdict_12_tasks(
         f"(p about 1/16) cannot make a domain's task count agree; its mean can.",
         "",
         tasks_claim(f"{n} tasks", per),
-        mean_claim("all tasks", "all"),
+        mean_claim(whole, "all"),
     ]
-    for domain, d in per.groupby("domain", sort=False):
+    for domain, d in per.groupby("domain", sort=False) if len(domains) > 1 else ():
         lines += [tasks_claim(domain, d), mean_claim(domain, domain)]
     lines += ["", "What limits every claim here: " + scale_note]
     return "\n".join(lines) + "\n"

@@ -12,7 +12,7 @@ import pandas as pd
 
 from . import fingerprint, launch, paths, plots
 from .config import Profile
-from .envs import TASKS
+from .envs import DOMAINS, TASKS
 from .methods import METHODS
 from .results import read_eval_curves, write_json
 from .runs import ContrastiveRun, FinetuneRun, build_folder, target
@@ -68,6 +68,13 @@ def _runs_12_tasks(p: Profile):
     return [FinetuneRun.of(t, m, s, p) for t in TASKS for m in TWELVE_TASK_METHODS for s in p.seeds]
 
 
+def _runs_one_domain(domain: str):
+    """Table A.1's runs on one domain's tasks: a part that can be drawn, and published, once that domain's runs
+    are done, before the others' (the 12-task run spans sessions, and a clone lost between them loses only the
+    unpublished domains)."""
+    return lambda p: [r for r in _runs_12_tasks(p) if TASKS[r.task] == domain]
+
+
 def _runs_pretraining(p: Profile):
     """URLB's question: fine-tuned return against pretraining length (every snapshot; DDPG stands at 0)."""
     return [FinetuneRun.of("walker_run", "ddpg", s, p) for s in p.seeds] + [
@@ -121,6 +128,17 @@ FIGURES: dict[str, Figure] = {
             plots.table_a1,
             (*_TABLE, "_full.csv", "_verdict.md", "_provenance.csv"),
             "same beats URLB's DIAYN on 12 of 12 tasks, URLB's best other method on 9",
+        ),
+        *(
+            Figure(
+                f"table-A.1-{d}",
+                f"Table A.1's {d} rows alone, its verdict on them: drawn once {d}'s runs are done",
+                _runs_one_domain(d),
+                plots.table_a1,
+                (*_TABLE, "_full.csv", "_verdict.md", "_provenance.csv"),
+                f"same beats URLB's DIAYN on all 4 {d} tasks",
+            )
+            for d in DOMAINS
         ),
         Figure(
             "figure-pretraining",

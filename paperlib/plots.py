@@ -408,12 +408,17 @@ def table_3_1_files(data: FigureInputs, folder: Path) -> list[Path]:
 
 
 def table_a1(data: FigureInputs, folder: Path) -> list[Path]:
+    """Table A.1 on the tasks of the figure's runs: all 12, or one domain's 4 (`table-A.1-<domain>`)."""
     paper = evaluation.paper_table()
+    paper = paper[paper["task"].isin(data.curves["task"])]
+    domains = sorted(paper["domain"].unique())
     t = evaluation.table_a1(final_returns(data.curves), data.methods, paper)
     shown = [c for c in t.columns if not c.endswith(("_mean", "_se", "_seeds"))]
     verdict = evaluation.verdict(evaluation.wins(t, paper))
+    part = f", {domains[0]}'s rows" if len(domains) == 1 else ""
+    label = f"tab:twelve-tasks-{domains[0]}" if part else "tab:twelve-tasks"
     caption = (
-        f"Table A.1 reproduced: return after fine-tuning ({data.description}); paper values "
+        f"Table A.1 reproduced{part}: return after fine-tuning ({data.description}); paper values "
         f"(1e5 fine-tuning frames after 2e6 pretraining; the thesis's same over 3 seeds, URLB DIAYN and the "
         f"other best as URLB reported them) beside ours, mean ± s.e. over seeds. " + verdict
     )
@@ -421,7 +426,7 @@ def table_a1(data: FigureInputs, folder: Path) -> list[Path]:
     agg = evaluation.aggregates_by_domain(norm, data.methods, data.profile.bootstrap_reps)
     claims = evaluation.verdict_12_tasks(t, norm, agg, paper, _scale_note(data.profile))
     return [
-        *_write_tables(t[shown], folder, data.figure_id, caption, "tab:twelve-tasks"),
+        *_write_tables(t[shown], folder, data.figure_id, caption, label),
         write_table(t, _out(folder, data.figure_id, "_full.csv")),
         write_text(f"{verdict}\n\n{claims}", _out(folder, data.figure_id, "_verdict.md")),
         write_table(data.provenance, _out(folder, data.figure_id, "_provenance.csv")),

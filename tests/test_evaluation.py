@@ -106,6 +106,17 @@ def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path):
         242,
     ]
     assert "paper_same_mean" not in md  # the numbers are in the full CSV, the table shows mean±s.e.
+    # one domain's part: its runs are the 12-task table's on that domain, its rows that table's rows
+    assert experiments.get_figure_runs("table-A.1-jaco", profile) == [
+        r for r in experiments.get_figure_runs("table-A.1", profile) if r.task.startswith("jaco_")
+    ]
+    part = experiments.make_figure("table-A.1-jaco", profile, tmp_path)
+    part_full = pd.read_csv(next(p for p in part if p.name.endswith("_full.csv"))).set_index("task")
+    pd.testing.assert_frame_equal(part_full, full[full["domain"] == "jaco"])
+    part_md = next(p for p in part if p.suffix == ".md" and "verdict" not in p.name).read_text()
+    assert "jaco's rows" in part_md and part_md.count("\n|") == 2 + 4 and "of 4 tasks" in part_md, part_md
+    claims = next(p for p in part if p.name.endswith("_verdict.md")).read_text()
+    assert "jaco's 4 tasks" in claims and "walker" not in claims and "all tasks" not in claims, claims
     fig = experiments.make_figure("figure-4.4", profile, tmp_path)
     png = next(p for p in fig if p.suffix == ".png")
     assert png.stat().st_size > 20_000
