@@ -126,7 +126,7 @@ FIGURES: dict[str, Figure] = {
             "Return after fine-tuning on the 12 tasks, beside the paper's (thesis Table A.1)",
             _runs_12_tasks,
             plots.table_a1,
-            (*_TABLE, "_full.csv", "_verdict.md", "_provenance.csv"),
+            (*_TABLE, "_full.csv", "_normalised.csv", "_verdict.md", "_provenance.csv"),
             "same beats URLB's DIAYN on 12 of 12 tasks, URLB's best other method on 9",
         ),
         *(
@@ -135,7 +135,7 @@ FIGURES: dict[str, Figure] = {
                 f"Table A.1's {d} rows alone, its verdict on them: drawn once {d}'s runs are done",
                 _runs_one_domain(d),
                 plots.table_a1,
-                (*_TABLE, "_full.csv", "_verdict.md", "_provenance.csv"),
+                (*_TABLE, "_full.csv", "_normalised.csv", "_verdict.md", "_provenance.csv"),
                 f"same beats URLB's DIAYN on all 4 {d} tasks",
             )
             for d in DOMAINS

@@ -428,6 +428,8 @@ def table_a1(data: FigureInputs, folder: Path) -> list[Path]:
     return [
         *_write_tables(t[shown], folder, data.figure_id, caption, label),
         write_table(t, _out(folder, data.figure_id, "_full.csv")),
+        # each run's final, as figure 4.4 writes it: what the verdict's paired test and aggregates are computed from
+        write_table(norm, _out(folder, data.figure_id, "_normalised.csv")),
         write_text(f"{verdict}\n\n{claims}", _out(folder, data.figure_id, "_verdict.md")),
         write_table(data.provenance, _out(folder, data.figure_id, "_provenance.csv")),
     ]

@@ -120,6 +120,11 @@ def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path):
     fig = experiments.make_figure("figure-4.4", profile, tmp_path)
     png = next(p for p in fig if p.suffix == ".png")
     assert png.stat().st_size > 20_000
+    # each run's normalised final: the same in figure 4.4, the table and the domain's part
+    norm = pd.read_csv(next(p for p in fig if p.name.endswith("_normalised.csv")))
+    pd.testing.assert_frame_equal(pd.read_csv(next(p for p in table if p.name.endswith("_normalised.csv"))), norm)
+    part_norm = pd.read_csv(next(p for p in part if p.name.endswith("_normalised.csv")))
+    pd.testing.assert_frame_equal(part_norm, norm[norm["domain"] == "jaco"].reset_index(drop=True))
     agg = pd.read_csv(next(p for p in fig if p.name.endswith("_aggregates.csv")))
     assert set(agg["metric"]) == {"IQM", "mean", "optimality gap"}
     assert set(agg["domain"]) == {"all", "walker", "quadruped", "jaco"}  # over all tasks and per domain
