@@ -87,7 +87,7 @@ $(DAG_MK): $(VENV_STAMP) $(wildcard paperlib/*.py) $(wildcard notebooks/*.ipynb)
 	@$(PY) -m paperlib.dag --profile $(PROFILE) --build $(BUILD) > $@.tmp && mv $@.tmp $@
 
 NO_DAG_GOALS := lock clean help status report venv test unit lab bench bench-learning test-slurm test-browser \
-  soak-kernels soak-round lint adopt import reproducibility
+  soak-kernels soak-round lint adopt import assemble reproducibility
 
 # A build folder inside another git checkout holds that checkout's runs: this checkout's DAG would rewrite
 # their fingerprint files, and make there would then re-run every one. Refused before anything is written.
@@ -238,6 +238,12 @@ adopt: $(VENV_STAMP)
 import: $(VENV_STAMP)
 	@if [ -z "$(FROM)" ]; then echo "error: say which build folder holds the runs: make import PROFILE=... FROM=<build folder>" >&2; exit 2; fi
 	@$(PY) -m paperlib.transfer --profile $(PROFILE) --build $(BUILD) --from $(FROM) $(if $(FIGURES),--figures $(FIGURES))
+
+# Table A.1 and figure 4.4 drawn from Table A.1's three published domain parts (figures/table-A.1-<domain>_*),
+# every run of each checked current here (paperlib/assembly.py): a 12-task run that no one build folder held whole.
+.PHONY: assemble
+assemble: $(VENV_STAMP)
+	@$(PY) -m paperlib.assembly --profile $(PROFILE)
 
 # Each run of the profile (or of FIGURES="table-A.1 figure-4.4 ..."): done / running (its latest frame) / interrupted (a checkpoint, no lock) / stale / missing.
 .PHONY: status

@@ -34,6 +34,7 @@ TOOLS = {
     "status": "runs: done / running / interrupted / stale (and why) / missing, time left, finals so far, runs done per figure",
     "adopt": "FROM=<commit>: carry finished runs over a code change checked not to alter results",
     "import": "FROM=<build folder>: copy in the runs done there that are current here (a clone's long run)",
+    "assemble": "table-A.1 and figure-4.4 from the published table-A.1-<domain> parts, every run checked current here",
     "report": "one HTML page with every figure and table of the profile and its provenance",
     "reproducibility": "FIGURE's re-made eval curves against the published ones: identical, or where they part",
     "publish": "copy the profile's figures, tables and report into figures/, the profile in each name; current ones only",
