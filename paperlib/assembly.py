@@ -42,7 +42,7 @@ def _part(figure_id: str, profile: Profile, folder: Path) -> tuple[pd.DataFrame,
     finals, provenance = (pd.read_csv(f) for f in files)
     runs = fig.runs(profile)
     every = list(dict.fromkeys([n for r in runs for n in r.needs()] + runs))
-    recorded = dict(zip(provenance["run"], provenance["settings"])) if "settings" in provenance else {}
+    recorded = dict(zip(provenance["run"], provenance["made_with"])) if "made_with" in provenance else {}
     stale = [r.name for r in every if recorded.get(r.name) != r.fingerprint(profile)["digest"]]
     if stale:
         raise ValueError(

@@ -213,8 +213,8 @@ def machine_name(m: dict) -> str:
 
 
 def provenance_of(runs, build, profile: Profile) -> pd.DataFrame:
-    """One row per run: what made it (commit, settings digest, an adoption over a verified code change, the
-    machine) and how it went (seed, frames, wall time, fps, date)."""
+    """One row per run: what made it (commit, settings digest, the digest of its record, an adoption over a
+    verified code change, the machine) and how it went (seed, frames, wall time, fps, date)."""
     rows = []
     for r in runs:
         folder = r.folder(build, profile)
@@ -237,7 +237,11 @@ def provenance_of(runs, build, profile: Profile) -> pd.DataFrame:
                 machine=" then ".join(map(machine_name, info.get("machines", []))) or "not recorded",
             )
         made = paths.made_with_file(folder)
-        last = paths.current_adoption(folder, json.loads(made.read_text()).get("digest") if made.exists() else None)
+        digest = json.loads(made.read_text()).get("digest") if made.exists() else None
+        # the digest make compares (settings, training code, notebook and lock): current here if it is the run's
+        # fingerprint here (what `make assemble` checks); `settings` is run.json's, without notebook and lock
+        row.update(made_with=digest or "not recorded")
+        last = paths.current_adoption(folder, digest)
         if last:
             row.update(
                 settings=last["new_digest"],

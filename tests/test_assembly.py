@@ -1,13 +1,12 @@
 """Table A.1 and figure 4.4 assembled from the published domain parts: the same as drawn from the runs, or refused."""
 
 import io
-import json
 import shutil
 
 import numpy as np
 import pandas as pd
 import pytest
-from fake_results import write_eval_tables
+from fake_results import pretend_made, write_eval_tables
 
 from paperlib import assembly, experiments
 from paperlib.config import get_profile
@@ -24,9 +23,7 @@ def test_assembled_from_published_parts_as_drawn_from_the_runs(tmp_path, capsys)
     build, shelf = tmp_path / "build", tmp_path / "figures"
     shelf.mkdir()
     write_eval_tables(experiments.get_figure_runs("table-A.1", profile), build, profile, np.random.default_rng(0))
-    for r in experiments.all_runs(profile, ["table-A.1"]):  # each run recorded as made with this checkout's code
-        r.folder(build, profile).mkdir(parents=True, exist_ok=True)
-        (r.folder(build, profile) / "run.json").write_text(json.dumps(dict(fingerprint=r.fingerprint(profile))))
+    pretend_made(build, profile, ["table-A.1"])  # each run recorded as made with this checkout's code and settings
     for part in assembly.PARTS:  # drawn, then published under make publish's names (`<file>_<profile>.<ext>`)
         for f in experiments.make_figure(part, profile, build):
             shutil.copyfile(f, shelf / _shelved(f.name))
@@ -42,7 +39,7 @@ def test_assembled_from_published_parts_as_drawn_from_the_runs(tmp_path, capsys)
     provenance.unlink()
     refused(r"table-A.1-quadruped is not published at tiny .*_provenance_tiny.csv.*make table-A.1-quadruped")
     stale = pd.read_csv(io.StringIO(kept))
-    stale.loc[stale["run"].str.startswith("pretrain"), "settings"] = "0123456789abcdef"  # made by other code
+    stale.loc[stale["run"].str.startswith("pretrain"), "made_with"] = "0123456789abcdef"  # made by other code
     stale.to_csv(provenance, index=False)
     refused(r"table-A.1-quadruped_tiny: 1 of its 13 runs were not made with this checkout's code .*pretrain quadruped")
     provenance.write_text(kept)
