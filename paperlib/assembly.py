@@ -29,6 +29,10 @@ def published(figure_id: str, suffix: str, profile: Profile, folder: Path) -> Pa
     return folder / f"{stem}_{profile.name}.{ext}"
 
 
+def _some(names: list[str], shown: int = 4) -> str:
+    return ", ".join(names[:shown]) + (f" and {len(names) - shown} more" if len(names) > shown else "")
+
+
 def _part(figure_id: str, profile: Profile, folder: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
     """A published part's finals and provenance, or a ValueError naming what is missing or not current here."""
     fig = experiments.get_figure(figure_id)
@@ -47,7 +51,7 @@ def _part(figure_id: str, profile: Profile, folder: Path) -> tuple[pd.DataFrame,
     if stale:
         raise ValueError(
             f"{figure_id}_{profile.name}: {len(stale)} of its {len(every)} runs were not made with this "
-            f"checkout's code and settings (or are not in its provenance): {', '.join(stale)}. Those runs must be "
+            f"checkout's code and settings (or are not in its provenance): {_some(stale)}. Those runs must be "
             f"made again here (make {figure_id} PROFILE={profile.name}) and the part published again"
         )
     have = set(zip(finals["task"], finals["method"], finals["seed"], finals["frame"]))

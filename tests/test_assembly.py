@@ -7,6 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from fake_results import pretend_made, write_eval_tables
+from repo_copy import copy_of_the_repository, make_in
 
 from paperlib import assembly, experiments
 from paperlib.config import get_profile
@@ -63,3 +64,22 @@ def test_assembled_from_published_parts_as_drawn_from_the_runs(tmp_path, capsys)
     assert "the tiny profile is not published" in capsys.readouterr().err
     assert assembly.main(["--profile", "huge"]) == 1
     assert "valid" in capsys.readouterr().err
+
+
+def test_make_publish_then_make_assemble(tmp_path):
+    """The parts as `make publish` names them are what `make assemble` reads."""
+    repo, profile = copy_of_the_repository(tmp_path), get_profile("small")
+    (repo / "figures").mkdir()
+    build = repo / "build"
+    write_eval_tables(experiments.get_figure_runs("table-A.1", profile), build, profile, np.random.default_rng(1))
+    pretend_made(build, profile, list(assembly.PARTS))  # the runs made, as make would have them: then the parts
+    for part in assembly.PARTS:
+        experiments.make_figure(part, profile, build)
+    pretend_made(build, profile, list(assembly.PARTS))  # drawn outside make, the parts are marked current again
+    r = make_in(repo, "assemble", "PROFILE=small")
+    assert r.returncode != 0 and "table-A.1-walker is not published at small" in r.stderr, r.stderr
+    assert make_in(repo, "publish", "PROFILE=small").returncode == 0
+    r = make_in(repo, "assemble", "PROFILE=small")
+    assert r.returncode == 0, r.stderr
+    assert "assembled table-A.1, figure-4.4 at small" in r.stdout
+    assert (repo / "figures" / "table-A.1_small.md").exists() and (repo / "figures" / "figure-4.4_small.png").exists()
