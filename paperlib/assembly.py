@@ -14,11 +14,13 @@ import pandas as pd
 from . import experiments, plots
 from .config import Profile, get_profile
 from .envs import DOMAINS
+from .results import read_exactly
 
 ASSEMBLED = ("table-A.1", "figure-4.4")
 PARTS = tuple(f"table-A.1-{d}" for d in DOMAINS)
 # What `normalised_finals` adds to a run's final row; read back, a part's finals are the eval rows they came from.
 _ADDED = ["domain", "expert", "normalised"]
+_KEY = ["profile", "task", "method", "seed", "snapshot_frame", "frame"]  # one run's final, at its last frame
 
 
 def published(figure_id: str, suffix: str, profile: Profile, folder: Path) -> Path:
@@ -33,6 +35,11 @@ def _some(names: list[str], shown: int = 4) -> str:
     return ", ".join(names[:shown]) + (f" and {len(names) - shown} more" if len(names) > shown else "")
 
 
+def _with_needs(runs) -> list:
+    """The runs and the pretrainings they load, in the order a figure's provenance lists them."""
+    return list(dict.fromkeys([n for r in runs for n in r.needs()] + runs))
+
+
 def _part(figure_id: str, profile: Profile, folder: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
     """A published part's finals and provenance, or a ValueError naming what is missing or not current here."""
     fig = experiments.get_figure(figure_id)
@@ -43,31 +50,46 @@ def _part(figure_id: str, profile: Profile, folder: Path) -> tuple[pd.DataFrame,
             f"{figure_id} is not published at {profile.name} in {folder} (no {', '.join(missing)}): make "
             f"{figure_id} PROFILE={profile.name}, then make publish PROFILE={profile.name}, once its runs are done"
         )
-    finals, provenance = (pd.read_csv(f) for f in files)
+    name, again = f"{figure_id}_{profile.name}", f"make {figure_id} publish PROFILE={profile.name}"
+    finals = read_exactly(files[0])  # each float the double it was written from, as a table drawn from the runs
+    provenance = pd.read_csv(files[1], dtype=str, keep_default_na=False)  # as written: commits, digests as text
+    for table, columns in ((finals, [*_KEY, "episode_return", *_ADDED]), (provenance, ["run", "state", "made_with"])):
+        lacking = [c for c in columns if c not in table]
+        if lacking:
+            raise ValueError(f"{name} has no column {', '.join(lacking)} (published by older code?); {again}")
     runs = fig.runs(profile)
-    every = list(dict.fromkeys([n for r in runs for n in r.needs()] + runs))
-    recorded = dict(zip(provenance["run"], provenance["made_with"])) if "made_with" in provenance else {}
-    stale = [r.name for r in every if recorded.get(r.name) != r.fingerprint(profile)["digest"]]
+    every = _with_needs(runs)
+    if provenance["run"].duplicated().any():
+        raise ValueError(f"{name}'s provenance lists a run twice; {again}")
+    recorded = provenance.set_index("run")
+    stale = [
+        r.name
+        for r in every
+        if r.name not in recorded.index
+        or recorded.loc[r.name, "state"] != "done"
+        or recorded.loc[r.name, "made_with"] != r.fingerprint(profile)["digest"]
+    ]
     if stale:
         raise ValueError(
-            f"{figure_id}_{profile.name}: {len(stale)} of its {len(every)} runs were not made with this "
-            f"checkout's code and settings (or are not in its provenance): {_some(stale)}. Those runs must be "
-            f"made again here (make {figure_id} PROFILE={profile.name}) and the part published again"
+            f"{name}: {len(stale)} of its {len(every)} runs were not done with this checkout's code and settings "
+            f"(or are not in its provenance): {_some(stale)}. Those runs must be made again here (make "
+            f"{figure_id} PROFILE={profile.name}) and the part published again"
         )
-    have = set(zip(finals["task"], finals["method"], finals["seed"], finals["frame"]))
-    want = {(r.task, r.method, r.seed, r.budget) for r in runs}
-    if have != want:
+    have = list(finals[_KEY].itertuples(index=False, name=None))
+    want = {(profile.name, r.task, r.method, r.seed, r.snapshot_frame, r.budget) for r in runs}
+    if len(have) != len(set(have)) or set(have) != want:
         raise ValueError(
-            f"{figure_id}_{profile.name}'s finals are not its runs' finals: {len(want - have)} missing, "
-            f"{len(have - want)} not its own; publish it again (make {figure_id} publish PROFILE={profile.name})"
+            f"{name}'s finals are not its runs' finals, one each: {len(want - set(have))} missing, "
+            f"{len(set(have) - want)} not its own, {len(have) - len(set(have))} twice; {again}"
         )
-    return finals.drop(columns=_ADDED), provenance
+    return finals.drop(columns=_ADDED), recorded.loc[[r.name for r in every]].reset_index()
 
 
 def assemble(profile: Profile, folder: Path = Path("figures")) -> list[Path]:
     """Table A.1 and figure 4.4 of `profile`, drawn by their own code from the finals of the three published
-    parts, into `folder` under their published names; every part is checked first, so nothing is written
-    unless all three are published and current here. Returns the files written."""
+    parts, into `folder` under their published names; every part is checked first, and both are drawn before
+    either is written, so nothing is written unless all three parts are published and current here. Returns
+    the files written."""
     parts, problems = [], []
     for part in PARTS:  # every part's problem named at once
         try:
@@ -77,12 +99,13 @@ def assemble(profile: Profile, folder: Path = Path("figures")) -> list[Path]:
     if problems:
         raise ValueError("; ".join(problems))
     curves = pd.concat([f for f, _ in parts], ignore_index=True)
-    provenance = pd.concat([p for _, p in parts], ignore_index=True)
+    by_run = pd.concat([p for _, p in parts], ignore_index=True).set_index("run")
     drawn = []
-    with tempfile.TemporaryDirectory() as tmp:  # both drawn before either is copied: none or all of them
+    with tempfile.TemporaryDirectory() as tmp:
         for figure_id in ASSEMBLED:
             fig = experiments.get_figure(figure_id)
             runs = fig.runs(profile)
+            assert set(runs) == {r for p in PARTS for r in experiments.get_figure_runs(p, profile)}, figure_id
             data = plots.FigureInputs(
                 figure_id=fig.id,
                 title=fig.title,
@@ -91,15 +114,16 @@ def assemble(profile: Profile, folder: Path = Path("figures")) -> list[Path]:
                 curves=curves,
                 zero_shot=pd.DataFrame(),
                 methods=list(dict.fromkeys(r.method for r in runs)),
-                provenance=provenance,
+                provenance=by_run.loc[[r.name for r in _with_needs(runs)]].reset_index(),  # a build's order
             )
             drawn += [
                 (f, published(figure_id, f.name[len(figure_id) :], profile, folder)) for f in fig.draw(data, Path(tmp))
             ]
-        for f, dest in drawn:
-            shutil.copyfile(f, dest)
-    written = [dest for _, dest in drawn]
-    return written
+        for f, dest in drawn:  # beside its destination first, then renamed: a copy cut short replaces nothing
+            partial = dest.with_name(f".{dest.name}.tmp")
+            shutil.copyfile(f, partial)
+            partial.replace(dest)
+    return [dest for _, dest in drawn]
 
 
 def main(argv=None) -> int:
@@ -107,17 +131,19 @@ def main(argv=None) -> int:
     ap.add_argument("--profile", required=True)
     ap.add_argument("--published", default="figures", help="the folder of published figures (default: figures)")
     args = ap.parse_args(argv)
+    folder = Path(args.published)
     try:
         profile = get_profile(args.profile)
         if profile.name == "tiny":
             raise ValueError("the tiny profile is not published, so it has no parts to assemble")
-        written = assemble(profile, Path(args.published))
-    except ValueError as e:
+        before = {f.name for f in folder.glob(f"*_{profile.name}.*")}
+        written = assemble(profile, folder)
+    except (ValueError, OSError) as e:
         print(f"error: nothing assembled: {e}", file=sys.stderr)
         return 1
     print(f"assembled {', '.join(ASSEMBLED)} at {profile.name} from {', '.join(PARTS)}: {len(written)} files")
     for f in written:
-        print(f"  {f}")
+        print(f"  {f}" + (" (replaced the one published before)" if f.name in before else ""))
     return 0
 
 

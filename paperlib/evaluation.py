@@ -354,7 +354,8 @@ def verdict_12_tasks(
         tasks_claim(f"{n} tasks", per),
         mean_claim(whole, "all"),
     ]
-    for domain, d in per.groupby("domain", sort=False) if len(domains) > 1 else ():
-        lines += [tasks_claim(domain, d), mean_claim(domain, domain)]
+    if len(domains) > 1:  # one domain's claims are the lines above
+        for domain, d in per.groupby("domain", sort=False):
+            lines += [tasks_claim(domain, d), mean_claim(domain, domain)]
     lines += ["", "What limits every claim here: " + scale_note]
     return "\n".join(lines) + "\n"

@@ -85,6 +85,13 @@ def show(profile: Profile, build) -> None:
         if fig.id == "figure-4.2":  # Table A.1's values are at 100k fine-tuning frames: figure 4.2's length
             display(Markdown(_paper_walker_run()))
         files = _files_to_show(fig, profile, build)
+        if (
+            fig.id.startswith("table-A.1-")
+            and files
+            and _files_to_show(experiments.get_figure("table-A.1"), profile, build)
+        ):
+            display(Markdown("*Its rows and claims are Table A.1's, above, on this domain alone.*"))
+            continue  # drawn to be published before the other domains; shown once, in the whole table
         if not files:
             display(Markdown(f"*Not built for this profile* (`make {fig.id} PROFILE={profile.name}`)."))
         made_on = machines(fig.id, prov, profile) if files else None
@@ -104,8 +111,11 @@ def show(profile: Profile, build) -> None:
     display(
         Markdown(
             "## Provenance of every run\n\ncommit: the code that trained it; settings: the digest of the "
-            "settings and code that shape its result (a changed digest means `make` re-runs it); adopted: the "
-            "commit whose code made it, when `make adopt` carried it over a change verified not to alter results."
+            "settings and training code that shaped its result, as its run.json records it (for a run adopted, the "
+            "digest it was adopted under); made_with: the digest `make` compares, of the same with the run's "
+            "notebook and the environment lock (one that differs from the run's fingerprint here means `make` "
+            "re-runs it); adopted: the commit whose code made it, when `make adopt` carried it over a change "
+            "verified not to alter results."
         )
     )
     display(HTML(prov.to_html(index=False, na_rep="")))

@@ -1,6 +1,7 @@
 """Table A.1 and figure 4.4 assembled from the published domain parts: the same as drawn from the runs, or refused."""
 
 import io
+import re
 import shutil
 
 import numpy as np
@@ -19,51 +20,102 @@ def _shelved(name: str) -> str:
     return f"{stem}_tiny.{ext}"
 
 
+ASSEMBLED_NOTE = "; assembled from the published table-A.1-walker, table-A.1-quadruped, table-A.1-jaco"
+
+
+def _set(column, value, where=lambda t: t.index == 0):
+    def tamper(t):
+        t.loc[where(t), column] = value
+        return t
+
+    return tamper
+
+
+# Published parts made wrong, and what assembling from them says: (domain, file, tamper, message) in rounds,
+# one domain each, since every part's problem is named at once.
+TAMPERED = [
+    [
+        ("quadruped", "_provenance.csv", None, r"table-A.1-quadruped is not published at tiny .*_provenance_tiny.csv"),
+        (
+            "jaco",
+            "_provenance.csv",
+            _set("state", "not built", lambda t: t["run"].str.contains("ddpg")),  # drawn outside make, unfinished
+            r"table-A.1-jaco_tiny: 4 of its 13 runs were not done .*: finetune jaco_reach_top_left ddpg",
+        ),
+        (
+            "walker",
+            "_normalised.csv",
+            lambda t: t.iloc[1:],
+            r"walker_tiny's finals are not its runs' finals, one each: "
+            r"1 missing, 0 not its own, 0 twice",
+        ),
+    ],
+    [
+        (
+            "quadruped",
+            "_provenance.csv",
+            _set("made_with", "0123456789abcdef", lambda t: t["run"].str.startswith("pretrain")),  # other code
+            r"table-A.1-quadruped_tiny: 1 of its 13 runs were not done with this checkout's code .*: pretrain quadruped",
+        ),
+        (
+            "jaco",
+            "_normalised.csv",
+            lambda t: pd.concat([t, t.iloc[:1]]),
+            r"jaco_tiny's .*0 missing, 0 not its own, 1 twice",
+        ),
+        ("walker", "_provenance.csv", lambda t: t.drop(columns="made_with"), r"walker_tiny has no column made_with"),
+    ],
+    [
+        ("walker", "_normalised.csv", _set("seed", 7), r"walker_tiny's .*1 missing, 1 not its own, 0 twice"),
+        ("jaco", "_normalised.csv", _set("snapshot_frame", 500), r"jaco_tiny's .*1 missing, 1 not its own"),
+    ],
+]
+
+
 def test_assembled_from_published_parts_as_drawn_from_the_runs(tmp_path, capsys):
     profile = get_profile("tiny")
     build, shelf = tmp_path / "build", tmp_path / "figures"
     shelf.mkdir()
-    write_eval_tables(experiments.get_figure_runs("table-A.1", profile), build, profile, np.random.default_rng(0))
+    # seed 2: finals among which pandas' default float parser reads one a unit in the last place off
+    write_eval_tables(experiments.get_figure_runs("table-A.1", profile), build, profile, np.random.default_rng(2))
     pretend_made(build, profile, ["table-A.1"])  # each run recorded as made with this checkout's code and settings
     for part in assembly.PARTS:  # drawn, then published under make publish's names (`<file>_<profile>.<ext>`)
         for f in experiments.make_figure(part, profile, build):
             shutil.copyfile(f, shelf / _shelved(f.name))
-    assert assembly.published("table-A.1-jaco", "_normalised.csv", profile, shelf).exists()
 
-    def refused(match):
-        with pytest.raises(ValueError, match=match):
+    for tampered in TAMPERED:
+        kept = {}
+        for domain, suffix, tamper, _ in tampered:
+            published = assembly.published(f"table-A.1-{domain}", suffix, profile, shelf)
+            kept[published] = published.read_text()
+            if tamper is None:
+                published.unlink()
+            else:
+                table = pd.read_csv(io.StringIO(kept[published]), dtype=str, keep_default_na=False)
+                tamper(table).to_csv(published, index=False)
+        with pytest.raises(ValueError) as refusal:
             assembly.assemble(profile, shelf)
+        for *_, match in tampered:
+            assert re.search(match, str(refusal.value)), (match, str(refusal.value))
         assert not list(shelf.glob("table-A.1_*")) and not list(shelf.glob("figure-4.4_*")), "written when refused"
-
-    provenance = assembly.published("table-A.1-quadruped", "_provenance.csv", profile, shelf)
-    kept = provenance.read_text()
-    provenance.unlink()
-    refused(r"table-A.1-quadruped is not published at tiny .*_provenance_tiny.csv.*make table-A.1-quadruped")
-    stale = pd.read_csv(io.StringIO(kept))
-    stale.loc[stale["run"].str.startswith("pretrain"), "made_with"] = "0123456789abcdef"  # made by other code
-    stale.to_csv(provenance, index=False)
-    refused(r"table-A.1-quadruped_tiny: 1 of its 13 runs were not made with this checkout's code .*pretrain quadruped")
-    provenance.write_text(kept)
-    finals = assembly.published("table-A.1-walker", "_normalised.csv", profile, shelf)
-    whole = pd.read_csv(finals)
-    whole.iloc[1:].to_csv(finals, index=False)
-    refused(r"table-A.1-walker_tiny's finals are not its runs' finals: 1 missing, 0 not its own")
-    whole.to_csv(finals, index=False)
+        for published, text in kept.items():
+            published.write_text(text)
 
     written = assembly.assemble(profile, shelf)
     direct = {f.name: f for fig in assembly.ASSEMBLED for f in experiments.make_figure(fig, profile, build)}
     assert sorted(f.name for f in written) == sorted(map(_shelved, direct))
-    for name in ("table-A.1_full.csv", "table-A.1_normalised.csv", "figure-4.4_aggregates.csv"):
-        got = pd.read_csv(shelf / _shelved(name))
-        pd.testing.assert_frame_equal(got, pd.read_csv(direct[name]), obj=name)
-    caption = (shelf / "table-A.1_tiny.md").read_text()
-    assert "assembled from the published table-A.1-walker, table-A.1-quadruped, table-A.1-jaco" in caption
-    assert len(pd.read_csv(shelf / "table-A.1_provenance_tiny.csv")) == 3 + 12 * 3  # 3 pretrainings, 36 fine-tunings
+    # the same files as drawn from the runs in one build, byte for byte, but for the captions' note
+    for name, f in direct.items():
+        if f.suffix in (".png", ".pdf"):
+            continue
+        got = (shelf / _shelved(name)).read_text()
+        assert (ASSEMBLED_NOTE in got) == (f.suffix in (".md", ".tex") and "verdict" not in name), name
+        assert got.replace(ASSEMBLED_NOTE, "") == f.read_text(), name
 
     assert assembly.main(["--profile", "tiny", "--published", str(shelf)]) == 1
     assert "the tiny profile is not published" in capsys.readouterr().err
     assert assembly.main(["--profile", "huge"]) == 1
-    assert "valid" in capsys.readouterr().err
+    assert "valid profiles: tiny, small, medium, paper" in capsys.readouterr().err
 
 
 def test_make_publish_then_make_assemble(tmp_path):
