@@ -35,11 +35,6 @@ def _some(names: list[str], shown: int = 4) -> str:
     return ", ".join(names[:shown]) + (f" and {len(names) - shown} more" if len(names) > shown else "")
 
 
-def _with_needs(runs) -> list:
-    """The runs and the pretrainings they load, in the order a figure's provenance lists them."""
-    return list(dict.fromkeys([n for r in runs for n in r.needs()] + runs))
-
-
 def _part(figure_id: str, profile: Profile, folder: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
     """A published part's finals and provenance, or a ValueError naming what is missing or not current here."""
     fig = experiments.get_figure(figure_id)
@@ -58,7 +53,7 @@ def _part(figure_id: str, profile: Profile, folder: Path) -> tuple[pd.DataFrame,
         if lacking:
             raise ValueError(f"{name} has no column {', '.join(lacking)} (published by older code?); {again}")
     runs = fig.runs(profile)
-    every = _with_needs(runs)
+    every = experiments.with_needs(runs)
     if provenance["run"].duplicated().any():
         raise ValueError(f"{name}'s provenance lists a run twice; {again}")
     recorded = provenance.set_index("run")
@@ -114,7 +109,7 @@ def assemble(profile: Profile, folder: Path = Path("figures")) -> list[Path]:
                 curves=curves,
                 zero_shot=pd.DataFrame(),
                 methods=list(dict.fromkeys(r.method for r in runs)),
-                provenance=by_run.loc[[r.name for r in _with_needs(runs)]].reset_index(),  # a build's order
+                provenance=by_run.loc[[r.name for r in experiments.with_needs(runs)]].reset_index(),  # a build's order
             )
             drawn += [
                 (f, published(figure_id, f.name[len(figure_id) :], profile, folder)) for f in fig.draw(data, Path(tmp))

@@ -197,6 +197,11 @@ def all_runs(profile: Profile, figure_ids=None) -> list:
     return order
 
 
+def with_needs(runs) -> list:
+    """The runs and the pretrainings they load, each once, pretrainings first: a figure's provenance rows."""
+    return list(dict.fromkeys([n for r in runs for n in r.needs()] + runs))
+
+
 def describe(profile: Profile, runs) -> str:
     budgets = sorted({r.budget for r in runs if isinstance(r, FinetuneRun)})
     return (
@@ -285,7 +290,7 @@ def figure_inputs(figure_id: str, profile: Profile, build: str | Path = "build")
         curves=curves,
         zero_shot=read_eval_curves([r.zero_shot_table(build, profile) for r in zero]) if zero else pd.DataFrame(),
         methods=list(dict.fromkeys(r.method for r in tuned)),  # in the order the record lists its runs
-        provenance=provenance_of(list(dict.fromkeys([n for r in runs for n in r.needs()] + runs)), build, profile),
+        provenance=provenance_of(with_needs(runs), build, profile),
     )
 
 
