@@ -164,9 +164,11 @@ def test_status_counts_each_figures_runs_done_and_says_which_can_be_drawn(tmp_pa
     assert left > 0 and figures["figure-4.2"]["left_s"] == pytest.approx(left / 2)
     status.main(["--profile", "tiny", "--build", str(tmp_path), "--jobs", "2"])
     out = capsys.readouterr().out
-    assert f"figure-4.3          {len(drawable)} of {len(drawable)} done: make figure-4.3 PROFILE=tiny draws it" in out
-    assert f"figure-4.2          {len(shared)} of {len(of_4_2)} done; about " in out
-    assert "of its runs left at 2 at a time" in out and "table-3.1           no runs: make table-3.1" in out
+    assert re.search(
+        rf"figure-4.3 +{len(drawable)} of {len(drawable)} done: make figure-4.3 PROFILE=tiny draws it", out
+    )
+    assert re.search(rf"figure-4.2 +{len(shared)} of {len(of_4_2)} done; about ", out)
+    assert "of its runs left at 2 at a time" in out and re.search(r"table-3.1 +no runs: make table-3.1", out)
 
 
 def test_status_says_why_a_run_is_stale_and_the_way_on(tmp_path):
