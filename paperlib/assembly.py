@@ -95,12 +95,13 @@ def assemble(profile: Profile, folder: Path = Path("figures")) -> list[Path]:
         raise ValueError("; ".join(problems))
     curves = pd.concat([f for f, _ in parts], ignore_index=True)
     by_run = pd.concat([p for _, p in parts], ignore_index=True).set_index("run")
+    in_parts = {r for p in PARTS for r in experiments.get_figure_runs(p, profile)}
     drawn = []
     with tempfile.TemporaryDirectory() as tmp:
         for figure_id in ASSEMBLED:
             fig = experiments.get_figure(figure_id)
             runs = fig.runs(profile)
-            assert set(runs) == {r for p in PARTS for r in experiments.get_figure_runs(p, profile)}, figure_id
+            assert set(runs) == in_parts, figure_id
             data = plots.FigureInputs(
                 figure_id=fig.id,
                 title=fig.title,

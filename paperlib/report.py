@@ -80,16 +80,13 @@ def show(profile: Profile, build) -> None:
             f"{list(profile.seeds)}, networks of width {profile.agent.hidden_dim}."
         )
     )
+    whole_table_shown = bool(_files_to_show(experiments.get_figure("table-A.1"), profile, build))
     for fig in experiments.FIGURES.values():
         display(Markdown(f"## {fig.id}: {fig.title}" + (f"\n\n*The thesis:* {fig.thesis}." if fig.thesis else "")))
         if fig.id == "figure-4.2":  # Table A.1's values are at 100k fine-tuning frames: figure 4.2's length
             display(Markdown(_paper_walker_run()))
         files = _files_to_show(fig, profile, build)
-        if (
-            fig.id.startswith("table-A.1-")
-            and files
-            and _files_to_show(experiments.get_figure("table-A.1"), profile, build)
-        ):
+        if fig.id.startswith("table-A.1-") and files and whole_table_shown:
             display(Markdown("*Its rows and claims are Table A.1's, above, on this domain alone.*"))
             continue  # drawn to be published before the other domains; shown once, in the whole table
         if not files:
