@@ -105,7 +105,7 @@ include $(DAG_MK)
 endif
 
 .PHONY: all
-all: $(FIGURE_TARGETS)
+all: $(WHOLE_FIGURE_TARGETS)
 
 # One self-contained page (images embedded) from the figures and runs already built; trains nothing.
 # nbconvert of the executed report notebook: the same tool chain as every run, no new dependency.
@@ -239,11 +239,11 @@ import: $(VENV_STAMP)
 	@if [ -z "$(FROM)" ]; then echo "error: say which build folder holds the runs: make import PROFILE=... FROM=<build folder>" >&2; exit 2; fi
 	@$(PY) -m paperlib.transfer --profile $(PROFILE) --build $(BUILD) --from $(FROM) $(if $(FIGURES),--figures $(FIGURES))
 
-# Table A.1 and figure 4.4 drawn from Table A.1's three published domain parts (figures/table-A.1-<domain>_*),
+# Table A.1 and figure 4.4 drawn from Table A.1's 12 published task parts (figures/table-A.1-<task>_*),
 # every run of each checked current here (paperlib/assembly.py): a 12-task run that no one build folder held whole.
 .PHONY: assemble
 assemble: $(VENV_STAMP)
-	@$(PY) -m paperlib.assembly --profile $(PROFILE)
+	@$(PY) -m paperlib.assembly --profile $(PROFILE) $(if $(UNPUBLISHED),--unpublished)
 
 # Each run of the profile (or of FIGURES="table-A.1 figure-4.4 ..."): done / running (its latest frame) / interrupted (a checkpoint, no lock) / stale / missing.
 .PHONY: status

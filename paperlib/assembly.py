@@ -1,4 +1,4 @@
-"""`make assemble`: Table A.1 and figure 4.4 drawn from Table A.1's published domain parts, every run of each
+"""`make assemble`: Table A.1 and figure 4.4 drawn from Table A.1's twelve published task parts, every run of each
 part checked current here, for a 12-task run that no single build folder lived to hold whole."""
 
 from __future__ import annotations
@@ -13,22 +13,28 @@ import pandas as pd
 
 from . import experiments, plots
 from .config import Profile, get_profile
-from .envs import DOMAINS
+from .envs import TASKS
 from .results import read_exactly
 
 ASSEMBLED = ("table-A.1", "figure-4.4")
-PARTS = tuple(f"table-A.1-{d}" for d in DOMAINS)
+PARTS = tuple(f"table-A.1-{t}" for t in TASKS)
 # What `normalised_finals` adds to a run's final row; read back, a part's finals are the eval rows they came from.
 _ADDED = ["domain", "expert", "normalised"]
 _KEY = ["profile", "task", "method", "seed", "snapshot_frame", "frame"]  # one run's final, at its last frame
 
 
 def published(figure_id: str, suffix: str, profile: Profile, folder: Path) -> Path:
-    """Where `make publish` puts a figure's file: `table-A.1-walker_normalised.csv` as
-    `table-A.1-walker_normalised_medium.csv`."""
+    """Where `make publish` puts a figure's file: `table-A.1-walker_run_normalised.csv` as
+    `table-A.1-walker_run_normalised_medium.csv`."""
     name = f"{figure_id}{suffix}"
     stem, ext = name.rsplit(".", 1)
     return folder / f"{stem}_{profile.name}.{ext}"
+
+
+def unpublished(profile: Profile, folder: Path) -> list[str]:
+    """The parts not yet published at `profile` in `folder`, in the registry's order (a long run's next goals)."""
+    fig = experiments.get_figure
+    return [p for p in PARTS if not all(published(p, s, profile, folder).exists() for s in fig(p).outputs)]
 
 
 def _some(names: list[str], shown: int = 4) -> str:
@@ -48,7 +54,8 @@ def _part(figure_id: str, profile: Profile, folder: Path) -> tuple[pd.DataFrame,
     name, again = f"{figure_id}_{profile.name}", f"make {figure_id} publish PROFILE={profile.name}"
     finals = read_exactly(files[0])  # each float the double it was written from, as a table drawn from the runs
     provenance = pd.read_csv(files[1], dtype=str, keep_default_na=False)  # as written: commits, digests as text
-    for table, columns in ((finals, [*_KEY, "episode_return", *_ADDED]), (provenance, ["run", "state", "made_with"])):
+    needed = (finals, [*_KEY, "episode_return", *_ADDED]), (provenance, ["run", "state", "made_with", "snapshots"])
+    for table, columns in needed:
         lacking = [c for c in columns if c not in table]
         if lacking:
             raise ValueError(f"{name} has no column {', '.join(lacking)} (published by older code?); {again}")
@@ -80,10 +87,24 @@ def _part(figure_id: str, profile: Profile, folder: Path) -> tuple[pd.DataFrame,
     return finals.drop(columns=_ADDED), recorded.loc[[r.name for r in every]].reset_index()
 
 
+def pretrainings_note(provenance: pd.DataFrame) -> str:
+    """What the assembled caption says of pretrainings made more than once (each part's session may pretrain
+    its domain again, from nothing): whether their snapshots were byte-identical each time, or replicates."""
+    made = provenance.groupby("run", sort=False)["snapshots"].agg(["size", "nunique"])
+    again = made[made["size"] > 1]
+    if again.empty:
+        return ""
+    differ = list(again.index[again["nunique"] > 1])
+    said = [f"{len(again) - len(differ)} with byte-identical snapshots each time"] if len(differ) < len(again) else []
+    if differ:
+        said.append(f"{len(differ)} with snapshots that differ between parts, replicates, not copies ({_some(differ)})")
+    return f"; {len(again)} pretraining{'s' * (len(again) != 1)} made again for other parts: {', '.join(said)}"
+
+
 def assemble(profile: Profile, folder: Path = Path("figures")) -> list[Path]:
-    """Table A.1 and figure 4.4 of `profile`, drawn by their own code from the finals of the three published
+    """Table A.1 and figure 4.4 of `profile`, drawn by their own code from the finals of the twelve published
     parts, into `folder` under their published names; every part is checked first, and both are drawn before
-    either is written, so nothing is written unless all three parts are published and current here. Returns
+    either is written, so nothing is written unless all twelve parts are published and current here. Returns
     the files written."""
     parts, problems = [], []
     for part in PARTS:  # every part's problem named at once
@@ -94,7 +115,10 @@ def assemble(profile: Profile, folder: Path = Path("figures")) -> list[Path]:
     if problems:
         raise ValueError("; ".join(problems))
     curves = pd.concat([f for f, _ in parts], ignore_index=True)
-    by_run = pd.concat([p for _, p in parts], ignore_index=True).set_index("run")
+    # a domain's pretrainings are in each of its parts' provenance: once where alike, every time where remade
+    made = pd.concat([p for _, p in parts], ignore_index=True).drop_duplicates()
+    by_run = made.set_index("run")
+    note = pretrainings_note(made)
     in_parts = {r for p in PARTS for r in experiments.get_figure_runs(p, profile)}
     drawn = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -106,7 +130,8 @@ def assemble(profile: Profile, folder: Path = Path("figures")) -> list[Path]:
                 figure_id=fig.id,
                 title=fig.title,
                 profile=profile,
-                description=f"{experiments.describe(profile, runs)}; assembled from the published {', '.join(PARTS)}",
+                description=f"{experiments.describe(profile, runs)}; assembled from its {len(PARTS)} published "
+                f"parts, table-A.1-<task>{note}",
                 curves=curves,
                 zero_shot=pd.DataFrame(),
                 methods=list(dict.fromkeys(r.method for r in runs)),
@@ -126,18 +151,22 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--profile", required=True)
     ap.add_argument("--published", default="figures", help="the folder of published figures (default: figures)")
+    ap.add_argument("--unpublished", action="store_true", help="only list the parts not yet published, and exit")
     args = ap.parse_args(argv)
     folder = Path(args.published)
     try:
         profile = get_profile(args.profile)
         if profile.name == "tiny":
             raise ValueError("the tiny profile is not published, so it has no parts to assemble")
+        if args.unpublished:
+            print(" ".join(unpublished(profile, folder)))
+            return 0
         before = {f.name for f in folder.glob(f"*_{profile.name}.*")}
         written = assemble(profile, folder)
     except (ValueError, OSError) as e:
         print(f"error: nothing assembled: {e}", file=sys.stderr)
         return 1
-    print(f"assembled {', '.join(ASSEMBLED)} at {profile.name} from {', '.join(PARTS)}: {len(written)} files")
+    print(f"assembled {', '.join(ASSEMBLED)} at {profile.name} from its {len(PARTS)} parts: {len(written)} files")
     for f in written:
         print(f"  {f}" + (" (replaced the one published before)" if f.name in before else ""))
     return 0

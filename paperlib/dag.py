@@ -24,17 +24,18 @@ VARIABLES = {
     "FROM": "make adopt: the commit whose code made the runs being carried over; make import: the build folder",
     "FIGURES": "make status, make import: only the runs of these figures (default: every figure's)",
     "FIGURE": "make reproducibility: the figure whose curves to compare (default figure-4.2)",
+    "UNPUBLISHED": "make assemble UNPUBLISHED=1: only list the table-A.1 parts not yet published (the run's next goals)",
     "AGAINST": "make reproducibility: the git revision of the published curves (default HEAD)",
     "SOAK_KERNELS": "make soak-kernels: notebooks at once (default 16); SOAK_ROUNDS: rounds (default 10)",
     "SLURM_GOALS": "make test-slurm: the DAG goals to run through the cluster (default all, at tiny)",
     "PYTHON, VENV": "the Python that builds the environment (python3) and where it goes (.venv)",
 }
 TOOLS = {
-    "all": "every figure and table of the profile",
+    "all": "every figure and table of the profile (the parts aside: their wholes)",
     "status": "runs: done / running / interrupted / stale (and why) / missing, time left, finals so far, runs done per figure",
     "adopt": "FROM=<commit>: carry finished runs over a code change checked not to alter results",
     "import": "FROM=<build folder>: copy in the runs done there that are current here (a clone's long run)",
-    "assemble": "table-A.1 and figure-4.4 from the published table-A.1-<domain> parts, every run checked current here",
+    "assemble": "table-A.1 and figure-4.4 from the 12 published table-A.1-<task> parts, every run checked current here",
     "report": "one HTML page with every figure and table of the profile and its provenance",
     "reproducibility": "FIGURE's re-made eval curves against the published ones: identical, or where they part",
     "publish": "copy the profile's figures, tables and report into figures/, the profile in each name; current ones only",
@@ -139,12 +140,13 @@ def makefile(profile: Profile, build: str) -> str:
             r.name,
             f"{i}/{len(runs)}",
         )
-    figure_targets = []
+    figure_targets, wholes = [], []
     for f in experiments.FIGURES.values():
         tgt = figure_target(f, build, profile)
         fp = figure_fingerprint_file(f, build, profile)
         fingerprints.append(str(fp))
         figure_targets.append(str(tgt))
+        wholes += [] if f.part_of else [str(tgt)]
         lines += _rule(
             tgt,
             "figures",
@@ -162,16 +164,20 @@ def makefile(profile: Profile, build: str) -> str:
     # anything else, under -n too, and generating it writes every fingerprint file. So `make -n` lists
     # exactly the runs that `make` then runs (a recipe writing the files would not run under -n).
     lines += ["FINGERPRINTS := " + " ".join(fingerprints), "", "$(FINGERPRINTS):", "$(DAG_MK): $(FINGERPRINTS)", ""]
-    lines += ["FIGURE_TARGETS := " + " ".join(figure_targets), ""]
+    # every figure (what `make publish` looks through); `make all`'s: the wholes, not the parts drawn before them
+    lines += ["FIGURE_TARGETS := " + " ".join(figure_targets), "WHOLE_FIGURE_TARGETS := " + " ".join(wholes), ""]
     return "\n".join(lines)
 
 
 def make_help() -> str:
     """`make help`: the targets and variables, one line each, from the registry."""
-    width = 5 + max(len(n) for n in [*experiments.FIGURES, *TOOLS, *VARIABLES, "pretrain-<domain>"]) + 1
+    wholes = [f for f in experiments.FIGURES.values() if not f.part_of]
+    width = 5 + max(len(n) for n in [*(f.id for f in wholes), *TOOLS, *VARIABLES, "table-A.1-<task>"]) + 1
     out = ["Figures and tables (each builds just the runs it needs):"]
-    out += [f"  make {f.id:<{width - 5}} {f.title}" for f in experiments.FIGURES.values()]
+    out += [f"  make {f.id:<{width - 5}} {f.title}" for f in wholes]
     out += [
+        f"  make {'table-A.1-<task>':<{width - 5}} Table A.1's row of one task (table-A.1-walker_run, ...): a part, "
+        "published before the whole",
         f"  make {'pretrain-<domain>':<{width - 5}} DIAYN pretraining of one domain (walker, quadruped, jaco)",
         "",
         "Tools:",

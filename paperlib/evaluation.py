@@ -242,6 +242,8 @@ def verdict_12_tasks(
     per = pd.DataFrame(rows)
     domains = list(dict.fromkeys(per["domain"]))
     whole = "all tasks" if len(domains) > 1 else f"{domains[0]}'s {len(per)} tasks"  # one domain: no domain lines
+    if len(per) == 1:  # one task's part of the table
+        whole = per["task"].iloc[0]
     count = per["where"].value_counts()
     n_above, n_below, n = int(count.get("above", 0)), int(count.get("below", 0)), len(per)
     seeds = min(min(s) for s in per["seeds"])
@@ -264,7 +266,7 @@ def verdict_12_tasks(
     ]
     lines += [
         "",
-        f"Over {n} tasks: {a} above {b} on {n_above}, level on {int(count.get('level', 0))}, below on "
+        f"Over {n} task{'s' * (n != 1)}: {a} above {b} on {n_above}, level on {int(count.get('level', 0))}, below on "
         f"{n_below}"
         + (f", without an s.e. (one seed) on {int(count['no s.e.'])}" if count.get("no s.e.", 0) else "")
         + (
@@ -321,7 +323,7 @@ def verdict_12_tasks(
         p_up, p_down = sign_flip_p(pairs[pairs["task"].isin(d["task"])], "wins")
         wins = int((d["diff"] > 0).sum())
         return (
-            f"- {label}: the thesis has {a} above {b} on all {len(d)} (by more than 2 s.e. on "
+            f"- {label}: the thesis has {a} above {b} on {'it' if len(d) == 1 else f'all {len(d)}'} (by more than 2 s.e. on "
             f"{int((paper_z.loc[d['task']] > 2).sum())}): **{word(p_up, p_down)}** (here above on {wins} of "
             f"{len(d)}: p = {p_up:.2g} for that many or more, {p_down:.2g} for that few or fewer; by more than 2 "
             f"s.e. above on {int((d['where'] == 'above').sum())}, below on {int((d['where'] == 'below').sum())})"
@@ -351,7 +353,7 @@ def verdict_12_tasks(
         f"otherwise. With {seeds} seeds a task's mean is above by chance half the time, so 4 tasks of 4 "
         f"(p about 1/16) cannot make a domain's task count agree; its mean can.",
         "",
-        tasks_claim(f"{n} tasks", per),
+        tasks_claim(f"{n} task{'s' * (n != 1)}", per),
         mean_claim(whole, "all"),
     ]
     if len(domains) > 1:  # one domain's claims are the lines above

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime as dt
+import hashlib
 import json
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -12,10 +13,10 @@ import pandas as pd
 
 from . import fingerprint, launch, paths, plots
 from .config import Profile
-from .envs import DOMAINS, TASKS
+from .envs import TASKS
 from .methods import METHODS
 from .results import read_eval_curves, write_json
-from .runs import ContrastiveRun, FinetuneRun, build_folder, target
+from .runs import ContrastiveRun, FinetuneRun, PretrainRun, build_folder, target
 
 # The code figures are drawn by (a change there redraws figures, never re-trains).
 FIGURE_CODE = ("experiments", "plots", "evaluation", "results")
@@ -37,6 +38,8 @@ class Figure:
     draw: Callable[[plots.FigureInputs, Path], list]  # writes its files into the folder, returns them
     outputs: tuple[str, ...]  # the files it writes, as suffixes of its id
     thesis: str = ""  # what the thesis reports there, for the report page
+    # the figure this is a part of (drawn and published before the whole can be; `make all` draws the whole only)
+    part_of: str = ""
 
     def fingerprint(self, profile: Profile) -> dict:
         """What shapes the drawing: the profile numbers it reads and the plotting code with all it imports (the
@@ -68,11 +71,11 @@ def _runs_12_tasks(p: Profile):
     return [FinetuneRun.of(t, m, s, p) for t in TASKS for m in TWELVE_TASK_METHODS for s in p.seeds]
 
 
-def _runs_one_domain(domain: str):
-    """Table A.1's runs on one domain's tasks: a part that can be drawn, and published, once that domain's runs
-    are done, before the others' (the 12-task run spans sessions, and a clone lost between them loses only the
-    unpublished domains)."""
-    return lambda p: [r for r in _runs_12_tasks(p) if TASKS[r.task] == domain]
+def _runs_one_task(task: str):
+    """Table A.1's runs on one task: a part that can be drawn, and published, once that task's runs are done,
+    before the others' (the 12-task run spans sessions, each on a fresh machine, and one domain's runs outlast a
+    session; a part fits one: its two pretrainings and six fine-tunings)."""
+    return lambda p: [r for r in _runs_12_tasks(p) if r.task == task]
 
 
 def _runs_pretraining(p: Profile):
@@ -131,14 +134,15 @@ FIGURES: dict[str, Figure] = {
         ),
         *(
             Figure(
-                f"table-A.1-{d}",
-                f"Table A.1's {d} rows alone, its verdict on them: drawn once {d}'s runs are done",
-                _runs_one_domain(d),
+                f"table-A.1-{t}",
+                f"Table A.1's {t} row alone: drawn once its runs are done, a part of the table",
+                _runs_one_task(t),
                 plots.table_a1,
                 (*_TABLE, "_full.csv", "_normalised.csv", "_verdict.md", "_provenance.csv"),
-                f"same beats URLB's DIAYN on all 4 {d} tasks",
+                f"same beats URLB's DIAYN on {t}",
+                part_of="table-A.1",
             )
-            for d in DOMAINS
+            for t in TASKS
         ),
         Figure(
             "figure-pretraining",
@@ -217,9 +221,22 @@ def machine_name(m: dict) -> str:
     return ", ".join(parts + ([m["gpu"]] if m.get("gpu") else []))
 
 
+def snapshots_digest(run: PretrainRun, build, profile: Profile) -> str:
+    """sha256 (16 hex) over a pretraining's snapshot files, the weights fine-tuning loads: the same pretraining
+    made again in another session, or on another machine, is told to be a copy or a replicate by it."""
+    files = [run.snapshot(build, profile, f) for f in profile.snapshot_frames]
+    if not all(f.exists() for f in files):
+        return "not built"
+    whole = hashlib.sha256()
+    for f in files:
+        whole.update(hashlib.sha256(f.read_bytes()).digest())
+    return whole.hexdigest()[:16]
+
+
 def provenance_of(runs, build, profile: Profile) -> pd.DataFrame:
     """One row per run: what made it (commit, settings digest, the digest of its record, an adoption over a
-    verified code change, the machine) and how it went (seed, frames, wall time, fps, date)."""
+    verified code change, the machine, a pretraining's snapshots) and how it went (seed, frames, wall time, fps,
+    date)."""
     rows = []
     for r in runs:
         folder = r.folder(build, profile)
@@ -246,6 +263,7 @@ def provenance_of(runs, build, profile: Profile) -> pd.DataFrame:
         # the digest make compares (settings, training code, notebook and lock): current here if it is the run's
         # fingerprint here (what `make assemble` checks); `settings` is run.json's, without notebook and lock
         row.update(made_with=digest or "not recorded")
+        row.update(snapshots=snapshots_digest(r, build, profile) if isinstance(r, PretrainRun) else "")
         last = paths.current_adoption(folder, digest)
         if last:
             row.update(

@@ -408,15 +408,14 @@ def table_3_1_files(data: FigureInputs, folder: Path) -> list[Path]:
 
 
 def table_a1(data: FigureInputs, folder: Path) -> list[Path]:
-    """Table A.1 on the tasks of the figure's runs: all 12, or one domain's 4 (`table-A.1-<domain>`)."""
+    """Table A.1 on the tasks of the figure's runs: all 12, or one task's row (a part, `table-A.1-<task>`)."""
     paper = evaluation.paper_table()
     paper = paper[paper["task"].isin(data.curves["task"])]
-    domains = sorted(paper["domain"].unique())
     t = evaluation.table_a1(final_returns(data.curves), data.methods, paper)
     shown = [c for c in t.columns if not c.endswith(("_mean", "_se", "_seeds"))]
     verdict = evaluation.verdict(evaluation.wins(t, paper))
-    part = f", {domains[0]}'s rows" if len(domains) == 1 else ""
-    label = f"tab:twelve-tasks-{domains[0]}" if part else "tab:twelve-tasks"
+    part = f", its {paper['task'].iloc[0]} row" if len(paper) == 1 else ""
+    label = f"tab:twelve-tasks-{paper['task'].iloc[0]}" if part else "tab:twelve-tasks"
     caption = (
         f"Table A.1 reproduced{part}: return after fine-tuning ({data.description}); paper values "
         f"(1e5 fine-tuning frames after 2e6 pretraining; the thesis's same over 3 seeds, URLB DIAYN and the "

@@ -80,15 +80,14 @@ def show(profile: Profile, build) -> None:
             f"{list(profile.seeds)}, networks of width {profile.agent.hidden_dim}."
         )
     )
-    whole_table_shown = bool(_files_to_show(experiments.get_figure("table-A.1"), profile, build))
+    files_of = {fig.id: _files_to_show(fig, profile, build) for fig in experiments.FIGURES.values()}
     for fig in experiments.FIGURES.values():
+        files = files_of[fig.id]
+        if fig.part_of and (files_of[fig.part_of] or not files):
+            continue  # a part drawn to be published before the whole: shown only while the whole is not there
         display(Markdown(f"## {fig.id}: {fig.title}" + (f"\n\n*The thesis:* {fig.thesis}." if fig.thesis else "")))
         if fig.id == "figure-4.2":  # Table A.1's values are at 100k fine-tuning frames: figure 4.2's length
             display(Markdown(_paper_walker_run()))
-        files = _files_to_show(fig, profile, build)
-        if fig.id.startswith("table-A.1-") and files and whole_table_shown:
-            display(Markdown("*Its rows and claims are Table A.1's, above, on this domain alone.*"))
-            continue  # drawn to be published before the other domains; shown once, in the whole table
         if not files:
             display(Markdown(f"*Not built for this profile* (`make {fig.id} PROFILE={profile.name}`)."))
         made_on = machines(fig.id, prov, profile) if files else None

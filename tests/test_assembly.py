@@ -1,4 +1,4 @@
-"""Table A.1 and figure 4.4 assembled from the published domain parts: the same as drawn from the runs, or refused."""
+"""Table A.1 and figure 4.4 assembled from the published task parts: the same as drawn from the runs, or refused."""
 
 import io
 import re
@@ -20,7 +20,7 @@ def _shelved(name: str) -> str:
     return f"{stem}_tiny.{ext}"
 
 
-ASSEMBLED_NOTE = "; assembled from the published table-A.1-walker, table-A.1-quadruped, table-A.1-jaco"
+ASSEMBLED_NOTE = "; assembled from its 12 published parts, table-A.1-<task>"
 
 
 def _set(column, value, where=lambda t: t.index == 0):
@@ -31,43 +31,38 @@ def _set(column, value, where=lambda t: t.index == 0):
     return tamper
 
 
-# Published parts made wrong, and what assembling from them says: (domain, file, tamper, message) in rounds,
-# one domain each, since every part's problem is named at once.
+# Published parts made wrong, and what assembling from them says: (task, file, tamper, message) in rounds,
+# several parts each, since every part's problem is named at once.
 TAMPERED = [
     [
-        ("quadruped", "_provenance.csv", None, r"table-A.1-quadruped is not published at tiny .*_provenance_tiny.csv"),
+        ("quadruped_walk", "_provenance.csv", None, r"quadruped_walk is not published at tiny .*_provenance_tiny.csv"),
         (
-            "jaco",
+            "jaco_reach_top_left",
             "_provenance.csv",
             _set("state", "not built", lambda t: t["run"].str.contains("ddpg")),  # drawn outside make, unfinished
-            r"table-A.1-jaco_tiny: 4 of its 13 runs were not done .*: finetune jaco_reach_top_left ddpg",
+            r"jaco_reach_top_left_tiny: 1 of its 4 runs were not done .*: finetune jaco_reach_top_left ddpg",
         ),
         (
-            "walker",
+            "walker_stand",
             "_normalised.csv",
             lambda t: t.iloc[1:],
-            r"walker_tiny's finals are not its runs' finals, one each: "
-            r"1 missing, 0 not its own, 0 twice",
+            r"walker_stand_tiny's finals are not its runs' finals, one each: 1 missing, 0 not its own, 0 twice",
         ),
     ],
     [
         (
-            "quadruped",
+            "quadruped_run",
             "_provenance.csv",
             _set("made_with", "0123456789abcdef", lambda t: t["run"].str.startswith("pretrain")),  # other code
-            r"table-A.1-quadruped_tiny: 1 of its 13 runs were not done with this checkout's code .*: pretrain quadruped",
+            r"quadruped_run_tiny: 1 of its 4 runs were not done with this checkout's code .*: pretrain quadruped",
         ),
-        (
-            "jaco",
-            "_normalised.csv",
-            lambda t: pd.concat([t, t.iloc[:1]]),
-            r"jaco_tiny's .*0 missing, 0 not its own, 1 twice",
-        ),
-        ("walker", "_provenance.csv", lambda t: t.drop(columns="made_with"), r"walker_tiny has no column made_with"),
+        ("jaco_reach_top_right", "_normalised.csv", lambda t: pd.concat([t, t.iloc[:1]]), r"right_tiny's .*1 twice"),
+        ("walker_walk", "_provenance.csv", lambda t: t.drop(columns="made_with"), r"walk_tiny has no column made_with"),
     ],
     [
-        ("walker", "_normalised.csv", _set("seed", 7), r"walker_tiny's .*1 missing, 1 not its own, 0 twice"),
-        ("jaco", "_normalised.csv", _set("snapshot_frame", 500), r"jaco_tiny's .*1 missing, 1 not its own"),
+        ("walker_run", "_normalised.csv", _set("seed", 7), r"walker_run_tiny's .*1 missing, 1 not its own, 0 twice"),
+        ("jaco_reach_bottom_left", "_normalised.csv", _set("snapshot_frame", 500), r"left_tiny's .*1 not its own"),
+        ("walker_flip", "_provenance.csv", lambda t: t.drop(columns="snapshots"), r"flip_tiny has no column snapshots"),
     ],
 ]
 
@@ -83,10 +78,18 @@ def test_assembled_from_published_parts_as_drawn_from_the_runs(tmp_path, capsys)
         for f in experiments.make_figure(part, profile, build):
             shutil.copyfile(f, shelf / _shelved(f.name))
 
+    assert assembly.unpublished(profile, shelf) == []
+    (shelf / "table-A.1-walker_run_verdict_tiny.md").unlink()  # one file short: not published
+    assert assembly.unpublished(profile, shelf) == ["table-A.1-walker_run"]
+    shutil.copyfile(
+        build / "tiny" / "figures" / "table-A.1-walker_run_verdict.md",
+        shelf / _shelved("table-A.1-walker_run_verdict.md"),
+    )
+
     for tampered in TAMPERED:
         kept = {}
-        for domain, suffix, tamper, _ in tampered:
-            published = assembly.published(f"table-A.1-{domain}", suffix, profile, shelf)
+        for task, suffix, tamper, _ in tampered:
+            published = assembly.published(f"table-A.1-{task}", suffix, profile, shelf)
             kept[published] = published.read_text()
             if tamper is None:
                 published.unlink()
@@ -112,6 +115,28 @@ def test_assembled_from_published_parts_as_drawn_from_the_runs(tmp_path, capsys)
         assert (ASSEMBLED_NOTE in got) == (f.suffix in (".md", ".tex") and "verdict" not in name), name
         assert got.replace(ASSEMBLED_NOTE, "") == f.read_text(), name
 
+    # walker's pretraining made again for two parts (another session), once to the same snapshots, once not;
+    # quadruped's once, to the same: each such row kept, and the caption says which are copies
+    def remade(task, finished, snapshots=None):
+        published = assembly.published(f"table-A.1-{task}", "_provenance.csv", profile, shelf)
+        table = pd.read_csv(published, dtype=str, keep_default_na=False)
+        pretraining = table["run"].str.startswith("pretrain")
+        table.loc[pretraining, "finished"] = finished
+        table.loc[pretraining, "snapshots"] = snapshots or table.loc[pretraining, "snapshots"]
+        table.to_csv(published, index=False)
+
+    remade("walker_walk", "2027-01-02 10:00"), remade("walker_run", "2027-01-03 10:00", "fedcba9876543210")
+    remade("quadruped_jump", "2027-01-02 10:00")
+    assembly.assemble(profile, shelf)
+    caption = (shelf / "table-A.1_tiny.md").read_text()
+    assert "2 pretrainings made again for other parts: 1 with byte-identical snapshots each time, 1 with " in caption
+    assert "differ between parts, replicates, not copies (pretrain walker seed 0)" in caption, caption
+    made = pd.read_csv(shelf / "figure-4.4_provenance_tiny.csv")["run"].value_counts()
+    assert made["pretrain walker seed 0"] == 3 and made["pretrain quadruped seed 0"] == 2, made
+    assert (
+        made["pretrain jaco seed 0"] == 1 and (made.drop(made.index[made.index.str.startswith("pretrain")]) == 1).all()
+    )
+
     assert assembly.main(["--profile", "tiny", "--published", str(shelf)]) == 1
     assert "the tiny profile is not published" in capsys.readouterr().err
     assert assembly.main(["--profile", "huge"]) == 1
@@ -129,7 +154,9 @@ def test_make_publish_then_make_assemble(tmp_path):
         experiments.make_figure(part, profile, build)
     pretend_made(build, profile, list(assembly.PARTS))  # drawn outside make, the parts are marked current again
     r = make_in(repo, "assemble", "PROFILE=small")
-    assert r.returncode != 0 and "table-A.1-walker is not published at small" in r.stderr, r.stderr
+    assert r.returncode != 0 and "table-A.1-walker_stand is not published at small" in r.stderr, r.stderr
+    listed = make_in(repo, "assemble", "PROFILE=small", "UNPUBLISHED=1")
+    assert listed.returncode == 0 and listed.stdout.split() == list(assembly.PARTS), listed.stdout + listed.stderr
     assert make_in(repo, "publish", "PROFILE=small").returncode == 0
     r = make_in(repo, "assemble", "PROFILE=small")
     assert r.returncode == 0, r.stderr

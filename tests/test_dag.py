@@ -146,9 +146,11 @@ def test_report_page_from_the_finished_runs(tiny_dag):
     head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout[:10]
     assert page.count("<tr>") >= 1 + 49 and head in page  # a provenance row per run, naming the commit
     assert "Not built for this profile" not in page and "same 537 ± 22" in page
-    # Table A.1's domain parts are pointed to, not shown again, once the whole table is there
-    parts = [f for f in experiments.FIGURES if f.startswith("table-A.1-")]
-    assert page.count("are Table A.1's, above, on this domain alone") == len(parts) == 3
+    # Table A.1's task parts: not drawn by make all, not shown beside the whole table
+    parts = [f for f, fig in experiments.FIGURES.items() if fig.part_of]
+    assert (
+        len(parts) == 12 and not any(p in page for p in parts) and not list((tiny_dag / "figures").glob("table-A.1-*"))
+    )
     with_runs = [f for f in experiments.FIGURES.values() if f.runs(get_profile("tiny")) and f.id not in parts]
     assert page.count("runs done were made on:</em>") == len(with_runs) and "replicates, not copies" not in page
     assert page.count("<td>optimality gap</td>") == 4 * len(

@@ -106,25 +106,27 @@ def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path):
         242,
     ]
     assert "paper_same_mean" not in md  # the numbers are in the full CSV, the table shows mean±s.e.
-    # one domain's part: its runs are the 12-task table's on that domain, its rows that table's rows
-    assert experiments.get_figure_runs("table-A.1-jaco", profile) == [
-        r for r in experiments.get_figure_runs("table-A.1", profile) if r.task.startswith("jaco_")
+    # one task's part: its runs are the 12-task table's on that task, its row that table's row
+    task = "jaco_reach_top_left"
+    assert experiments.get_figure_runs(f"table-A.1-{task}", profile) == [
+        r for r in experiments.get_figure_runs("table-A.1", profile) if r.task == task
     ]
-    part = experiments.make_figure("table-A.1-jaco", profile, tmp_path)
+    part = experiments.make_figure(f"table-A.1-{task}", profile, tmp_path)
     part_full = pd.read_csv(next(p for p in part if p.name.endswith("_full.csv"))).set_index("task")
-    pd.testing.assert_frame_equal(part_full, full[full["domain"] == "jaco"])
+    pd.testing.assert_frame_equal(part_full, full.loc[[task]])
     part_md = next(p for p in part if p.suffix == ".md" and "verdict" not in p.name).read_text()
-    assert "jaco's rows" in part_md and part_md.count("\n|") == 2 + 4 and "of 4 tasks" in part_md, part_md
+    assert f"its {task} row" in part_md and part_md.count("\n|") == 2 + 1 and "of 1 tasks" in part_md, part_md
     claims = next(p for p in part if p.name.endswith("_verdict.md")).read_text()
-    assert "jaco's 4 tasks" in claims and "walker" not in claims and "all tasks" not in claims, claims
+    assert f"- {task}, same mean:" in claims and "Over 1 task:" in claims, claims
+    assert "walker" not in claims and "all tasks" not in claims and "jaco, " not in claims, claims
     fig = experiments.make_figure("figure-4.4", profile, tmp_path)
     png = next(p for p in fig if p.suffix == ".png")
     assert png.stat().st_size > 20_000
-    # each run's normalised final: the same in figure 4.4, the table and the domain's part
+    # each run's normalised final: the same in figure 4.4, the table and the task's part
     norm = pd.read_csv(next(p for p in fig if p.name.endswith("_normalised.csv")))
     pd.testing.assert_frame_equal(pd.read_csv(next(p for p in table if p.name.endswith("_normalised.csv"))), norm)
     part_norm = pd.read_csv(next(p for p in part if p.name.endswith("_normalised.csv")))
-    pd.testing.assert_frame_equal(part_norm, norm[norm["domain"] == "jaco"].reset_index(drop=True))
+    pd.testing.assert_frame_equal(part_norm, norm[norm["task"] == task].reset_index(drop=True))
     agg = pd.read_csv(next(p for p in fig if p.name.endswith("_aggregates.csv")))
     assert set(agg["metric"]) == {"IQM", "mean", "optimality gap"}
     assert set(agg["domain"]) == {"all", "walker", "quadruped", "jaco"}  # over all tasks and per domain

@@ -95,7 +95,8 @@ def test_the_readme_lists_the_targets_of_the_registry():
 
     readme = (ROOT / "README.md").read_text()
     assert dag.readme_with_help(readme) == readme, "run `python -m paperlib.dag --update-readme README.md`"
-    assert all(f"make {f}" in readme for f in experiments.FIGURES)
+    assert all(f"make {f.id}" in readme for f in experiments.FIGURES.values() if not f.part_of)
+    assert "make table-A.1-<task>" in readme
 
 
 # ---- make -q knows what is stale -------------------------------------------------------------
@@ -142,7 +143,7 @@ def test_make_reports_exactly_the_runs_a_change_makes_stale(tmp_path):
     # plotting code: every figure is redrawn, no run re-trains
     plots = repo / "paperlib" / "plots.py"
     plots.write_text(plots.read_text() + "\n\ndef _a_new_helper():\n    return 1\n")
-    assert _would_run(repo) == {f"figures/{f}.ipynb" for f in experiments.FIGURES}
+    assert _would_run(repo) == {f"figures/{f.id}.ipynb" for f in experiments.FIGURES.values() if not f.part_of}
     # a comment in the training code is no change
     plots.write_text(plots.read_text().replace("\n\ndef _a_new_helper():\n    return 1\n", ""))
     training_py = repo / "paperlib" / "training.py"
@@ -167,7 +168,7 @@ def test_make_reports_exactly_the_runs_a_change_makes_stale(tmp_path):
     drawn_from_them = {
         f"figures/{f.id}.ipynb"
         for f in experiments.FIGURES.values()
-        if any(isinstance(r, runs.FinetuneRun) for r in f.runs(p))
+        if not f.part_of and any(isinstance(r, runs.FinetuneRun) for r in f.runs(p))
     }
     assert _would_run(repo) == tuned | drawn_from_them
 
@@ -209,7 +210,7 @@ def test_make_n_after_a_deleted_fingerprint_file_lists_what_make_runs(tmp_path):
     # not made with it (its record gone): that run and the figures drawn from it, under -n as for real
     made.unlink()
     fp.unlink()
-    uses = {f"figures/{f.id}.ipynb" for f in experiments.FIGURES.values() if run in f.runs(p)}
+    uses = {f"figures/{f.id}.ipynb" for f in experiments.FIGURES.values() if not f.part_of and run in f.runs(p)}
     assert _would_run(repo) == {str(tgt.relative_to(repo / "build" / "tiny")), *uses}
     assert len(uses) >= 4
 
