@@ -4,6 +4,7 @@ part checked current here, for a 12-task run that no single build folder lived t
 from __future__ import annotations
 
 import argparse
+import re
 import shutil
 import sys
 import tempfile
@@ -15,12 +16,15 @@ from . import experiments, plots
 from .config import Profile, get_profile
 from .envs import TASKS
 from .results import read_exactly
+from .runs import PretrainRun
 
 ASSEMBLED = ("table-A.1", "figure-4.4")
 PARTS = tuple(f"table-A.1-{t}" for t in TASKS)
 # What `normalised_finals` adds to a run's final row; read back, a part's finals are the eval rows they came from.
 _ADDED = ["domain", "expert", "normalised"]
 _KEY = ["profile", "task", "method", "seed", "snapshot_frame", "frame"]  # one run's final, at its last frame
+# What tells one making of a run from another in provenance rows (not `finished`: an import redates a run)
+_MAKING = ["run", "commit", "made_with", "machine", "wall_min", "fps", "snapshots"]
 
 
 def published(figure_id: str, suffix: str, profile: Profile, folder: Path) -> Path:
@@ -32,9 +36,17 @@ def published(figure_id: str, suffix: str, profile: Profile, folder: Path) -> Pa
 
 
 def unpublished(profile: Profile, folder: Path) -> list[str]:
-    """The parts not yet published at `profile` in `folder`, in the registry's order (a long run's next goals)."""
-    fig = experiments.get_figure
-    return [p for p in PARTS if not all(published(p, s, profile, folder).exists() for s in fig(p).outputs)]
+    """The parts not published at `profile` in `folder`, or published but not current here (what `assemble`
+    would refuse), in the registry's order: a long run's next goals."""
+
+    def current(part: str) -> bool:
+        try:
+            _part(part, profile, folder)
+        except ValueError:
+            return False
+        return all(published(part, s, profile, folder).exists() for s in experiments.get_figure(part).outputs)
+
+    return [p for p in PARTS if not current(p)]
 
 
 def _some(names: list[str], shown: int = 4) -> str:
@@ -77,6 +89,13 @@ def _part(figure_id: str, profile: Profile, folder: Path) -> tuple[pd.DataFrame,
             f"(or are not in its provenance): {_some(stale)}. Those runs must be made again here (make "
             f"{figure_id} PROFILE={profile.name}) and the part published again"
         )
+    unhashed = [
+        r.name
+        for r in every
+        if isinstance(r, PretrainRun) and not re.fullmatch("[0-9a-f]{16}", recorded.loc[r.name, "snapshots"])
+    ]
+    if unhashed:
+        raise ValueError(f"{name}'s provenance has no snapshot digest for {_some(unhashed)}; {again}")
     have = list(finals[_KEY].itertuples(index=False, name=None))
     want = {(profile.name, r.task, r.method, r.seed, r.snapshot_frame, r.budget) for r in runs}
     if len(have) != len(set(have)) or set(have) != want:
@@ -116,7 +135,8 @@ def assemble(profile: Profile, folder: Path = Path("figures")) -> list[Path]:
         raise ValueError("; ".join(problems))
     curves = pd.concat([f for f, _ in parts], ignore_index=True)
     # a domain's pretrainings are in each of its parts' provenance: once where alike, every time where remade
-    made = pd.concat([p for _, p in parts], ignore_index=True).drop_duplicates()
+    made = pd.concat([p for _, p in parts], ignore_index=True)
+    made = made.drop_duplicates([c for c in _MAKING if c in made])
     by_run = made.set_index("run")
     note = pretrainings_note(made)
     in_parts = {r for p in PARTS for r in experiments.get_figure_runs(p, profile)}
@@ -130,8 +150,8 @@ def assemble(profile: Profile, folder: Path = Path("figures")) -> list[Path]:
                 figure_id=fig.id,
                 title=fig.title,
                 profile=profile,
-                description=f"{experiments.describe(profile, runs)}; assembled from its {len(PARTS)} published "
-                f"parts, table-A.1-<task>{note}",
+                description=f"{experiments.describe(profile, runs)}; assembled from Table A.1's {len(PARTS)} "
+                f"published parts, table-A.1-<task>{note}",
                 curves=curves,
                 zero_shot=pd.DataFrame(),
                 methods=list(dict.fromkeys(r.method for r in runs)),
@@ -166,7 +186,9 @@ def main(argv=None) -> int:
     except (ValueError, OSError) as e:
         print(f"error: nothing assembled: {e}", file=sys.stderr)
         return 1
-    print(f"assembled {', '.join(ASSEMBLED)} at {profile.name} from its {len(PARTS)} parts: {len(written)} files")
+    print(
+        f"assembled {', '.join(ASSEMBLED)} at {profile.name} from Table A.1's {len(PARTS)} parts: {len(written)} files"
+    )
     for f in written:
         print(f"  {f}" + (" (replaced the one published before)" if f.name in before else ""))
     return 0

@@ -83,7 +83,8 @@ def wins(table: pd.DataFrame, paper: pd.DataFrame, a: str = "same", b: str = "ur
 def verdict(w: dict, a: str = "same", b: str = "urlb_diayn") -> str:
     # A higher mean is not a win with 2 seeds: the sentence gives both counts, as the task-by-task verdict does.
     return (
-        f"{a}'s mean return is above {b}'s on {w['ours']} of {w['tasks']} tasks in this run, by more than 2 "
+        f"{a}'s mean return is above {b}'s on {w['ours']} of {w['tasks']} task{'s' * (w['tasks'] != 1)} in this run, "
+        f"by more than 2 "
         f"combined standard errors on {w['ours_clear']}; the paper's is above on {w['paper']} of {w['paper_tasks']} "
         f"(and above URLB's best other method on {w['paper_vs_other_best']} of {w['paper_tasks']})."
     )
@@ -321,10 +322,14 @@ def verdict_12_tasks(
 
     def tasks_claim(label: str, d: pd.DataFrame) -> str:
         p_up, p_down = sign_flip_p(pairs[pairs["task"].isin(d["task"])], "wins")
-        wins = int((d["diff"] > 0).sum())
+        wins, clear = int((d["diff"] > 0).sum()), int((paper_z.loc[d["task"]] > 2).sum())
+        thesis = (
+            f"on all {len(d)} (by more than 2 s.e. on {clear})"
+            if len(d) > 1
+            else f"(by {'more' if clear else 'less'} than 2 s.e.)"
+        )
         return (
-            f"- {label}: the thesis has {a} above {b} on {'it' if len(d) == 1 else f'all {len(d)}'} (by more than 2 s.e. on "
-            f"{int((paper_z.loc[d['task']] > 2).sum())}): **{word(p_up, p_down)}** (here above on {wins} of "
+            f"- {label}: the thesis has {a} above {b} {thesis}: **{word(p_up, p_down)}** (here above on {wins} of "
             f"{len(d)}: p = {p_up:.2g} for that many or more, {p_down:.2g} for that few or fewer; by more than 2 "
             f"s.e. above on {int((d['where'] == 'above').sum())}, below on {int((d['where'] == 'below').sum())})"
         )
@@ -350,8 +355,14 @@ def verdict_12_tasks(
         f"reversed; p is the share of all those reversals giving a result at least as far that way (for a task "
         f"count, the tasks where {a}'s mean is above; for a mean, the expert-normalised mean difference). A claim "
         f"**agrees** where p < 0.05 with {a} ahead, **disagrees** where p < 0.05 with {a} behind, and cannot tell "
-        f"otherwise. With {seeds} seeds a task's mean is above by chance half the time, so 4 tasks of 4 "
-        f"(p about 1/16) cannot make a domain's task count agree; its mean can.",
+        f"otherwise. "
+        + (
+            f"With {seeds} seeds a task's mean is above by chance half the time, so 4 tasks of 4 (p about 1/16) "
+            "cannot make a domain's task count agree; its mean can."
+            if n > 1
+            else f"One task cannot settle either claim: its {seeds} pairs have {2**seeds} reversals, so p is at "
+            f"least {1 / 2**seeds:.2g}; the whole Table A.1, assembled from its 12 parts, judges them."
+        ),
         "",
         tasks_claim(f"{n} task{'s' * (n != 1)}", per),
         mean_claim(whole, "all"),

@@ -5,6 +5,7 @@ from __future__ import annotations
 import datetime as dt
 import hashlib
 import json
+import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -139,7 +140,7 @@ FIGURES: dict[str, Figure] = {
                 _runs_one_task(t),
                 plots.table_a1,
                 (*_TABLE, "_full.csv", "_normalised.csv", "_verdict.md", "_provenance.csv"),
-                f"same beats URLB's DIAYN on {t}",
+                f"same's mean above URLB DIAYN's on {t}",
                 part_of="table-A.1",
             )
             for t in TASKS
@@ -222,14 +223,19 @@ def machine_name(m: dict) -> str:
 
 
 def snapshots_digest(run: PretrainRun, build, profile: Profile) -> str:
-    """sha256 (16 hex) over a pretraining's snapshot files, the weights fine-tuning loads: the same pretraining
-    made again in another session, or on another machine, is told to be a copy or a replicate by it."""
+    """A digest (16 hex) of a pretraining's snapshot files' contents, the weights fine-tuning loads: the same
+    pretraining made again in another session, or on another machine, is told to be a copy or a replicate by
+    it. Each snapshot is a zip whose members sit in a folder named after the temporary file it was written to
+    (`results.atomic_write`), so members are hashed by their names within that folder and their bytes."""
     files = [run.snapshot(build, profile, f) for f in profile.snapshot_frames]
     if not all(f.exists() for f in files):
         return "not built"
     whole = hashlib.sha256()
     for f in files:
-        whole.update(hashlib.sha256(f.read_bytes()).digest())
+        with zipfile.ZipFile(f) as snapshot:
+            members = sorted(snapshot.infolist(), key=lambda m: m.filename.split("/", 1)[-1])
+            for m in members:
+                whole.update(m.filename.split("/", 1)[-1].encode() + b"\0" + snapshot.read(m))
     return whole.hexdigest()[:16]
 
 

@@ -47,6 +47,17 @@ def _files_to_show(fig, profile: Profile, build) -> list[Path]:
     return files
 
 
+def shown(profile: Profile, build) -> list[tuple]:
+    """The page's figures with their files, in the registry's order; a part, drawn to be published before its
+    whole, only while it is built and the whole is not."""
+    files_of = {fig.id: _files_to_show(fig, profile, build) for fig in experiments.FIGURES.values()}
+    return [
+        (fig, files_of[fig.id])
+        for fig in experiments.FIGURES.values()
+        if not fig.part_of or (files_of[fig.id] and not files_of[fig.part_of])
+    ]
+
+
 def machines(figure_id: str, prov: pd.DataFrame, profile: Profile) -> str | None:
     """Which machines made the figure's runs done, with their counts (None if it has none): runs of two
     machines are replicates, not copies (a run's numbers depend on its machine's arithmetic)."""
@@ -80,11 +91,7 @@ def show(profile: Profile, build) -> None:
             f"{list(profile.seeds)}, networks of width {profile.agent.hidden_dim}."
         )
     )
-    files_of = {fig.id: _files_to_show(fig, profile, build) for fig in experiments.FIGURES.values()}
-    for fig in experiments.FIGURES.values():
-        files = files_of[fig.id]
-        if fig.part_of and (files_of[fig.part_of] or not files):
-            continue  # a part drawn to be published before the whole: shown only while the whole is not there
+    for fig, files in shown(profile, build):
         display(Markdown(f"## {fig.id}: {fig.title}" + (f"\n\n*The thesis:* {fig.thesis}." if fig.thesis else "")))
         if fig.id == "figure-4.2":  # Table A.1's values are at 100k fine-tuning frames: figure 4.2's length
             display(Markdown(_paper_walker_run()))

@@ -17,6 +17,33 @@ def write_eval_tables(runs, build, profile, rng: np.random.Generator) -> None:
         pd.DataFrame(rows).to_csv(f, index=False)
 
 
+def write_run_records(runs, build, profile, seconds: float = 60.0) -> None:
+    """Each run's and its pretraining's `run.json`, as training writes it: its wall time, code and machine."""
+    import json
+
+    for r in {n for run in runs for n in run.needs()} | set(runs):
+        info = dict(
+            train_seconds=seconds,
+            frames_per_second=r.frames(profile) / seconds,
+            code=dict(commit="0" * 40, dirty=False),
+            machines=[dict(cpu="AMD EPYC", cpu_capability="AVX512", threads=1)],
+        )
+        (r.folder(build, profile) / "run.json").write_text(json.dumps(info))
+
+
+def write_snapshots(runs, build, profile, content=lambda run: {}) -> None:
+    """The snapshot files of the pretrainings the runs load, as training writes them (`results.atomic_write`:
+    through a temporary file), each holding its domain and seed (and `content`) instead of weights."""
+    import torch
+
+    from paperlib.results import atomic_write
+
+    for r in {n for run in runs for n in run.needs()}:
+        for frame in profile.snapshot_frames:
+            state = dict(domain=r.domain, seed=r.seed, frame=frame, w=torch.arange(4.0) + r.seed) | content(r)
+            atomic_write(r.snapshot(build, profile, frame), lambda tmp, state=state: torch.save(state, tmp))
+
+
 def pretend_made(build, profile, figure_ids=None) -> None:
     """The figures (default: every one) as make sees them once drawn from finished runs, each recorded as
     made with this checkout's code and settings: a target, its record and its fingerprint file dated before

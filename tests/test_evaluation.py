@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 from fake_results import write_eval_tables
 
-from paperlib import evaluation, experiments
+from paperlib import evaluation, experiments, report
 from paperlib.config import get_profile
 from paperlib.envs import TASKS
 
@@ -115,9 +115,10 @@ def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path):
     part_full = pd.read_csv(next(p for p in part if p.name.endswith("_full.csv"))).set_index("task")
     pd.testing.assert_frame_equal(part_full, full.loc[[task]])
     part_md = next(p for p in part if p.suffix == ".md" and "verdict" not in p.name).read_text()
-    assert f"its {task} row" in part_md and part_md.count("\n|") == 2 + 1 and "of 1 tasks" in part_md, part_md
+    assert f"its {task} row" in part_md and part_md.count("\n|") == 2 + 1 and "of 1 task in this run" in part_md
     claims = next(p for p in part if p.name.endswith("_verdict.md")).read_text()
-    assert f"- {task}, same mean:" in claims and "Over 1 task:" in claims, claims
+    assert f"- {task}, same mean:" in claims and "Over 1 task:" in claims and "One task cannot settle" in claims
+    assert "4 tasks of 4" not in claims and "on all 1" not in claims, claims
     assert "walker" not in claims and "all tasks" not in claims and "jaco, " not in claims, claims
     fig = experiments.make_figure("figure-4.4", profile, tmp_path)
     png = next(p for p in fig if p.suffix == ".png")
@@ -130,6 +131,14 @@ def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path):
     agg = pd.read_csv(next(p for p in fig if p.name.endswith("_aggregates.csv")))
     assert set(agg["metric"]) == {"IQM", "mean", "optimality gap"}
     assert set(agg["domain"]) == {"all", "walker", "quadruped", "jaco"}  # over all tasks and per domain
+
+    # the report page shows a part only while its whole is not built
+    shown = [fig.id for fig, _ in report.shown(profile, tmp_path)]
+    assert "table-A.1" in shown and not any(f.startswith("table-A.1-") for f in shown), shown
+    for f in experiments.get_figure("table-A.1").files(tmp_path, profile):
+        f.unlink()
+    shown = [fig.id for fig, _ in report.shown(profile, tmp_path)]
+    assert f"table-A.1-{task}" in shown and sum(f.startswith("table-A.1-") for f in shown) == 1, shown
 
     # a run still going: its eval table stops short of its frames, and no figure passes it for finished
     run = experiments.get_figure_runs("table-A.1", profile)[5]
