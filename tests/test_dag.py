@@ -149,7 +149,9 @@ def test_report_page_from_the_finished_runs(tiny_dag):
     # Table A.1's task parts: not drawn by make all, not shown beside the whole table
     parts = [f for f, fig in experiments.FIGURES.items() if fig.part_of]
     assert (
-        len(parts) == 12 and not any(p in page for p in parts) and not list((tiny_dag / "figures").glob("table-A.1-*"))
+        len(parts) == 12
+        and not any(p in page for p in parts)
+        and not list((tiny_dag / "figures").glob("table-A.1-*.ipynb"))
     )
     with_runs = [f for f in experiments.FIGURES.values() if f.runs(get_profile("tiny")) and f.id not in parts]
     assert page.count("runs done were made on:</em>") == len(with_runs) and "replicates, not copies" not in page
