@@ -146,7 +146,8 @@ def makefile(profile: Profile, build: str) -> str:
         fp = figure_fingerprint_file(f, build, profile)
         fingerprints.append(str(fp))
         figure_targets.append(str(tgt))
-        wholes += [] if f.part_of else [str(tgt)]
+        if not f.part_of:
+            wholes.append(str(tgt))
         lines += _rule(
             tgt,
             "figures",
@@ -172,11 +173,8 @@ def makefile(profile: Profile, build: str) -> str:
 def make_help() -> str:
     """`make help`: the targets and variables, one line each, from the registry."""
     wholes = [f for f in experiments.FIGURES.values() if not f.part_of]
-    width = (
-        5
-        + max(len(n) for n in [*(f.id for f in wholes), *TOOLS, *VARIABLES, "table-A.1-<task>", "pretrain-<domain>"])
-        + 1
-    )
+    names = [*(f.id for f in wholes), *TOOLS, *VARIABLES, "table-A.1-<task>", "pretrain-<domain>"]
+    width = 5 + max(map(len, names)) + 1
     out = ["Figures and tables (each builds just the runs it needs):"]
     out += [f"  make {f.id:<{width - 5}} {f.title}" for f in wholes]
     out += [

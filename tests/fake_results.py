@@ -21,7 +21,9 @@ def write_run_records(runs, build, profile, seconds: float = 60.0) -> None:
     """Each run's and its pretraining's `run.json`, as training writes it: its wall time, code and machine."""
     import json
 
-    for r in {n for run in runs for n in run.needs()} | set(runs):
+    from paperlib.experiments import with_needs
+
+    for r in with_needs(runs):
         info = dict(
             train_seconds=seconds,
             frames_per_second=r.frames(profile) / seconds,
@@ -36,9 +38,11 @@ def write_snapshots(runs, build, profile, content=lambda run: {}) -> None:
     through a temporary file), each holding its domain and seed (and `content`) instead of weights."""
     import torch
 
+    from paperlib.experiments import with_needs
     from paperlib.results import atomic_write
+    from paperlib.runs import PretrainRun
 
-    for r in {n for run in runs for n in run.needs()}:
+    for r in [r for r in with_needs(runs) if isinstance(r, PretrainRun)]:
         for frame in profile.snapshot_frames:
             state = dict(domain=r.domain, seed=r.seed, frame=frame, w=torch.arange(4.0) + r.seed) | content(r)
             atomic_write(r.snapshot(build, profile, frame), lambda tmp, state=state: torch.save(state, tmp))

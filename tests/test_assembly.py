@@ -140,11 +140,10 @@ def test_assembled_from_published_parts_as_drawn_from_the_runs(tmp_path, capsys)
         table.loc[pretraining, "snapshots"] = snapshots or table.loc[pretraining, "snapshots"]
         table.to_csv(published, index=False)
 
-    (
-        again("walker_walk", "2027-01-02 10:00", "54.2"),
-        again("walker_run", "2027-01-03 10:00", "53.9", "fedcba9876543210"),
-    )
-    again("quadruped_jump", "2027-01-02 10:00", "61.0"), again("jaco_reach_top_right", "2027-01-02 10:00")
+    again("walker_walk", "2027-01-02 10:00", "54.2")
+    again("walker_run", "2027-01-03 10:00", "53.9", "fedcba9876543210")
+    again("quadruped_jump", "2027-01-02 10:00", "61.0")
+    again("jaco_reach_top_right", "2027-01-02 10:00")
     assembly.assemble(profile, shelf)
     caption = (shelf / "table-A.1_tiny.md").read_text()
     assert "2 pretrainings made again for other parts: 1 with byte-identical snapshots each time, 1 with " in caption
