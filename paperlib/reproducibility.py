@@ -10,6 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from . import experiments, paths
@@ -20,6 +21,10 @@ from .results import read_exactly, write_table, write_text
 RUN_KEYS = ("task", "method", "seed", "snapshot_frame")  # those both tables have name one run
 COMPARED = ("episode_return", "return_std", "episodes")  # what an evaluation measured (never its wall time)
 REQUIRED = ("task", "method", "seed", "frame", "episode_return")  # without these there is nothing to compare
+# Curves that part only in a value's last bits, a few units in the last place of a double, are one run with a
+# statistic rounded otherwise (walker_run's `same` on two EPYC machines: eval returns bit-identical, return_std
+# one or two units apart); a run that took another path parts by far more, and within an evaluation or two.
+ROUNDING = 1e-12  # relative
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,14 +64,18 @@ def _check_table(t: pd.DataFrame, name: str, keys: list[str]) -> None:
         )
 
 
-def _unequal(a: pd.Series, b: pd.Series) -> pd.Series:
-    return ~((a == b) | (a.isna() & b.isna()))  # two missing values are the same measurement
+def _unequal(a: pd.Series, b: pd.Series, rtol: float = 0.0) -> pd.Series:
+    """Where two columns measure otherwise: not bit for bit (rtol 0), or by more than `rtol` of the value; two
+    missing values are the same measurement."""
+    return pd.Series(~np.isclose(a.astype(float), b.astype(float), rtol=rtol, atol=0, equal_nan=True), a.index)
 
 
 def compare_curves(published: pd.DataFrame, rebuilt: pd.DataFrame) -> pd.DataFrame:
     """One row per run of either table: 'identical' (the same eval frames, each measuring the same, bit for
-    bit), 'differs' (the first frame that is in one table only or measures otherwise, the first such column
-    and its two values), or 'only published' / 'only rebuilt'."""
+    bit), 'rounding' (the same eval frames, each value within ROUNDING of the other, relatively: the first
+    frame whose bits differ, its column and two values), 'differs' (the first frame that is in one table only
+    or measures otherwise by more than rounding, the first such column and its two values), or 'only
+    published' / 'only rebuilt'."""
     keys = [k for k in RUN_KEYS if k in published.columns and k in rebuilt.columns]
     values = [c for c in COMPARED if c in published.columns and c in rebuilt.columns]
     _check_table(published, "published", keys)
@@ -98,6 +107,10 @@ def compare_curves(published: pd.DataFrame, rebuilt: pd.DataFrame) -> pd.DataFra
         if not differs.any():
             rows.append(dict(row, state="identical"))
             continue
+        apart = pd.DataFrame({c: _unequal(g[f"{c}_published"], g[f"{c}_rebuilt"], ROUNDING) for c in values})
+        rounding = not (g["_merge"] != "both").any() and not apart.any(axis=None)
+        if not rounding:  # the first frame of a real difference, not of the rounding before it
+            unequal, differs = apart, (g["_merge"] != "both") | apart.any(axis=1)
         first = g[differs].iloc[0]
         if first["_merge"] != "both":  # a frame one table has and the other not
             column, only_in = "frame", "published" if first["_merge"] == "left_only" else "rebuilt"
@@ -106,7 +119,7 @@ def compare_curves(published: pd.DataFrame, rebuilt: pd.DataFrame) -> pd.DataFra
         rows.append(
             dict(
                 row,
-                state="differs",
+                state="rounding" if rounding else "differs",
                 first_frame=int(first["frame"]),
                 only_in=only_in,
                 column=column,
@@ -180,7 +193,13 @@ def report(
         + f" (never wall time); a run is named by its {', '.join(comparison.attrs.get('run_keys', RUN_KEYS))}.",
         "- Training metrics (`metrics.csv`) are not published, so they are not compared here.",
         "",
-        f"**{n_same} of {len(comparison)} runs identical** at every eval frame.",
+        f"**{n_same} of {len(comparison)} runs identical** at every eval frame"
+        + (
+            f"; **{n_rounded} more equal to rounding**: every value within a relative {ROUNDING:g} of the other, "
+            f"the same run with a statistic of it rounded otherwise in its last bits, not a replicate."
+            if (n_rounded := int((comparison["state"] == "rounding").sum()))
+            else "."
+        ),
         "",
     ]
     if tuned := [r for r in same_runs or [] if r.startswith("finetune ")]:
@@ -194,6 +213,13 @@ def report(
         if r["state"] == "identical":
             lines.append(f"- {run}: identical at all {int(r['frames_compared'])} eval frames "
                          f"(final {r['rebuilt_final']:.1f} at frame {int(r['final_frame']):,})")  # fmt: skip
+        elif r["state"] == "rounding":
+            lines.append(
+                f"- {run}: equal to rounding at all {int(r['frames_compared'])} eval frames: bits part from frame "
+                f"{int(r['first_frame']):,}, in {r['column']} ({r['published_value']!r} published, "
+                f"{r['rebuilt_value']!r} re-made); returns at most {r['max_return_difference']:.3g} apart (final "
+                f"{r['rebuilt_final']:.1f} at frame {int(r['final_frame']):,})"
+            )
         elif r["state"] == "differs" and r["only_in"]:
             side = "published" if r["only_in"] == "published" else "re-made"
             lines.append(f"- {run}: **frame {int(r['first_frame']):,} is in the {side} curves only** "

@@ -77,11 +77,13 @@ def test_a_table_that_cannot_be_compared_is_refused_and_a_missing_key_is_still_a
 
 
 def test_the_first_differing_frame_and_column_of_each_run():
-    published = curves(methods=("ddpg", "same", "urlb_diayn"))
+    published = curves(methods=("ddpg", "same", "urlb_diayn", "simple"))
     rebuilt = published.copy()
     at = lambda m, s, f: (rebuilt["method"] == m) & (rebuilt["seed"] == s) & (rebuilt["frame"] >= f)  # noqa: E731
     rebuilt.loc[at("urlb_diayn", 0, 0), "episode_return"] += 1.0  # differs from its first evaluation
-    rebuilt.loc[at("ddpg", 1, 1000), "return_std"] += np.finfo(float).eps * 64  # one bit is a difference
+    rebuilt.loc[at("ddpg", 1, 1000), "return_std"] += np.finfo(float).eps * 64  # a few last bits: rounding
+    rebuilt.loc[at("simple", 0, 0), "episode_return"] *= 1 + 4 * np.finfo(float).eps  # rounding, then
+    rebuilt.loc[at("simple", 0, 2000), "episode_return"] *= 1 + 1e-11  # a difference past rounding
     rebuilt = rebuilt[~(at("same", 1, 2000))]  # its last evaluation missing
     rebuilt = rebuilt[~((rebuilt["method"] == "same") & (rebuilt["seed"] == 0))]  # the run missing
     c = compare_curves(published, rebuilt).set_index(["method", "seed"])
@@ -96,11 +98,15 @@ def test_the_first_differing_frame_and_column_of_each_run():
     assert r["rebuilt_value"] - r["published_value"] == 1.0 and r["rebuilt_final"] - r["published_final"] == 1.0
     r = c.loc[("ddpg", 1)]
     assert (r["state"], r["first_frame"], r["column"], r["max_return_difference"]) == (
-        "differs",
+        "rounding",
         1000,
         "return_std",
         0.0,
     )
+    assert r["rebuilt_value"] != r["published_value"]
+    r = c.loc[("simple", 0)]  # its first difference past rounding, not its first bits apart
+    assert (r["state"], r["first_frame"], r["column"]) == ("differs", 2000, "episode_return")
+    assert c.loc[("simple", 1), "state"] == "identical"
     r = c.loc[("same", 1)]
     assert (r["state"], r["first_frame"], r["only_in"], r["frames_compared"]) == ("differs", 2000, "published", 2)
     assert c.loc[("same", 0), "state"] == "only published"
@@ -115,6 +121,9 @@ def test_the_first_differing_frame_and_column_of_each_run():
     )  # fmt: skip
     line = next(x for x in text.splitlines() if x.startswith("- walker_run urlb_diayn seed 0"))
     assert f"expected since {change.commit}: its evaluation holds one uniform skill" in line
+    assert "**3 of 8 runs identical** at every eval frame; **1 more equal to rounding**" in text
+    line = next(x for x in text.splitlines() if x.startswith("- walker_run ddpg seed 1"))
+    assert "equal to rounding at all 3 eval frames: bits part from frame 1,000, in return_std" in line
     assert "metrics.csv" in text and "without a known change" not in text
     text = reproducibility.report(
         "figure-4.2", get_profile("medium"), "abc", "abc", comparison, dict(published="?", rebuilt="?"),
