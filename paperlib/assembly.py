@@ -120,6 +120,21 @@ def pretrainings_note(provenance: pd.DataFrame) -> str:
     return f"; {len(again)} pretraining{'s' * (len(again) != 1)} made again for other parts: {', '.join(said)}"
 
 
+def time_note(provenance: pd.DataFrame) -> str:
+    """What the assembled caption says of the whole target's cost, from its runs' makings (a pretraining made
+    again counted each time): one core's time in all, and frames per second a run."""
+    wall_min, frames = (pd.to_numeric(provenance[c], errors="coerce") for c in ("wall_min", "frames"))
+    timed = (wall_min > 0) & frames.notna()
+    if not timed.any():
+        return ""
+    hours, fps = wall_min[timed].sum() / 60, frames[timed].sum() / (wall_min[timed].sum() * 60)
+    untimed = f"; {(~timed).sum()} without a recorded time" if not timed.all() else ""
+    return (
+        f"; its {timed.sum()} makings of runs took {hours:.1f} h of one core in all ({frames[timed].sum():,.0f} "
+        f"frames, {fps:.0f} frames per second a run{untimed}), {hours / 2:.1f} h two at a time"
+    )
+
+
 def assemble(profile: Profile, folder: Path = Path("figures")) -> list[Path]:
     """Table A.1 and figure 4.4 of `profile`, drawn by their own code from the finals of the twelve published
     parts, into `folder` under their published names; every part is checked first, and both are drawn before
@@ -138,7 +153,7 @@ def assemble(profile: Profile, folder: Path = Path("figures")) -> list[Path]:
     made = pd.concat([p for _, p in parts], ignore_index=True)
     made = made.drop_duplicates([c for c in _MAKING if c in made])
     by_run = made.set_index("run")
-    note = pretrainings_note(made)
+    note = pretrainings_note(made) + time_note(made)
     in_parts = {r for p in PARTS for r in experiments.get_figure_runs(p, profile)}
     drawn = []
     with tempfile.TemporaryDirectory() as tmp:

@@ -21,6 +21,7 @@ def _shelved(name: str) -> str:
 
 
 ASSEMBLED_NOTE = "; assembled from Table A.1's 12 published parts, table-A.1-<task>"
+ASSEMBLED_NOTE_RE = re.escape(ASSEMBLED_NOTE) + r"; its \d+ makings of runs took [^;]*?h two at a time"
 
 
 def _set(column, value, where=lambda t: t.index == 0):
@@ -126,7 +127,7 @@ def test_assembled_from_published_parts_as_drawn_from_the_runs(tmp_path, capsys)
             continue
         got = (shelf / _shelved(name)).read_text()
         assert (ASSEMBLED_NOTE in got) == (f.suffix in (".md", ".tex") and "verdict" not in name), name
-        assert got.replace(ASSEMBLED_NOTE, "") == f.read_text(), name
+        assert re.sub(ASSEMBLED_NOTE_RE, "", got) == f.read_text(), name
 
     # walker's pretraining made again for two parts (in other sessions), once to the same snapshots, once to
     # others; quadruped's once, to the same; jaco's imported again (redated, not remade): each making's row
@@ -147,6 +148,11 @@ def test_assembled_from_published_parts_as_drawn_from_the_runs(tmp_path, capsys)
     assembly.assemble(profile, shelf)
     caption = (shelf / "table-A.1_tiny.md").read_text()
     assert "2 pretrainings made again for other parts: 1 with byte-identical snapshots each time, 1 with " in caption
+    # the whole target's cost, from its provenance: each making counted (walker's pretraining three times)
+    made = pd.read_csv(shelf / "figure-4.4_provenance_tiny.csv")
+    hours, frames = made["wall_min"].sum() / 60, made["frames"].sum()
+    assert f"its {len(made)} makings of runs took {hours:.1f} h of one core in all ({frames:,} frames, " in caption
+    assert f"{frames / (hours * 3600):.0f} frames per second a run), {hours / 2:.1f} h two at a time" in caption
     assert "differ between parts, replicates, not copies (pretrain walker seed 0)" in caption, caption
     made = pd.read_csv(shelf / "figure-4.4_provenance_tiny.csv")["run"].value_counts()
     assert made["pretrain walker seed 0"] == 3 and made["pretrain quadruped seed 0"] == 2, made  # 4 parts each
