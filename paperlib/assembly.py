@@ -122,7 +122,9 @@ def pretrainings_note(provenance: pd.DataFrame) -> str:
 
 def time_note(provenance: pd.DataFrame) -> str:
     """What the assembled caption says of the whole target's cost, from its runs' makings (a pretraining made
-    again counted each time): one core's time in all, and frames per second a run."""
+    again counted each time): one core's time in all, and frames per second a run; nothing if none was timed."""
+    if not {"wall_min", "frames"} <= set(provenance):  # no run with a run.json: none timed
+        return ""
     wall_min, frames = (pd.to_numeric(provenance[c], errors="coerce") for c in ("wall_min", "frames"))
     timed = (wall_min > 0) & frames.notna()
     if not timed.any():
