@@ -107,14 +107,16 @@ endif
 .PHONY: all
 all: $(WHOLE_FIGURE_TARGETS)
 
-# One self-contained page (images embedded) from the figures and runs already built; trains nothing.
+# One self-contained page (images embedded) from the figures and runs already built; trains nothing. With
+# PUBLISHED=figures, from the figures published there instead (each run checked current here or not): the
+# page of a profile whose runs no one build folder still holds.
 # nbconvert of the executed report notebook: the same tool chain as every run, no new dependency.
 REPORT := $(BUILD)/$(PROFILE)/report/index.html
 .PHONY: report
 report: $(VENV_STAMP)
 	@mkdir -p $(dir $(REPORT))
 	@$(RUN_ENV) $(PY) -m papermill --engine paperlib --no-progress-bar -k paperlib notebooks/report.ipynb $(dir $(REPORT))report.ipynb \
-	  -p profile $(PROFILE) -p build_dir $(BUILD) > $(dir $(REPORT))report.log 2>&1 || { tail -n 30 $(dir $(REPORT))report.log; exit 1; }
+	  -p profile $(PROFILE) -p build_dir $(BUILD) $(if $(PUBLISHED),-p published $(PUBLISHED)) > $(dir $(REPORT))report.log 2>&1 || { tail -n 30 $(dir $(REPORT))report.log; exit 1; }
 	@$(VENV)/bin/jupyter nbconvert --to html --no-input --log-level WARN $(dir $(REPORT))report.ipynb --output index.html
 	@echo "report: $(REPORT)"
 

@@ -24,7 +24,7 @@ PARTS = tuple(f"table-A.1-{t}" for t in TASKS)
 _ADDED = ["domain", "expert", "normalised"]
 _KEY = ["profile", "task", "method", "seed", "snapshot_frame", "frame"]  # one run's final, at its last frame
 # What tells one making of a run from another in provenance rows (not `finished`: an import redates a run)
-_MAKING = ["run", "commit", "made_with", "machine", "wall_min", "fps", "snapshots"]
+MAKING = ["run", "commit", "made_with", "machine", "wall_min", "fps", "snapshots"]
 
 
 def published(figure_id: str, suffix: str, profile: Profile, folder: Path) -> Path:
@@ -49,7 +49,7 @@ def unpublished(profile: Profile, folder: Path) -> list[str]:
     return [p for p in PARTS if not current(p)]
 
 
-def _some(names: list[str], shown: int = 4) -> str:
+def some(names: list[str], shown: int = 4) -> str:
     return ", ".join(names[:shown]) + (f" and {len(names) - shown} more" if len(names) > shown else "")
 
 
@@ -86,7 +86,7 @@ def _part(figure_id: str, profile: Profile, folder: Path) -> tuple[pd.DataFrame,
     if stale:
         raise ValueError(
             f"{name}: {len(stale)} of its {len(every)} runs were not done with this checkout's code and settings "
-            f"(or are not in its provenance): {_some(stale)}. Those runs must be made again here (make "
+            f"(or are not in its provenance): {some(stale)}. Those runs must be made again here (make "
             f"{figure_id} PROFILE={profile.name}) and the part published again"
         )
     unhashed = [
@@ -95,7 +95,7 @@ def _part(figure_id: str, profile: Profile, folder: Path) -> tuple[pd.DataFrame,
         if isinstance(r, PretrainRun) and not re.fullmatch("[0-9a-f]{16}", recorded.loc[r.name, "snapshots"])
     ]
     if unhashed:
-        raise ValueError(f"{name}'s provenance has no snapshot digest for {_some(unhashed)}; {again}")
+        raise ValueError(f"{name}'s provenance has no snapshot digest for {some(unhashed)}; {again}")
     have = list(finals[_KEY].itertuples(index=False, name=None))
     want = {(profile.name, r.task, r.method, r.seed, r.snapshot_frame, r.budget) for r in runs}
     if len(have) != len(set(have)) or set(have) != want:
@@ -116,7 +116,7 @@ def pretrainings_note(provenance: pd.DataFrame) -> str:
     differ = list(again.index[again["nunique"] > 1])
     said = [f"{len(again) - len(differ)} with byte-identical snapshots each time"] if len(differ) < len(again) else []
     if differ:
-        said.append(f"{len(differ)} with snapshots that differ between parts, replicates, not copies ({_some(differ)})")
+        said.append(f"{len(differ)} with snapshots that differ between parts, replicates, not copies ({some(differ)})")
     return f"; {len(again)} pretraining{'s' * (len(again) != 1)} made again for other parts: {', '.join(said)}"
 
 
@@ -129,10 +129,11 @@ def time_note(provenance: pd.DataFrame) -> str:
     timed = (wall_min > 0) & frames.notna()
     if not timed.any():
         return ""
-    hours, fps = wall_min[timed].sum() / 60, frames[timed].sum() / (wall_min[timed].sum() * 60)
+    minutes, frames_in_all = wall_min[timed].sum(), frames[timed].sum()
+    hours, fps = minutes / 60, frames_in_all / (minutes * 60)
     untimed = f"; {(~timed).sum()} without a recorded time" if not timed.all() else ""
     return (
-        f"; its {timed.sum()} makings of runs took {hours:.1f} h of one core in all ({frames[timed].sum():,.0f} "
+        f"; its {timed.sum()} makings of runs took {hours:.1f} h of one core in all ({frames_in_all:,.0f} "
         f"frames, {fps:.0f} frames per second a run{untimed}), {hours / 2:.1f} h two at a time"
     )
 
@@ -153,7 +154,7 @@ def assemble(profile: Profile, folder: Path = Path("figures")) -> list[Path]:
     curves = pd.concat([f for f, _ in parts], ignore_index=True)
     # a domain's pretrainings are in each of its parts' provenance: once where alike, every time where remade
     made = pd.concat([p for _, p in parts], ignore_index=True)
-    made = made.drop_duplicates([c for c in _MAKING if c in made])
+    made = made.drop_duplicates([c for c in MAKING if c in made])
     by_run = made.set_index("run")
     note = pretrainings_note(made) + time_note(made)
     in_parts = {r for p in PARTS for r in experiments.get_figure_runs(p, profile)}
