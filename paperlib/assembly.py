@@ -53,6 +53,18 @@ def some(names: list[str], shown: int = 4) -> str:
     return ", ".join(names[:shown]) + (f" and {len(names) - shown} more" if len(names) > shown else "")
 
 
+def not_current(runs, recorded: pd.DataFrame, profile: Profile) -> list[str]:
+    """The runs whose published provenance (`recorded`, by run) does not say they were done with this
+    checkout's code and settings: absent, not done, or another made_with than their fingerprint here."""
+    return [
+        r.name
+        for r in runs
+        if r.name not in recorded.index
+        or recorded.loc[r.name, "state"] != "done"
+        or recorded.loc[r.name, "made_with"] != r.fingerprint(profile)["digest"]
+    ]
+
+
 def _part(figure_id: str, profile: Profile, folder: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
     """A published part's finals and provenance, or a ValueError naming what is missing or not current here."""
     fig = experiments.get_figure(figure_id)
@@ -76,13 +88,7 @@ def _part(figure_id: str, profile: Profile, folder: Path) -> tuple[pd.DataFrame,
     if provenance["run"].duplicated().any():
         raise ValueError(f"{name}'s provenance lists a run twice; {again}")
     recorded = provenance.set_index("run")
-    stale = [
-        r.name
-        for r in every
-        if r.name not in recorded.index
-        or recorded.loc[r.name, "state"] != "done"
-        or recorded.loc[r.name, "made_with"] != r.fingerprint(profile)["digest"]
-    ]
+    stale = not_current(every, recorded, profile)
     if stale:
         raise ValueError(
             f"{name}: {len(stale)} of its {len(every)} runs were not done with this checkout's code and settings "

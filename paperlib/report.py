@@ -165,14 +165,7 @@ class Published:
                 else None
             )
         every = experiments.with_needs(fig.runs(profile))
-        recorded = mine.drop_duplicates("run").set_index("run")
-        stale = [
-            r.name
-            for r in every
-            if r.name not in recorded.index
-            or recorded.loc[r.name, "state"] != "done"
-            or recorded.loc[r.name, "made_with"] != r.fingerprint(profile)["digest"]
-        ]
+        stale = assembly.not_current(every, mine.drop_duplicates("run").set_index("run"), profile)
         if not stale:
             return f"*Current here: all its {len(every)} runs were made with this checkout's code and settings.*"
         return (
