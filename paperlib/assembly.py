@@ -53,15 +53,14 @@ def some(names: list[str], shown: int = 4) -> str:
     return ", ".join(names[:shown]) + (f" and {len(names) - shown} more" if len(names) > shown else "")
 
 
-def not_current(runs, recorded: pd.DataFrame, profile: Profile) -> list[str]:
-    """The runs whose published provenance (`recorded`, by run) does not say they were done with this
-    checkout's code and settings: absent, not done, or another made_with than their fingerprint here."""
+def not_current(recorded: pd.DataFrame, digests: dict[str, str]) -> list[str]:
+    """Of the runs in `digests` (each run's fingerprint digest here), those whose published provenance
+    (`recorded`, by run) does not say they were done with this checkout's code and settings: absent, not
+    done, or made with another digest."""
     return [
-        r.name
-        for r in runs
-        if r.name not in recorded.index
-        or recorded.loc[r.name, "state"] != "done"
-        or recorded.loc[r.name, "made_with"] != r.fingerprint(profile)["digest"]
+        run
+        for run, digest in digests.items()
+        if run not in recorded.index or recorded.loc[run, "state"] != "done" or recorded.loc[run, "made_with"] != digest
     ]
 
 
@@ -88,7 +87,7 @@ def _part(figure_id: str, profile: Profile, folder: Path) -> tuple[pd.DataFrame,
     if provenance["run"].duplicated().any():
         raise ValueError(f"{name}'s provenance lists a run twice; {again}")
     recorded = provenance.set_index("run")
-    stale = not_current(every, recorded, profile)
+    stale = not_current(recorded, {r.name: r.fingerprint(profile)["digest"] for r in every})
     if stale:
         raise ValueError(
             f"{name}: {len(stale)} of its {len(every)} runs were not done with this checkout's code and settings "

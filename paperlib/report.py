@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import datetime as dt
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import pandas as pd
@@ -97,6 +97,13 @@ class Published:
 
     folder: Path
     build: Path  # only to draw a figure that needs no runs (table 3.1)
+    # each run's fingerprint digest here, asked once for the page (hashing the code it names takes a while)
+    digests: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def _digest(self, run, profile: Profile) -> str:
+        if run.name not in self.digests:
+            self.digests[run.name] = run.fingerprint(profile)["digest"]
+        return self.digests[run.name]
 
     def _published(self, fig, suffix: str, profile: Profile) -> Path:
         return assembly.published(fig.id, suffix, profile, self.folder)
@@ -140,7 +147,7 @@ class Published:
             )
         )
         rows = pd.concat([merged, missing], ignore_index=True)  # a run published that is none of this checkout's: "no"
-        digest = {r.name: r.fingerprint(profile)["digest"] for r in runs}
+        digest = {r.name: self._digest(r, profile) for r in runs}
         rows["current"] = [
             _current(*row, digest.get(row[0])) for row in zip(rows["run"], rows["state"], rows["made_with"])
         ]
@@ -165,7 +172,8 @@ class Published:
                 else None
             )
         every = experiments.with_needs(fig.runs(profile))
-        stale = assembly.not_current(every, mine.drop_duplicates("run").set_index("run"), profile)
+        digests = {r.name: self._digest(r, profile) for r in every}
+        stale = assembly.not_current(mine.drop_duplicates("run").set_index("run"), digests)
         if not stale:
             return f"*Current here: all its {len(every)} runs were made with this checkout's code and settings.*"
         return (
