@@ -99,6 +99,8 @@ class Published:
     build: Path  # only to draw a figure that needs no runs (table 3.1)
     # each run's fingerprint digest here, asked once for the page (hashing the code it names takes a while)
     digests: dict = field(default_factory=dict, compare=False, repr=False)
+    # each figure's published provenance, read once for the page (provenance, currency and of_figure ask it)
+    tables: dict = field(default_factory=dict, compare=False, repr=False)
 
     def _digest(self, run, profile: Profile) -> str:
         if run.name not in self.digests:
@@ -113,12 +115,12 @@ class Published:
         return files or _drawn_now(fig, profile, self.build)
 
     def _figure_provenance(self, fig, profile: Profile) -> pd.DataFrame | None:
-        f = self._published(fig, "_provenance.csv", profile)
-        if not f.exists():
-            return None
-        table = pd.read_csv(f, dtype=str, keep_default_na=False)  # digests as text
-        kept = {c: "not recorded" for c in ("made_with", "machine") if c not in table}  # by older code
-        return table.assign(**kept)
+        if fig.id not in self.tables:
+            f = self._published(fig, "_provenance.csv", profile)
+            table = pd.read_csv(f, dtype=str, keep_default_na=False) if f.exists() else None  # digests as text
+            kept = {c: "not recorded" for c in ("made_with", "machine") if table is not None and c not in table}
+            self.tables[fig.id] = None if table is None else table.assign(**kept)  # kept: published by older code
+        return self.tables[fig.id]
 
     def provenance(self, profile: Profile) -> pd.DataFrame:
         """One row per making of each of the profile's runs (a pretraining made again for another part: a row
