@@ -25,6 +25,7 @@ VARIABLES = {
     "FIGURES": "make status, make import: only the runs of these figures (default: every figure's)",
     "FIGURE": "make reproducibility: the figure whose curves to compare (default figure-4.2)",
     "UNPUBLISHED": "make assemble UNPUBLISHED=1: only list the table-A.1 parts not yet published (the run's next goals)",
+    "PUBLISHED": "make report PUBLISHED=figures: the page from the figures published there, not from BUILD",
     "AGAINST": "make reproducibility: the git revision of the published curves (default HEAD)",
     "SOAK_KERNELS": "make soak-kernels: notebooks at once (default 16); SOAK_ROUNDS: rounds (default 10)",
     "SLURM_GOALS": "make test-slurm: the DAG goals to run through the cluster (default all, at tiny)",
