@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import base64
 import datetime as dt
+import html
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -232,10 +234,16 @@ def machines(figure_id: str, prov: pd.DataFrame, profile: Profile) -> str | None
     return line
 
 
+def _png(file: Path, alt: str) -> str:
+    """The image embedded in the page, with its alt text (nbconvert's lab template drops an image output's)."""
+    data = base64.b64encode(Path(file).read_bytes()).decode()
+    return f'<img src="data:image/png;base64,{data}" alt="{html.escape(alt)}">'
+
+
 def show(profile: Profile, build, published: str = "") -> None:
     """Display the whole report in the notebook (nbconvert turns it into the page): from the build folder, or
     from the figures published in the folder `published`."""
-    from IPython.display import HTML, Image, Markdown, display
+    from IPython.display import HTML, Markdown, display
 
     source = source_of(profile, build, published)
     prov = source.provenance(profile)
@@ -267,7 +275,7 @@ def show(profile: Profile, build, published: str = "") -> None:
                 display(Markdown(line))
         for f in files:
             if f.suffix == ".png":
-                display(Image(filename=str(f)))
+                display(HTML(_png(f, f"{fig.id} at {profile.name}: {fig.title}")))
             elif f.suffix == ".md":
                 display(Markdown(f.read_text()))
             elif f.name.endswith("_aggregates.csv") or f.name.endswith(f"_aggregates_{profile.name}.csv"):

@@ -144,6 +144,9 @@ def test_report_page_from_the_finished_runs(tiny_dag):
     pngs = list((tiny_dag / "figures").glob("*.png"))
     drawn = sum(".png" in f.outputs for f in experiments.FIGURES.values())
     assert page.count('src="data:image/png;base64,') == len(pngs) == drawn == 5  # embedded: readable without a server
+    assert all(
+        f'alt="{f.id} at tiny: ' in page for f in experiments.FIGURES.values() if ".png" in f.outputs and not f.part_of
+    )
     head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout[:10]
     assert page.count("<tr>") >= 1 + 49 and head in page  # a provenance row per run, naming the commit
     assert "Not built for this profile" not in page and "same 537 ± 22" in page
