@@ -64,16 +64,20 @@ def not_current(recorded: pd.DataFrame, digests: dict[str, str]) -> list[str]:
     ]
 
 
+class NotPublished(ValueError):
+    """A part with no finals or provenance in the folder: named with the others so, in one sentence."""
+
+    def __init__(self, figure_id: str, missing: list[str], needed: int):
+        super().__init__(figure_id if len(missing) == needed else f"{figure_id} (no {', '.join(missing)})")
+
+
 def _part(figure_id: str, profile: Profile, folder: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
     """A published part's finals and provenance, or a ValueError naming what is missing or not current here."""
     fig = experiments.get_figure(figure_id)
     files = [published(figure_id, s, profile, folder) for s in ("_normalised.csv", "_provenance.csv")]
     missing = [f.name for f in files if not f.exists()]
     if missing:
-        raise ValueError(
-            f"{figure_id} is not published at {profile.name} in {folder} (no {', '.join(missing)}): make "
-            f"{figure_id} PROFILE={profile.name}, then make publish PROFILE={profile.name}, once its runs are done"
-        )
+        raise NotPublished(figure_id, missing, len(files))
     name, again = f"{figure_id}_{profile.name}", f"make {figure_id} publish PROFILE={profile.name}"
     finals = read_exactly(files[0])  # each float the double it was written from, as a table drawn from the runs
     provenance = pd.read_csv(files[1], dtype=str, keep_default_na=False)  # as written: commits, digests as text
@@ -148,12 +152,22 @@ def assemble(profile: Profile, folder: Path = Path("figures")) -> list[Path]:
     parts, into `folder` under their published names; every part is checked first, and both are drawn before
     either is written, so nothing is written unless all twelve parts are published and current here. Returns
     the files written."""
-    parts, problems = [], []
+    parts, absent, problems = [], [], []
     for part in PARTS:  # every part's problem named at once
         try:
             parts.append(_part(part, profile, folder))
+        except NotPublished as e:
+            absent.append(str(e))
         except ValueError as e:
             problems.append(str(e))
+    if absent:
+        p = profile.name
+        problems.insert(
+            0,
+            f"{len(absent)} of the {len(PARTS)} parts are not published at {p} in {folder}: {', '.join(absent)}; "
+            f"for each, once its runs are done (make status PROFILE={p} FIGURES=<part>): make <part> PROFILE={p}, "
+            f"then make publish PROFILE={p}",
+        )
     if problems:
         raise ValueError("; ".join(problems))
     curves = pd.concat([f for f, _ in parts], ignore_index=True)

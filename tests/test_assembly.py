@@ -40,7 +40,8 @@ TAMPERED = [
             "quadruped_walk",
             "_provenance.csv",
             None,
-            r"quadruped_walk is not published at tiny [^;]*_provenance_tiny.csv",
+            r"1 of the 12 parts are not published at tiny in [^:]*: table-A.1-quadruped_walk \(no "
+            r"table-A.1-quadruped_walk_provenance_tiny.csv\); for each, once its runs are done",
         ),
         (
             "jaco_reach_top_left",
@@ -178,7 +179,7 @@ def test_make_publish_then_make_assemble(tmp_path):
         experiments.make_figure(part, profile, build)
     pretend_made(build, profile, list(assembly.PARTS))  # drawn outside make, the parts are marked current again
     r = make_in(repo, "assemble", "PROFILE=small")
-    assert r.returncode != 0 and "table-A.1-walker_stand is not published at small" in r.stderr, r.stderr
+    assert r.returncode != 0 and "12 of the 12 parts are not published at small" in r.stderr, r.stderr
     listed = make_in(repo, "assemble", "PROFILE=small", "UNPUBLISHED=1")
     assert listed.returncode == 0 and listed.stdout.split() == list(assembly.PARTS), listed.stdout + listed.stderr
     assert make_in(repo, "publish", "PROFILE=small").returncode == 0
