@@ -56,11 +56,7 @@ def run_state(run, build, profile) -> dict:
             row.update(task=run.task, column=condition(run, profile))
             row.update(final=float(last["episode_return"]), final_frame=int(last["frame"]))
         if info:
-            row.update(fps=info.get("frames_per_second"), train_s=info.get("train_seconds"))
-            # the notebook's own time (papermill records it): start-up, evaluation tables, plots
-            nb_seconds = json.loads(tgt.read_text()).get("metadata", {}).get("papermill", {}).get("duration")
-            if nb_seconds and row["train_s"]:
-                row["overhead_s"] = max(0.0, nb_seconds - row["train_s"])
+            row.update(_speed(info, tgt))
     elif record.exists() and all(f.exists() for f in run.outputs(build, profile)):
         # a result, but no executed notebook: trained outside make (a notebook in JupyterLab)
         row.update(state="stale", why="trained in a notebook, not by make (no executed notebook): make re-runs it")
@@ -69,6 +65,33 @@ def run_state(run, build, profile) -> dict:
     else:
         row.update(state="missing")
     return row
+
+
+def _speed(info: dict, tgt: Path) -> dict:
+    """A finished run's speed: frames per second and training seconds (its run.json), and the notebook's own
+    time beside them (papermill records it: start-up, evaluation tables, plots)."""
+    speed = dict(fps=info.get("frames_per_second"), train_s=info.get("train_seconds"))
+    nb_seconds = json.loads(tgt.read_text()).get("metadata", {}).get("papermill", {}).get("duration")
+    if nb_seconds and speed["train_s"]:
+        speed["overhead_s"] = max(0.0, nb_seconds - speed["train_s"])
+    return speed
+
+
+def timed_elsewhere(profile: Profile, build, rows: list[dict]) -> list[dict]:
+    """The speed of the profile's finished runs that are not among `rows` (other figures' than those asked
+    about), so that a domain measured there sizes the time left here: read from run.json, not fingerprinted
+    (a run made by other code measures the machine as well)."""
+    have = {r["run"] for r in rows}
+    out = []
+    for run in experiments.all_runs(profile):
+        tgt, run_json = target(run, build, profile), run.folder(build, profile) / "run.json"
+        if run.name in have or not (tgt.exists() and run_json.exists()):
+            continue
+        row = dict(run=run.name, kind=type(run).__name__, domain=getattr(run, "domain", None) or domain_of(run.task))
+        row.update(state="done", **_speed(json.loads(run_json.read_text()), tgt))
+        if row["fps"] is not None:
+            out.append(row)
+    return out
 
 
 def condition(run: FinetuneRun, profile: Profile) -> str:
@@ -140,10 +163,10 @@ def expected_fps(row: dict, rows: list[dict], profile) -> float:
 KIND_NAMES = {"PretrainRun": "pretraining", "FinetuneRun": "fine-tunings", "ContrastiveRun": "contrastive runs"}
 
 
-def unmeasured(rows: list[dict]) -> list[str]:
-    """The kinds of run to go in a domain with no speed measured there ('jaco fine-tunings'): their time is
-    a guess from other domains' runs, or the profile's."""
-    measured = {(r["kind"], r["domain"]) for r in rows if r.get("fps") is not None}
+def unmeasured(rows: list[dict], timed: list[dict] | None = None) -> list[str]:
+    """The kinds of run to go among `rows` in a domain with no speed measured there, by them or by `timed`
+    ('jaco fine-tunings'): their time is a guess from other domains' runs, or the profile's."""
+    measured = {(r["kind"], r["domain"]) for r in (rows if timed is None else timed) if r.get("fps") is not None}
     to_go = {(r["kind"], r["domain"]) for r in rows if r["state"] != "done"} - measured
     return [f"{domain} {KIND_NAMES.get(kind, kind)}" for kind, domain in sorted(to_go, key=lambda k: (k[1], k[0]))]
 
@@ -158,22 +181,26 @@ def seconds_left(these: list[dict], rows: list[dict], profile: Profile) -> float
     )
 
 
-def by_figure(profile: Profile, rows: list[dict], figure_ids=None, jobs: int | None = None) -> list[dict]:
+def by_figure(
+    profile: Profile, rows: list[dict], figure_ids=None, jobs: int | None = None, timed: list[dict] = ()
+) -> list[dict]:
     """For each figure (or those named): how many of the runs it needs are done, and the time its runs alone
-    still need at `jobs` at a time; a figure with every run done can be drawn (and published) already."""
+    still need at `jobs` at a time (speeds from `rows` and `timed`, other runs' of the build); a figure with
+    every run done can be drawn (and published) already."""
     by_name = {r["run"]: r for r in rows}
     jobs = jobs or os.cpu_count() or 1
     out = []
     for figure_id in figure_ids or list(experiments.FIGURES):
         mine = [by_name[r.name] for r in experiments.all_runs(profile, [figure_id])]
         done = sum(r["state"] == "done" for r in mine)
-        out.append(dict(figure=figure_id, done=done, runs=len(mine), left_s=seconds_left(mine, rows, profile) / jobs))
+        left = seconds_left(mine, [*rows, *timed], profile) / jobs
+        out.append(dict(figure=figure_id, done=done, runs=len(mine), left_s=left))
     return out
 
 
 def status(profile: Profile, build: str, jobs: int | None = None, figure_ids=None) -> tuple[list[dict], str]:
     """Every run of the profile (or of the figures named) with its state, and a one-paragraph summary with
-    the estimated time left."""
+    the estimated time left (sized by every finished run of the build, the figures' or not)."""
     runs = experiments.all_runs(profile, figure_ids)
     rows = [run_state(r, build, profile) for r in runs]
     by_name = {r["run"]: r for r in rows}
@@ -188,9 +215,10 @@ def status(profile: Profile, build: str, jobs: int | None = None, figure_ids=Non
                 row.pop("final", None)
     counts = {s: sum(r["state"] == s for r in rows) for s in ("done", "running", "interrupted", "stale", "missing")}
     jobs = jobs or os.cpu_count() or 1
-    left = seconds_left(rows, rows, profile)
-    measured = any(r.get("fps") for r in rows)
-    guessed = unmeasured(rows) if measured else []
+    timed = [*rows, *timed_elsewhere(profile, build, rows)]
+    left = seconds_left(rows, timed, profile)
+    measured = any(r.get("fps") for r in timed)
+    guessed = unmeasured(rows, timed) if measured else []
     which = f" ({', '.join(figure_ids)})" if figure_ids else ""
     summary = (
         f"{profile.name}{which}: {len(rows)} runs: "
@@ -248,7 +276,7 @@ def main(argv=None) -> None:
         print(f"{r['state']:<12} {r['run']}{extra}")
     print(summary)
     jobs = args.jobs or os.cpu_count() or 1
-    figures = by_figure(profile, rows, args.figures or None, jobs)
+    figures = by_figure(profile, rows, args.figures or None, jobs, timed_elsewhere(profile, args.build, rows))
     width = max(len(f["figure"]) for f in figures)
     print("\nBy figure, the runs it needs (each drawn once all are done):")
     for f in figures:

@@ -238,3 +238,24 @@ def test_an_unknown_target_is_named_and_the_targets_listed(tmp_path):
     assert make.returncode != 0
     assert "error: no target 'figure-9'" in out and "make figure-4.2" in out and "make table-A.1" in out, out
     assert "No rule to make target" not in out
+
+
+def test_status_of_some_figures_sizes_their_time_by_the_runs_done_outside_them(tmp_path):
+    """`make status FIGURES=<jaco's parts>` in a build where only walker has run: jaco's time is guessed from
+    walker's fine-tunings there, as the whole build's status would, not from the profile's estimate."""
+    p = get_profile("tiny")
+    walker = next(r for r in experiments.all_runs(p, ["figure-4.2"]) if isinstance(r, runs.FinetuneRun))
+    walker.folder(tmp_path, p).mkdir(parents=True)
+    (walker.folder(tmp_path, p) / "run.json").write_text(json.dumps(dict(frames_per_second=50.0, train_seconds=9.0)))
+    runs.target(walker, tmp_path, p).write_text("{}")
+    rows, summary = status.status(p, str(tmp_path), figure_ids=["table-A.1-jaco_reach_top_left"])
+    assert walker.name not in {r["run"] for r in rows}
+    assert "none yet" not in summary and "guessed from other runs: jaco fine-tunings, jaco pretraining" in summary
+    timed = status.timed_elsewhere(p, str(tmp_path), rows)
+    assert [r["run"] for r in timed] == [walker.name]
+    fine_tunings = [r for r in rows if r["kind"] == "FinetuneRun"]
+    assert status.seconds_left(fine_tunings, [*rows, *timed], p) == pytest.approx(
+        sum(r["frames"] for r in fine_tunings) / 50.0
+    )
+    (figure,) = status.by_figure(p, rows, ["table-A.1-jaco_reach_top_left"], 1, timed)
+    assert figure["left_s"] == pytest.approx(status.seconds_left(rows, [*rows, *timed], p))
