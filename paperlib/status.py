@@ -20,19 +20,48 @@ from .envs import domain_of
 from .launch import holder, lock_path
 from .runs import FinetuneRun, target
 
-_PROGRESS = re.compile(r"(\d+)/(\d+) \[")
+_PROGRESS = re.compile(r"(\d+)/\d+ \[(?:(\d+):)?(\d+):(\d+)<")  # tqdm's "61599/300000 [20:01<" (h:mm:ss past an hour)
+
+
+def _live_log(tgt: Path) -> Path | None:
+    """A run's log, if it is this make's: one older than the run's lock was taken is an earlier make's (a
+    notebook in JupyterLab writes none)."""
+    log, lock = Path(f"{tgt}.log"), lock_path(tgt)
+    if log.exists() and not (lock.exists() and log.stat().st_mtime < lock.stat().st_mtime):
+        return log
+    return None
+
+
+def bar_updates(log: Path | None) -> list[tuple[int, int]]:
+    """The (frame, seconds elapsed) of the progress bar's updates near the end of a run's log, since its last
+    start (a resumed run's bar counts its frames on from the checkpoint but its clock from 0)."""
+    if log is None:
+        return []
+    text = log.read_text(errors="replace")[-20_000:]
+    found = [(int(n), int(h or 0) * 3600 + int(m) * 60 + int(s)) for n, h, m, s in _PROGRESS.findall(text)]
+    starts = [i for i in range(1, len(found)) if found[i][1] < found[i - 1][1]]
+    return found[starts[-1] :] if starts else found
 
 
 def latest_frame(folder: Path, tgt: Path) -> int | None:
-    """The newest frame a run in progress reports: its log's progress bar, else its newest checkpoint. A log
-    older than the run's lock was taken is an earlier make's (a notebook in JupyterLab writes none)."""
-    log, lock = Path(f"{tgt}.log"), lock_path(tgt)
-    if log.exists() and not (lock.exists() and log.stat().st_mtime < lock.stat().st_mtime):
-        found = _PROGRESS.findall(log.read_text(errors="replace")[-20_000:])
-        if found:
-            return int(found[-1][0])
+    """The newest frame a run in progress reports: its log's progress bar, else its newest checkpoint."""
+    updates = bar_updates(_live_log(tgt))
+    if updates:
+        return updates[-1][0]
     ckpts = sorted((folder / "checkpoints").glob("ckpt_*.pt"))
     return int(ckpts[-1].stem.split("_")[1]) if ckpts else None
+
+
+def recent_fps(tgt: Path, window_s: int = 600) -> float | None:
+    """A running run's frames per second over the last `window_s` seconds of its progress bar (None before a
+    minute of it): this machine's speed now, which sizes the time left before any run of its kind is done (a
+    fresh build's first hour, when the profile's estimate may be 3x off)."""
+    updates = bar_updates(_live_log(tgt))
+    if not updates:
+        return None
+    frame, now = updates[-1]
+    first_frame, then = next(u for u in updates if u[1] >= now - window_s)
+    return (frame - first_frame) / (now - then) if now - then >= 60 else None
 
 
 def run_state(run, build, profile) -> dict:
@@ -42,7 +71,7 @@ def run_state(run, build, profile) -> dict:
     who = holder(tgt)
     record = paths.made_with_file(folder)
     if who is not None:
-        row.update(state="running", by=who, frame=latest_frame(folder, tgt))
+        row.update(state="running", by=who, frame=latest_frame(folder, tgt), fps=recent_fps(tgt))
     elif tgt.exists():
         current = run.fingerprint(profile)
         recorded = json.loads(record.read_text()) if record.exists() else {}
@@ -163,12 +192,18 @@ def expected_fps(row: dict, rows: list[dict], profile) -> float:
 KIND_NAMES = {"PretrainRun": "pretraining", "FinetuneRun": "fine-tunings", "ContrastiveRun": "contrastive runs"}
 
 
-def unmeasured(rows: list[dict], timed: list[dict] | None = None) -> list[str]:
+def unmeasured(rows: list[dict], timed: list[dict] | None = None) -> tuple[list[str], list[str]]:
     """The kinds of run to go among `rows` in a domain with no speed measured there, by them or by `timed`
-    ('jaco fine-tunings'): their time is a guess from other domains' runs, or the profile's."""
-    measured = {(r["kind"], r["domain"]) for r in (rows if timed is None else timed) if r.get("fps") is not None}
+    ('jaco fine-tunings'): those whose kind is measured in another domain (their time guessed from those
+    runs), then those whose kind is measured nowhere (the profile's estimate)."""
+    timed = rows if timed is None else timed
+    measured = {(r["kind"], r["domain"]) for r in timed if r.get("fps") is not None}
     to_go = {(r["kind"], r["domain"]) for r in rows if r["state"] != "done"} - measured
-    return [f"{domain} {KIND_NAMES.get(kind, kind)}" for kind, domain in sorted(to_go, key=lambda k: (k[1], k[0]))]
+    names = [
+        (kind, f"{domain} {KIND_NAMES.get(kind, kind)}") for kind, domain in sorted(to_go, key=lambda k: (k[1], k[0]))
+    ]
+    kinds = {kind for kind, _ in measured}
+    return [n for k, n in names if k in kinds], [n for k, n in names if k not in kinds]
 
 
 def seconds_left(these: list[dict], rows: list[dict], profile: Profile) -> float:
@@ -200,7 +235,7 @@ def by_figure(
 
 def status(profile: Profile, build: str, jobs: int | None = None, figure_ids=None) -> tuple[list[dict], str]:
     """Every run of the profile (or of the figures named) with its state, and a one-paragraph summary with
-    the estimated time left (sized by every finished run of the build, the figures' or not)."""
+    the estimated time left (sized by every finished or running run of the build, the figures' or not)."""
     runs = experiments.all_runs(profile, figure_ids)
     rows = [run_state(r, build, profile) for r in runs]
     by_name = {r["run"]: r for r in rows}
@@ -218,16 +253,22 @@ def status(profile: Profile, build: str, jobs: int | None = None, figure_ids=Non
     timed = [*rows, *timed_elsewhere(profile, build, rows)]
     left = seconds_left(rows, timed, profile)
     measured = any(r.get("fps") for r in timed)
-    guessed = unmeasured(rows, timed) if measured else []
+    from_others, from_profile = unmeasured(rows, timed) if measured else ([], [])
+    guesses = [f"{', '.join(from_others)} (guessed from other domains' runs of their kind)"] if from_others else []
+    if from_profile:
+        fps = profile.resources.frames_per_second
+        guesses.append(
+            f"{', '.join(from_profile)} (the profile's estimate, {fps:.0f} fps: none of their kind measured)"
+        )
     which = f" ({', '.join(figure_ids)})" if figure_ids else ""
     summary = (
         f"{profile.name}{which}: {len(rows)} runs: "
         + ", ".join(f"{n} {s}" for s, n in counts.items() if n)
         + (
             f". About {_duration(left / jobs)} left at {jobs} runs at a time, from the frames per second of the "
-            f"runs done"
+            f"runs done or running"
             + ("" if measured else " (none yet: the profile's estimate)")
-            + (f"; not measured yet, so guessed from other runs: {', '.join(guessed)}" if guessed else "")
+            + (f"; not measured yet: {'; '.join(guesses)}" if guesses else "")
             + "."
             if left
             else "."
@@ -266,7 +307,7 @@ def main(argv=None) -> None:
         if r["state"] in ("running", "interrupted") and r.get("frame") is not None:
             extra = f"  frame {r['frame']:,}/{r['frames']:,}"
         if r["state"] == "running":
-            extra += f"  ({r['by']})"
+            extra += f"  ({r['by']})" + (f"  {r['fps']:.0f} fps now" if r.get("fps") else "")
         if r["state"] == "done" and r.get("fps"):
             extra = f"  {r['fps']:.0f} fps"
         if "final" in r:

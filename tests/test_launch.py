@@ -68,8 +68,9 @@ def test_status_tells_done_running_interrupted_and_missing(tmp_path):
     assert sum(r["state"] == "missing" for r in rows) == len(rows) - 3
     assert "1 done, 1 running, 1 interrupted" in summary and "left at 2 runs at a time" in summary
     assert summary.endswith(
-        "; not measured yet, so guessed from other runs: jaco fine-tunings, jaco pretraining, "
-        "quadruped fine-tunings, quadruped pretraining, walker contrastive runs, walker pretraining."
+        "; not measured yet: jaco fine-tunings, quadruped fine-tunings (guessed from other domains' runs of their "
+        "kind); jaco pretraining, quadruped pretraining, walker contrastive runs, walker pretraining (the profile's "
+        "estimate, 200 fps: none of their kind measured)."
     )
     # done, but on a pretraining that is missing, then on one made again since: stale, and why
     tuned = next(r for r in experiments.all_runs(p) if isinstance(r, runs.FinetuneRun) and r.needs())
@@ -250,7 +251,8 @@ def test_status_of_some_figures_sizes_their_time_by_the_runs_done_outside_them(t
     runs.target(walker, tmp_path, p).write_text("{}")
     rows, summary = status.status(p, str(tmp_path), figure_ids=["table-A.1-jaco_reach_top_left"])
     assert walker.name not in {r["run"] for r in rows}
-    assert "none yet" not in summary and "guessed from other runs: jaco fine-tunings, jaco pretraining" in summary
+    assert "none yet" not in summary and "not measured yet: jaco fine-tunings (guessed from other domains'" in summary
+    assert "jaco pretraining (the profile's estimate, 200 fps: none of their kind measured)" in summary
     timed = status.timed_elsewhere(p, str(tmp_path), rows)
     assert [r["run"] for r in timed] == [walker.name]
     fine_tunings = [r for r in rows if r["kind"] == "FinetuneRun"]
@@ -259,3 +261,43 @@ def test_status_of_some_figures_sizes_their_time_by_the_runs_done_outside_them(t
     )
     (figure,) = status.by_figure(p, rows, ["table-A.1-jaco_reach_top_left"], 1, timed)
     assert figure["left_s"] == pytest.approx(status.seconds_left(rows, [*rows, *timed], p))
+
+
+def test_a_running_runs_speed_is_read_from_its_progress_bar_since_its_last_start(tmp_path):
+    """A fresh build's first hour has no run done: the time left is sized by the runs in progress, each at the
+    speed of its progress bar's last ten minutes, not by the profile's estimate (3x off for jaco)."""
+    p = get_profile("medium")
+    pretrain = next(r for r in experiments.all_runs(p, ["table-A.1-jaco_reach_top_left"]) if r.needs() == [])
+    tgt = runs.target(pretrain, tmp_path, p)
+    pretrain.folder(tmp_path, p).mkdir(parents=True)
+    log = Path(f"{tgt}.log")
+    bar = "pretrain jaco s0:  {:>3}%|█  | {}/300000 [{}<1:02:03, 9.9it/s, eval_return=0.0]"
+    # seed frames at first (fast), then an hour later 50 fps over the last ten minutes
+    log.write_text("\r".join(bar.format(0, n, t) for n, t in [(4000, "00:10"), (10000, "1:00:00"), (40000, "1:10:00")]))
+    assert status.recent_fps(tgt) == pytest.approx(50.0) and status.latest_frame(tgt.parent, tgt) == 40000
+    # resumed from its checkpoint: the bar counts frames on from there, its clock from 0
+    with open(log, "a") as f:
+        f.write("\n" + "\r".join(bar.format(0, n, t) for n, t in [(36000, "00:05"), (36600, "01:05")]))
+    assert status.recent_fps(tgt) == pytest.approx(10.0) and status.latest_frame(tgt.parent, tgt) == 36600
+    log.write_text(bar.format(0, 36000, "00:05"))  # under a minute of bar: no speed yet
+    assert status.recent_fps(tgt) is None
+
+    log.write_text("\r".join(bar.format(0, n, t) for n, t in [(10000, "1:00:00"), (40000, "1:10:00")]))
+    lock = open(launch.lock_path(tgt), "a+")
+    fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    lock.write("pid 4242 on here\n")
+    lock.flush()
+    os.utime(lock.name, (0, 0))  # taken before the log was written: the log is this make's
+    try:
+        rows, summary = status.status(p, str(tmp_path), jobs=1, figure_ids=["table-A.1-jaco_reach_top_left"])
+    finally:
+        lock.close()
+    row = next(r for r in rows if r["run"] == pretrain.name)
+    assert (row["state"], row["frame"], row["fps"]) == ("running", 40000, pytest.approx(50.0))
+    assert "none yet" not in summary and summary.endswith(
+        "from the frames per second of the runs done or running; not measured yet: jaco fine-tunings (the "
+        "profile's estimate, 150 fps: none of their kind measured)."
+    )
+    pretrainings = [r for r in rows if r["kind"] == "PretrainRun"]
+    left = sum(r["frames"] - (r.get("frame") or 0) for r in pretrainings) / 50.0
+    assert status.seconds_left(pretrainings, rows, p) == pytest.approx(left)
