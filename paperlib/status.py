@@ -1,5 +1,5 @@
-"""`make status`: each run of a profile as done / running / interrupted / stale / missing, the time left, and
-the final returns of the fine-tunings done so far."""
+"""`make status`: each run of a profile as done / published / running / interrupted / stale / missing, the time
+left, and the final returns of the fine-tunings done so far."""
 
 from __future__ import annotations
 
@@ -20,6 +20,7 @@ from .envs import domain_of
 from .launch import holder, lock_path
 from .runs import FinetuneRun, target
 
+FINISHED = ("done", "published")  # states with nothing left to run
 _PROGRESS = re.compile(r"(\d+)/\d+ \[(?:(\d+):)?(\d+):(\d+)<")  # tqdm's "61599/300000 [20:01<" (h:mm:ss past an hour)
 
 
@@ -123,6 +124,35 @@ def timed_elsewhere(profile: Profile, build, rows: list[dict]) -> list[dict]:
     return out
 
 
+def published_runs(profile: Profile, folder: Path) -> dict[str, list[dict]]:
+    """The runs published at `profile` in `folder`, by name: each making of it that its figures' provenance
+    CSVs record as done with a `made_with` digest (those published before it was recorded are left out), with
+    the file it is published in."""
+    out: dict[str, list[dict]] = {}
+    for csv in sorted(Path(folder).glob(f"*_provenance_{profile.name}.csv")):
+        table = pd.read_csv(csv, dtype=str, keep_default_na=False)
+        if "made_with" not in table:
+            continue
+        for row in table[(table["state"] == "done") & (table["made_with"] != "")].to_dict("records"):
+            out.setdefault(row["run"], []).append(dict(row, published_in=f"{Path(folder).name}/{csv.name}"))
+    return out
+
+
+def mark_published(rows: list[dict], runs: list, profile: Profile, folder: Path) -> None:
+    """A run missing from the build but published in `folder`, made with this checkout's code and settings
+    (its `made_with` is its fingerprint here, the check `make assemble` makes), is `published`: a long run's
+    parts outlive the machines that made them. Its published fps sizes the time left like a done run's."""
+    published = published_runs(profile, folder)
+    for run, row in zip(runs, rows):
+        if row["state"] != "missing" or run.name not in published:
+            continue
+        digest = run.fingerprint(profile)["digest"]
+        current = [m for m in published[run.name] if m["made_with"] == digest]
+        if current:
+            fps = current[-1].get("fps")
+            row.update(state="published", published_in=current[-1]["published_in"], fps=float(fps) if fps else None)
+
+
 def condition(run: FinetuneRun, profile: Profile) -> str:
     """A fine-tuning's method, and its snapshot and budget where they are not the profile's protocol."""
     label = run.method
@@ -198,7 +228,7 @@ def unmeasured(rows: list[dict], timed: list[dict] | None = None) -> tuple[list[
     runs), then those whose kind is measured nowhere (the profile's estimate)."""
     timed = rows if timed is None else timed
     measured = {(r["kind"], r["domain"]) for r in timed if r.get("fps") is not None}
-    to_go = {(r["kind"], r["domain"]) for r in rows if r["state"] != "done"} - measured
+    to_go = {(r["kind"], r["domain"]) for r in rows if r["state"] not in FINISHED} - measured
     names = [
         (kind, f"{domain} {KIND_NAMES.get(kind, kind)}") for kind, domain in sorted(to_go, key=lambda k: (k[1], k[0]))
     ]
@@ -212,7 +242,7 @@ def seconds_left(these: list[dict], rows: list[dict], profile: Profile) -> float
     return sum(
         (r["frames"] - (r.get("frame") or 0)) / expected_fps(r, rows, profile) + _median(rows, r, "overhead_s", 0.0)
         for r in these
-        if r["state"] != "done"
+        if r["state"] not in FINISHED
     )
 
 
@@ -227,17 +257,23 @@ def by_figure(
     out = []
     for figure_id in figure_ids or list(experiments.FIGURES):
         mine = [by_name[r.name] for r in experiments.all_runs(profile, [figure_id])]
-        done = sum(r["state"] == "done" for r in mine)
+        done = sum(r["state"] in FINISHED for r in mine)
+        published = sum(r["state"] == "published" for r in mine)
         left = seconds_left(mine, [*rows, *timed], profile) / jobs
-        out.append(dict(figure=figure_id, done=done, runs=len(mine), left_s=left))
+        out.append(dict(figure=figure_id, done=done, published=published, runs=len(mine), left_s=left))
     return out
 
 
-def status(profile: Profile, build: str, jobs: int | None = None, figure_ids=None) -> tuple[list[dict], str]:
+def status(
+    profile: Profile, build: str, jobs: int | None = None, figure_ids=None, published: Path | None = None
+) -> tuple[list[dict], str]:
     """Every run of the profile (or of the figures named) with its state, and a one-paragraph summary with
-    the estimated time left (sized by every finished or running run of the build, the figures' or not)."""
+    the estimated time left (sized by every finished or running run of the build, the figures' or not, and by
+    those published in `published`, if given)."""
     runs = experiments.all_runs(profile, figure_ids)
     rows = [run_state(r, build, profile) for r in runs]
+    if published is not None:
+        mark_published(rows, runs, profile, published)
     by_name = {r["run"]: r for r in rows}
     for run, row in zip(runs, rows):  # done, but on a pretraining that make re-makes first (or made since)
         for need in run.needs() if row["state"] == "done" else ():
@@ -248,7 +284,8 @@ def status(profile: Profile, build: str, jobs: int | None = None, figure_ids=Non
                 row.update(state="stale", why=f"{need.name} was made again since: make re-runs this")
             if row["state"] == "stale":  # not a current result: no final return to show
                 row.pop("final", None)
-    counts = {s: sum(r["state"] == s for r in rows) for s in ("done", "running", "interrupted", "stale", "missing")}
+    states = ("done", "published", "running", "interrupted", "stale", "missing")
+    counts = {s: sum(r["state"] == s for r in rows) for s in states}
     jobs = jobs or os.cpu_count() or 1
     timed = [*rows, *timed_elsewhere(profile, build, rows)]
     left = seconds_left(rows, timed, profile)
@@ -266,7 +303,7 @@ def status(profile: Profile, build: str, jobs: int | None = None, figure_ids=Non
         + ", ".join(f"{n} {s}" for s, n in counts.items() if n)
         + (
             f". About {_duration(left / jobs)} left at {jobs} runs at a time, from the frames per second of the "
-            f"runs done or running"
+            f"runs done, published or running"
             + ("" if measured else " (none yet: the profile's estimate)")
             + (f"; not measured yet: {'; '.join(guesses)}" if guesses else "")
             + "."
@@ -296,10 +333,11 @@ def main(argv=None) -> None:
     ap.add_argument("--build", default="build")
     ap.add_argument("--jobs", type=int, default=None, help="runs at a time (default: the cores)")
     ap.add_argument("--figures", nargs="*", default=None, help="only the runs of these figures (default: all)")
+    ap.add_argument("--published", default="figures", help="the folder of published figures (default: figures)")
     args = ap.parse_args(argv)
     try:
         profile = get_profile(args.profile)
-        rows, summary = status(profile, args.build, args.jobs, args.figures or None)
+        rows, summary = status(profile, args.build, args.jobs, args.figures or None, Path(args.published))
     except ValueError as e:
         sys.exit(f"error: {e}")
     for r in rows:
@@ -308,8 +346,10 @@ def main(argv=None) -> None:
             extra = f"  frame {r['frame']:,}/{r['frames']:,}"
         if r["state"] == "running":
             extra += f"  ({r['by']})" + (f"  {r['fps']:.0f} fps now" if r.get("fps") else "")
-        if r["state"] == "done" and r.get("fps"):
+        if r["state"] in FINISHED and r.get("fps"):
             extra = f"  {r['fps']:.0f} fps"
+        if r["state"] == "published":
+            extra += f"  ({r['published_in']})"
         if "final" in r:
             extra += f"  final return {r['final']:.1f} at frame {r['final_frame']:,}"
         if r["state"] == "stale":
@@ -324,9 +364,14 @@ def main(argv=None) -> None:
         draws = f"make {f['figure']} PROFILE={profile.name} draws it"
         if not f["runs"]:
             line = f"no runs: {draws}"
+        elif f["published"] == f["runs"]:
+            line = f"{f['runs']} of {f['runs']} published in {args.published}/"
         elif f["done"] < f["runs"]:
+            line = f"{f['done']} of {f['runs']} done" + (f" ({f['published']} published)" if f["published"] else "")
+            line += f"; about {_duration(f['left_s'])} of its runs left at {jobs} at a time"
+        elif f["published"]:
             line = (
-                f"{f['done']} of {f['runs']} done; about {_duration(f['left_s'])} of its runs left at {jobs} at a time"
+                f"{f['done']} of {f['runs']} done, {f['published']} of them only published: its make runs those again"
             )
         else:
             line = f"{f['done']} of {f['runs']} done: {draws}"

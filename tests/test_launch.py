@@ -7,6 +7,7 @@ import re
 import subprocess
 from pathlib import Path
 
+import pandas as pd
 import pytest
 
 from paperlib import experiments, launch, paths, runs, status
@@ -155,7 +156,9 @@ def test_status_counts_each_figures_runs_done_and_says_which_can_be_drawn(tmp_pa
         runs.target(run, tmp_path, p).write_text("{}")
     rows, _ = status.status(p, str(tmp_path), jobs=2)
     figures = {f["figure"]: f for f in status.by_figure(p, rows, jobs=2)}
-    assert figures["figure-4.3"] == dict(figure="figure-4.3", done=len(drawable), runs=len(drawable), left_s=0.0)
+    assert figures["figure-4.3"] == dict(
+        figure="figure-4.3", done=len(drawable), published=0, runs=len(drawable), left_s=0.0
+    )
     # figure 4.2 shares some of those runs (walker's pretraining, ddpg, same) and needs more
     of_4_2 = {r.name for r in experiments.all_runs(p, ["figure-4.2"])}
     shared = of_4_2 & {r.name for r in drawable}
@@ -295,9 +298,46 @@ def test_a_running_runs_speed_is_read_from_its_progress_bar_since_its_last_start
     row = next(r for r in rows if r["run"] == pretrain.name)
     assert (row["state"], row["frame"], row["fps"]) == ("running", 40000, pytest.approx(50.0))
     assert "none yet" not in summary and summary.endswith(
-        "from the frames per second of the runs done or running; not measured yet: jaco fine-tunings (the "
+        "from the frames per second of the runs done, published or running; not measured yet: jaco fine-tunings (the "
         "profile's estimate, 150 fps: none of their kind measured)."
     )
     pretrainings = [r for r in rows if r["kind"] == "PretrainRun"]
     left = sum(r["frames"] - (r.get("frame") or 0) for r in pretrainings) / 50.0
     assert status.seconds_left(pretrainings, rows, p) == pytest.approx(left)
+
+
+def test_status_counts_the_runs_published_with_this_code_and_only_those(tmp_path, capsys):
+    """A long run's parts outlive their machines in figures/: a run missing from the build but published, made
+    with this checkout's code and settings, is `published`, with nothing left to run; one made otherwise is
+    still missing."""
+    p, part = get_profile("tiny"), "table-A.1-walker_run"
+    needed = experiments.all_runs(p, [part])
+    figures, build = tmp_path / "figures", str(tmp_path / "build")
+    figures.mkdir()
+    csv = figures / f"{part}_provenance_tiny.csv"
+
+    def publish(made_with: dict) -> None:
+        rows = [dict(run=r.name, state="done", fps="80.0", made_with=made_with.get(r.name, "")) for r in needed]
+        pd.DataFrame(rows).to_csv(csv, index=False)
+
+    current, older = needed[0], needed[1]
+    publish({current.name: current.fingerprint(p)["digest"], older.name: "made by older code"})
+    pd.DataFrame([dict(run=older.name, state="done")]).to_csv(figures / "figure-4.2_provenance_tiny.csv", index=False)
+    rows, summary = status.status(p, build, jobs=1, figure_ids=[part], published=figures)
+    by_name = {r["run"]: r for r in rows}
+    assert (by_name[current.name]["state"], by_name[current.name]["published_in"]) == (
+        "published",
+        f"figures/{csv.name}",
+    )
+    assert by_name[older.name]["state"] == "missing"
+    assert f"{len(needed)} runs: 1 published, {len(needed) - 1} missing" in summary
+    assert status.seconds_left([by_name[current.name]], rows, p) == 0
+    assert status.status(p, build, jobs=1, figure_ids=[part])[0][0]["state"] == "missing"  # no folder given
+
+    status.main(["--profile", "tiny", "--build", build, "--figures", part, "--published", str(figures)])
+    out = capsys.readouterr().out
+    assert f"published    {current.name}  80 fps  (figures/{csv.name})" in out
+    assert f"{part}  1 of {len(needed)} done (1 published); about" in out
+    publish({r.name: r.fingerprint(p)["digest"] for r in needed})
+    status.main(["--profile", "tiny", "--build", build, "--figures", part, "--published", str(figures)])
+    assert f"{part}  {len(needed)} of {len(needed)} published in {figures}/" in capsys.readouterr().out
