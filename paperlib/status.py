@@ -107,19 +107,24 @@ def _speed(info: dict, tgt: Path) -> dict:
     return speed
 
 
-def timed_elsewhere(profile: Profile, build, rows: list[dict]) -> list[dict]:
+def timed_elsewhere(profile: Profile, build, rows: list[dict], published: Path | None = None) -> list[dict]:
     """The speed of the profile's finished runs that are not among `rows` (other figures' than those asked
-    about), so that a domain measured there sizes the time left here: read from run.json, not fingerprinted
-    (a run made by other code measures the machine as well)."""
+    about), so that a domain measured there sizes the time left here: read from run.json, or else from the
+    provenance of the figures published in `published`, not fingerprinted (a run made by other code measures
+    the machine as well)."""
     have = {r["run"] for r in rows}
+    in_figures = published_runs(profile, published) if published is not None else {}
     out = []
     for run in experiments.all_runs(profile):
         tgt, run_json = target(run, build, profile), run.folder(build, profile) / "run.json"
-        if run.name in have or not (tgt.exists() and run_json.exists()):
-            continue
         row = dict(run=run.name, kind=type(run).__name__, domain=getattr(run, "domain", None) or domain_of(run.task))
-        row.update(state="done", **_speed(json.loads(run_json.read_text()), tgt))
-        if row["fps"] is not None:
+        if run.name in have:
+            continue
+        if tgt.exists() and run_json.exists():
+            row.update(state="done", **_speed(json.loads(run_json.read_text()), tgt))
+        elif in_figures.get(run.name) and in_figures[run.name][-1].get("fps"):
+            row.update(state="published", fps=float(in_figures[run.name][-1]["fps"]))
+        if row.get("fps") is not None:
             out.append(row)
     return out
 
@@ -287,7 +292,7 @@ def status(
     states = ("done", "published", "running", "interrupted", "stale", "missing")
     counts = {s: sum(r["state"] == s for r in rows) for s in states}
     jobs = jobs or os.cpu_count() or 1
-    timed = [*rows, *timed_elsewhere(profile, build, rows)]
+    timed = [*rows, *timed_elsewhere(profile, build, rows, published)]
     left = seconds_left(rows, timed, profile)
     measured = any(r.get("fps") for r in timed)
     from_others, from_profile = unmeasured(rows, timed) if measured else ([], [])
@@ -357,7 +362,9 @@ def main(argv=None) -> None:
         print(f"{r['state']:<12} {r['run']}{extra}")
     print(summary)
     jobs = args.jobs or os.cpu_count() or 1
-    figures = by_figure(profile, rows, args.figures or None, jobs, timed_elsewhere(profile, args.build, rows))
+    figures = by_figure(
+        profile, rows, args.figures or None, jobs, timed_elsewhere(profile, args.build, rows, Path(args.published))
+    )
     width = max(len(f["figure"]) for f in figures)
     print("\nBy figure, the runs it needs (each drawn once all are done):")
     for f in figures:

@@ -341,3 +341,9 @@ def test_status_counts_the_runs_published_with_this_code_and_only_those(tmp_path
     publish({r.name: r.fingerprint(p)["digest"] for r in needed})
     status.main(["--profile", "tiny", "--build", build, "--figures", part, "--published", str(figures)])
     assert f"{part}  {len(needed)} of {len(needed)} published in {figures}/" in capsys.readouterr().out
+    # another part's status: its fine-tunings sized by the published ones' 80 fps, not by the profile's estimate
+    rows, summary = status.status(p, build, jobs=1, figure_ids=["table-A.1-walker_walk"], published=figures)
+    fine_tunings = [r for r in rows if r["kind"] == "FinetuneRun"]
+    assert fine_tunings and all(r["state"] == "missing" for r in fine_tunings) and "not measured" not in summary
+    timed = [*rows, *status.timed_elsewhere(p, build, rows, figures)]
+    assert status.seconds_left(fine_tunings, timed, p) == pytest.approx(sum(r["frames"] for r in fine_tunings) / 80)
