@@ -116,10 +116,10 @@ def timed_elsewhere(profile: Profile, build, rows: list[dict], published: Path |
     in_figures = published_runs(profile, published) if published is not None else {}
     out = []
     for run in experiments.all_runs(profile):
-        tgt, run_json = target(run, build, profile), run.folder(build, profile) / "run.json"
-        row = dict(run=run.name, kind=type(run).__name__, domain=getattr(run, "domain", None) or domain_of(run.task))
         if run.name in have:
             continue
+        tgt, run_json = target(run, build, profile), run.folder(build, profile) / "run.json"
+        row = dict(run=run.name, kind=type(run).__name__, domain=getattr(run, "domain", None) or domain_of(run.task))
         if tgt.exists() and run_json.exists():
             row.update(state="done", **_speed(json.loads(run_json.read_text()), tgt))
         elif in_figures.get(run.name) and in_figures[run.name][-1].get("fps"):
