@@ -13,11 +13,12 @@ from pathlib import Path
 
 import pandas as pd
 
-from . import experiments, fingerprint, paths
+from . import assembly, experiments, fingerprint, paths
 from .adopt import without_method_code
 from .config import Profile, get_profile
 from .envs import domain_of
 from .launch import holder, lock_path
+from .report import Published
 from .runs import FinetuneRun, target
 
 FINISHED = ("done", "published")  # states with nothing left to run
@@ -110,8 +111,8 @@ def _speed(info: dict, tgt: Path) -> dict:
 def timed_elsewhere(profile: Profile, build, rows: list[dict], published: Path | None = None) -> list[dict]:
     """The speed of the profile's finished runs that are not among `rows` (other figures' than those asked
     about), so that a domain measured there sizes the time left here: read from run.json, or else from the
-    provenance of the figures published in `published`, not fingerprinted (a run made by other code measures
-    the machine as well)."""
+    provenance of the figures published in `published` (`published_runs`), current or not (a run made by
+    other code measures the machine as well)."""
     have = {r["run"] for r in rows}
     in_figures = published_runs(profile, published) if published is not None else {}
     out = []
@@ -130,30 +131,28 @@ def timed_elsewhere(profile: Profile, build, rows: list[dict], published: Path |
 
 
 def published_runs(profile: Profile, folder: Path) -> dict[str, list[dict]]:
-    """The runs published at `profile` in `folder`, by name: each making of it that its figures' provenance
-    CSVs record as done with a `made_with` digest (those published before it was recorded are left out), with
-    the file it is published in."""
+    """The runs published at `profile` in `folder`, by name: each done making of it in its figures' provenance
+    (report.Published's, with `current` whether it was made with this checkout's code and settings, the check
+    `make assemble` makes), with the provenance file it is published in."""
+    folder = Path(folder)
+    if not any(folder.glob(f"*_provenance_{profile.name}.csv")):  # nothing published at this profile
+        return {}
+    prov = Published(folder, Path("build")).provenance(profile)
     out: dict[str, list[dict]] = {}
-    for csv in sorted(Path(folder).glob(f"*_provenance_{profile.name}.csv")):
-        table = pd.read_csv(csv, dtype=str, keep_default_na=False)
-        if "made_with" not in table:
-            continue
-        for row in table[(table["state"] == "done") & (table["made_with"] != "")].to_dict("records"):
-            out.setdefault(row["run"], []).append(dict(row, published_in=f"{Path(folder).name}/{csv.name}"))
+    for row in prov[prov["state"] == "done"].to_dict("records"):
+        first = row["published in"].split(", ")[0]
+        where = f"{folder.name}/{assembly.published(first, '_provenance.csv', profile, folder).name}"
+        out.setdefault(row["run"], []).append(dict(row, published_in=where))
     return out
 
 
-def mark_published(rows: list[dict], runs: list, profile: Profile, folder: Path) -> None:
-    """A run missing from the build but published in `folder`, made with this checkout's code and settings
-    (its `made_with` is its fingerprint here, the check `make assemble` makes), is `published`: a long run's
-    parts outlive the machines that made them. Its published fps sizes the time left like a done run's."""
-    published = published_runs(profile, folder)
-    for run, row in zip(runs, rows):
-        if row["state"] != "missing" or run.name not in published:
-            continue
-        digest = run.fingerprint(profile)["digest"]
-        current = [m for m in published[run.name] if m["made_with"] == digest]
-        if current:
+def mark_published(rows: list[dict], published: dict[str, list[dict]]) -> None:
+    """A run missing from the build but published (`published_runs`) made with this checkout's code and
+    settings is `published`: a long run's parts outlive the machines that made them. Its published fps sizes
+    the time left like a done run's."""
+    for row in rows:
+        current = [m for m in published.get(row["run"], []) if m["current"] == "yes"]
+        if row["state"] == "missing" and current:
             fps = current[-1].get("fps")
             row.update(state="published", published_in=current[-1]["published_in"], fps=float(fps) if fps else None)
 
@@ -277,8 +276,8 @@ def status(
     those published in `published`, if given)."""
     runs = experiments.all_runs(profile, figure_ids)
     rows = [run_state(r, build, profile) for r in runs]
-    if published is not None:
-        mark_published(rows, runs, profile, published)
+    in_figures = published_runs(profile, published) if published is not None else {}
+    mark_published(rows, in_figures)
     by_name = {r["run"]: r for r in rows}
     for run, row in zip(runs, rows):  # done, but on a pretraining that make re-makes first (or made since)
         for need in run.needs() if row["state"] == "done" else ():
