@@ -108,23 +108,23 @@ def _speed(info: dict, tgt: Path) -> dict:
     return speed
 
 
-def timed_elsewhere(profile: Profile, build, rows: list[dict], published: Path | None = None) -> list[dict]:
-    """The speed of the profile's finished runs that are not among `rows` (other figures' than those asked
-    about), so that a domain measured there sizes the time left here: read from run.json, or else from the
-    provenance of the figures published in `published` (`published_runs`), current or not (a run made by
-    other code measures the machine as well)."""
-    have = {r["run"] for r in rows}
-    in_figures = published_runs(profile, published) if published is not None else {}
+def timed_elsewhere(profile: Profile, build, rows: list[dict], in_figures: dict | None = None) -> list[dict]:
+    """The speeds that `rows` lack: of the profile's finished runs not among them (other figures' than those
+    asked about), so that a domain measured there sizes the time left here, read from run.json; and of any run
+    with no speed of its own in `rows` or the build (not begun, begun again, a minute in), from its makings
+    published in `in_figures` (`published_runs`), current or not: a run made by other code measures the
+    machine as well."""
+    speed_of, in_figures = {r["run"]: r.get("fps") for r in rows}, in_figures or {}
     out = []
     for run in experiments.all_runs(profile):
-        if run.name in have:
+        if speed_of.get(run.name) is not None:
             continue
         tgt, run_json = target(run, build, profile), run.folder(build, profile) / "run.json"
         row = dict(run=run.name, kind=type(run).__name__, domain=getattr(run, "domain", None) or domain_of(run.task))
-        if tgt.exists() and run_json.exists():
+        if run.name not in speed_of and tgt.exists() and run_json.exists():
             row.update(state="done", **_speed(json.loads(run_json.read_text()), tgt))
-        elif in_figures.get(run.name) and in_figures[run.name][-1].get("fps"):
-            row.update(state="published", fps=float(in_figures[run.name][-1]["fps"]))
+        elif published_fps(in_figures.get(run.name, [])) is not None:
+            row.update(state="published", fps=published_fps(in_figures[run.name]))
         if row.get("fps") is not None:
             out.append(row)
     return out
@@ -153,8 +153,12 @@ def mark_published(rows: list[dict], published: dict[str, list[dict]]) -> None:
     for row in rows:
         current = [m for m in published.get(row["run"], []) if m["current"] == "yes"]
         if row["state"] == "missing" and current:
-            fps = current[-1].get("fps")
-            row.update(state="published", published_in=current[-1]["published_in"], fps=float(fps) if fps else None)
+            row.update(state="published", published_in=current[-1]["published_in"], fps=published_fps(current))
+
+
+def published_fps(makings: list[dict]) -> float | None:
+    """The frames per second of the latest of a run's published makings that records one."""
+    return next((float(m["fps"]) for m in reversed(makings) if m.get("fps") not in (None, "")), None)
 
 
 def condition(run: FinetuneRun, profile: Profile) -> str:
@@ -268,12 +272,11 @@ def by_figure(
     return out
 
 
-def status(
-    profile: Profile, build: str, jobs: int | None = None, figure_ids=None, published: Path | None = None
-) -> tuple[list[dict], str]:
-    """Every run of the profile (or of the figures named) with its state, and a one-paragraph summary with
-    the estimated time left (sized by every finished or running run of the build, the figures' or not, and by
-    those published in `published`, if given)."""
+def survey(
+    profile: Profile, build: str, figure_ids=None, published: Path | None = None
+) -> tuple[list[dict], list[dict]]:
+    """Every run of the profile (or of the figures named) with its state, and the speeds measured outside them
+    (`timed_elsewhere`: other runs of the build, and those published in `published`, if given, read once)."""
     runs = experiments.all_runs(profile, figure_ids)
     rows = [run_state(r, build, profile) for r in runs]
     in_figures = published_runs(profile, published) if published is not None else {}
@@ -288,10 +291,15 @@ def status(
                 row.update(state="stale", why=f"{need.name} was made again since: make re-runs this")
             if row["state"] == "stale":  # not a current result: no final return to show
                 row.pop("final", None)
+    return rows, timed_elsewhere(profile, build, rows, in_figures)
+
+
+def summary_of(profile: Profile, rows: list[dict], elsewhere: list[dict], jobs: int, figure_ids=None) -> str:
+    """One paragraph: the runs' counts by state and the time left at `jobs` at a time, with the kinds of run
+    whose speed is guessed."""
     states = ("done", "published", "running", "interrupted", "stale", "missing")
     counts = {s: sum(r["state"] == s for r in rows) for s in states}
-    jobs = jobs or os.cpu_count() or 1
-    timed = [*rows, *timed_elsewhere(profile, build, rows, published)]
+    timed = [*rows, *elsewhere]
     left = seconds_left(rows, timed, profile)
     measured = any(r.get("fps") for r in timed)
     from_others, from_profile = unmeasured(rows, timed) if measured else ([], [])
@@ -302,7 +310,7 @@ def status(
             f"{', '.join(from_profile)} (the profile's estimate, {fps:.0f} fps: none of their kind measured)"
         )
     which = f" ({', '.join(figure_ids)})" if figure_ids else ""
-    summary = (
+    return (
         f"{profile.name}{which}: {len(rows)} runs: "
         + ", ".join(f"{n} {s}" for s, n in counts.items() if n)
         + (
@@ -315,7 +323,16 @@ def status(
             else "."
         )
     )
-    return rows, summary
+
+
+def status(
+    profile: Profile, build: str, jobs: int | None = None, figure_ids=None, published: Path | None = None
+) -> tuple[list[dict], str]:
+    """Every run of the profile (or of the figures named) with its state (`survey`), and a one-paragraph
+    summary with the estimated time left (sized by every finished or running run of the build, the figures'
+    or not, and by those published in `published`, if given)."""
+    rows, elsewhere = survey(profile, build, figure_ids, published)
+    return rows, summary_of(profile, rows, elsewhere, jobs or os.cpu_count() or 1, figure_ids)
 
 
 def interim_finals(rows: list[dict]) -> pd.DataFrame:
@@ -339,9 +356,10 @@ def main(argv=None) -> None:
     ap.add_argument("--figures", nargs="*", default=None, help="only the runs of these figures (default: all)")
     ap.add_argument("--published", default="figures", help="the folder of published figures (default: figures)")
     args = ap.parse_args(argv)
+    jobs = args.jobs or os.cpu_count() or 1
     try:
         profile = get_profile(args.profile)
-        rows, summary = status(profile, args.build, args.jobs, args.figures or None, Path(args.published))
+        rows, elsewhere = survey(profile, args.build, args.figures or None, Path(args.published))
     except ValueError as e:
         sys.exit(f"error: {e}")
     for r in rows:
@@ -359,11 +377,8 @@ def main(argv=None) -> None:
         if r["state"] == "stale":
             extra = f"  ({r['why']})"
         print(f"{r['state']:<12} {r['run']}{extra}")
-    print(summary)
-    jobs = args.jobs or os.cpu_count() or 1
-    figures = by_figure(
-        profile, rows, args.figures or None, jobs, timed_elsewhere(profile, args.build, rows, Path(args.published))
-    )
+    print(summary_of(profile, rows, elsewhere, jobs, args.figures or None))
+    figures = by_figure(profile, rows, args.figures or None, jobs, elsewhere)
     width = max(len(f["figure"]) for f in figures)
     print("\nBy figure, the runs it needs (each drawn once all are done):")
     for f in figures:

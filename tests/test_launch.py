@@ -333,6 +333,9 @@ def test_status_counts_the_runs_published_with_this_code_and_only_those(tmp_path
     assert f"{len(needed)} runs: 1 published, {len(needed) - 1} missing" in summary
     assert status.seconds_left([by_name[current.name]], rows, p) == 0
     assert status.status(p, build, jobs=1, figure_ids=[part])[0][0]["state"] == "missing"  # no folder given
+    # the run published by older code has no speed here: its published making's measures the machine
+    timed = status.timed_elsewhere(p, build, rows, status.published_runs(p, figures))
+    assert older.name in [r["run"] for r in timed] and current.name not in [r["run"] for r in timed]
 
     status.main(["--profile", "tiny", "--build", build, "--figures", part, "--published", str(figures)])
     out = capsys.readouterr().out
@@ -345,5 +348,5 @@ def test_status_counts_the_runs_published_with_this_code_and_only_those(tmp_path
     rows, summary = status.status(p, build, jobs=1, figure_ids=["table-A.1-walker_walk"], published=figures)
     fine_tunings = [r for r in rows if r["kind"] == "FinetuneRun"]
     assert fine_tunings and all(r["state"] == "missing" for r in fine_tunings) and "not measured" not in summary
-    timed = [*rows, *status.timed_elsewhere(p, build, rows, figures)]
+    timed = [*rows, *status.timed_elsewhere(p, build, rows, status.published_runs(p, figures))]
     assert status.seconds_left(fine_tunings, timed, p) == pytest.approx(sum(r["frames"] for r in fine_tunings) / 80)
