@@ -13,6 +13,7 @@ import arithmetic  # noqa: E402
 import bench  # noqa: E402
 import env_step  # noqa: E402
 import learning  # noqa: E402
+import make_startup  # noqa: E402
 import matmul_ceiling  # noqa: E402
 import matmul_peak  # noqa: E402
 import optimisation_paths  # noqa: E402
@@ -31,6 +32,7 @@ import update_throughput  # noqa: E402
         (arithmetic.main, ["--task", "walker_fly"], "unknown task 'walker_fly'"),
         (env_step.main, ["--tasks", "walker_run", "walker_fly"], "unknown task 'walker_fly'; valid tasks: walker_"),
         (env_step.main, ["--fps", "0"], "--fps above 0"),
+        (make_startup.main, ["--profiles", "tiny", "huge"], "unknown profile 'huge'; valid profiles: tiny"),
     ],
 )
 def test_bad_arguments_are_refused_with_the_valid_choices(main, argv, says, capsys):
