@@ -121,10 +121,11 @@ def timed_elsewhere(profile: Profile, build, rows: list[dict], in_figures: dict 
             continue
         tgt, run_json = target(run, build, profile), run.folder(build, profile) / "run.json"
         row = dict(run=run.name, kind=type(run).__name__, domain=getattr(run, "domain", None) or domain_of(run.task))
+        fps = published_fps(in_figures.get(run.name, []))
         if run.name not in speed_of and tgt.exists() and run_json.exists():
             row.update(state="done", **_speed(json.loads(run_json.read_text()), tgt))
-        elif published_fps(in_figures.get(run.name, [])) is not None:
-            row.update(state="published", fps=published_fps(in_figures[run.name]))
+        elif fps is not None:
+            row.update(state="published", fps=fps)
         if row.get("fps") is not None:
             out.append(row)
     return out
