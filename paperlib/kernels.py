@@ -49,6 +49,10 @@ class PrivateKernelManager(AsyncKernelManager):
             PrivateKernelManager.started.discard(self)
             shutil.rmtree(folder, ignore_errors=True)
 
+    # nbclient cleans up a kernel that died through `cleanup_resources`, which AsyncKernelManager binds to
+    # KernelManager's own method, not to the override above: without this the dead kernel's folder stays.
+    cleanup_resources = _async_cleanup_resources
+
 
 class _Stop:
     """The first SIGTERM/SIGINT/SIGUSR1 (the launcher's) papermill gets, passed on to its kernels as SIGINT (Jupyter's interrupt:

@@ -5,7 +5,6 @@ from __future__ import annotations
 import base64
 import datetime as dt
 import html
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -48,10 +47,12 @@ def _files_to_show(fig, profile: Profile, build) -> list[Path]:
 
 
 def _drawn_now(fig, profile: Profile, build) -> list[Path]:
-    """A figure that needs no runs (table 3.1), drawn into a folder of its own; nothing for one with runs."""
+    """A figure that needs no runs (table 3.1), drawn beside the page (the page's own build product, so it
+    is neither taken for the figure's `make` nor left in the temporary folder); nothing for one with runs."""
     if fig.runs(profile):
         return []
-    folder = Path(tempfile.mkdtemp(prefix=f"report-{fig.id}-"))
+    folder = Path(build) / profile.name / "report" / fig.id
+    folder.mkdir(parents=True, exist_ok=True)
     return fig.draw(experiments.figure_inputs(fig.id, profile, build), folder)
 
 

@@ -1,6 +1,7 @@
 """The 12-task evaluation: normalisation, table A.1 against the paper's data file, rliable aggregates."""
 
 import re
+import tempfile
 
 import numpy as np
 import pandas as pd
@@ -92,7 +93,7 @@ def test_rliable_aggregates_and_profile():
     assert prof["b"].tolist() == pytest.approx([(b > 0.25).mean(), (b > 0.75).mean()])
 
 
-def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path):
+def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path, monkeypatch):
     profile = get_profile("tiny")
     rng = np.random.default_rng(0)
     write_eval_tables(experiments.get_figure_runs("table-A.1", profile), tmp_path, profile, rng)
@@ -132,8 +133,15 @@ def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path):
     assert set(agg["metric"]) == {"IQM", "mean", "optimality gap"}
     assert set(agg["domain"]) == {"all", "walker", "quadruped", "jaco"}  # over all tasks and per domain
 
-    # the report page shows a part only while its whole is not built
-    shown = [fig.id for fig, _ in report.shown(profile, tmp_path)]
+    # the report page shows a part only while its whole is not built; table 3.1, not built, is drawn beside
+    # the page, and nothing is left in the temporary folder
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    figures = report.shown(profile, tmp_path)
+    shown = [fig.id for fig, _ in figures]
+    assert not list((tmp_path / "tmp").iterdir())
+    drawn = {f.parent for fig, files in figures if fig.id == "table-3.1" for f in files}
+    assert drawn == {tmp_path / profile.name / "report" / "table-3.1"}, drawn
     assert "table-A.1" in shown and not any(f.startswith("table-A.1-") for f in shown), shown
     for f in experiments.get_figure("table-A.1").files(tmp_path, profile):
         f.unlink()

@@ -4,9 +4,11 @@ once, and a stop to make's process group reaches a running run, which checkpoint
 import json
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -88,7 +90,14 @@ def test_a_kernel_that_dies_before_its_first_cell_is_started_once_more(tmp_path)
 
 
 def test_a_kernel_that_dies_twice_fails_the_run_and_the_soak_says_so(tmp_path):
-    r = soak(tmp_path / "build", 2, 1, **_kernelspec(tmp_path / "jupyter", "import sys\nsys.exit(3)\n"))
+    sockets = Path(tempfile.mkdtemp(prefix="pk-", dir="/tmp"))  # short: a long TMPDIR is not used for sockets
+    try:
+        env = dict(TMPDIR=str(sockets), **_kernelspec(tmp_path / "jupyter", "import sys\nsys.exit(3)\n"))
+        r = soak(tmp_path / "build", 2, 1, **env)
+        left = sorted(p.name for p in sockets.glob("paperlib-kernel-*"))
+    finally:
+        shutil.rmtree(sockets)
+    assert not left, f"the dead kernels' socket folders were left behind: {left}"
     assert r.returncode != 0
     assert "2 kernels x 1 rounds: 2 failed" in r.stdout
     assert "FAILED" in r.stdout
