@@ -74,8 +74,11 @@ def _replace(run, source: Path, build: Path, profile: Profile) -> None:
             if p.name not in keep:
                 shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
         skip = shutil.ignore_patterns(*LEFT_BEHIND, record.name, tgt.name)
-        # copied, not dated as there: an imported run is newer than what it needs (pretrainings go first)
+        # copied, not dated as there: an imported run is newer than what it needs (pretrainings go first); but
+        # run.json keeps its date, the run's finish as the provenance tables give it (make never reads it)
         shutil.copytree(there, folder, ignore=skip, dirs_exist_ok=True, copy_function=shutil.copy)
+        if (there / "run.json").exists():
+            shutil.copystat(there / "run.json", folder / "run.json")
         shutil.copy(paths.made_with_file(there), record)
         shutil.copy(runs.target(run, source, profile), tgt)
         if _stamp(run, source, profile) != before or launch.holder(runs.target(run, source, profile)):

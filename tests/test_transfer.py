@@ -1,5 +1,6 @@
 """`make import`: a clone's finished runs copied in only when they are current here, with what they loaded."""
 
+import datetime as dt
 import fcntl
 import hashlib
 import json
@@ -54,6 +55,9 @@ def test_import_copies_the_runs_current_here_with_the_snapshot_they_loaded_and_n
     (DDPG.folder(here, P) / "checkpoints").mkdir(parents=True)
     (DDPG.folder(here, P) / "checkpoints" / "ckpt_000000500.pt").write_bytes(b"")
 
+    finished = dt.datetime(2026, 1, 2, 3, 4).timestamp()  # the run's finish there, which its provenance gives
+    os.utime(SAME.folder(there, P) / "run.json", (finished, finished))
+
     assert transfer.main(["--profile", "tiny", "--build", str(here), "--from", str(there)]) == 0
     out = capsys.readouterr().out
     assert f"imported  {PRE.name}" in out and f"imported  {SAME.name}" in out and f"imported  {DDPG.name}" in out
@@ -67,6 +71,7 @@ def test_import_copies_the_runs_current_here_with_the_snapshot_they_loaded_and_n
     assert not paths.fingerprint_file(SAME.folder(here, P)).exists(), "this checkout's DAG writes its own"
     assert PRE.snapshot(here, P).read_bytes() == b"weights" + PRE.snapshot(here, P).name.encode()
     assert runs.target(SAME, here, P).stat().st_mtime >= runs.target(PRE, here, P).stat().st_mtime
+    assert experiments.provenance_of([SAME], here, P)["finished"].tolist() == ["2026-01-02 03:04"]
 
     # again: nothing to do; a clone with another pretraining: its fine-tunings are not from the one here
     assert transfer.main(["--profile", "tiny", "--build", str(here), "--from", str(there)]) == 0
