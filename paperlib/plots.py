@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,6 +21,7 @@ from .results import aggregate_over_seeds, atomic_write, final_returns, write_ta
 
 # One colour per method in every figure, in the registry's order (a new method gets the next colour).
 METHOD_COLOURS: dict[str, tuple] = dict(zip(METHODS, sns.color_palette("tab10", max(10, len(METHODS)))))
+CAPTION_CHARS = 180  # a line of figure 4.4's 10-point caption across its 15 inches
 
 
 @dataclass
@@ -490,7 +492,9 @@ def figure_4_4(data: FigureInputs, folder: Path) -> list[Path]:
         ax.fill_between(thresholds, prof_ci[m][0], prof_ci[m][1], color=palette[m], alpha=0.2)
     ax.set(title="performance profile", xlabel="normalised score τ", ylabel="fraction of runs > τ")
     ax.legend(fontsize=7)
-    fig.suptitle(f"{data.title}; {data.description}", fontsize=10)
+    # wrapped to the figure's width: on one line, a long caption (an assembled one's) widened the saved image
+    # to three times the plots', since bbox_inches="tight" keeps the whole title
+    fig.suptitle(textwrap.fill(f"{data.title}; {data.description}", CAPTION_CHARS), fontsize=10)
     return [
         *_save(fig, folder, data.figure_id),
         write_table(norm, _out(folder, data.figure_id, "_normalised.csv")),

@@ -1,14 +1,16 @@
 """The 12-task evaluation: normalisation, table A.1 against the paper's data file, rliable aggregates."""
 
+import dataclasses
 import re
 import tempfile
 
+import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 import pytest
 from fake_results import write_eval_tables
 
-from paperlib import evaluation, experiments, report
+from paperlib import evaluation, experiments, plots, report
 from paperlib.config import get_profile
 from paperlib.envs import TASKS
 
@@ -124,6 +126,13 @@ def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path, monkeypatch):
     fig = experiments.make_figure("figure-4.4", profile, tmp_path)
     png = next(p for p in fig if p.suffix == ".png")
     assert png.stat().st_size > 20_000
+    # a long caption (an assembled one's) is wrapped: the image keeps the figure's width, 15 inches at 150 dpi
+    data = experiments.figure_inputs("figure-4.4", profile, tmp_path)
+    (tmp_path / "long").mkdir()
+    long = plots.figure_4_4(
+        dataclasses.replace(data, description=data.description + "; a note" * 80), tmp_path / "long"
+    )
+    assert plt.imread(next(p for p in long if p.suffix == ".png")).shape[1] <= 15 * 150
     # each run's normalised final: the same in figure 4.4, the table and the task's part
     norm = pd.read_csv(next(p for p in fig if p.name.endswith("_normalised.csv")))
     pd.testing.assert_frame_equal(pd.read_csv(next(p for p in table if p.name.endswith("_normalised.csv"))), norm)
