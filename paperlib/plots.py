@@ -48,7 +48,10 @@ def _save(fig, folder: Path, figure_id: str) -> list[Path]:
         written.append(
             atomic_write(
                 _out(folder, figure_id, f".{ext}"),
-                lambda tmp, e=ext: fig.savefig(tmp, format=e, dpi=150, bbox_inches="tight"),
+                # no creation date in the PDF: a figure drawn again from the same runs is the same file
+                lambda tmp, e=ext: fig.savefig(
+                    tmp, format=e, dpi=150, bbox_inches="tight", metadata={"CreationDate": None} if e == "pdf" else None
+                ),
             )
         )
     plt.close(fig)

@@ -3,6 +3,7 @@
 import dataclasses
 import re
 import tempfile
+import time
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -163,6 +164,18 @@ def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path, monkeypatch):
     table[table["frame"] == 0].to_csv(run.eval_table(tmp_path, profile), index=False)
     with pytest.raises(ValueError, match=rf"unfinished runs: {re.escape(run.name)} at frame 0; .*make status"):
         experiments.make_figure("figure-4.4", profile, tmp_path)
+
+
+def test_a_figure_drawn_again_is_the_same_file_byte_for_byte(tmp_path):
+    files = []
+    for again in ("first", "second"):
+        (tmp_path / again).mkdir()
+        fig, ax = plt.subplots()
+        ax.plot([0, 1], [1, 0])
+        files.append(plots._save(fig, tmp_path / again, "figure-x"))
+        time.sleep(1.1)  # a PDF's creation date counts seconds
+    for first, second in zip(*files):
+        assert first.read_bytes() == second.read_bytes(), first.name
 
 
 def test_one_seed_has_no_standard_error_and_weighs_no_claim():
