@@ -169,11 +169,12 @@ def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path, monkeypatch):
 def test_a_figure_drawn_again_is_the_same_file_byte_for_byte(tmp_path):
     files = []
     for again in ("first", "second"):
+        if files:
+            time.sleep(1.1)  # a PDF's creation date counts seconds
         (tmp_path / again).mkdir()
         fig, ax = plt.subplots()
         ax.plot([0, 1], [1, 0])
         files.append(plots._save(fig, tmp_path / again, "figure-x"))
-        time.sleep(1.1)  # a PDF's creation date counts seconds
     for first, second in zip(*files):
         assert first.read_bytes() == second.read_bytes(), first.name
 
