@@ -8,6 +8,9 @@
 
 PROFILE ?= small
 BUILD   ?= build
+# The results store: every finished run as a few small committed files (paperlib/store.py).
+RESULTS ?= $(or $(PAPERLIB_RESULTS),results)
+export PAPERLIB_RESULTS := $(RESULTS)
 LAUNCH  ?=
 # Torch threads per run. Runs are meant to go in parallel (make -j N), one core each.
 RUN_THREADS ?= 1
@@ -82,20 +85,22 @@ endef
 # run out of date. A run's notebook and the environment are order-only prerequisites: a fresh clone or a
 # rebuilt environment, newer by date, re-runs nothing.
 DAG_MK := $(BUILD)/$(PROFILE)/dag.mk
-$(DAG_MK): $(VENV_STAMP) $(wildcard paperlib/*.py) $(wildcard notebooks/*.ipynb) environment.lock
+# A committed run added, changed or removed (a pull, make keep) changes what the figures draw from.
+$(DAG_MK): $(VENV_STAMP) $(wildcard paperlib/*.py) $(wildcard notebooks/*.ipynb) environment.lock \
+  $(shell find $(RESULTS)/$(PROFILE) -name record.json 2>/dev/null) $(wildcard $(RESULTS)/$(PROFILE))
 	@mkdir -p $(dir $@)
 	@$(PY) -m paperlib.dag --profile $(PROFILE) --build $(BUILD) > $@.tmp && mv $@.tmp $@
 
 NO_DAG_GOALS := lock clean help status report venv test unit lab bench bench-learning test-slurm test-browser \
-  soak-kernels soak-round lint adopt import assemble reproducibility
+  soak-kernels soak-round lint adopt keep reproducibility
 
 # A build folder inside another git checkout holds that checkout's runs: this checkout's DAG would rewrite
 # their fingerprint files, and make there would then re-run every one. Refused before anything is written.
-ifneq ($(filter-out $(filter-out adopt import clean,$(NO_DAG_GOALS)),$(or $(MAKECMDGOALS),all)),)
+ifneq ($(filter-out $(filter-out adopt keep clean,$(NO_DAG_GOALS)),$(or $(MAKECMDGOALS),all)),)
 BUILD_CHECKOUT := $(shell git -C $(BUILD) rev-parse --show-toplevel 2>/dev/null)
 ifneq ($(BUILD_CHECKOUT),)
 ifneq ($(BUILD_CHECKOUT),$(shell git rev-parse --show-toplevel 2>/dev/null))
-$(error BUILD=$(BUILD) lies in another git checkout, $(BUILD_CHECKOUT), whose runs it holds: this checkout's DAG would make them all out of date there. Run make in $(BUILD_CHECKOUT); or copy the ones current here with make import FROM=$(BUILD) (and those of other code with cp -a $(BUILD)/$(PROFILE) build/, then make adopt FROM=<their commit>))
+$(error BUILD=$(BUILD) lies in another git checkout, $(BUILD_CHECKOUT), whose runs it holds: this checkout's DAG would make them all out of date there. Run make in $(BUILD_CHECKOUT); or put its finished runs into this checkout's results store with make keep FROM=$(BUILD) (and those of other code then with make adopt FROM=<their commit>))
 endif
 endif
 endif
@@ -107,16 +112,14 @@ endif
 .PHONY: all
 all: $(WHOLE_FIGURE_TARGETS)
 
-# One self-contained page (images embedded) from the figures and runs already built; trains nothing. With
-# PUBLISHED=figures, from the figures published there instead (each run checked current here or not): the
-# page of a profile whose runs no one build folder still holds.
+# One self-contained page (images embedded) from the figures already drawn and their runs; trains nothing.
 # nbconvert of the executed report notebook: the same tool chain as every run, no new dependency.
 REPORT := $(BUILD)/$(PROFILE)/report/index.html
 .PHONY: report
 report: $(VENV_STAMP)
 	@mkdir -p $(dir $(REPORT))
 	@$(RUN_ENV) $(PY) -m papermill --engine paperlib --no-progress-bar -k paperlib notebooks/report.ipynb $(dir $(REPORT))report.ipynb \
-	  -p profile $(PROFILE) -p build_dir $(BUILD) $(if $(PUBLISHED),-p published $(PUBLISHED)) > $(dir $(REPORT))report.log 2>&1 || { tail -n 30 $(dir $(REPORT))report.log; exit 1; }
+	  -p profile $(PROFILE) -p build_dir $(BUILD) > $(dir $(REPORT))report.log 2>&1 || { tail -n 30 $(dir $(REPORT))report.log; exit 1; }
 	@$(VENV)/bin/jupyter nbconvert --to html --no-input --log-level WARN $(dir $(REPORT))report.ipynb --output index.html
 	@echo "report: $(REPORT)"
 
@@ -234,18 +237,11 @@ adopt: $(VENV_STAMP)
 	@if [ -z "$(FROM)" ]; then echo "error: say which commit made the runs: make adopt PROFILE=... FROM=<commit>" >&2; exit 2; fi
 	@$(PY) -m paperlib.adopt --profile $(PROFILE) --build $(BUILD) --from $(FROM)
 
-# The runs done in another build folder (a clone's long run: FROM=../clone/build) that are current here, copied
-# in without checkpoints (paperlib/transfer.py): made with this code and settings, from the same pretraining.
-.PHONY: import
-import: $(VENV_STAMP)
-	@if [ -z "$(FROM)" ]; then echo "error: say which build folder holds the runs: make import PROFILE=... FROM=<build folder>" >&2; exit 2; fi
-	@$(PY) -m paperlib.transfer --profile $(PROFILE) --build $(BUILD) --from $(FROM) $(if $(FIGURES),--figures $(FIGURES))
-
-# Table A.1 and figure 4.4 drawn from Table A.1's 12 published task parts (figures/table-A.1-<task>_*),
-# every run of each checked current here (paperlib/assembly.py): a 12-task run that no one build folder held whole.
-.PHONY: assemble
-assemble: $(VENV_STAMP)
-	@$(PY) -m paperlib.assembly --profile $(PROFILE) $(if $(UNPUBLISHED),--unpublished)
+# The finished runs of BUILD (or of FROM, another build folder: a clone's long run) written into the results
+# store, to be committed: eval curves byte for byte, a training summary, each run's record (paperlib/keep.py).
+.PHONY: keep
+keep: $(VENV_STAMP)
+	@$(PY) -m paperlib.keep --profile $(PROFILE) --build $(or $(FROM),$(BUILD))
 
 # Each run of the profile (or of FIGURES="table-A.1 figure-4.4 ..."): done / running (its latest frame) / interrupted (a checkpoint, no lock) / stale / missing.
 .PHONY: status

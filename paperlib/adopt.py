@@ -19,10 +19,11 @@ from pathlib import Path
 
 import pandas as pd
 
-from . import fingerprint, paths
+from . import fingerprint, paths, store
 from .config import Profile, get_profile
 from .fingerprint import REPOSITORY
 from .results import read_exactly, write_json
+from .store import without_method_code
 
 # The short configuration of a check: the profile's own agent (its widths, fused Adam, precision) and
 # run settings, with frame counts that take seconds. Two walker episodes; half of them with updates.
@@ -231,36 +232,35 @@ def run_checks(checks, profile: Profile, old_tree: Path, new_tree: Path, work: P
     return results
 
 
-def without_method_code(settings: dict) -> dict:
-    """A run's settings less the source digests of its method's parts (those are code, checked by running)."""
-    s = dict(settings)
-    if isinstance(s.get("method"), dict):
-        s["method"] = s["method"].get("name")
-    return s
-
-
 def plan(profile: Profile, build: Path, old: dict, new: dict) -> tuple[list, list[str]]:
-    """The finished runs made with the old code (their record's digest is the old code's), and the reasons
-    to refuse (a settings change). Runs made with anything else are left as they are."""
+    """The finished runs made with the old code, built in `build` or committed in the store (their record's
+    digest is the old code's), as (run, 'build' | 'store'), and the reasons to refuse (a settings change).
+    Runs made with anything else are left as they are."""
     from . import experiments
     from .runs import target
 
     adoptable, refusals = [], []
     for run in experiments.all_runs(profile):
         key = str(run.folder("", profile))
+        if key not in old:
+            continue
         made = paths.made_with_file(run.folder(build, profile))
-        if key not in old or not made.exists() or not target(run, build, profile).exists():
-            continue
-        digest = json.loads(made.read_text()).get("digest")
-        if digest != old[key]["digest"] or digest == new[key]["digest"]:
-            continue
-        diff = fingerprint.differences(
-            without_method_code(old[key]["settings"]), without_method_code(new[key]["settings"])
-        )
-        if diff:
-            refusals.append(f"{run.name}: its settings changed ({'; '.join(diff)}); adoption is for code only")
-        else:
-            adoptable.append(run)
+        digests = {}
+        if made.exists() and target(run, build, profile).exists():
+            digests["build"] = json.loads(made.read_text()).get("digest")
+        committed = store.read_record(run, profile)  # a damaged one refuses the whole adoption, naming it
+        if committed:
+            digests["store"] = committed["made_with"]["digest"]
+        for where, digest in digests.items():
+            if digest != old[key]["digest"] or digest == new[key]["digest"]:
+                continue
+            diff = fingerprint.differences(
+                without_method_code(old[key]["settings"]), without_method_code(new[key]["settings"])
+            )
+            if diff:
+                refusals.append(f"{run.name}: its settings changed ({'; '.join(diff)}); adoption is for code only")
+            else:
+                adoptable.append((run, where))
     return adoptable, refusals
 
 
@@ -289,11 +289,11 @@ def adopt(profile: Profile, build: Path, from_commit: str, jobs: int = 1, log=pr
             raise Refused("\n".join(refusals))
         if not runs:
             log(
-                f"no finished run of profile {profile.name} in {build} was made with {old_commit[:10]}'s code "
-                f"and is out of date: nothing to adopt"
+                f"no finished run of profile {profile.name} in {build} or in the store was made with "
+                f"{old_commit[:10]}'s code and is out of date: nothing to adopt"
             )
             return []
-        checks = checks_for(runs)
+        checks = checks_for({r for r, _ in runs})
         log(
             f"{len(runs)} runs made with {old_commit[:10]}'s code; {len(checks)} checks, old code against new "
             f"(profile {profile.name}'s agent, {SHORT['finetune_frames']} frames each, {jobs} at a time):"
@@ -303,15 +303,16 @@ def adopt(profile: Profile, build: Path, from_commit: str, jobs: int = 1, log=pr
 
 
 def stamp(runs, profile: Profile, build: Path, old_commit: str, head: str, old_fp, new_fp, results, log=print) -> list:
-    """Stamp each checked run as made with `head`'s code, recording the adoption, each under the run's lock
-    and only if it is still the run that was checked (made with the old code, its target there): one made
-    again, or being made, while the checks ran is left as it is, and named. Returns the runs stamped."""
+    """Stamp each checked run as made with `head`'s code, recording the adoption. A built run is stamped under
+    its lock and only if it is still the run that was checked (made with the old code, its target there): one
+    made again, or being made, while the checks ran is left as it is, and named. A committed run's record is
+    stamped in the store. Returns the (run, where) stamped."""
     from . import dag, launch
     from .runs import target
 
     when = dt.datetime.now().astimezone().isoformat(timespec="seconds")
     stamped, left = [], []
-    for r in runs:
+    for r, where in runs:
         folder, key, tgt = r.folder(build, profile), str(r.folder("", profile)), target(r, build, profile)
         made = paths.made_with_file(folder)
         c = results[check_of(r)]
@@ -327,6 +328,10 @@ def stamp(runs, profile: Profile, build: Path, old_commit: str, head: str, old_f
                 summary=f"{c['check']} identical", configuration=SHORT, agent=dataclasses.asdict(profile.agent), **c
             ),
         )
+        if where == "store":
+            store.stamp_adopted(r, profile, entry, new_fp[key])
+            stamped.append((r, where))
+            continue
         try:
             with launch.writing(tgt, r.name):
                 try:
@@ -345,10 +350,12 @@ def stamp(runs, profile: Profile, build: Path, old_commit: str, head: str, old_f
         except launch.Busy as busy:
             left.append(f"{r.name} (being written by {busy.who})")
             continue
-        stamped.append(r)
+        stamped.append((r, where))
+    committed = sum(w == "store" for _, w in stamped)
     log(
-        f"adopted {len(stamped)} runs: made with {old_commit[:10]}, now stamped as made with {head[:10]} "
-        f"(recorded in each run's {paths.adopted_file('').name})"
+        f"adopted {len(stamped)} runs ({len(stamped) - committed} built, {committed} committed): made with "
+        f"{old_commit[:10]}, now stamped as made with {head[:10]} (recorded in each built run's "
+        f"{paths.adopted_file('').name}, in each committed run's {store.RECORD})"
         + (f"; not adopted, left as they are: {', '.join(left)}" if left else "")
     )
     return stamped
@@ -363,7 +370,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     try:
         adopt(get_profile(args.profile), args.build, args.from_commit, args.jobs)
-    except (Refused, ValueError) as e:
+    except (Refused, ValueError) as e:  # a DamagedRecord is a ValueError
         print(f"error: adoption refused; nothing was changed.\n{e}", file=sys.stderr)
         return 1
     return 0

@@ -3,24 +3,21 @@
 from __future__ import annotations
 
 import datetime as dt
-import hashlib
-import json
-import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
 
-from . import fingerprint, launch, paths, plots
+from . import fingerprint, launch, paths, plots, store
 from .config import Profile
 from .envs import TASKS
 from .methods import METHODS
-from .results import read_eval_curves, write_json
-from .runs import ContrastiveRun, FinetuneRun, PretrainRun, build_folder, target
+from .results import write_json
+from .runs import ContrastiveRun, FinetuneRun, build_folder
 
 # The code figures are drawn by (a change there redraws figures, never re-trains).
-FIGURE_CODE = ("experiments", "plots", "evaluation", "results")
+FIGURE_CODE = ("experiments", "plots", "evaluation", "results", "store")
 
 FIGURE_4_3_METHODS = ("same", "simple", "scratch_ctrl", "diayn_ctrl")
 TWELVE_TASK_METHODS = ("same", "urlb_diayn", "ddpg")  # ddpg from scratch is the floor
@@ -222,62 +219,50 @@ def machine_name(m: dict) -> str:
     return ", ".join(parts + ([m["gpu"]] if m.get("gpu") else []))
 
 
-def snapshots_digest(run: PretrainRun, build, profile: Profile) -> str:
-    """A digest (16 hex) of a pretraining's snapshot files' contents, the weights fine-tuning loads: the same
-    pretraining made again in another session, or on another machine, is told to be a copy or a replicate by
-    it. Each snapshot is a zip whose members sit in a folder named after the temporary file it was written to
-    (`results.atomic_write`), so members are hashed by their names within that folder and their bytes."""
-    files = [run.snapshot(build, profile, f) for f in profile.snapshot_frames]
-    if not all(f.exists() for f in files):
-        return "not built"
-    whole = hashlib.sha256()
-    for f in files:
-        with zipfile.ZipFile(f) as snapshot:
-            members = sorted(snapshot.infolist(), key=lambda m: m.filename.split("/", 1)[-1])
-            for m in members:
-                whole.update(m.filename.split("/", 1)[-1].encode() + b"\0" + snapshot.read(m))
-    return whole.hexdigest()[:16]
-
-
 def provenance_of(runs, build, profile: Profile) -> pd.DataFrame:
     """One row per run: what made it (commit, settings digest, the digest of its record, an adoption over a
     verified code change, the machine, a pretraining's snapshots) and how it went (seed, frames, wall time, fps,
-    date)."""
+    when it finished), from its committed record where that is current, else from the build folder."""
     rows = []
     for r in runs:
-        folder = r.folder(build, profile)
-        run_json = folder / "run.json"
+        if store.is_current(r, profile):
+            record, source = store.read_record(r, profile), "committed"
+        elif store.finished_in(r, build, profile):
+            record, source = store.record_from_build(r, build, profile), "built"
+        else:
+            rows.append(dict(run=r.name, state="not built", seed=r.seed, frames=r.frames(profile)))
+            continue
+        digest = record["made_with"].get("digest")
         row = dict(
             run=r.name,
-            state="done" if target(r, build, profile).exists() else "not built",
+            state="done",
             seed=r.seed,
             frames=r.frames(profile),
+            wall_min=round((record.get("wall_s") or 0) / 60, 1),
+            fps=record.get("fps"),
+            commit=(record.get("commit") or "?")[:10] + ("+dirty" if record.get("dirty") else ""),
+            finished=_finished(record),
+            settings=record.get("settings_digest") or digest,
+            machine=" then ".join(map(machine_name, record.get("machines", []))) or "not recorded",
+            made_with=digest or "not recorded",
+            snapshots=record.get("snapshots", ""),
+            source=source,
         )
-        if run_json.exists():
-            info = json.loads(run_json.read_text())
-            code = info.get("code") or {}
-            row.update(
-                wall_min=round(info.get("train_seconds", 0) / 60, 1),
-                fps=info.get("frames_per_second"),
-                commit=(code.get("commit") or "?")[:10] + ("+dirty" if code.get("dirty") else ""),
-                finished=dt.datetime.fromtimestamp(run_json.stat().st_mtime).strftime("%Y-%m-%d %H:%M"),
-                settings=(info.get("fingerprint") or {}).get("digest", "not recorded"),
-                machine=" then ".join(map(machine_name, info.get("machines", []))) or "not recorded",
-            )
-        made = paths.made_with_file(folder)
-        digest = json.loads(made.read_text()).get("digest") if made.exists() else None
-        # the digest make compares (settings, training code, notebook and lock): current here if it is the run's
-        # fingerprint here (what `make assemble` checks); `settings` is run.json's, without notebook and lock
-        row.update(made_with=digest or "not recorded")
-        row.update(snapshots=snapshots_digest(r, build, profile) if isinstance(r, PretrainRun) else "")
-        last = paths.current_adoption(folder, digest)
-        if last:
+        last = (record.get("adopted") or [None])[-1]
+        if last and last.get("new_digest") == digest:
             row.update(
                 settings=last["new_digest"],
                 adopted=f"made at {last['from'][:10]}, adopted at {last['to'][:10]} ({last['check']['summary']})",
             )
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def _finished(record: dict) -> str:
+    """When the run finished, to the minute, or what is known instead."""
+    if not record.get("finished"):
+        return record.get("finished_note") or "not recorded"
+    return dt.datetime.fromisoformat(record["finished"]).strftime("%Y-%m-%d %H:%M")
 
 
 def _refuse_unfinished(tuned, curves: pd.DataFrame, build, profile: Profile) -> None:
@@ -304,7 +289,7 @@ def figure_inputs(figure_id: str, profile: Profile, build: str | Path = "build")
     runs = fig.runs(profile)
     tuned = [r for r in runs if isinstance(r, FinetuneRun)]
     zero = [r for r in runs if isinstance(r, ContrastiveRun)]
-    curves = read_eval_curves([r.eval_table(build, profile) for r in tuned]) if tuned else pd.DataFrame()
+    curves = store.read_results([store.result_table(r, build, profile) for r in tuned]) if tuned else pd.DataFrame()
     _refuse_unfinished(tuned, curves, build, profile)
     return plots.FigureInputs(
         figure_id=fig.id,
@@ -312,7 +297,7 @@ def figure_inputs(figure_id: str, profile: Profile, build: str | Path = "build")
         profile=profile,
         description=describe(profile, runs),
         curves=curves,
-        zero_shot=read_eval_curves([r.zero_shot_table(build, profile) for r in zero]) if zero else pd.DataFrame(),
+        zero_shot=store.read_results([store.result_table(r, build, profile) for r in zero]) if zero else pd.DataFrame(),
         methods=list(dict.fromkeys(r.method for r in tuned)),  # in the order the record lists its runs
         provenance=provenance_of(with_needs(runs), build, profile),
     )

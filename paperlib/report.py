@@ -5,12 +5,12 @@ from __future__ import annotations
 import base64
 import datetime as dt
 import html
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
 
-from . import assembly, evaluation, experiments, paths
+from . import evaluation, experiments, paths
 from .config import Profile
 from .fingerprint import REPOSITORY
 from .runs import build_folder
@@ -84,132 +84,10 @@ class Built:
         return f"`{where(self.build, profile)}`"
 
 
-def _current(run: str, state: str, made_with: str, digest: str | None) -> str:
-    """A published making of a run: current here (`yes`: this checkout's make would take it as it is), `no`,
-    or `not recorded` (published by code that kept no digest)."""
-    if state != "done":
-        return ""
-    return "yes" if made_with == digest else "not recorded" if made_with in NA else "no"
-
-
-@dataclass(frozen=True)
-class Published:
-    """The page's source: the figures `make publish` (or `make assemble`) put in a folder, for a profile whose
-    runs no one build folder holds any longer (a long run across sessions, each on a machine of its own).
-    Each run is checked against this checkout's code and settings, so that a figure of older code is marked."""
-
-    folder: Path
-    build: Path  # only to draw a figure that needs no runs (table 3.1)
-    # each run's fingerprint digest here, asked once for the page (hashing the code it names takes a while)
-    digests: dict = field(default_factory=dict, compare=False, repr=False)
-    # each figure's published provenance, read once for the page (provenance, currency and of_figure ask it)
-    tables: dict = field(default_factory=dict, compare=False, repr=False)
-
-    def _digest(self, run, profile: Profile) -> str:
-        if run.name not in self.digests:
-            self.digests[run.name] = run.fingerprint(profile)["digest"]
-        return self.digests[run.name]
-
-    def _published(self, fig, suffix: str, profile: Profile) -> Path:
-        return assembly.published(fig.id, suffix, profile, self.folder)
-
-    def files(self, fig, profile: Profile) -> list[Path]:
-        files = [f for s in fig.outputs if (f := self._published(fig, s, profile)).exists()]
-        return files or _drawn_now(fig, profile, self.build)
-
-    def _figure_provenance(self, fig, profile: Profile) -> pd.DataFrame | None:
-        if fig.id not in self.tables:
-            f = self._published(fig, "_provenance.csv", profile)
-            table = pd.read_csv(f, dtype=str, keep_default_na=False) if f.exists() else None  # digests as text
-            kept = {c: "not recorded" for c in ("made_with", "machine") if table is not None and c not in table}
-            self.tables[fig.id] = None if table is None else table.assign(**kept)  # kept: published by older code
-        return self.tables[fig.id]
-
-    def provenance(self, profile: Profile) -> pd.DataFrame:
-        """One row per making of each of the profile's runs (a pretraining made again for another part: a row
-        each time), `published in` naming its figures; a run in none is `not published`. `current`: whether
-        its made_with is its fingerprint here, the digest make compares."""
-        tables = []
-        for fig in experiments.FIGURES.values():
-            t = self._figure_provenance(fig, profile)
-            if t is not None:
-                tables.append(t.assign(**{"published in": fig.id}))
-        runs = experiments.all_runs(profile)
-        made = pd.concat(tables, ignore_index=True) if tables else pd.DataFrame(columns=["run", "made_with"])
-        making = [c for c in assembly.MAKING if c in made]
-        merged = made.groupby(making, sort=False, dropna=False).agg(
-            {c: "first" for c in made if c not in making and c != "published in"} | {"published in": ", ".join}
-        )
-        merged = merged.reset_index()[list(made.columns)]  # the columns in the order published
-        order = {r.name: i for i, r in enumerate(runs)}
-        unpublished = [r for r in runs if r.name not in set(merged["run"])]
-        missing = pd.DataFrame(
-            dict(
-                run=[r.name for r in unpublished],
-                state="not published",
-                seed=[str(r.seed) for r in unpublished],
-                frames=[str(r.frames(profile)) for r in unpublished],
-            )
-        )
-        rows = pd.concat([merged, missing], ignore_index=True)  # a run published that is none of this checkout's: "no"
-        digest = {r.name: self._digest(r, profile) for r in runs}
-        rows["current"] = [
-            _current(*row, digest.get(row[0])) for row in zip(rows["run"], rows["state"], rows["made_with"])
-        ]
-        rows = rows.iloc[sorted(range(len(rows)), key=lambda i: order.get(rows["run"].iloc[i], len(order)))]
-        return rows.reset_index(drop=True).fillna("")
-
-    def of_figure(self, fig, prov: pd.DataFrame, profile: Profile) -> pd.DataFrame:
-        mine = self._figure_provenance(fig, profile)
-        return prov.iloc[:0] if mine is None else mine  # its own makings, not another figure's
-
-    def compared(self, fig, profile: Profile) -> Path:
-        return self._published(fig, "_reproducibility.md", profile)
-
-    def currency(self, fig, profile: Profile) -> str | None:
-        """Whether every run of the published figure is current here, or which are not."""
-        mine = self._figure_provenance(fig, profile)
-        if mine is None:
-            return (
-                "*Not checked: its published files have no provenance of its runs, so whether they are current "
-                "here cannot be told.*"
-                if fig.runs(profile)
-                else None
-            )
-        every = experiments.with_needs(fig.runs(profile))
-        digests = {r.name: self._digest(r, profile) for r in every}
-        stale = assembly.not_current(mine.drop_duplicates("run").set_index("run"), digests)
-        if not stale:
-            return f"*Current here: all its {len(every)} runs were made with this checkout's code and settings.*"
-        return (
-            f"*Not current here: {len(stale)} of its {len(every)} runs were made with other code or settings than "
-            f"this checkout's, or its provenance does not say they were ({assembly.some(stale)}); `make {fig.id} "
-            f"publish PROFILE={profile.name}` makes it again.*"
-        )
-
-    def where(self, profile: Profile) -> str:
-        return f"the figures published in `{self.folder}`, each with the provenance of its runs"
-
-
-def source_of(profile: Profile, build, published="") -> Built | Published:
-    """The page's source: the build folder, or the folder of the figures published (`make report
-    PUBLISHED=figures`), refused if it holds none of the profile's."""
-    build = build_folder(build)
-    if not published:
-        return Built(build)
-    folder = Path(published)
-    if not any(folder.glob(f"*_{profile.name}.*")):
-        raise ValueError(
-            f"no figure published at {profile.name} in {folder}: make publish PROFILE={profile.name} first, or "
-            f"make report PROFILE={profile.name} without PUBLISHED, from the build"
-        )
-    return Published(folder, build)
-
-
 def shown(profile: Profile, source) -> list[tuple]:
     """The page's figures with their files, in the registry's order; a part, drawn to be published before its
     whole, only while it is there and the whole is not."""
-    source = source if isinstance(source, (Built, Published)) else Built(build_folder(source))
+    source = source if isinstance(source, Built) else Built(build_folder(source))
     files_of = {fig.id: source.files(fig, profile) for fig in experiments.FIGURES.values()}
     return [
         (fig, files_of[fig.id])
@@ -241,20 +119,15 @@ def _png(file: Path, alt: str) -> str:
     return f'<img src="data:image/png;base64,{data}" alt="{html.escape(alt)}">'
 
 
-def show(profile: Profile, build, published: str = "") -> None:
-    """Display the whole report in the notebook (nbconvert turns it into the page): from the build folder, or
-    from the figures published in the folder `published`."""
+def show(profile: Profile, build) -> None:
+    """Display the whole report in the notebook (nbconvert turns it into the page), from the figures of the
+    build folder and the runs they were drawn from (committed or built)."""
     from IPython.display import HTML, Markdown, display
 
-    source = source_of(profile, build, published)
+    source = Built(build_folder(build))
     prov = source.provenance(profile)
     done = prov[prov["state"] == "done"]
-    counted = (
-        f"{len(done)} of {len(prov)} runs done"
-        if isinstance(source, Built)
-        else f"{done['run'].nunique()} of {prov['run'].nunique()} runs published, "
-        f"{(done['current'] == 'yes').sum()} of those makings current here"
-    )
+    counted = f"{len(done)} of {len(prov)} runs done"
     display(
         Markdown(
             f"# Results of the `{profile.name}` profile\n\n{profile.description}. Built "
@@ -268,8 +141,7 @@ def show(profile: Profile, build, published: str = "") -> None:
         if fig.id == "figure-4.2":  # Table A.1's values are at 100k fine-tuning frames: figure 4.2's length
             display(Markdown(_paper_walker_run()))
         if not files:
-            how = "built" if isinstance(source, Built) else "published"
-            display(Markdown(f"*Not {how} for this profile* (`make {fig.id} PROFILE={profile.name}`)."))
+            display(Markdown(f"*Not built for this profile* (`make {fig.id} PROFILE={profile.name}`)."))
             continue
         for line in (source.currency(fig, profile), machines(fig.id, source.of_figure(fig, prov, profile), profile)):
             if line:
@@ -292,14 +164,7 @@ def show(profile: Profile, build, published: str = "") -> None:
             "digest it was adopted under); made_with: the digest `make` compares, of the same with the run's "
             "notebook and the environment lock (one that differs from the run's fingerprint here means `make` "
             "re-runs it); adopted: the commit whose code made it, when `make adopt` carried it over a change "
-            "verified not to alter results."
-            + (
-                ""
-                if isinstance(source, Built)
-                else " From published figures: a run made more than once (a pretraining remade for another part) "
-                "has a row for each making; `published in` names the figures of each, `current` says whether "
-                "this checkout's make would take it as it is."
-            )
+            "verified not to alter results; source: committed (in the results store) or built (in the build folder)."
         )
     )
     display(HTML(prov.to_html(index=False, na_rep="")))

@@ -1,4 +1,4 @@
-"""`make status`: each run of a profile as done / published / running / interrupted / stale / missing, the time
+"""`make status`: each run of a profile as committed / done / running / interrupted / stale / missing, the time
 left, and the final returns of the fine-tunings done so far."""
 
 from __future__ import annotations
@@ -13,15 +13,14 @@ from pathlib import Path
 
 import pandas as pd
 
-from . import assembly, experiments, fingerprint, paths
-from .adopt import without_method_code
+from . import experiments, paths, store
 from .config import Profile, get_profile
 from .envs import domain_of
 from .launch import holder, lock_path
-from .report import Published
 from .runs import FinetuneRun, target
+from .store import why_stale
 
-FINISHED = ("done", "published")  # states with nothing left to run
+FINISHED = ("committed", "done")  # states with nothing left to run: in the results store, or made in the build
 _PROGRESS = re.compile(r"(\d+)/\d+ \[(?:(\d+):)?(\d+):(\d+)<")  # tqdm's "61599/300000 [20:01<" (h:mm:ss past an hour)
 
 
@@ -95,6 +94,19 @@ def run_state(run, build, profile) -> dict:
         row.update(state="interrupted", frame=latest_frame(folder, tgt))
     else:
         row.update(state="missing")
+    if row["state"] == "running":
+        return row
+    committed, why = store.state(run, profile)
+    if committed == "current":
+        record = store.read_record(run, profile)
+        row.update(state="committed", fps=record.get("fps"), train_s=record.get("wall_s"))
+        row.pop("why", None)
+        if isinstance(run, FinetuneRun):
+            last = pd.read_csv(store.result_table(run, build, profile)).iloc[-1]
+            row.update(task=run.task, column=condition(run, profile))
+            row.update(final=float(last["episode_return"]), final_frame=int(last["frame"]))
+    elif committed == "stale" and row["state"] in ("missing", "interrupted"):
+        row.update(state="stale", why=f"committed, but {why}")
     return row
 
 
@@ -108,58 +120,25 @@ def _speed(info: dict, tgt: Path) -> dict:
     return speed
 
 
-def timed_elsewhere(profile: Profile, build, rows: list[dict], in_figures: dict | None = None) -> list[dict]:
-    """The speeds that `rows` lack: of the profile's finished runs not among them (other figures' than those
-    asked about), so that a domain measured there sizes the time left here, read from run.json; and of any run
-    with no speed of its own in `rows` or the build (not begun, begun again, a minute in), from its makings
-    published in `in_figures` (`published_runs`), current or not: a run made by other code measures the
-    machine as well."""
-    speed_of, in_figures = {r["run"]: r.get("fps") for r in rows}, in_figures or {}
+def timed_elsewhere(profile: Profile, build, rows: list[dict]) -> list[dict]:
+    """The speeds that `rows` lack, of the profile's finished runs not among them (other figures' than those
+    asked about), so that a domain measured there sizes the time left here: from run.json in the build, else
+    from the run's committed record, current or not (a run made by other code measures the machine as well)."""
+    speed_of = {r["run"]: r.get("fps") for r in rows}
     out = []
     for run in experiments.all_runs(profile):
         if speed_of.get(run.name) is not None:
             continue
         tgt, run_json = target(run, build, profile), run.folder(build, profile) / "run.json"
         row = dict(run=run.name, kind=type(run).__name__, domain=getattr(run, "domain", None) or domain_of(run.task))
-        fps = published_fps(in_figures.get(run.name, []))
+        record = store.read_record(run, profile)
         if run.name not in speed_of and tgt.exists() and run_json.exists():
             row.update(state="done", **_speed(json.loads(run_json.read_text()), tgt))
-        elif fps is not None:
-            row.update(state="published", fps=fps)
+        elif record and record.get("fps"):
+            row.update(state="committed", fps=record["fps"])
         if row.get("fps") is not None:
             out.append(row)
     return out
-
-
-def published_runs(profile: Profile, folder: Path) -> dict[str, list[dict]]:
-    """The runs published at `profile` in `folder`, by name: each done making of it in its figures' provenance
-    (report.Published's, with `current` whether it was made with this checkout's code and settings, the check
-    `make assemble` makes), with the provenance file it is published in."""
-    folder = Path(folder)
-    if not any(folder.glob(f"*_provenance_{profile.name}.csv")):  # nothing published at this profile
-        return {}
-    prov = Published(folder, Path("build")).provenance(profile)
-    out: dict[str, list[dict]] = {}
-    for row in prov[prov["state"] == "done"].to_dict("records"):
-        first = row["published in"].split(", ")[0]
-        where = f"{folder.name}/{assembly.published(first, '_provenance.csv', profile, folder).name}"
-        out.setdefault(row["run"], []).append(dict(row, published_in=where))
-    return out
-
-
-def mark_published(rows: list[dict], published: dict[str, list[dict]]) -> None:
-    """A run missing from the build but published (`published_runs`) made with this checkout's code and
-    settings is `published`: a long run's parts outlive the machines that made them. Its published fps sizes
-    the time left like a done run's."""
-    for row in rows:
-        current = [m for m in published.get(row["run"], []) if m["current"] == "yes"]
-        if row["state"] == "missing" and current:
-            row.update(state="published", published_in=current[-1]["published_in"], fps=published_fps(current))
-
-
-def published_fps(makings: list[dict]) -> float | None:
-    """The frames per second of the latest of a run's published makings that records one."""
-    return next((float(m["fps"]) for m in reversed(makings) if m.get("fps") not in (None, "")), None)
 
 
 def condition(run: FinetuneRun, profile: Profile) -> str:
@@ -180,28 +159,6 @@ def made_at(folder: Path, recorded: dict, info: dict) -> str | None:
         return last["to"]
     code = info.get("code") or {}
     return code["commit"] + ("+dirty" if code.get("dirty") else "") if code.get("commit") else None
-
-
-def why_stale(recorded: dict, current: dict, commit: str | None) -> str:
-    """What makes a finished run out of date, from its record and the current fingerprint, and the way on:
-    a settings change re-runs it; a code change (a method's source included) may instead be carried over
-    by `make adopt`, from the commit that made it."""
-    if not recorded:
-        return "no record of what made it: make re-runs it"
-    then_settings, now_settings = recorded.get("settings", {}), current["settings"]
-    changed = fingerprint.differences(without_method_code(then_settings), without_method_code(now_settings))
-    if changed:
-        more = f" (and {len(changed) - 2} more)" if len(changed) > 2 else ""
-        return f"settings changed: {'; '.join(changed[:2])}{more}: make re-runs it"
-    then, now = (recorded.get("code") or {}).get("modules", {}), current["code"]["modules"]
-    code = sorted(m for m in then.keys() | now.keys() if then.get(m) != now.get(m))
-    code += [k for k in fingerprint.differences(then_settings, now_settings)]  # a method's source
-    what = ", ".join(c.split(":")[0] for c in code) or "its digest"
-    if commit and commit.endswith("+dirty"):
-        return f"code changed since {commit[:10]} with uncommitted changes: {what}; make re-runs it (no commit to adopt from)"
-    since = f" since {commit[:10]}" if commit else ""
-    adopt = f"make adopt FROM={commit[:10]}" if commit else "make adopt FROM=<the commit that made it>"
-    return f"code changed{since}: {what}; make re-runs it, {adopt} can carry it over"
 
 
 def _duration(seconds: float) -> str:
@@ -267,38 +224,34 @@ def by_figure(
     for figure_id in figure_ids or list(experiments.FIGURES):
         mine = [by_name[r.name] for r in experiments.all_runs(profile, [figure_id])]
         done = sum(r["state"] in FINISHED for r in mine)
-        published = sum(r["state"] == "published" for r in mine)
+        committed = sum(r["state"] == "committed" for r in mine)
         left = seconds_left(mine, [*rows, *timed], profile) / jobs
-        out.append(dict(figure=figure_id, done=done, published=published, runs=len(mine), left_s=left))
+        out.append(dict(figure=figure_id, done=done, committed=committed, runs=len(mine), left_s=left))
     return out
 
 
-def survey(
-    profile: Profile, build: str, figure_ids=None, published: Path | None = None
-) -> tuple[list[dict], list[dict]]:
+def survey(profile: Profile, build: str, figure_ids=None) -> tuple[list[dict], list[dict]]:
     """Every run of the profile (or of the figures named) with its state, and the speeds measured outside them
-    (`timed_elsewhere`: other runs of the build, and those published in `published`, if given, read once)."""
+    (`timed_elsewhere`: other runs of the build or of the store)."""
     runs = experiments.all_runs(profile, figure_ids)
     rows = [run_state(r, build, profile) for r in runs]
-    in_figures = published_runs(profile, published) if published is not None else {}
-    mark_published(rows, in_figures)
     by_name = {r["run"]: r for r in rows}
     for run, row in zip(runs, rows):  # done, but on a pretraining that make re-makes first (or made since)
         for need in run.needs() if row["state"] == "done" else ():
-            state = by_name[need.name]["state"]
-            if state != "done":
+            state, need_target = by_name[need.name]["state"], target(need, build, profile)
+            if state not in FINISHED or not need_target.exists():  # a fine-tuning made here needs its snapshot here
                 row.update(state="stale", why=f"{need.name} is {state}: make re-makes it, then this")
-            elif target(need, build, profile).stat().st_mtime > target(run, build, profile).stat().st_mtime:
+            elif need_target.stat().st_mtime > target(run, build, profile).stat().st_mtime:
                 row.update(state="stale", why=f"{need.name} was made again since: make re-runs this")
             if row["state"] == "stale":  # not a current result: no final return to show
                 row.pop("final", None)
-    return rows, timed_elsewhere(profile, build, rows, in_figures)
+    return rows, timed_elsewhere(profile, build, rows)
 
 
 def summary_of(profile: Profile, rows: list[dict], elsewhere: list[dict], jobs: int, figure_ids=None) -> str:
     """One paragraph: the runs' counts by state and the time left at `jobs` at a time, with the kinds of run
     whose speed is guessed."""
-    states = ("done", "published", "running", "interrupted", "stale", "missing")
+    states = ("committed", "done", "running", "interrupted", "stale", "missing")
     counts = {s: sum(r["state"] == s for r in rows) for s in states}
     timed = [*rows, *elsewhere]
     left = seconds_left(rows, timed, profile)
@@ -316,7 +269,7 @@ def summary_of(profile: Profile, rows: list[dict], elsewhere: list[dict], jobs: 
         + ", ".join(f"{n} {s}" for s, n in counts.items() if n)
         + (
             f". About {_duration(left / jobs)} left at {jobs} runs at a time, from the frames per second of the "
-            f"runs done, published or running"
+            f"runs committed, done or running"
             + ("" if measured else " (none yet: the profile's estimate)")
             + (f"; not measured yet: {'; '.join(guesses)}" if guesses else "")
             + "."
@@ -326,13 +279,10 @@ def summary_of(profile: Profile, rows: list[dict], elsewhere: list[dict], jobs: 
     )
 
 
-def status(
-    profile: Profile, build: str, jobs: int | None = None, figure_ids=None, published: Path | None = None
-) -> tuple[list[dict], str]:
+def status(profile: Profile, build: str, jobs: int | None = None, figure_ids=None) -> tuple[list[dict], str]:
     """Every run of the profile (or of the figures named) with its state (`survey`), and a one-paragraph
-    summary with the estimated time left (sized by every finished or running run of the build, the figures'
-    or not, and by those published in `published`, if given)."""
-    rows, elsewhere = survey(profile, build, figure_ids, published)
+    summary with the estimated time left (sized by every finished or running run, the figures' or not)."""
+    rows, elsewhere = survey(profile, build, figure_ids)
     return rows, summary_of(profile, rows, elsewhere, jobs or os.cpu_count() or 1, figure_ids)
 
 
@@ -355,13 +305,12 @@ def main(argv=None) -> None:
     ap.add_argument("--build", default="build")
     ap.add_argument("--jobs", type=int, default=None, help="runs at a time (default: the cores)")
     ap.add_argument("--figures", nargs="*", default=None, help="only the runs of these figures (default: all)")
-    ap.add_argument("--published", default="figures", help="the folder of published figures (default: figures)")
     args = ap.parse_args(argv)
     jobs = args.jobs or os.cpu_count() or 1
     try:
         profile = get_profile(args.profile)
-        rows, elsewhere = survey(profile, args.build, args.figures or None, Path(args.published))
-    except ValueError as e:
+        rows, elsewhere = survey(profile, args.build, args.figures or None)
+    except ValueError as e:  # an unknown profile or figure, or a damaged committed run (store.DamagedRecord)
         sys.exit(f"error: {e}")
     for r in rows:
         extra = ""
@@ -371,14 +320,17 @@ def main(argv=None) -> None:
             extra += f"  ({r['by']})" + (f"  {r['fps']:.0f} fps now" if r.get("fps") else "")
         if r["state"] in FINISHED and r.get("fps"):
             extra = f"  {r['fps']:.0f} fps"
-        if r["state"] == "published":
-            extra += f"  ({r['published_in']})"
         if "final" in r:
             extra += f"  final return {r['final']:.1f} at frame {r['final_frame']:,}"
         if r["state"] == "stale":
             extra = f"  ({r['why']})"
         print(f"{r['state']:<12} {r['run']}{extra}")
     print(summary_of(profile, rows, elsewhere, jobs, args.figures or None))
+    unkept = sum(r["state"] == "done" for r in rows)
+    if unkept:
+        print(
+            f"{unkept} runs done in {args.build} are not in the results store: make keep PROFILE={profile.name} puts them there"
+        )
     figures = by_figure(profile, rows, args.figures or None, jobs, elsewhere)
     width = max(len(f["figure"]) for f in figures)
     print("\nBy figure, the runs it needs (each drawn once all are done):")
@@ -386,17 +338,11 @@ def main(argv=None) -> None:
         draws = f"make {f['figure']} PROFILE={profile.name} draws it"
         if not f["runs"]:
             line = f"no runs: {draws}"
-        elif f["published"] == f["runs"]:
-            line = f"{f['runs']} of {f['runs']} published in {args.published}/"
         elif f["done"] < f["runs"]:
-            line = f"{f['done']} of {f['runs']} done" + (f" ({f['published']} published)" if f["published"] else "")
+            line = f"{f['done']} of {f['runs']} done" + (f" ({f['committed']} committed)" if f["committed"] else "")
             line += f"; about {_duration(f['left_s'])} of its runs left at {jobs} at a time"
-        elif f["published"]:
-            line = (
-                f"{f['done']} of {f['runs']} done, {f['published']} of them only published: its make runs those again"
-            )
         else:
-            line = f"{f['done']} of {f['runs']} done: {draws}"
+            line = f"{f['done']} of {f['runs']} done ({f['committed']} committed): {draws}"
         print(f"  {f['figure']:<{width}}  {line}")
     finals = interim_finals(rows)
     if not finals.empty:

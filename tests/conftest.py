@@ -1,5 +1,8 @@
 """Shared fixtures: one tiny pretraining run that several tests fine-tune from."""
 
+import os
+import tempfile
+
 import pytest
 import torch
 
@@ -8,6 +11,9 @@ from paperlib import paths, training
 # One torch thread: the tests' networks are tiny, and two threads collapse (5-200x slower) whenever
 # another process holds a core, as the DAG tests' own runs do.
 torch.set_num_threads(1)
+# The tests' own results store, empty (make's RESULTS, here and in every make they start): the repository's
+# committed runs are no test's input; a test that commits runs points PAPERLIB_RESULTS at a folder of its own.
+os.environ["PAPERLIB_RESULTS"] = tempfile.mkdtemp(prefix="paperlib-test-results-")
 
 
 @pytest.fixture(scope="session")

@@ -58,6 +58,13 @@ for r in RUNS:
     t.parent.mkdir(parents=True, exist_ok=True)
     t.write_text("{}")
     paths.made_with_file(t.parent).write_text(json.dumps(r.fingerprint(p)))
+# and one run committed in the results store, with no build folder anywhere
+import pandas as pd
+from paperlib import store
+ddpg = RUNS[1]
+curve = pd.DataFrame(dict(frame=[0, ddpg.budget], episode_return=[1.0, 2.0]))
+store.write_run(ddpg, p, dict(run=ddpg.name, kind="finetune", seed=0, frames=ddpg.budget, commit="x",
+                              made_with=ddpg.fingerprint(p)), {"eval.csv": curve}, store="results")
 """
     )
     subprocess.run([sys.executable, "-c", script], cwd=repo, check=True, timeout=120)
@@ -65,7 +72,7 @@ for r in RUNS:
 
 
 def _make(repo: Path, *args):
-    return make_in(repo, *args, timeout=900)
+    return make_in(repo, f"RESULTS={repo / 'results'}", *args, timeout=900)
 
 
 def _targets(repo: Path) -> list[str]:
@@ -77,6 +84,7 @@ def _targets(repo: Path) -> list[str]:
 def _records(repo: Path) -> dict:
     """What says what made each run (make itself rewrites the fingerprint files of what runs should be)."""
     files = [p for pattern in ("made_with.json", "adopted.json") for p in (repo / "build").rglob(pattern)]
+    files += list((repo / "results").rglob("record.json"))
     return {str(p.relative_to(repo)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(files)}
 
 
@@ -97,8 +105,11 @@ def test_a_pure_refactor_is_adopted_and_make_is_then_up_to_date(repo):
     r = _make(repo, "adopt", f"FROM={first[:8]}")
     assert r.returncode == 0, r.stdout + r.stderr
     assert "pretrain walker: identical" in r.stdout and "finetune walker_run same: identical" in r.stdout
-    assert "adopted 3 runs" in r.stdout
+    assert "adopted 4 runs (3 built, 1 committed)" in r.stdout
     assert _make(repo, "-q", *_targets(repo)).returncode == 0, "adopted runs are current"
+    committed = json.loads(next((repo / "results").rglob("record.json")).read_text())
+    (entry,) = committed["adopted"]
+    assert entry["from"] == first and entry["to"] == second and committed["made_with"]["digest"] == entry["new_digest"]
     for tgt in _targets(repo):
         (entry,) = json.loads((Path(tgt).parent / "adopted.json").read_text())
         assert entry["from"] == first and entry["to"] == second
@@ -178,6 +189,8 @@ def test_a_run_made_anew_is_no_longer_shown_as_adopted(tmp_path):
     ]
     paths.adopted_file(folder).write_text(json.dumps(record))
     paths.made_with_file(folder).write_text(json.dumps(run.fingerprint(p)))
+    runs.target(run, tmp_path, p).write_text("{}")  # finished by make
+    (folder / "run.json").write_text("{}")
     assert experiments.provenance_of([run], tmp_path, p)["adopted"].tolist() == [
         "made at aaaaaaaaaa, adopted at bbbbbbbbbb (ok)"
     ]
@@ -220,7 +233,7 @@ def test_a_run_made_again_or_being_made_while_the_checks_ran_is_left_as_it_is(tm
     said = []
     with launch.locked(runs.target(checked[2], tmp_path, p)):  # being made by make now
         stamped = adopt.stamp(
-            checked,
+            [(r, "build") for r in checked],
             p,
             tmp_path,
             "a" * 40,
@@ -230,7 +243,7 @@ def test_a_run_made_again_or_being_made_while_the_checks_ran_is_left_as_it_is(tm
             {adopt.check_of(r): {"check": "c"} for r in checked},
             said.append,
         )
-    assert stamped == checked[:1]
+    assert stamped == [(checked[0], "build")]
     assert json.loads(paths.made_with_file(checked[0].folder(tmp_path, p)).read_text())["digest"] == "new 0"
     assert paths.adopted_file(checked[0].folder(tmp_path, p)).exists()
     for r in checked[1:]:

@@ -3,7 +3,6 @@
 import hashlib
 import json
 import os
-import shutil
 import subprocess
 from pathlib import Path
 
@@ -163,43 +162,6 @@ def test_report_page_from_the_finished_runs(tiny_dag):
         experiments.TWELVE_TASK_METHODS
     )  # figure 4.4's aggregates as a table: all tasks, each domain
     assert {p: p.stat().st_mtime for p in tiny_dag.rglob("eval.csv")} == before, "the report trains nothing"
-
-
-def test_report_page_from_published_figures_marks_runs_not_current_here(tiny_dag, tmp_path):
-    """The page of a profile whose runs no one build folder holds (`make report PUBLISHED=figures`): drawn from
-    the figures as `make publish` names them, every run checked against this checkout's code and settings."""
-    p = get_profile("tiny")
-    shelf = tmp_path / "figures"
-    shelf.mkdir()
-    for f in (tiny_dag / "figures").iterdir():
-        if f.suffix in {".png", ".pdf", ".md", ".tex", ".csv"}:
-            shutil.copy(f, shelf / f"{f.stem}_tiny{f.suffix}")
-    shelved = shelf / "figure-4.3_provenance_tiny.csv"
-    t = pd.read_csv(shelved, dtype=str, keep_default_na=False)
-    stale = t["run"].str.startswith("finetune").idxmax()
-    t.loc[stale, "made_with"] = "0" * 16  # made by other code than this checkout's
-    pretrain = (t["run"] == "pretrain walker seed 0").idxmax()
-    t.loc[pretrain, ["machine", "snapshots"]] = ["Intel Xeon, AVX512, 1 thread", "f" * 16]  # remade for this one
-    t.to_csv(shelved, index=False)
-    r = make("report", "PROFILE=tiny", f"BUILD={tmp_path / 'build'}", f"PUBLISHED={shelf}")
-    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-    page = (tmp_path / "build" / "tiny" / "report" / "index.html").read_text()
-    n43 = len(experiments.with_needs(experiments.get_figure_runs("figure-4.3", p)))
-    assert f"Not current here: 1 of its {n43} runs were made with other code" in page and t.loc[stale, "run"] in page
-    with_provenance = [f for f in experiments.FIGURES.values() if "_provenance.csv" in f.outputs and not f.part_of]
-    assert page.count("Current here: all its") == len(with_provenance) - 1 == 4
-    assert page.count('src="data:image/png;base64,') == len(list(shelf.glob("*.png"))) == 5
-    prov = report.Published(shelf, tmp_path / "build").provenance(p)
-    assert prov["run"].nunique() == len(experiments.all_runs(p))
-    unlisted = prov.loc[prov["state"] != "done", "run"]  # figure-contrastive's: it has no provenance CSV
-    assert set(prov["state"]) == {"done", "not published"} and unlisted.str.startswith("contrastive").all()
-    assert prov.loc[prov["run"] == t.loc[stale, "run"], "current"].tolist() == ["no"]
-    twice = prov[prov["run"] == "pretrain walker seed 0"].set_index("snapshots")
-    assert len(twice) == 2 and twice.loc["f" * 16, "published in"] == "figure-4.3"  # one row per making
-    others = prov[(prov["run"] != t.loc[stale, "run"]) & (prov["state"] == "done")]
-    assert (others["current"] == "yes").all()
-    with pytest.raises(ValueError, match="no figure published at tiny in .*make publish PROFILE=tiny"):
-        report.source_of(p, tmp_path / "build", tmp_path)
 
 
 def test_the_report_names_the_machines_of_a_figures_runs_and_says_when_they_differ():

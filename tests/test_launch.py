@@ -7,10 +7,10 @@ import re
 import subprocess
 from pathlib import Path
 
-import pandas as pd
+import numpy as np
 import pytest
 
-from paperlib import experiments, launch, paths, runs, status
+from paperlib import experiments, launch, paths, runs, status, store
 from paperlib.config import get_profile
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -157,7 +157,7 @@ def test_status_counts_each_figures_runs_done_and_says_which_can_be_drawn(tmp_pa
     rows, _ = status.status(p, str(tmp_path), jobs=2)
     figures = {f["figure"]: f for f in status.by_figure(p, rows, jobs=2)}
     assert figures["figure-4.3"] == dict(
-        figure="figure-4.3", done=len(drawable), published=0, runs=len(drawable), left_s=0.0
+        figure="figure-4.3", done=len(drawable), committed=0, runs=len(drawable), left_s=0.0
     )
     # figure 4.2 shares some of those runs (walker's pretraining, ddpg, same) and needs more
     of_4_2 = {r.name for r in experiments.all_runs(p, ["figure-4.2"])}
@@ -169,7 +169,8 @@ def test_status_counts_each_figures_runs_done_and_says_which_can_be_drawn(tmp_pa
     status.main(["--profile", "tiny", "--build", str(tmp_path), "--jobs", "2"])
     out = capsys.readouterr().out
     assert re.search(
-        rf"figure-4.3 +{len(drawable)} of {len(drawable)} done: make figure-4.3 PROFILE=tiny draws it", out
+        rf"figure-4.3 +{len(drawable)} of {len(drawable)} done \(0 committed\): make figure-4.3 PROFILE=tiny draws it",
+        out,
     )
     assert re.search(rf"figure-4.2 +{len(shared)} of {len(of_4_2)} done; about ", out)
     assert "of its runs left at 2 at a time" in out and re.search(r"table-3.1 +no runs: make table-3.1", out)
@@ -298,7 +299,7 @@ def test_a_running_runs_speed_is_read_from_its_progress_bar_since_its_last_start
     row = next(r for r in rows if r["run"] == pretrain.name)
     assert (row["state"], row["frame"], row["fps"]) == ("running", 40000, pytest.approx(50.0))
     assert "none yet" not in summary and summary.endswith(
-        "from the frames per second of the runs done, published or running; not measured yet: jaco fine-tunings (the "
+        "from the frames per second of the runs committed, done or running; not measured yet: jaco fine-tunings (the "
         "profile's estimate, 150 fps: none of their kind measured)."
     )
     pretrainings = [r for r in rows if r["kind"] == "PretrainRun"]
@@ -306,47 +307,36 @@ def test_a_running_runs_speed_is_read_from_its_progress_bar_since_its_last_start
     assert status.seconds_left(pretrainings, rows, p) == pytest.approx(left)
 
 
-def test_status_counts_the_runs_published_with_this_code_and_only_those(tmp_path, capsys):
-    """A long run's parts outlive their machines in figures/: a run missing from the build but published, made
-    with this checkout's code and settings, is `published`, with nothing left to run; one made otherwise is
-    still missing."""
+def test_status_counts_the_committed_runs_current_here_and_only_those(tmp_path, capsys, monkeypatch):
+    """A long run's runs outlive their machines in the results store: a committed run made with this checkout's
+    code and settings is `committed`, with nothing left to run; one made otherwise is stale, and says why."""
+    from fake_results import pretend_made, write_eval_tables, write_run_records, write_snapshots
+
+    from paperlib import keep
+
+    monkeypatch.setenv("PAPERLIB_RESULTS", str(tmp_path / "results"))
     p, part = get_profile("tiny"), "table-A.1-walker_run"
     needed = experiments.all_runs(p, [part])
-    figures, build = tmp_path / "figures", str(tmp_path / "build")
-    figures.mkdir()
-    csv = figures / f"{part}_provenance_tiny.csv"
-
-    def publish(made_with: dict) -> None:
-        rows = [dict(run=r.name, state="done", fps="80.0", made_with=made_with.get(r.name, "")) for r in needed]
-        pd.DataFrame(rows).to_csv(csv, index=False)
-
-    current, older = needed[0], needed[1]
-    publish({current.name: current.fingerprint(p)["digest"], older.name: "made by older code"})
-    pd.DataFrame([dict(run=older.name, state="done")]).to_csv(figures / "figure-4.2_provenance_tiny.csv", index=False)
-    rows, summary = status.status(p, build, jobs=1, figure_ids=[part], published=figures)
+    made, build = tmp_path / "made", str(tmp_path / "build")
+    tuned = [r for r in needed if isinstance(r, runs.FinetuneRun)]
+    pretend_made(made, p, [part])
+    write_eval_tables(tuned, made, p, np.random.default_rng(0))
+    write_run_records(tuned, made, p, seconds=12.5)  # 80 fps
+    write_snapshots(tuned, made, p)
+    keep.keep_all(p, made, lambda _: None)
+    older = next(r for r in tuned if r.method == "ddpg")
+    f = store.record_file(older, p)
+    f.write_text(json.dumps(dict(json.loads(f.read_text()), made_with={"digest": "made by older code"})))
+    rows, summary = status.status(p, build, jobs=1, figure_ids=[part])
     by_name = {r["run"]: r for r in rows}
-    assert (by_name[current.name]["state"], by_name[current.name]["published_in"]) == (
-        "published",
-        f"figures/{csv.name}",
-    )
-    assert by_name[older.name]["state"] == "missing"
-    assert f"{len(needed)} runs: 1 published, {len(needed) - 1} missing" in summary
-    assert status.seconds_left([by_name[current.name]], rows, p) == 0
-    assert status.status(p, build, jobs=1, figure_ids=[part])[0][0]["state"] == "missing"  # no folder given
-    # the run published by older code has no speed here: its published making's measures the machine
-    timed = status.timed_elsewhere(p, build, rows, status.published_runs(p, figures))
-    assert older.name in [r["run"] for r in timed] and current.name not in [r["run"] for r in timed]
-
-    status.main(["--profile", "tiny", "--build", build, "--figures", part, "--published", str(figures)])
+    assert by_name[older.name]["state"] == "stale" and by_name[older.name]["why"].startswith("committed, but ")
+    assert {by_name[r.name]["state"] for r in needed if r != older} == {"committed"}
+    assert f"{len(needed)} runs: {len(needed) - 1} committed, 1 stale" in summary
+    assert status.seconds_left([by_name[needed[0].name]], rows, p) == 0
+    # the run committed by older code measures the machine all the same
+    timed = status.timed_elsewhere(p, build, [r for r in rows if r["run"] != older.name])
+    assert [r["fps"] for r in timed if r["run"] == older.name] == [80.0]
+    status.main(["--profile", "tiny", "--build", build, "--figures", part])
     out = capsys.readouterr().out
-    assert f"published    {current.name}  80 fps  (figures/{csv.name})" in out
-    assert f"{part}  1 of {len(needed)} done (1 published); about" in out
-    publish({r.name: r.fingerprint(p)["digest"] for r in needed})
-    status.main(["--profile", "tiny", "--build", build, "--figures", part, "--published", str(figures)])
-    assert f"{part}  {len(needed)} of {len(needed)} published in {figures}/" in capsys.readouterr().out
-    # another part's status: its fine-tunings sized by the published ones' 80 fps, not by the profile's estimate
-    rows, summary = status.status(p, build, jobs=1, figure_ids=["table-A.1-walker_walk"], published=figures)
-    fine_tunings = [r for r in rows if r["kind"] == "FinetuneRun"]
-    assert fine_tunings and all(r["state"] == "missing" for r in fine_tunings) and "not measured" not in summary
-    timed = [*rows, *status.timed_elsewhere(p, build, rows, status.published_runs(p, figures))]
-    assert status.seconds_left(fine_tunings, timed, p) == pytest.approx(sum(r["frames"] for r in fine_tunings) / 80)
+    assert f"committed    {needed[0].name}  80 fps" in out
+    assert f"{part}  {len(needed) - 1} of {len(needed)} done ({len(needed) - 1} committed); about" in out

@@ -1,0 +1,173 @@
+"""The results store: a committed run stands for a made one while current, is stale otherwise, and is refused when damaged."""
+
+import dataclasses
+import json
+import shutil
+
+import numpy as np
+import pandas as pd
+import pytest
+from fake_results import pretend_made, write_eval_tables, write_run_records, write_snapshots
+
+from paperlib import dag, experiments, keep, methods, store
+from paperlib.config import get_profile
+from paperlib.runs import target
+
+P = get_profile("tiny")
+
+
+@pytest.fixture
+def results(tmp_path, monkeypatch):
+    """An empty store of the test's own, as make's RESULTS=<folder> sets it."""
+    folder = tmp_path / "results"
+    monkeypatch.setenv("PAPERLIB_RESULTS", str(folder))
+    return folder
+
+
+def finish(build, figure_ids, rng=None):
+    """The figures' runs finished in `build` as make leaves them (made with this code), with made-up results."""
+    rng = rng or np.random.default_rng(0)
+    runs = experiments.all_runs(P, figure_ids)
+    tuned = [r for r in runs if hasattr(r, "budget")]
+    pretend_made(build, P, figure_ids)
+    write_eval_tables(tuned, build, P, rng)
+    write_run_records(tuned, build, P)
+    write_snapshots(tuned, build, P)
+    for r in runs:  # a training log of 120 rows, as training writes one
+        pd.DataFrame(dict(frame=np.arange(120) * 10, critic_loss=rng.normal(size=120))).to_csv(
+            r.folder(build, P) / "metrics.csv", index=False
+        )
+    return runs
+
+
+def figure_deps(build, figure_id) -> list[str]:
+    """The prerequisites of a figure's rule in the generated Makefile, its fingerprint file aside."""
+    rules = dag.makefile(P, str(build))
+    tgt = str(experiments.get_figure(figure_id).target(build, P))
+    line = next(x for x in rules.splitlines() if x.startswith(f"{tgt}: ") and " | notebooks/" in x)
+    return [d for d in line.split(":", 1)[1].split("|")[0].split() if not d.endswith("fingerprint.json")]
+
+
+def test_a_kept_run_is_drawn_from_the_store_without_its_build_folder(tmp_path, results):
+    build = tmp_path / "build"
+    runs = finish(build, ["figure-4.2"])
+    said = []
+    done = keep.keep_all(P, build, said.append)
+    assert len(done["kept"]) == len(runs) and "commit it" in said[-1]
+    tuned = next(r for r in runs if getattr(r, "method", "") == "same")
+    kept = store.folder(tuned, P)
+    assert (kept / "eval.csv").read_bytes() == tuned.eval_table(build, P).read_bytes(), "eval curve byte for byte"
+    summary = pd.read_csv(kept / "metrics.csv")
+    assert len(summary) <= store.METRICS_ROWS + 1 and summary["frame"].iloc[-1] == 1190, "a summary, its last row"
+    record = json.loads((kept / "record.json").read_text())
+    assert record["made_with"]["digest"] == tuned.fingerprint(P)["digest"] and record["seed"] == 0
+    assert (
+        record["pretraining_snapshots"]
+        == json.loads(store.record_file(tuned.pretraining(), P).read_text())["snapshots"]
+        != "not built"
+    ), "a fine-tuning records the snapshots it loaded"
+    assert record["fps"] and record["machines"] and record["finished"]
+    assert keep.keep_all(P, build, said.append) == {"already kept": runs}
+
+    shutil.rmtree(build)  # the machine is gone: the store alone remains
+    fresh = tmp_path / "fresh"
+    assert figure_deps(fresh, "figure-4.2") == [
+        str(store.record_file(r, P)) for r in experiments.get_figure_runs("figure-4.2", P)
+    ]
+    data = experiments.figure_inputs("figure-4.2", P, fresh)
+    assert len(data.curves) == 2 * len(experiments.get_figure_runs("figure-4.2", P))
+    assert set(data.provenance["source"]) == {"committed"} and data.provenance["fps"].notna().all()
+
+
+def test_a_committed_run_of_other_code_or_settings_is_stale_and_made_again(tmp_path, results):
+    build = tmp_path / "build"
+    runs = finish(build, ["figure-4.2"])
+    keep.keep_all(P, build, lambda _: None)
+    ddpg = next(r for r in runs if getattr(r, "method", "") == "ddpg")
+    f = store.record_file(ddpg, P)
+    record = json.loads(f.read_text())
+    record["made_with"]["settings"]["eval_every"] = 123
+    record["made_with"]["digest"] = "another digest"
+    f.write_text(json.dumps(record))
+    state, why = store.state(ddpg, P)
+    assert state == "stale" and "settings changed: eval_every: 123 then, 500 now" in why
+    deps = figure_deps(tmp_path / "fresh", "figure-4.2")
+    assert str(target(ddpg, tmp_path / "fresh", P)) in deps, "make re-makes it"
+    assert sum(d.endswith("record.json") for d in deps) == len(deps) - 1, "and only it"
+    # a fine-tuning on a pretraining made again with other weights is stale too
+    same = next(r for r in runs if getattr(r, "method", "") == "same")
+    pre = store.record_file(same.pretraining(), P)
+    pre.write_text(json.dumps(dict(json.loads(pre.read_text()), snapshots="0123456789abcdef")))
+    state, why = store.state(same, P)
+    assert state == "stale" and "and pretrain walker seed 0 in the store has 0123456789abcdef" in why
+
+
+@pytest.mark.parametrize(
+    "damage, says",
+    [
+        (lambda f: f.write_text("{not json"), "not a readable record"),
+        (lambda f: f.write_text(json.dumps({"run": "x"})), "no kind, seed, frames, made_with, tables"),
+        (lambda f: (f.parent / "eval.csv").unlink(), "its eval.csv is missing or unreadable"),
+        (
+            lambda f: (f.parent / "eval.csv").write_text(
+                "\n".join((f.parent / "eval.csv").read_text().splitlines()[:2]) + "\n"
+            ),
+            "its eval.csv stops at frame 0 of 1,000: a partial run",
+        ),
+    ],
+)
+def test_a_damaged_or_partial_committed_run_is_refused_naming_its_file(tmp_path, results, damage, says):
+    build = tmp_path / "build"
+    runs = finish(build, ["figure-4.2"])
+    keep.keep_all(P, build, lambda _: None)
+    ddpg = next(r for r in runs if getattr(r, "method", "") == "ddpg")
+    damage(store.record_file(ddpg, P))
+    with pytest.raises(store.DamagedRecord, match=says) as refused:
+        dag.makefile(P, str(tmp_path / "fresh"))  # make's DAG: refused before any run starts
+    assert str(store.record_file(ddpg, P)) in str(refused.value) and "git checkout --" in str(refused.value)
+
+
+def test_a_new_method_is_compared_against_committed_baselines_and_only_its_runs_are_made(
+    tmp_path, results, monkeypatch
+):
+    build = tmp_path / "build"
+    finish(build, ["figure-4.2"])
+    keep.keep_all(P, build, lambda _: None)
+    shutil.rmtree(build)
+    new = dataclasses.replace(methods.METHODS["same"], name="same_again", label="same, again")
+    monkeypatch.setitem(methods.METHODS, "same_again", new)
+    fresh = tmp_path / "fresh"
+    to_make = [d for d in figure_deps(fresh, "figure-4.2") if not d.endswith("record.json")]
+    assert to_make == [
+        str(target(r, fresh, P)) for r in experiments.get_figure_runs("figure-4.2", P) if r.method == "same_again"
+    ]
+    assert len(to_make) == len(P.seeds)
+
+
+def test_keep_leaves_a_current_committed_run_and_replaces_a_stale_one(tmp_path, results):
+    build = tmp_path / "build"
+    runs = finish(build, ["figure-4.2"])
+    keep.keep_all(P, build, lambda _: None)
+    ddpg = next(r for r in runs if getattr(r, "method", "") == "ddpg")
+    run_json = ddpg.folder(build, P) / "run.json"
+    run_json.write_text(json.dumps(dict(json.loads(run_json.read_text()), frames_per_second=1.0)))  # made again
+    assert store.keep(ddpg, build, P) == "left", "a current committed run is not replaced by another making"
+    f = store.record_file(ddpg, P)
+    f.write_text(json.dumps(dict(json.loads(f.read_text()), made_with={"digest": "old code"})))
+    assert store.keep(ddpg, build, P) == "kept" and store.is_current(ddpg, P)
+    assert json.loads(f.read_text())["fps"] == 1.0
+
+
+def test_a_remade_pretraining_with_the_same_weights_has_the_same_snapshots_digest(tmp_path):
+    """Training writes a snapshot through a temporary file whose name torch puts in the zip: not in the digest."""
+    runs = experiments.get_figure_runs("table-A.1-walker_run", P)
+    pretraining = runs[0].needs()[0]
+    digests = []
+    for build, content in (("a", {}), ("b", {}), ("c", {"w": 1})):  # c: other weights
+        write_snapshots(runs, tmp_path / build, P, lambda r, content=content: content)
+        digests.append(store.snapshots_digest(pretraining.folder(tmp_path / build, P), P.snapshot_frames))
+    files = [pretraining.snapshot(tmp_path / b, P) for b in "ab"]
+    assert files[0].read_bytes() != files[1].read_bytes()  # the temporary file's name is in the zip
+    assert digests[0] == digests[1] != digests[2] and all(len(d) == 16 for d in digests)
+    files[0].unlink()
+    assert store.snapshots_digest(pretraining.folder(tmp_path / "a", P), P.snapshot_frames) == "not built"
