@@ -23,7 +23,7 @@ SOCKET_PATH_MAX = 100  # a Unix socket's path must stay under 108 bytes (Linux's
 class PrivateKernelManager(AsyncKernelManager):
     """A kernel whose five channels are Unix sockets in a fresh folder. TCP kernels race: the client picks
     free ports, closes them, and the kernel binds them a moment later, so two kernels started together can
-    get the same port (papermill #239, #776). A folder of its own cannot be handed to anyone else."""
+    get the same port (https://github.com/nteract/papermill/issues/239 and /776). A folder of its own cannot be handed to anyone else."""
 
     started: weakref.WeakSet = weakref.WeakSet()  # managers with a kernel, for `pass_on_stop`
 

@@ -4,10 +4,12 @@ at every eval frame, or the first frame where they differ."""
 from __future__ import annotations
 
 import argparse
+import csv
 import dataclasses
 import io
 import subprocess
 import sys
+from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -38,16 +40,17 @@ class KnownChange:
     checked: str  # what was verified to be unchanged, and where
 
 
-KNOWN_CHANGES = (
-    KnownChange(
-        "urlb_diayn",
-        "ce9cc6d",
-        "its evaluation holds one uniform skill for all episodes of an evaluation, as URLB's finetune.py does "
-        "(before: a skill redrawn at every episode start and every 50 steps)",
-        "its training is unchanged: short runs under the code before and after gave identical metrics.csv "
-        "(README, a5cb91e)",
-    ),
-)
+def known_changes() -> tuple[KnownChange, ...]:
+    """The deliberate changes of what a method's runs measure, from paperlib/data/known_changes.csv."""
+    with resources.files("paperlib").joinpath("data/known_changes.csv").open(newline="", encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    fields = [field.name for field in dataclasses.fields(KnownChange)]
+    if rows and sorted(rows[0]) != sorted(fields):
+        raise ValueError(f"known_changes.csv has columns {', '.join(rows[0])}; expected {', '.join(fields)}")
+    return tuple(KnownChange(**{k: row[k].strip() for k in fields}) for row in rows)
+
+
+KNOWN_CHANGES = known_changes()
 
 
 def _check_table(t: pd.DataFrame, name: str, keys: list[str]) -> None:
