@@ -123,8 +123,8 @@ report: $(VENV_STAMP)
 	@$(VENV)/bin/jupyter nbconvert --to html --no-input --log-level WARN $(dir $(REPORT))report.ipynb --output index.html
 	@echo "report: $(REPORT)"
 
-# Copy the figures this profile has built into figures/, the profile in each name (tiny is never
-# published). Only current figures are published: each figure with files here must be up to date for make
+# Copy the figures this profile has built into figures/PROFILE/, a whole's parts into figures/PROFILE/parts/
+# (tiny is never published). Only current figures are published: each figure with files here must be up to date for make
 # (`make -q`: every run done, with the code and settings of this checkout, and the figure drawn since);
 # one that is not stops the whole publish, naming it, before anything is copied; so does a report page, or
 # a figure's reproducibility report, older than the figure.
@@ -149,9 +149,13 @@ publish:
 	if [ -e $(REPORT) ]; then for t in $(FIGURE_TARGETS) $(FIGURES_DIR)/*_reproducibility.md; do \
 	  if [ $$t -nt $(REPORT) ]; then echo "error: nothing published: the report page is older than" \
 	    "$$(basename $$t .ipynb); make report PROFILE=$(PROFILE) first" >&2; exit 1; fi; done; fi; \
-	for f in "$${files[@]}"; do b=$$(basename "$$f"); cp "$$f" "figures/$${b%.*}_$(PROFILE).$${b##*.}"; done; \
-	if [ -e $(REPORT) ]; then cp $(REPORT) figures/report_$(PROFILE).html; fi
-	@echo "published $(PROFILE) figures into figures/"
+	mkdir -p figures/$(PROFILE)/parts; \
+	for f in "$${files[@]}"; do b=$$(basename "$$f"); sub=""; \
+	  for part in $(PART_IDS); do case $$b in $$part.*|$${part}_*) sub=parts/;; esac; done; \
+	  cp "$$f" "figures/$(PROFILE)/$$sub$$b"; done; \
+	rmdir figures/$(PROFILE)/parts 2>/dev/null || true; \
+	if [ -e $(REPORT) ]; then cp $(REPORT) figures/$(PROFILE)/report.html; fi
+	@echo "published $(PROFILE) figures into figures/$(PROFILE)/"
 
 # A figure's re-made eval curves against those published at AGAINST, run by run: identical at every eval
 # frame, or the first frame where they part (paperlib/reproducibility.py). It writes

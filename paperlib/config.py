@@ -192,6 +192,33 @@ def get_profile(name: str) -> Profile:
         raise ValueError(f"unknown profile {name!r}; valid profiles: {', '.join(PROFILES)}") from None
 
 
+def short_number(n: int) -> str:
+    """A frame count as a reader says it: 300k, 2M, 1.5k, 500."""
+    for unit, size in (("M", 1_000_000), ("k", 1_000)):
+        if n >= size:
+            return f"{n / size:.3g}{unit}"
+    return str(n)
+
+
+def scale(profile: Profile, finetune_frames=None, seeds: int | None = None) -> str:
+    """A figure's scale beside the thesis's (Table A.2, the `paper` profile), as every caption states it:
+    'pretraining 300k · fine-tuning 100k · width 256 · batch 256 · 2 seeds (thesis: 2M · 100k · 1024 · 1024 · 3)'.
+    `finetune_frames`: the figure's fine-tuning budgets (default the profile's); `seeds`: its seed count."""
+    thesis = PROFILES["paper"]
+
+    def line(p: Profile, budgets, n: int) -> list[str]:
+        return [short_number(p.pretrain_frames), "/".join(map(short_number, budgets)), str(p.agent.hidden_dim),
+                str(p.agent.batch_size), str(n)]  # fmt: skip
+
+    ours = line(profile, sorted(set(finetune_frames or [profile.finetune_frames])), seeds or len(profile.seeds))
+    theirs = line(thesis, [thesis.finetune_frames], len(thesis.seeds))
+    names = ("pretraining", "fine-tuning", "width", "batch", "seeds")
+    return (
+        " · ".join(f"{k} {v}" if k != "seeds" else f"{v} seed{'s' * (v != '1')}" for k, v in zip(names, ours))
+        + f" (thesis: {' · '.join(theirs)})"
+    )
+
+
 def with_agent(profile: Profile, **changes) -> Profile:
     """A copy of `profile` with some agent settings changed (benchmarks, tests)."""
     return dataclasses.replace(profile, agent=dataclasses.replace(profile.agent, **changes))

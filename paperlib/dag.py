@@ -37,7 +37,7 @@ TOOLS = {
     "keep": "put the finished runs of BUILD (or FROM=<build folder>) into the results store, to commit",
     "report": "one HTML page with every figure and table of the profile and its provenance",
     "reproducibility": "FIGURE's re-made eval curves against the published ones: identical, or where they part",
-    "publish": "copy the profile's figures, tables and report into figures/, the profile in each name; current ones only",
+    "publish": "copy the profile's figures, tables and report into figures/PROFILE/ (parts in parts/); current ones only",
     "test": "unit tests + the tiny DAG end to end (CI runs it, with lint, the browser test and test-slurm)",
     "unit": "the unit tests alone (no DAG, no browser)",
     "lint": "ruff: the linter and the formatter's check; CITATION.cff validated by cffconvert",
@@ -171,6 +171,8 @@ def makefile(profile: Profile, build: str) -> str:
     lines += ["FINGERPRINTS := " + " ".join(fingerprints), "", "$(FINGERPRINTS):", "$(DAG_MK): $(FINGERPRINTS)", ""]
     # every figure (what `make publish` looks through); `make all`'s: the wholes, not the parts drawn before them
     lines += ["FIGURE_TARGETS := " + " ".join(figure_targets), "WHOLE_FIGURE_TARGETS := " + " ".join(wholes), ""]
+    # the parts, which `make publish` puts in a folder of their own beside their wholes
+    lines += ["PART_IDS := " + " ".join(f.id for f in experiments.FIGURES.values() if f.part_of), ""]
     return "\n".join(lines)
 
 

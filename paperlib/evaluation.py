@@ -43,7 +43,8 @@ def table_a1(finals: pd.DataFrame, methods, paper: pd.DataFrame | None = None) -
     """One row per task: expert, paper's other best, and per method the paper's value beside ours."""
     paper = paper_table() if paper is None else paper
     rows = []
-    for _, p in paper.sort_values(["domain", "task"]).iterrows():
+    order = {t: i for i, t in enumerate(TASKS)}  # the thesis's order: walker, quadruped, jaco
+    for _, p in paper.sort_values("task", key=lambda t: t.map(order)).iterrows():
         row = dict(
             domain=p["domain"],
             task=p["task"],
@@ -161,16 +162,57 @@ def paired_differences(norm: pd.DataFrame, a: str, b: str) -> pd.DataFrame:
     return (wide[a] - wide[b]).rename("d").reset_index()
 
 
-def sign_flip_p(pairs: pd.DataFrame, statistic: str, draws: int = 50_000, seed: int = 0) -> tuple[float, float]:
+EXACT_PAIRS = 40  # up to this many pairs the mean's test is exact (two halves of 2^20 sign patterns each)
+MONTE_CARLO_DRAWS = 200_000
+
+
+def _task_weights(pairs: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """Each pair's task index and its weight in the mean over tasks of each task's seeds' mean."""
+    tasks = pd.factorize(pairs["task"])[0]
+    counts = np.bincount(tasks)
+    return tasks, 1.0 / (len(counts) * counts[tasks])
+
+
+def _all_sums(v: np.ndarray) -> np.ndarray:
+    """Σ s_k v_k over every sign pattern s of v (2^len(v) values)."""
+    sums = np.zeros(1)
+    for x in v:
+        sums = np.concatenate([sums + x, sums - x])
+    return sums
+
+
+def sign_flip_p(pairs: pd.DataFrame, statistic: str, draws: int | None = None, seed: int = 0) -> tuple[float, float]:
     """One-sided p-values (a ahead, a behind) of a paired sign-flip test: under "the two methods are
     exchangeable on each task and snapshot", each pair's difference is as likely negated, so the statistic
-    over every pattern of flips (all of them up to 2^16, else `draws` at random) is its chance distribution.
-    No normality, no equal spreads, ties counted against the claim. `statistic`: "mean" (the mean difference
-    over tasks, each task its seeds' mean) or "wins" (the tasks whose mean difference is positive)."""
+    over every pattern of flips is its chance distribution. No normality, no equal spreads, ties counted
+    against the claim. `statistic`: "mean" (the mean difference over tasks, each task its seeds' mean) or
+    "wins" (the tasks whose mean difference is positive). Exact (`sign_flip_method` says how) unless `draws`
+    random patterns are asked for, or the mean has more than EXACT_PAIRS pairs."""
     if pairs.empty:
         return float("nan"), float("nan")
     d = pairs["d"].to_numpy(float)
-    tasks = pd.factorize(pairs["task"])[0]
+    tasks, weight = _task_weights(pairs)
+    if statistic == "wins" and draws is None:
+        # tasks flip independently: each task's chance of a positive mean, then the count's exact distribution
+        up = []
+        for t in range(tasks.max() + 1):
+            sums = _all_sums(d[tasks == t])
+            up.append(np.mean(sums > 0))
+        dist = np.ones(1)
+        for q in up:  # Poisson-binomial, by convolution
+            dist = np.convolve(dist, [1 - q, q])
+        observed = int(sum(np.sum(d[tasks == t]) > 0 for t in range(tasks.max() + 1)))
+        return float(dist[observed:].sum()), float(dist[: observed + 1].sum())
+    if statistic == "mean" and draws is None and len(d) <= EXACT_PAIRS:
+        v = d * weight
+        observed = v.sum()
+        tol = 1e-12 * max(1.0, abs(observed))
+        half = len(v) // 2
+        first, second = _all_sums(v[:half]), np.sort(_all_sums(v[half:]))
+        total = len(first) * len(second)
+        above = len(second) - np.searchsorted(second, observed - tol - first, side="left")
+        below = np.searchsorted(second, observed + tol - first, side="right")
+        return float(above.sum() / total), float(below.sum() / total)
     per_task = np.zeros((tasks.max() + 1, len(d)))
     per_task[tasks, np.arange(len(d))] = 1.0
     per_task /= per_task.sum(axis=1, keepdims=True)  # each task's seeds' mean
@@ -179,14 +221,21 @@ def sign_flip_p(pairs: pd.DataFrame, statistic: str, draws: int = 50_000, seed: 
         task_means = x @ per_task.T
         return task_means.mean(axis=1) if statistic == "mean" else (task_means > 0).sum(axis=1).astype(float)
 
-    if len(d) <= 16:
-        signs = 1 - 2 * ((np.arange(2 ** len(d))[:, None] >> np.arange(len(d))) & 1)
-    else:
-        signs = np.random.default_rng(seed).choice([-1.0, 1.0], size=(draws, len(d)))
-        signs[0] = 1.0  # the observed pattern is one of them
+    signs = np.random.default_rng(seed).choice([-1.0, 1.0], size=(draws or MONTE_CARLO_DRAWS, len(d)))
+    signs[0] = 1.0  # the observed pattern is one of them
     chance, observed = value(signs * d), value(d[None])[0]
     tol = 1e-12 * max(1.0, abs(observed))
     return float(np.mean(chance >= observed - tol)), float(np.mean(chance <= observed + tol))
+
+
+def sign_flip_method(pairs: pd.DataFrame, statistic: str) -> str:
+    """How `sign_flip_p` (with its defaults) computes the p-values for these pairs, for the verdict to say."""
+    n = len(pairs)
+    if statistic == "wins":
+        return "exact: each task's chance of a positive mean over all its sign patterns, then the count's distribution"
+    if n <= EXACT_PAIRS:
+        return f"exact: all {2**n:,} sign patterns of its {n} pairs"
+    return f"Monte Carlo: {MONTE_CARLO_DRAWS:,} random sign patterns of its {n} pairs"
 
 
 def task_z(table: pd.DataFrame, a: str, b: str) -> list[float]:
@@ -313,7 +362,7 @@ def verdict_12_tasks(
         return (
             "cannot tell"
             if np.isnan(p_up)
-            else "disagrees"
+            else "opposite"
             if p_down < 0.05
             else "agrees"
             if p_up < 0.05
@@ -330,21 +379,23 @@ def verdict_12_tasks(
         )
         return (
             f"- {label}: the thesis has {a} above {b} {thesis}: **{word(p_up, p_down)}** (here above on {wins} of "
-            f"{len(d)}: p = {p_up:.2g} for that many or more, {p_down:.2g} for that few or fewer; by more than 2 "
+            f"{len(d)}: p = {p_up:.2g} for that many or more, {p_down:.2g} for that few or fewer, "
+            f"{sign_flip_method(pairs[pairs['task'].isin(d['task'])], 'wins')}; by more than 2 "
             f"s.e. above on {int((d['where'] == 'above').sum())}, below on {int((d['where'] == 'below').sum())})"
         )
 
     def mean_claim(label: str, domain: str) -> str:
         tasks = paper if domain == "all" else paper[paper["domain"] == domain]
         thesis = {m: float((tasks[f"{m}_mean"] / tasks["expert"]).mean()) for m in (a, b)}
-        p_up, p_down = sign_flip_p(pairs if domain == "all" else pairs[pairs["domain"] == domain], "mean")
+        mine = pairs if domain == "all" else pairs[pairs["domain"] == domain]
+        p_up, p_down = sign_flip_p(mine, "mean")
         va, la, ha = interval(domain, a, "mean")
         vb, lb, hb = interval(domain, b, "mean")
         return (
             f"- {label}: {a}'s expert-normalised mean above {b}'s (the thesis: {thesis[a]:.2f} against "
             f"{thesis[b]:.2f}): **{word(p_up, p_down)}** (here {va:.2f} [{la:.2f}, {ha:.2f}] against {vb:.2f} "
             f"[{lb:.2f}, {hb:.2f}]: p = {p_up:.2g} for a mean gap that large or larger, {p_down:.2g} for one "
-            "that small or smaller)"
+            f"that small or smaller, {sign_flip_method(mine, 'mean')})"
         )
 
     lines += [
@@ -354,14 +405,14 @@ def verdict_12_tasks(
         f"snapshot, and if {a} and {b} were interchangeable, each such pair's difference would be as likely "
         f"reversed; p is the share of all those reversals giving a result at least as far that way (for a task "
         f"count, the tasks where {a}'s mean is above; for a mean, the expert-normalised mean difference). A claim "
-        f"**agrees** where p < 0.05 with {a} ahead, **disagrees** where p < 0.05 with {a} behind, and cannot tell "
+        f"**agrees** where p < 0.05 with {a} ahead, **opposite** where p < 0.05 with {a} behind, and cannot tell "
         f"otherwise. "
         + (
             f"With {seeds} seeds a task's mean is above by chance half the time, so 4 tasks of 4 (p about 1/16) "
             "cannot make a domain's task count agree; its mean can."
             if n > 1
             else f"One task cannot settle either claim: its {seeds} pairs have {2**seeds} reversals, so p is at "
-            f"least {1 / 2**seeds:.2g}; the whole Table A.1, assembled from its 12 parts, judges them."
+            f"least {1 / 2**seeds:.2g}; the whole Table A.1 judges them."
         ),
         "",
         tasks_claim(f"{n} task{'s' * (n != 1)}", per),

@@ -10,7 +10,7 @@ from pathlib import Path
 import pandas as pd
 
 from . import fingerprint, launch, paths, plots, store
-from .config import Profile
+from .config import Profile, scale
 from .envs import TASKS
 from .methods import METHODS
 from .results import write_json
@@ -51,6 +51,11 @@ class Figure:
     def target(self, build, profile: Profile) -> Path:
         """Its Make target: the executed figures notebook."""
         return paths.figures_dir(build, profile.name) / f"{self.id}.ipynb"
+
+    def published(self, profile_name: str, suffix: str) -> str:
+        """Where `make publish` puts one of its files, relative to the checkout: figures/<profile>/<id><suffix>,
+        a part's in figures/<profile>/parts/."""
+        return f"figures/{profile_name}/{'parts/' if self.part_of else ''}{self.id}{suffix}"
 
     def files(self, build, profile: Profile) -> list[Path]:
         folder = paths.figures_dir(build, profile.name)
@@ -108,7 +113,7 @@ FIGURES: dict[str, Figure] = {
         ),
         Figure(
             "figure-4.3",
-            "Long fine-tuning on walker_run, state-agnostic vs state-aware mixes (thesis Fig. 4.3)",
+            "Fine-tuning on walker_run for the profile's long length, state-agnostic vs state-aware mixes (thesis Fig. 4.3: 2M frames)",
             _runs_4_3,
             plots.figure_4_3,
             _CURVES,
@@ -205,11 +210,9 @@ def with_needs(runs) -> list:
 
 
 def describe(profile: Profile, runs) -> str:
+    """The figure's scale beside the thesis's: its fine-tuning budgets and seed count, the profile's networks."""
     budgets = sorted({r.budget for r in runs if isinstance(r, FinetuneRun)})
-    return (
-        f"profile={profile.name}, {'/'.join(map(str, budgets))} fine-tuning frames, "
-        f"{profile.pretrain_frames} pretraining frames, seeds={sorted({r.seed for r in runs})}"
-    )
+    return scale(profile, budgets or None, len({r.seed for r in runs}) or None)
 
 
 def machine_name(m: dict) -> str:

@@ -162,12 +162,10 @@ for _m in [
         skills=BestSkill(),
         start_from=urlb_start,
     ),
-    Method(
-        "same", "Same (ours)", "fusion", "(1/16)·1, fixed", "actor, critic", head=uniform_mix, start_from=urlb_start
-    ),
+    Method("same", "Same", "fusion", "(1/16)·1, fixed", "actor, critic", head=uniform_mix, start_from=urlb_start),
     Method(
         "simple",
-        "Simple (ours)",
+        "Simple",
         "fusion",
         "softmax(w), w init uniform",
         "w, actor, critic",
@@ -176,7 +174,7 @@ for _m in [
     ),
     Method(
         "scratch_ctrl",
-        "Scratch controller (ours)",
+        "Scratch controller",
         "fusion",
         "softmax(g(s)), g new",
         "g, actor, critic",
@@ -185,7 +183,7 @@ for _m in [
     ),
     Method(
         "diayn_ctrl",
-        "DIAYN controller (ours)",
+        "DIAYN controller",
         "fusion",
         "softmax(g(s)), g initialised from q(z|s)",
         "g, actor, critic",

@@ -14,7 +14,8 @@ import pandas as pd
 import seaborn as sns
 
 from . import evaluation
-from .config import Profile
+from .config import Profile, scale, short_number
+from .envs import TASKS
 from .evaluation import mean_pm
 from .methods import METHODS
 from .results import aggregate_over_seeds, atomic_write, final_returns, write_table, write_text
@@ -71,9 +72,10 @@ def return_curves(curves: pd.DataFrame, title: str, ax=None):
         ax.plot(g["frame"], g["mean"], label=label, color=palette[method])
         ax.fill_between(g["frame"], g["mean"] - g["se"], g["mean"] + g["se"], alpha=0.2, color=palette[method])
     ax.set_xlabel("fine-tuning frames")
-    ax.set_ylabel("episode return")
+    ax.xaxis.set_major_formatter(lambda x, _: short_number(int(x)) if x >= 0 else "")
+    ax.set_ylabel("episode return (mean ± s.e. over seeds)")
     ax.set_title(title, fontsize=10)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # beside the axes: clear of the curves
     return ax.figure
 
 
@@ -94,11 +96,30 @@ def table_3_1() -> pd.DataFrame:
     ).rename(columns={"class_": "class"})
 
 
+LATEX_SPECIAL = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
+                 "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}",
+                 "<": r"\textless{}", ">": r"\textgreater{}", "±": r"$\pm$", "≈": r"$\approx$", "·": r"$\cdot$",
+                 "→": r"$\to$", "z̃": r"$\tilde{z}$", "—": "---", "–": "--"}  # fmt: skip
+
+
+def latex_text(text) -> str:
+    """Text as pdflatex typesets it: LaTeX's special characters escaped, the few non-ASCII ones as math."""
+    text, out, i = str(text), [], 0
+    keys = sorted(LATEX_SPECIAL, key=len, reverse=True)  # "z̃" before "z"-free singles; longest match first
+    while i < len(text):
+        k = next((k for k in keys if text.startswith(k, i)), None)
+        out.append(LATEX_SPECIAL[k] if k else text[i])
+        i += len(k) if k else 1
+    return "".join(out)
+
+
 def _write_tables(t: pd.DataFrame, folder: Path, figure_id: str, caption: str, label: str) -> list[Path]:
-    """The same table as markdown (caption first), LaTeX and CSV."""
+    """The same table as markdown (caption first), LaTeX (booktabs; compiles with pdflatex) and CSV."""
+    tex = t.rename(columns=latex_text).map(latex_text)
+    latex = tex.to_latex(index=False, escape=False, caption=latex_text(caption), label=label)
     return [
         write_text(f"{caption}\n\n{t.to_markdown(index=False)}\n", _out(folder, figure_id, ".md")),
-        write_text(t.to_latex(index=False, caption=caption, label=label), _out(folder, figure_id, ".tex")),
+        write_text(latex, _out(folder, figure_id, ".tex")),
         write_table(t, _out(folder, figure_id, ".csv")),
     ]
 
@@ -113,13 +134,25 @@ def _compare(a: str, b: str, stats: pd.DataFrame) -> tuple[float, float, str]:
     return ma - mb, z, f"{a} {mean_pm(ma, sa)} vs {b} {mean_pm(mb, sb)}: {_signed(ma - mb)}, {spread}"
 
 
+def claim_word(z: float, z_needed: float = 2.0) -> str:
+    """The verdict on a claim 'a > b' whose gap is z combined s.e.: agrees past +z_needed, opposite past -z_needed
+    (the data has the other order), else cannot tell, saying which way the gap leans."""
+    if np.isnan(z):
+        return "**cannot tell** (no s.e. to weigh it by)"
+    if z > z_needed:
+        return "**agrees**"
+    if z < -z_needed:
+        return f"**opposite** (the other way, by {evaluation.in_se(-z)[1:]})"
+    lean = "the thesis's way" if z > 0 else "the other way"
+    return f"**cannot tell** (within 2 s.e., leaning {lean})"
+
+
 def _claim(a: str, b: str, stats: pd.DataFrame, z_needed: float = 2.0) -> str:
-    """The thesis says a > b: does the data agree (a ahead by > z_needed combined s.e.), disagree, or not tell?"""
+    """The thesis says a > b: does the data agree (a ahead by > z_needed combined s.e.), say the opposite, or not tell?"""
     if a not in stats.index or b not in stats.index:
         return f"- {a} > {b}: not run"
     _, z, phrase = _compare(a, b, stats)
-    word = "agrees" if z > z_needed else "disagrees" if z < -z_needed else "cannot tell"
-    return f"- {a} > {b}: **{word}** ({phrase})"
+    return f"- {a} > {b}: {claim_word(z, z_needed)} ({phrase})"
 
 
 def _chance_line(seed_counts) -> list[str]:
@@ -157,20 +190,14 @@ def final_stats(curves: pd.DataFrame) -> pd.DataFrame:
 
 
 def _scale_note(profile: Profile) -> str:
-    paper_pretrain, paper_hidden, n = 2_000_000, 1024, len(profile.seeds)
+    n = len(profile.seeds)
     alike, bound = evaluation.chance_beyond(2.0, n, n)
-    return (
-        f"Scale against the thesis: pretraining {profile.pretrain_frames:,} frames "
-        f"({paper_pretrain / profile.pretrain_frames:.0f}x shorter than its 2M), networks of width "
-        f"{profile.agent.hidden_dim} ({paper_hidden / profile.agent.hidden_dim:.0f}x narrower than its 1024), "
-        f"{n} seed{'s' if n != 1 else ''} (it: 3). With so few seeds a standard error is a rough guide"
-        + (
-            f": with {n} seeds a side, chance alone puts one method more than 2 combined standard errors ahead "
-            f"of an equal one {alike:.0%} of the time each way where the two vary alike across seeds (Student's "
-            f"t), up to {bound:.0%} where they do not (Welch's bound), against 2% for a normal distribution."
-            if n >= 2
-            else "; one seed has none."
-        )
+    return f"Scale: {scale(profile)}. With so few seeds a standard error is a rough guide" + (
+        f": with {n} seeds a side, chance alone puts one method more than 2 combined standard errors ahead "
+        f"of an equal one {alike:.0%} of the time each way where the two vary alike across seeds (Student's "
+        f"t), up to {bound:.0%} where they do not (Welch's bound), against 2% for a normal distribution."
+        if n >= 2
+        else "; one seed has none."
     )
 
 
@@ -212,7 +239,12 @@ def verdict_4_2(stats: pd.DataFrame, profile: Profile) -> str:
             else "level with (within 2 s.e.)"
         )
         lines.append(f"- {m} is {where} {'DDPG from scratch' if other == 'ddpg' else other}: {phrase}")
-    lines += ["", "**Against the thesis's figure 4.2** (same ≈ simple > controllers ≈ orig_diayn > ddpg > urlb_diayn):"]
+    lines += [
+        "",
+        "**Against the thesis's figure 4.2** (same ≈ simple > controllers ≈ orig_diayn > ddpg > urlb_diayn), "
+        "each of its orderings 'a > b': agrees (a ahead by more than 2 combined s.e.), opposite (b ahead by "
+        "more than 2), or cannot tell, leaning one way or the other:",
+    ]
     claims = [
         ("same", "urlb_diayn"),
         ("simple", "urlb_diayn"),
@@ -256,8 +288,8 @@ def verdict_4_3(stats: pd.DataFrame, profile: Profile) -> str:
     return "\n".join(lines + ["", _scale_note(profile)]) + "\n"
 
 
-def _curve_figure(data: FigureInputs, folder: Path, verdict) -> list[Path]:
-    fig = return_curves(data.curves, f"{data.title}\n{data.description}, mean ± s.e.")
+def _curve_figure(data: FigureInputs, folder: Path, verdict, title: str = "") -> list[Path]:
+    fig = return_curves(data.curves, f"{title or data.title}\n{data.description}")
     stats = final_stats(data.curves)
     finals = stats.reset_index()[["method", "mean", "se", "seeds", "frame"]]
     return [
@@ -274,7 +306,15 @@ def figure_4_2(data: FigureInputs, folder: Path) -> list[Path]:
 
 
 def figure_4_3(data: FigureInputs, folder: Path) -> list[Path]:
-    return _curve_figure(data, folder, verdict_4_3)
+    p = data.profile
+    if p.long_finetune_frames > p.finetune_frames:
+        return _curve_figure(data, folder, verdict_4_3)
+    # not long at this profile: said so, with the thesis's length (its runs are figure 4.2's)
+    title = (
+        f"Fine-tuning on walker_run for {short_number(p.long_finetune_frames)} frames, state-agnostic vs "
+        f"state-aware mixes (thesis Fig. 4.3 fine-tunes for 2M)"
+    )
+    return _curve_figure(data, folder, verdict_4_3, title)
 
 
 def pretraining_length_stats(curves: pd.DataFrame) -> pd.DataFrame:
@@ -292,7 +332,13 @@ def pretraining_length_stats(curves: pd.DataFrame) -> pd.DataFrame:
 
 
 def _where_word(z: float) -> str:
-    return "**ahead**" if z > 2 else "**behind**" if z < -2 else "**cannot tell** (within 2 s.e.)"
+    return (
+        "**ahead**"
+        if z > 2
+        else "**behind**: the opposite of what pretraining is for"
+        if z < -2
+        else f"**cannot tell** (within 2 s.e., {'ahead' if z > 0 else 'behind'})"
+    )
 
 
 def verdict_pretraining(stats: pd.DataFrame, profile: Profile) -> str:
@@ -323,14 +369,14 @@ def verdict_pretraining(stats: pd.DataFrame, profile: Profile) -> str:
             if z > 2
             else "**falls**"
             if z < -2
-            else "**cannot tell** (within 2 s.e.)"
+            else f"**cannot tell** (within 2 s.e., {'growing' if z > 0 else 'falling'})"
         )
         thesis = paper.get(f"{method}_mean")
         lines.append(
             f"- {method}, {lo:,} → {hi:,} pretraining frames: {_signed(diff)}"
             + ("" if np.isnan(z) else f" ({evaluation.in_se(z)})")
             + f": {word}"
-            + (f"; the thesis has {thesis:.0f} ± {paper[f'{method}_se']:.0f} after 2,000,000." if thesis else ".")
+            + (f"; the thesis has {thesis:.0f} ± {paper[f'{method}_se']:.0f} after 2M." if thesis else ".")
         )
     if "ddpg" in set(stats["method"]):  # what pretraining of each length buys over none
         scratch = stats[stats["method"] == "ddpg"].iloc[0]
@@ -362,10 +408,13 @@ def figure_pretraining(data: FigureInputs, folder: Path) -> list[Path]:
     paper = evaluation.paper_table().set_index("task").loc["walker_run"]
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     scratch = stats[stats["method"] == "ddpg"]
-    for method in [m for m in METHODS if m in set(stats["method"]) and m != "ddpg"]:
-        s = pd.concat([scratch, stats[stats["method"] == method]]).sort_values("snapshot_frame")
+    pretrained = [m for m in METHODS if m in set(stats["method"]) and m != "ddpg"]
+    span = max(stats["snapshot_frame"].max(), 1)
+    for i, method in enumerate(pretrained):
+        s = stats[stats["method"] == method].sort_values("snapshot_frame")
+        dodge = (i - (len(pretrained) - 1) / 2) * 0.012 * span  # error bars at one x side by side, not overlaid
         ax.errorbar(
-            s["snapshot_frame"],
+            s["snapshot_frame"] + dodge,
             s["mean"],
             yerr=s["se"],
             marker="o",
@@ -376,7 +425,7 @@ def figure_pretraining(data: FigureInputs, folder: Path) -> list[Path]:
         if f"{method}_mean" in paper:  # the thesis's value after 2M frames, off this axis: a reference line
             ax.axhline(paper[f"{method}_mean"], color=METHOD_COLOURS[method], ls="--", lw=1,
                        label=f"{METHODS[method].label}: the thesis, after 2M frames")  # fmt: skip
-    if len(scratch):
+    if len(scratch):  # no pretraining at all: a point of its own, not the start of the DIAYN lines
         ax.errorbar(
             scratch["snapshot_frame"],
             scratch["mean"],
@@ -388,12 +437,13 @@ def figure_pretraining(data: FigureInputs, folder: Path) -> list[Path]:
             label=METHODS["ddpg"].label,
         )
     ax.set(
-        xlabel="pretraining frames (DIAYN; at 0, DDPG from scratch)",
-        ylabel=f"return after {int(stats['frame'].max()):,} fine-tuning frames",
-        title=f"{data.title}\n{data.description}, mean ± s.e.",
+        xlabel="DIAYN pretraining frames (DDPG from scratch at 0)",
+        ylabel=f"return after {short_number(int(stats['frame'].max()))} fine-tuning frames\n(mean ± s.e. over seeds)",
+        title=f"{data.title}\n{data.description}",
     )
+    ax.xaxis.set_major_formatter(lambda x, _: short_number(int(x)) if x >= 0 else "")
     ax.title.set_fontsize(10)
-    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2)  # clear of the lines
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2)  # clear of the lines
     return [
         *_save(fig, folder, data.figure_id),
         write_table(stats, _out(folder, data.figure_id, "_final.csv")),
@@ -417,20 +467,23 @@ def table_a1(data: FigureInputs, folder: Path) -> list[Path]:
     paper = evaluation.paper_table()
     paper = paper[paper["task"].isin(data.curves["task"])]
     t = evaluation.table_a1(final_returns(data.curves), data.methods, paper)
+    names = {"paper_other_best": "URLB's best other, thesis"}
+    for m in data.methods:
+        names |= {f"paper_{m}": f"{METHODS[m].label}, thesis", f"ours_{m}": f"{METHODS[m].label}, reproduced"}
     shown = [c for c in t.columns if not c.endswith(("_mean", "_se", "_seeds"))]
     verdict = evaluation.verdict(evaluation.wins(t, paper))
     part = f", its {paper['task'].iloc[0]} row" if len(paper) == 1 else ""
     label = f"tab:twelve-tasks-{paper['task'].iloc[0]}" if part else "tab:twelve-tasks"
     caption = (
-        f"Table A.1 reproduced{part}: return after fine-tuning ({data.description}); paper values "
-        f"(1e5 fine-tuning frames after 2e6 pretraining; the thesis's same over 3 seeds, URLB DIAYN and the "
-        f"other best as URLB reported them) beside ours, mean ± s.e. over seeds. " + verdict
+        f"Table A.1 reproduced{part}: return after fine-tuning, mean ± s.e. over seeds; the thesis's values "
+        f"(Same over its 3 seeds; URLB's DIAYN and best other method as URLB reported them) beside the "
+        f"reproduced ones. Scale: {data.description}. " + verdict
     )
     norm = evaluation.normalised_finals(final_returns(data.curves), paper)
     agg = evaluation.aggregates_by_domain(norm, data.methods, data.profile.bootstrap_reps)
     claims = evaluation.verdict_12_tasks(t, norm, agg, paper, _scale_note(data.profile))
     return [
-        *_write_tables(t[shown], folder, data.figure_id, caption, label),
+        *_write_tables(t[shown].rename(columns=names), folder, data.figure_id, caption, label),
         write_table(t, _out(folder, data.figure_id, "_full.csv")),
         # each run's final, as figure 4.4 writes it: what the verdict's paired test and aggregates are computed from
         write_table(norm, _out(folder, data.figure_id, "_normalised.csv")),
@@ -448,21 +501,33 @@ def figure_4_4(data: FigureInputs, folder: Path) -> list[Path]:
     prof, prof_ci = evaluation.performance_profile(scores, thresholds, reps)
     # one seed per task: the stratified bootstrap redraws the same run, so an interval would be [v, v]
     one_seed = min(len(x) for x in scores.values()) < 2
-    interval_note = "one seed: no interval" if one_seed else "95% stratified-bootstrap CI"
+
+    runs_a_task = min(len(x) for x in scores.values())
+    interval_note = (
+        "one seed: no interval"
+        if one_seed
+        else f"95% stratified-bootstrap CI over {runs_a_task} runs a task: narrower than the uncertainty"
+        if runs_a_task < 5
+        else f"95% stratified-bootstrap CI over {runs_a_task} runs a task"
+    )
+    label = {m: METHODS[m].label for m in methods}
 
     fig = plt.figure(figsize=(15, 8.5))
     grid = fig.add_gridspec(2, 12, hspace=0.45, wspace=1.2)  # top: 3 domains x 4 columns; bottom: 4 x 3
-    palette = METHOD_COLOURS
+    palette = {label[m]: METHOD_COLOURS[m] for m in methods}
+    shown = norm.assign(method=norm["method"].map(label))
+    top = []
     for i, domain in enumerate(("walker", "quadruped", "jaco")):
-        ax = fig.add_subplot(grid[0, 4 * i : 4 * i + 4])
-        d = norm[norm["domain"] == domain]
-        tasks = sorted(d["task"].unique())
+        ax = fig.add_subplot(grid[0, 4 * i : 4 * i + 4], sharey=top[0] if top else None)
+        top.append(ax)
+        d = shown[shown["domain"] == domain]
+        tasks = [t for t in TASKS if t in set(d["task"])]  # the thesis's order
         sns.barplot(
             d,
             x="task",
             y="normalised",
             hue="method",
-            hue_order=methods,
+            hue_order=[label[m] for m in methods],
             errorbar="se",
             ax=ax,
             palette=palette,
@@ -474,30 +539,34 @@ def figure_4_4(data: FigureInputs, folder: Path) -> list[Path]:
             fontsize=8,
         )
         ax.set(title=domain, xlabel="", ylabel="expert-normalised return\n(mean ± s.e. over seeds)" if i == 0 else "")
-        if i:
-            ax.get_legend().remove()
+        handles, names = ax.get_legend_handles_labels()
+        ax.get_legend().remove()
+    fig.legend(handles, names, loc="upper right", ncol=len(methods), fontsize=9, frameon=False,
+               bbox_to_anchor=(0.9, 0.955))  # one legend above the panels, over no bar  # fmt: skip
     for j, metric in enumerate(("IQM", "mean", "optimality gap")):
         ax = fig.add_subplot(grid[1, 3 * j : 3 * j + 3])
         a = agg[(agg["domain"] == "all") & (agg["metric"] == metric)]
         ax.barh(
-            a["method"],
+            a["method"].map(label),
             a["value"],
             xerr=[a["value"] - a["ci_low"], a["ci_high"] - a["value"]],
-            color=[palette[m] for m in a["method"]],
+            color=[METHOD_COLOURS[m] for m in a["method"]],
         )
         better = "lower" if metric == "optimality gap" else "higher"
-        ax.set(title=f"{metric} ({better} is better)", xlabel=f"expert-normalised score\n({interval_note})")
+        ax.set(title=f"{metric} ({better} is better)", xlabel="expert-normalised score, all tasks")
         if j:
             ax.set_yticklabels([])
+    # the intervals' basis, once under the three aggregate panels (it does not fit under each)
+    fig.text(0.39, 0.015, f"Aggregates: point estimate and {interval_note}.", ha="center", fontsize=9)
     ax = fig.add_subplot(grid[1, 9:12])
     for m in methods:
-        ax.plot(thresholds, prof[m], color=palette[m], label=m)
-        ax.fill_between(thresholds, prof_ci[m][0], prof_ci[m][1], color=palette[m], alpha=0.2)
+        ax.plot(thresholds, prof[m], color=METHOD_COLOURS[m], label=label[m])
+        ax.fill_between(thresholds, prof_ci[m][0], prof_ci[m][1], color=METHOD_COLOURS[m], alpha=0.2)
     ax.set(title="performance profile", xlabel="normalised score τ", ylabel="fraction of runs > τ")
     ax.legend(fontsize=7)
-    # wrapped to the figure's width: on one line, a long caption (an assembled one's) widened the saved image
-    # to three times the plots', since bbox_inches="tight" keeps the whole title
-    fig.suptitle(textwrap.fill(f"{data.title}; {data.description}", CAPTION_CHARS), fontsize=10)
+    # wrapped to the figure's width: bbox_inches="tight" keeps the whole title, so one long line would widen it
+    caption = "\n".join(textwrap.fill(line, CAPTION_CHARS) for line in (data.title, data.description))
+    fig.suptitle(caption, fontsize=10, x=0.1, ha="left")
     return [
         *_save(fig, folder, data.figure_id),
         write_table(norm, _out(folder, data.figure_id, "_normalised.csv")),
@@ -528,7 +597,7 @@ def figure_contrastive(data: FigureInputs, folder: Path) -> list[Path]:
         palette=palette,
         order=sorted(rows["task"].unique()),
     )
-    ax.set(xlabel="", ylabel="episode return", title=f"{data.title}\n{data.description}, mean ± s.e. over seeds")
+    ax.set(xlabel="", ylabel="episode return (mean ± s.e. over seeds)", title=f"{data.title}\n{data.description}")
     ax.legend(fontsize=7)
     summary = rows.groupby(["task", "method"])["episode_return"].agg(["mean", "sem", "count"]).reset_index()
     return [

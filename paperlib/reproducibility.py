@@ -180,7 +180,7 @@ def report(
     """The comparison in words: counts, then each run (a difference that a known change of its method explains
     says so: `expected`, method -> KnownChange), then what a difference at frame 0 means."""
     expected = expected or {}
-    published = f"figures/{figure_id}_curves_{profile.name}.csv"
+    published = experiments.get_figure(figure_id).published(profile.name, "_curves.csv")
     n_same = int((comparison["state"] == "identical").sum())
     compared = comparison.attrs.get("compared", list(COMPARED))
     left = [c for c in COMPARED if c not in compared]
@@ -302,13 +302,13 @@ def _has(change: str, commit: str) -> bool:
 def reproducibility(figure_id: str, profile: Profile, build: Path, revision: str = "HEAD") -> list[Path]:
     """Compare the build's curves of `figure_id` with the ones published at `revision`; write the comparison
     (md, csv) into the profile's figures folder, where `make publish` picks it up."""
-    experiments.get_figure(figure_id)  # an unknown figure is named before any file is read
+    fig = experiments.get_figure(figure_id)  # an unknown figure is named before any file is read
     figures = paths.figures_dir(build, profile.name)
-    relative = f"figures/{figure_id}_curves_{profile.name}.csv"
+    relative = fig.published(profile.name, "_curves.csv")
     found = published_table(relative, revision)
     if found is None:
-        suffix = f"_curves_{profile.name}.csv"
-        there = [p for p in _git("ls-tree", "--name-only", revision, "figures/").split() if p.endswith(suffix)]
+        folder = f"figures/{profile.name}/"
+        there = [p for p in _git("ls-tree", "--name-only", revision, folder).split() if p.endswith("_curves.csv")]
         raise ValueError(
             f"{relative} is not published at {revision}; the published curves of profile '{profile.name}' "
             f"there: {', '.join(there) or 'none'}"
@@ -317,7 +317,7 @@ def reproducibility(figure_id: str, profile: Profile, build: Path, revision: str
     rebuilt_file = figures / f"{figure_id}_curves.csv"
     if not rebuilt_file.exists():
         raise ValueError(f"{rebuilt_file} not found: build it first (make {figure_id} PROFILE={profile.name})")
-    published_provenance = published_table(f"figures/{figure_id}_provenance_{profile.name}.csv", revision)
+    published_provenance = published_table(fig.published(profile.name, "_provenance.csv"), revision)
     provenance_file = figures / f"{figure_id}_provenance.csv"
     both = dict(
         published=published_provenance[0] if published_provenance else None,

@@ -102,7 +102,8 @@ def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path, monkeypatch):
     write_eval_tables(experiments.get_figure_runs("table-A.1", profile), tmp_path, profile, rng)
     table = experiments.make_figure("table-A.1", profile, tmp_path)
     md = next(p for p in table if p.suffix == ".md").read_text()
-    assert "profile=tiny" in md and "above urlb_diayn's on" in md and md.count("\n|") == 2 + 12  # header, rule, 12 rows
+    scale = "pretraining 1k · fine-tuning 1k · width 32 · batch 32 · 1 seed (thesis: 2M · 100k · 1024 · 1024 · 3)"
+    assert scale in md and "above urlb_diayn's on" in md and md.count("\n|") == 2 + 12  # header, rule, 12 rows
     full = pd.read_csv(next(p for p in table if p.name.endswith("_full.csv"))).set_index("task")
     assert full.loc["walker_run", ["paper_same_mean", "paper_same_se", "paper_urlb_diayn_mean"]].tolist() == [
         537,
@@ -219,7 +220,22 @@ def test_figure_4_2_verdict_weighs_each_claim_of_the_thesis():
     assert "- ddpg > urlb_diayn: **agrees**" in text
     assert "- same > scratch_ctrl: not run" in text
     assert "urlb_diayn is below DDPG from scratch" in text
-    assert "40x shorter" in text and "4x narrower" in text
+    assert "Scale: pretraining 50k · fine-tuning 10k · width 256 · batch 256 · 2 seeds (thesis: 2M · 100k" in text
+    # an order of the thesis that the data reverses is called so, with its size
+    reversed_ = dict(returns, ddpg=(100, 110))
+    curves_r = pd.DataFrame(
+        [dict(task="walker_run", method=m, seed=s, frame=100, episode_return=v) for m, vs in reversed_.items()
+         for s, v in enumerate(vs)]
+    )  # fmt: skip
+    text_r = plots.verdict_4_2(plots.final_stats(curves_r), get_profile("small"))
+    assert "- ddpg > urlb_diayn: **opposite** (the other way, by 14.1 s.e.)" in text_r, text_r
+    level = dict(returns, ddpg=(150, 200))
+    curves_l = pd.DataFrame(
+        [dict(task="walker_run", method=m, seed=s, frame=100, episode_return=v) for m, vs in level.items()
+         for s, v in enumerate(vs)]
+    )  # fmt: skip
+    text_l = plots.verdict_4_2(plots.final_stats(curves_l), get_profile("small"))
+    assert "- ddpg > urlb_diayn: **cannot tell** (within 2 s.e., leaning the other way)" in text_l, text_l
     # five claims run, 2 seeds a side: chance alone gives a word to 2 x 9.2% of them (t), 2 x 14.8% (Welch)
     assert "chance alone would put about 0.9 of these 5 comparisons past that line (Student's t; up to 1.5" in text
 
@@ -258,7 +274,7 @@ WALKER = ("walker_flip", "walker_run", "walker_stand", "walker_walk")
             (),
             [
                 "- quadruped: same's expert-normalised mean above urlb_diayn's (the thesis: 0.78 against 0.59): "
-                "**disagrees**",
+                "**opposite**",
                 "- 12 tasks: the thesis has same above urlb_diayn on all 12 (by more than 2 s.e. on 10): **cannot tell**",
                 "- walker: same's expert-normalised mean above urlb_diayn's (the thesis: 0.85 against 0.58): **agrees**",
             ],
@@ -363,7 +379,7 @@ def test_pretraining_length_verdict_labels_each_comparison_and_counts_what_chanc
     assert "- urlb_diayn from 100,000 pretraining frames against DDPG from scratch: +50 (+1.0 s.e.): **cannot" in text
     # six comparisons of 2 seeds against 2: 2 x 9.2% each (t, 2 dof), up to 2 x 14.8% (t, 1 dof)
     assert "chance alone would put about 1.1 of these 6 comparisons past that line (Student's t; up to 1.8" in text
-    assert "2 seeds (it: 3)" in text
+    assert "2 seeds (thesis: 2M · 100k · 1024 · 1024 · 3)" in text
 
     # one seed a side: no s.e., no label, nothing for chance to count; a gap that rounds to nothing is +0
     one = curves[curves["seed"] == 0].copy()

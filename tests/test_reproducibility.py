@@ -172,9 +172,9 @@ def test_a_known_change_applies_between_runs_made_before_and_after_it():
 
 def test_make_reproducibility_compares_with_the_committed_curves_and_publish_carries_the_answer(tmp_path):
     repo = copy_of_the_repository(tmp_path)
-    (repo / "figures").mkdir()
+    (repo / "figures" / "small").mkdir(parents=True)
     published = curves()
-    write_table(published, repo / "figures" / "figure-4.2_curves_small.csv")
+    write_table(published, repo / "figures" / "small" / "figure-4.2_curves.csv")
     committed(repo, "figures")
     rebuilt = published.copy()
     rebuilt.loc[(rebuilt["method"] == "same") & (rebuilt["frame"] == 2000), "episode_return"] += 0.5
@@ -193,16 +193,16 @@ def test_make_reproducibility_compares_with_the_committed_curves_and_publish_car
     # publish: only a figure that is current, so figure 4.2 and its runs recorded as made here
     r = make_in(repo, "publish", "PROFILE=small")
     assert r.returncode != 0 and "error: nothing published: not current: figure-4.2 (a run missing" in r.stderr
-    assert sorted(p.name for p in (repo / "figures").iterdir()) == ["figure-4.2_curves_small.csv"], "nothing copied"
+    assert sorted(p.name for p in (repo / "figures" / "small").iterdir()) == ["figure-4.2_curves.csv"], "nothing copied"
     pretend_made(repo / "build", get_profile("small"), ["figure-4.2"])
     assert make_in(repo, "reproducibility", "PROFILE=small").returncode == 0  # after the figure, as it goes
     r = make_in(repo, "publish", "PROFILE=small")
     assert r.returncode == 0, r.stderr
     assert "warning" not in r.stderr, "publish's `make -q` shares the jobs of the make that runs it"
     for suffix in ("md", "csv"):
-        carried = (repo / "figures" / f"figure-4.2_reproducibility_small.{suffix}").read_text()
+        carried = (repo / "figures" / "small" / f"figure-4.2_reproducibility.{suffix}").read_text()
         assert carried == (build_figures / f"figure-4.2_reproducibility.{suffix}").read_text()
-    assert read_exactly(repo / "figures" / "figure-4.2_curves_small.csv").equals(
+    assert read_exactly(repo / "figures" / "small" / "figure-4.2_curves.csv").equals(
         read_exactly(build_figures / "figure-4.2_curves.csv")
     )
     # a reproducibility report older than its figure is not published, nor is anything else
@@ -221,10 +221,10 @@ def test_make_reproducibility_compares_with_the_committed_curves_and_publish_car
     os.utime(report, (0, 0))
     r = make_in(repo, "publish", "PROFILE=small")
     assert r.returncode != 0 and "the report page is older than figure-4.2; make report PROFILE=small" in r.stderr
-    assert not (repo / "figures" / "report_small.html").exists()
+    assert not (repo / "figures" / "small" / "report.html").exists()
     report.touch()
     assert make_in(repo, "publish", "PROFILE=small").returncode == 0
-    assert (repo / "figures" / "report_small.html").read_text() == "<html>the page</html>"
+    assert (repo / "figures" / "small" / "report.html").read_text() == "<html>the page</html>"
     # the training code changed since the runs were made: the figure is no longer current, nor published
     with open(repo / "paperlib" / "training.py", "a") as f:
         f.write("\nCHANGED = True\n")
@@ -237,8 +237,8 @@ def test_make_reproducibility_compares_with_the_committed_curves_and_publish_car
     assert (
         r.returncode != 0
         and (
-            "figures/figure-4.3_curves_small.csv is not published at HEAD; the published curves of profile 'small' "
-            "there: figures/figure-4.2_curves_small.csv"
+            "figures/small/figure-4.3_curves.csv is not published at HEAD; the published curves of profile 'small' "
+            "there: figures/small/figure-4.2_curves.csv"
         )
         in r.stderr
     )
@@ -263,6 +263,6 @@ def test_unknown_figures_and_curves_never_published_are_refused_with_the_valid_o
     # nothing is published at tiny: the answer names what is published (here, at small) instead
     assert reproducibility.main(["figure-4.2", "--profile", "tiny", "--build", str(tmp_path)]) == 2
     assert (
-        "figures/figure-4.2_curves_tiny.csv is not published at HEAD; the published curves of profile 'tiny'"
+        "figures/tiny/figure-4.2_curves.csv is not published at HEAD; the published curves of profile 'tiny'"
         in capsys.readouterr().err
     )
