@@ -14,6 +14,16 @@ export PAPERLIB_RESULTS := $(RESULTS)
 LAUNCH  ?=
 # Torch threads per run. Runs are meant to go in parallel (make -j N), one core each.
 RUN_THREADS ?= 1
+# Values refused here, before anything runs, naming what is valid: a run given OMP_NUM_THREADS=0 crawls
+# silently, and an unknown launcher would fail each run with a traceback.
+ifeq ($(shell [ "$(RUN_THREADS)" -ge 1 ] 2>/dev/null && echo ok),)
+$(error RUN_THREADS=$(RUN_THREADS): torch threads per run must be a whole number, 1 or more (default 1))
+endif
+ifneq ($(filter-out slurm,$(firstword $(LAUNCH))),)
+ifeq ($(shell command -v $(firstword $(LAUNCH)) 2>/dev/null),)
+$(error LAUNCH=$(LAUNCH): no command '$(firstword $(LAUNCH))' here. LAUNCH is empty (each run here), slurm (each run through srun), or a command prefix found on PATH (e.g. LAUNCH="nice -n 10"))
+endif
+endif
 PYTHON  ?= python3
 VENV    ?= .venv
 PY      := $(VENV)/bin/python

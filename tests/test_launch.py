@@ -340,3 +340,24 @@ def test_status_counts_the_committed_runs_current_here_and_only_those(tmp_path, 
     out = capsys.readouterr().out
     assert f"committed    {needed[0].name}  80 fps" in out
     assert f"{part}  {len(needed) - 1} of {len(needed)} done ({len(needed) - 1} committed); about" in out
+
+
+@pytest.mark.parametrize(
+    "setting, says",
+    [
+        ("RUN_THREADS=0", "RUN_THREADS=0: torch threads per run must be a whole number, 1 or more"),
+        ("RUN_THREADS=two", "RUN_THREADS=two: torch threads per run must be a whole number, 1 or more"),
+        ("LAUNCH=bogus", "LAUNCH=bogus: no command 'bogus' here. LAUNCH is empty (each run here), slurm"),
+    ],
+)
+def test_a_bad_make_variable_is_refused_before_anything_runs(tmp_path, setting, says):
+    r = subprocess.run(
+        ["make", "--no-print-directory", "all", "PROFILE=tiny", f"BUILD={tmp_path}", setting],
+        cwd=Path(__file__).resolve().parents[1],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={k: v for k, v in os.environ.items() if not k.startswith("MAKE")},
+    )
+    assert r.returncode != 0 and says in r.stderr, r.stderr
+    assert not any(tmp_path.iterdir()), "nothing was written"
