@@ -266,6 +266,33 @@ def aggregates_by_domain(norm: pd.DataFrame, methods, reps: int) -> pd.DataFrame
     return agg[["domain", *[c for c in agg.columns if c != "domain"]]]
 
 
+def task_words(norm: pd.DataFrame, paper: pd.DataFrame, a: str, b: str) -> dict[str, str]:
+    """Each task's word for `a` against `b` (above, level, below: 2 combined s.e.) from the finals in `norm`."""
+    table = table_a1(norm, [a, b], paper[paper["task"].isin(norm["task"])])
+    return {r["task"]: _where(z) for (_, r), z in zip(table.iterrows(), task_z(table, a, b))}
+
+
+def words_since_fewer_seeds(norm: pd.DataFrame, paper: pd.DataFrame, a: str, b: str, fewer: int = 2) -> list[str]:
+    """Where the finals have more seeds than `fewer`: each task whose word for `a` against `b` differs between
+    its first `fewer` seeds and all of them (what the added seeds changed), as verdict lines; none otherwise."""
+    seeds = sorted(norm["seed"].unique())
+    if len(seeds) <= fewer:
+        return []
+    then = task_words(norm[norm["seed"].isin(seeds[:fewer])], paper, a, b)
+    now = task_words(norm, paper, a, b)
+    changed = [f"{t}: {then[t]} → {now[t]}" for t in now if then.get(t) != now[t]]
+    return [
+        "",
+        f"**Since {fewer} seeds** (seeds {', '.join(map(str, seeds[:fewer]))} against all {len(seeds)}): "
+        + (
+            f"{len(changed)} of {len(now)} task{'s' * (len(now) != 1)} changed their word: " + "; ".join(changed)
+            if changed
+            else f"no task's word changed ({len(now)} tasks)"
+        )
+        + ".",
+    ]
+
+
 def verdict_12_tasks(
     table: pd.DataFrame,
     norm: pd.DataFrame,
@@ -421,5 +448,6 @@ def verdict_12_tasks(
     if len(domains) > 1:  # one domain's claims are the lines above
         for domain, d in per.groupby("domain", sort=False):
             lines += [tasks_claim(domain, d), mean_claim(domain, domain)]
+    lines += words_since_fewer_seeds(norm, paper, a, b)
     lines += ["", "What limits every claim here: " + scale_note]
     return "\n".join(lines) + "\n"

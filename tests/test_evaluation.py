@@ -388,3 +388,20 @@ def test_pretraining_length_verdict_labels_each_comparison_and_counts_what_chanc
     assert "- same, 100,000 pretraining frames: 190 (one seed)\n" in text, text
     assert "pretraining frames: +0: cannot tell (no s.e. to weigh it by)" in text and "-0" not in text, text
     assert "chance alone would put" not in text
+
+
+def test_the_twelve_task_verdict_says_which_words_the_added_seeds_changed():
+    paper = evaluation.paper_table()
+    rng = np.random.default_rng(0)
+    rows = []
+    for t in paper["task"]:
+        for s in range(5):
+            # walker_run: level over seeds 0-1 (one seed reversed), clearly above over all five
+            gap = (-0.05 if s == 1 else 0.3) if t == "walker_run" else 0.0
+            for m, v in (("same", 0.5 + gap), ("urlb_diayn", 0.5)):
+                rows.append(dict(task=t, method=m, seed=s, episode_return=(v + rng.normal(0, 0.01)) * 100))
+    norm = evaluation.normalised_finals(pd.DataFrame(rows), paper)
+    lines = evaluation.words_since_fewer_seeds(norm, paper, "same", "urlb_diayn")
+    assert lines and "**Since 2 seeds** (seeds 0, 1 against all 5)" in lines[-1]
+    assert "walker_run: level → above" in lines[-1], lines[-1]
+    assert evaluation.words_since_fewer_seeds(norm[norm["seed"] < 2], paper, "same", "urlb_diayn") == []
