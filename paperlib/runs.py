@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from . import launch, paths
+from . import hardware, launch, paths
 from .config import OBJECTIVES, Profile, get_profile
 from .envs import DOMAINS, domain_of
 from .fingerprint import REPOSITORY, with_inputs
@@ -369,6 +369,7 @@ def _execute(run, profile: Profile, build, rerun: bool, train):
                     f"settings and code it has now: `make {goals} PROFILE={profile.name}`, or pretrain_if_missing=True"
                 )
             tgt.unlink(missing_ok=True)
+        hardware.check_precision(profile)  # before any work: bf16 on a CPU that emulates it would crawl
         with _recording(run, profile, build):
             return train()
 
