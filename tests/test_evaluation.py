@@ -221,21 +221,18 @@ def test_figure_4_2_verdict_weighs_each_claim_of_the_thesis():
     assert "- same > scratch_ctrl: not run" in text
     assert "urlb_diayn is below DDPG from scratch" in text
     assert "Scale: pretraining 50k · fine-tuning 10k · width 256 · batch 256 · 2 seeds (thesis: 2M · 100k" in text
-    # an order of the thesis that the data reverses is called so, with its size
-    reversed_ = dict(returns, ddpg=(100, 110))
-    curves_r = pd.DataFrame(
-        [dict(task="walker_run", method=m, seed=s, frame=100, episode_return=v) for m, vs in reversed_.items()
-         for s, v in enumerate(vs)]
-    )  # fmt: skip
-    text_r = plots.verdict_4_2(plots.final_stats(curves_r), get_profile("small"))
-    assert "- ddpg > urlb_diayn: **opposite** (the other way, by 14.1 s.e.)" in text_r, text_r
-    level = dict(returns, ddpg=(150, 200))
-    curves_l = pd.DataFrame(
-        [dict(task="walker_run", method=m, seed=s, frame=100, episode_return=v) for m, vs in level.items()
-         for s, v in enumerate(vs)]
-    )  # fmt: skip
-    text_l = plots.verdict_4_2(plots.final_stats(curves_l), get_profile("small"))
-    assert "- ddpg > urlb_diayn: **cannot tell** (within 2 s.e., leaning the other way)" in text_l, text_l
+    # an order of the thesis that the data reverses is called so, with its size; a gap within 2 s.e. says its lean
+    for ddpg, says in (
+        ((100, 110), "- ddpg > urlb_diayn: **opposite** (the other way, by 14.1 s.e.)"),
+        ((150, 200), "- ddpg > urlb_diayn: **cannot tell** (within 2 s.e., leaning the other way)"),
+    ):
+        finals = [
+            dict(task="walker_run", method=m, seed=s, frame=100, episode_return=v)
+            for m, vs in dict(returns, ddpg=ddpg).items()
+            for s, v in enumerate(vs)
+        ]
+        other = plots.verdict_4_2(plots.final_stats(pd.DataFrame(finals)), get_profile("small"))
+        assert says in other, other
     # five claims run, 2 seeds a side: chance alone gives a word to 2 x 9.2% of them (t), 2 x 14.8% (Welch)
     assert "chance alone would put about 0.9 of these 5 comparisons past that line (Student's t; up to 1.5" in text
 
