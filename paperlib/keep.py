@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import re
 import sys
 from pathlib import Path
 
@@ -11,13 +13,25 @@ from .config import Profile, get_profile
 from .runs import build_folder
 
 
+def seeds_in(profile: Profile, build) -> tuple[int, ...]:
+    """The profile's seeds and those of every run folder in `build` (a long run may make seeds beyond the
+    profile's: a run's seed is its own, the profile's seeds choose what figures draw)."""
+    found = {
+        int(m.group(1))
+        for f in (Path(build) / profile.name).rglob("seed*")
+        if (m := re.fullmatch(r"seed(\d+)", f.name))
+    }
+    return tuple(sorted(found | set(profile.seeds)))
+
+
 def keep_all(profile: Profile, build, log=print) -> dict[str, list]:
-    """Every run of the profile that `build` holds finished, into the store; the runs by what was done."""
+    """Every run of the profile that `build` holds finished, of any seed, into the store; the runs by what was
+    done."""
     build = build_folder(build)
     if not (Path(build) / profile.name).is_dir():
         raise ValueError(f"{build} holds no runs of profile {profile.name} (no folder {Path(build) / profile.name})")
     done: dict[str, list] = {}
-    for run in experiments.all_runs(profile):
+    for run in experiments.all_runs(dataclasses.replace(profile, seeds=seeds_in(profile, build))):
         if store.finished_in(run, build, profile):
             what = store.keep(run, build, profile)
             done.setdefault(what, []).append(run)

@@ -24,18 +24,18 @@ def results(tmp_path, monkeypatch):
     return folder
 
 
-def finish(build, figure_ids, rng=None):
+def finish(build, figure_ids, rng=None, profile=P):
     """The figures' runs finished in `build` as make leaves them (made with this code), with made-up results."""
     rng = rng or np.random.default_rng(0)
-    runs = experiments.all_runs(P, figure_ids)
+    runs = experiments.all_runs(profile, figure_ids)
     tuned = [r for r in runs if hasattr(r, "budget")]
-    pretend_made(build, P, figure_ids)
-    write_eval_tables(tuned, build, P, rng)
-    write_run_records(tuned, build, P)
-    write_snapshots(tuned, build, P)
+    pretend_made(build, profile, figure_ids)
+    write_eval_tables(tuned, build, profile, rng)
+    write_run_records(tuned, build, profile)
+    write_snapshots(tuned, build, profile)
     for r in runs:  # a training log of 120 rows, as training writes one
         pd.DataFrame(dict(frame=np.arange(120) * 10, critic_loss=rng.normal(size=120))).to_csv(
-            r.folder(build, P) / "metrics.csv", index=False
+            r.folder(build, profile) / "metrics.csv", index=False
         )
     return runs
 
@@ -171,3 +171,14 @@ def test_a_remade_pretraining_with_the_same_weights_has_the_same_snapshots_diges
     assert digests[0] == digests[1] != digests[2] and all(len(d) == 16 for d in digests)
     files[0].unlink()
     assert store.snapshots_digest(pretraining.folder(tmp_path / "a", P), P.snapshot_frames) == "not built"
+
+
+def test_keep_takes_a_long_runs_seeds_beyond_the_profiles(tmp_path, results):
+    """A long run makes seeds the profile does not draw yet: they are kept all the same, current, and drawn
+    once the profile's seeds include them."""
+    more = dataclasses.replace(P, seeds=(0, 1))
+    build = tmp_path / "build"
+    runs = finish(build, ["figure-4.2"], profile=more)
+    done = keep.keep_all(P, build, lambda _: None)
+    assert {r.seed for r in done["kept"]} == {0, 1} and len(done["kept"]) == len(runs)
+    assert all(store.is_current(r, P) for r in runs if r.seed == 1)
