@@ -547,6 +547,7 @@ def test_report_page_shows_every_figure(browser, tmp_path):
     assert "Table A.1, walker_run" in section("figure-4.2:", "figure-4.3:")
     assert "Table A.1, walker_run" not in section("figure-4.3:", "figure-4.4:")
     table_3_1 = section("table-3.1:", "figure-contrastive:")
-    assert "Not built" not in table_3_1 and "DIAYN (URLB)" in table_3_1 and "Same (ours)" in table_3_1
-    cells = [c.text for c in browser.find_elements(By.CSS_SELECTOR, "table.dataframe td")]
+    assert "Not built" not in table_3_1 and "DIAYN (URLB)" in table_3_1 and "Same" in table_3_1
+    browser.find_element(By.CSS_SELECTOR, "details.paperlib-provenance > summary").click()  # opened, as a reader does
+    cells = [c.text for c in browser.find_elements(By.CSS_SELECTOR, "details.paperlib-provenance td")]
     assert "1000" in cells and "1000.0" not in cells and "0.0" not in cells, cells[:40]

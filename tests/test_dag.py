@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 
 from paperlib import experiments, report
-from paperlib.config import get_profile
+from paperlib.config import get_profile, scale
 from paperlib.experiments import FIGURE_4_3_METHODS
 from paperlib.methods import METHODS
 
@@ -139,6 +139,14 @@ def test_report_page_from_the_finished_runs(tiny_dag):
         compared.unlink()
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     page = (tiny_dag / "report" / "index.html").read_text()
+    # the page's title, and first, before any figure, the scale and each verdict's words counted
+    assert "<title>Reproduction of 'State Representation for Efficient Task Adaptation in Reinforcement" in page
+    top, n = page.split('<h2 id="figure-4.2">')[0], len(experiments.all_runs(get_profile("tiny")))
+    assert "What holds and what does not" in top and scale(get_profile("tiny")) in top
+    assert f"{n} of {n} runs done" in top and 'href="#table-A.1"' in top
+    table_3_1 = page.split('<h2 id="table-3.1">')[1].split("<h2")[0]
+    assert "<table" in table_3_1 and "<p>|" not in table_3_1  # an HTML table, not its Markdown as text
+    assert page.count("<details") == 1 and '<details class="paperlib-provenance">' in page  # closed until opened
     assert "9 of 9 runs identical" in page and "<h3" in page.split("re-made eval curves")[0][-300:]
     pngs = list((tiny_dag / "figures").glob("*.png"))
     drawn = sum(".png" in f.outputs for f in experiments.FIGURES.values())
@@ -174,4 +182,4 @@ def test_the_report_names_the_machines_of_a_figures_runs_and_says_when_they_diff
     prov.loc[0, "machine"], prov.loc[1, "state"] = "Intel Xeon, AVX512, 1 thread", "not built"
     line = report.machines("figure-4.3", prov, p)
     assert f"AMD EPYC, AVX2, 1 thread ({len(names) - 2}); Intel Xeon, AVX512, 1 thread (1)." in line
-    assert "replicates, not copies" in line and report.machines("table-3.1", prov, p) is None
+    assert "compared as replicates" in line and report.machines("table-3.1", prov, p) is None
