@@ -21,14 +21,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fake_results import pretend_made, write_eval_tables, write_run_records, write_snapshots
+from test_browser import CHROMEDRIVER, CHROMIUM, _require_browser
 
 from paperlib import experiments, report
 from paperlib.config import PROFILES, get_profile, scale
 from paperlib.runs import FinetuneRun
 
 REPO = Path(__file__).resolve().parents[1]
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMEDRIVER = Path("/usr/bin/chromedriver")
 WIDTH = 1400
 FIGURES = ["figure-4.2", "figure-4.3", "figure-4.4", "table-A.1", "figure-pretraining", "table-3.1"]
 # a run made on two machines, each named at length: the provenance's widest cells, as a long run resumed writes them
@@ -190,25 +189,13 @@ def test_the_page_says_plainly_what_it_means(page):
 # --- in the browser ------------------------------------------------------------------------------------------------
 
 
-def _unavailable(reason: str):
-    """Skip, or fail where the browser is required (PAPERLIB_REQUIRE_BROWSER=1, as CI sets)."""
-    if os.environ.get("PAPERLIB_REQUIRE_BROWSER") == "1":
-        pytest.fail(f"PAPERLIB_REQUIRE_BROWSER=1 but {reason}", pytrace=False)
-    pytest.skip(reason)
-
-
 @pytest.fixture
 def browser(tmp_path):
     """Headless Debian Chromium, 1400 px wide, through /usr/bin/chromedriver; Selenium Manager is forbidden."""
-    missing = [str(p) for p in (CHROMIUM, CHROMEDRIVER) if not (p.is_file() and os.access(p, os.X_OK))]
-    if missing:
-        _unavailable(f"no {' and no '.join(missing)} (apt-get install -y chromium chromium-driver)")
-    try:
-        from selenium import webdriver
-        from selenium.webdriver.chrome.service import Service
-        from selenium.webdriver.common.selenium_manager import SeleniumManager
-    except ImportError:
-        _unavailable("the selenium package is not installed in this environment")
+    _require_browser()  # skipped, or failed where CI requires the browser, as the JupyterLab test is
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+    from selenium.webdriver.common.selenium_manager import SeleniumManager
 
     def no_selenium_manager(*args, **kwargs):
         raise AssertionError("Selenium Manager was invoked (it would download a browser or driver)")
