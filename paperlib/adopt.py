@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from . import fingerprint, paths, store
+from . import fingerprint, keep, paths, store
 from .config import Profile, get_profile
 from .fingerprint import REPOSITORY
 from .results import read_exactly, write_json
@@ -329,7 +329,7 @@ def stamp(runs, profile: Profile, build: Path, old_commit: str, head: str, old_f
             ),
         )
         if where == "store":
-            store.stamp_adopted(r, profile, entry, new_fp[key])
+            keep.stamp_adopted(r, profile, entry, new_fp[key])
             stamped.append((r, where))
             continue
         try:

@@ -14,7 +14,7 @@ import pandas as pd
 from . import fingerprint, paths
 from .config import Profile
 from .fingerprint import REPOSITORY
-from .results import read_exactly, write_json, write_table, write_text
+from .results import read_exactly
 from .runs import target
 
 RECORD = "record.json"
@@ -26,7 +26,6 @@ TABLES = {
 }
 # What a figure draws from each kind: without it a committed run cannot stand in for a made one.
 RESULT = {"pretrain": None, "finetune": "eval.csv", "contrastive": "zero_shot.csv"}
-METRICS_ROWS = 50  # a training summary: about this many rows of the run's metrics, evenly spread, the last kept
 REQUIRED = ("run", "kind", "seed", "frames", "made_with", "tables")
 
 
@@ -197,15 +196,6 @@ def finished_in(run, build, profile: Profile) -> bool:
     return target(run, build, profile).exists() and paths.made_with_file(f).exists() and (f / "run.json").exists()
 
 
-def summarise_metrics(metrics: pd.DataFrame, rows: int = METRICS_ROWS) -> pd.DataFrame:
-    """About `rows` of a run's training metrics, evenly spread over it, its last row kept."""
-    if len(metrics) <= rows:
-        return metrics
-    step = -(-len(metrics) // rows)
-    keep = sorted(set(range(0, len(metrics), step)) | {len(metrics) - 1})
-    return metrics.iloc[keep].reset_index(drop=True)
-
-
 def record_from_build(run, build, profile: Profile) -> dict:
     """What the store keeps of a finished run: what made it, on what, how long it took, when it ended."""
     f = run.folder(build, profile)
@@ -235,54 +225,3 @@ def record_from_build(run, build, profile: Profile) -> dict:
     if adopted.exists():
         record["adopted"] = json.loads(adopted.read_text())
     return record
-
-
-def write_run(run, profile: Profile, record: dict, tables: dict[str, pd.DataFrame | str], store=None) -> Path:
-    """Write a run into the store: its tables (a DataFrame, or a CSV's text kept byte for byte), then its
-    record, last: a folder without a record is no committed run."""
-    where = folder(run, profile, store)
-    (where / RECORD).unlink(missing_ok=True)
-    for old in where.glob("*.csv"):
-        if old.name not in tables:
-            old.unlink()
-    for name, table in tables.items():
-        if isinstance(table, str):
-            write_text(table, where / name)
-        else:
-            write_table(table, where / name)
-    write_json(dict(record, tables=list(tables)), where / RECORD)
-    return where
-
-
-def keep(run, build, profile: Profile, store: Path | None = None) -> str:
-    """Put a finished run of `build` into the store (its eval and result tables byte for byte, a summary of its
-    metrics, its record). Returns what was done: 'kept', 'already kept' (this making is there) or 'left': a
-    committed run that is current is never replaced by another making (one of other code or settings, or a
-    pretraining made again, whose snapshots the committed fine-tunings did not load); delete its folder first
-    to replace it."""
-    record = record_from_build(run, build, profile)
-    try:
-        there = read_record(run, profile, store)
-    except DamagedRecord:
-        there = None  # a damaged committed run is replaced by a whole one
-    if there and there["made_with"] == record["made_with"] and there.get("finished") == record["finished"]:
-        return "already kept"
-    if there and state(run, profile, store)[0] == "current":
-        return "left"
-    f = run.folder(build, profile)
-    tables = {}
-    for name in record["tables"]:
-        text = (f / name).read_text()
-        tables[name] = summarise_metrics(read_exactly(f / name)) if name == "metrics.csv" else text
-    write_run(run, profile, record, tables, store)
-    return "kept"
-
-
-def stamp_adopted(run, profile: Profile, entry: dict, new_fingerprint: dict, store: Path | None = None) -> None:
-    """`make adopt` for a committed run: its record now says it is made with the new code, the adoption
-    (with its check) appended to its history."""
-    f = record_file(run, profile, store)
-    record = json.loads(f.read_text())
-    record["adopted"] = [*(record.get("adopted") or []), entry]
-    record["made_with"] = new_fingerprint
-    write_json(record, f)

@@ -60,11 +60,11 @@ for r in RUNS:
     paths.made_with_file(t.parent).write_text(json.dumps(r.fingerprint(p)))
 # and one run committed in the results store, with no build folder anywhere
 import pandas as pd
-from paperlib import store
+from paperlib import keep
 ddpg = RUNS[1]
 curve = pd.DataFrame(dict(frame=[0, ddpg.budget], episode_return=[1.0, 2.0]))
-store.write_run(ddpg, p, dict(run=ddpg.name, kind="finetune", seed=0, frames=ddpg.budget, commit="x",
-                              made_with=ddpg.fingerprint(p)), {"eval.csv": curve}, store="results")
+keep.write_run(ddpg, p, dict(run=ddpg.name, kind="finetune", seed=0, frames=ddpg.budget, commit="x",
+                             made_with=ddpg.fingerprint(p)), {"eval.csv": curve}, into="results")
 """
     )
     subprocess.run([sys.executable, "-c", script], cwd=repo, check=True, timeout=120)

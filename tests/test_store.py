@@ -58,7 +58,7 @@ def test_a_kept_run_is_drawn_from_the_store_without_its_build_folder(tmp_path, r
     kept = store.folder(tuned, P)
     assert (kept / "eval.csv").read_bytes() == tuned.eval_table(build, P).read_bytes(), "eval curve byte for byte"
     summary = pd.read_csv(kept / "metrics.csv")
-    assert len(summary) <= store.METRICS_ROWS + 1 and summary["frame"].iloc[-1] == 1190, "a summary, its last row"
+    assert len(summary) <= keep.METRICS_ROWS + 1 and summary["frame"].iloc[-1] == 1190, "a summary, its last row"
     record = json.loads((kept / "record.json").read_text())
     assert record["made_with"]["digest"] == tuned.fingerprint(P)["digest"] and record["seed"] == 0
     assert (
@@ -151,10 +151,10 @@ def test_keep_leaves_a_current_committed_run_and_replaces_a_stale_one(tmp_path, 
     ddpg = next(r for r in runs if getattr(r, "method", "") == "ddpg")
     run_json = ddpg.folder(build, P) / "run.json"
     run_json.write_text(json.dumps(dict(json.loads(run_json.read_text()), frames_per_second=1.0)))  # made again
-    assert store.keep(ddpg, build, P) == "left", "a current committed run is not replaced by another making"
+    assert keep.keep(ddpg, build, P) == "left", "a current committed run is not replaced by another making"
     f = store.record_file(ddpg, P)
     f.write_text(json.dumps(dict(json.loads(f.read_text()), made_with={"digest": "old code"})))
-    assert store.keep(ddpg, build, P) == "kept" and store.is_current(ddpg, P)
+    assert keep.keep(ddpg, build, P) == "kept" and store.is_current(ddpg, P)
     assert json.loads(f.read_text())["fps"] == 1.0
 
 
