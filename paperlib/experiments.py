@@ -228,11 +228,10 @@ def provenance_of(runs, build, profile: Profile) -> pd.DataFrame:
     when it finished), from its committed record where that is current, else from the build folder."""
     rows = []
     for r in runs:
-        if store.is_current(r, profile):
-            record, source = store.read_record(r, profile), "committed"
-        elif store.finished_in(r, build, profile):
+        record, source = store.current_record(r, profile), "committed"
+        if record is None and store.finished_in(r, build, profile):
             record, source = store.record_from_build(r, build, profile), "built"
-        else:
+        if record is None:
             rows.append(dict(run=r.name, state="not built", seed=r.seed, frames=r.frames(profile)))
             continue
         digest = record["made_with"].get("digest")

@@ -96,13 +96,12 @@ def run_state(run, build, profile) -> dict:
         row.update(state="missing")
     if row["state"] == "running":
         return row
-    committed, why = store.state(run, profile)
+    committed, why, record = store.judge(run, profile)
     if committed == "current":
-        record = store.read_record(run, profile)
         row.update(state="committed", fps=record.get("fps"), train_s=record.get("wall_s"))
         row.pop("why", None)
         if isinstance(run, FinetuneRun):
-            last = pd.read_csv(store.result_table(run, build, profile)).iloc[-1]
+            last = pd.read_csv(store.folder(run, profile) / "eval.csv").iloc[-1]
             row.update(task=run.task, column=condition(run, profile))
             row.update(final=float(last["episode_return"]), final_frame=int(last["frame"]))
     elif committed == "stale" and row["state"] in ("missing", "interrupted"):

@@ -113,20 +113,31 @@ def state(run, profile: Profile, store: Path | None = None) -> tuple[str, str]:
     """('absent' | 'current' | 'stale', why) for `run` in the store. Current: its record's fingerprint is the one
     this checkout gives the run, and a fine-tuning's pretraining is committed and current with the very
     snapshots it loaded. A damaged record raises DamagedRecord."""
+    return judge(run, profile, store)[:2]
+
+
+def current_record(run, profile: Profile, store: Path | None = None) -> dict | None:
+    """The committed record of `run` if it is current (`state`), else None: judged and read once."""
+    verdict, _, record = judge(run, profile, store)
+    return record if verdict == "current" else None
+
+
+def judge(run, profile: Profile, store: Path | None = None) -> tuple[str, str, dict | None]:
+    """`state` with the record it read (None if absent), so that no caller reads and checks a record twice."""
     record = read_record(run, profile, store)
     if record is None:
-        return "absent", "not in the store"
+        return "absent", "not in the store", None
     now = run.fingerprint(profile)
     if record["made_with"]["digest"] != now["digest"]:
-        return "stale", why_stale(record["made_with"], now, _made_at(record))
+        return "stale", why_stale(record["made_with"], now, _made_at(record)), record
     for need in run.needs():
-        need_state, why = state(need, profile, store)
+        need_state, why, need_record = judge(need, profile, store)
         if need_state != "current":
-            return "stale", f"its pretraining, {need.name}, is {need_state} in the store ({why})"
-        loaded, there = record.get("pretraining_snapshots"), read_record(need, profile, store).get("snapshots")
+            return "stale", f"its pretraining, {need.name}, is {need_state} in the store ({why})", record
+        loaded, there = record.get("pretraining_snapshots"), need_record.get("snapshots")
         if loaded != there:
-            return "stale", f"it loaded snapshots {loaded}, and {need.name} in the store has {there}"
-    return "current", ""
+            return "stale", f"it loaded snapshots {loaded}, and {need.name} in the store has {there}", record
+    return "current", "", record
 
 
 def without_method_code(settings: dict) -> dict:
@@ -169,7 +180,7 @@ def _made_at(record: dict) -> str | None:
 
 
 def is_current(run, profile: Profile, store: Path | None = None) -> bool:
-    return state(run, profile, store)[0] == "current"
+    return current_record(run, profile, store) is not None
 
 
 def result_table(run, build, profile: Profile) -> Path:

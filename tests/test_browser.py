@@ -222,9 +222,9 @@ def lab(tmp_path_factory):
 # --- browser ------------------------------------------------------------------------------------
 
 
-@pytest.fixture
-def browser(lab, tmp_path):
-    """Headless Debian Chromium through /usr/bin/chromedriver; Selenium Manager is forbidden."""
+def start_chromium(tmp_path: Path, window=WINDOW, extra=()):
+    """Headless Debian Chromium through /usr/bin/chromedriver, `window` (width, height) in size, its profile
+    in `tmp_path`; Selenium Manager is forbidden (it would download a browser or driver)."""
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
     from selenium.webdriver.common.selenium_manager import SeleniumManager
@@ -232,15 +232,14 @@ def browser(lab, tmp_path):
     def no_selenium_manager(*args, **kwargs):
         raise AssertionError("Selenium Manager was invoked (it would download a browser or driver)")
 
-    profile = tmp_path / "chromium-profile"
     options = webdriver.ChromeOptions()
     options.binary_location = str(CHROMIUM)
     for arg in (
         "--headless=new",
         "--no-sandbox",
         "--disable-dev-shm-usage",
-        f"--window-size={WINDOW[0]},{WINDOW[1]}",
-        f"--user-data-dir={profile}",
+        f"--window-size={window[0]},{window[1]}",
+        f"--user-data-dir={tmp_path / 'chromium-profile'}",
         "--no-first-run",
         "--no-default-browser-check",
         "--disable-extensions",
@@ -248,20 +247,28 @@ def browser(lab, tmp_path):
         "--disable-sync",
         "--disable-component-update",
         "--disable-features=Translate,MediaRouter,OptimizationHints",
+        *extra,
     ):
         options.add_argument(arg)
     service = Service(executable_path=str(CHROMEDRIVER), log_output=str(tmp_path / "chromedriver.log"))
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(SeleniumManager, "binary_paths", no_selenium_manager)
         driver = webdriver.Chrome(service=service, options=options)
+    driver.set_window_size(*window)
+    return driver
+
+
+@pytest.fixture
+def browser(lab, tmp_path):
+    """Headless Debian Chromium for the JupyterLab tests."""
+    driver = start_chromium(tmp_path)
     try:
-        driver.set_window_size(*WINDOW)
         yield driver
     finally:
         try:
             driver.quit()
         finally:
-            shutil.rmtree(profile, ignore_errors=True)
+            shutil.rmtree(tmp_path / "chromium-profile", ignore_errors=True)
 
 
 # --- what the reader does -----------------------------------------------------------------------

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fake_results import pretend_made, write_eval_tables, write_run_records, write_snapshots
-from test_browser import CHROMEDRIVER, CHROMIUM, _require_browser
+from test_browser import _require_browser, start_chromium
 
 from paperlib import experiments, report
 from paperlib.config import PROFILES, get_profile, scale
@@ -193,26 +193,8 @@ def test_the_page_says_plainly_what_it_means(page):
 def browser(tmp_path):
     """Headless Debian Chromium, 1400 px wide, through /usr/bin/chromedriver; Selenium Manager is forbidden."""
     _require_browser()  # skipped, or failed where CI requires the browser, as the JupyterLab test is
-    from selenium import webdriver
-    from selenium.webdriver.chrome.service import Service
-    from selenium.webdriver.common.selenium_manager import SeleniumManager
-
-    def no_selenium_manager(*args, **kwargs):
-        raise AssertionError("Selenium Manager was invoked (it would download a browser or driver)")
-
-    options = webdriver.ChromeOptions()
-    options.binary_location = str(CHROMIUM)
-    for arg in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", f"--window-size={WIDTH},1000",
-                f"--user-data-dir={tmp_path / 'chromium-profile'}", "--no-first-run", "--disable-extensions",
-                "--disable-background-networking", "--disable-sync", "--disable-component-update",
-                "--hide-scrollbars"):  # fmt: skip
-        options.add_argument(arg)
-    service = Service(executable_path=str(CHROMEDRIVER), log_output=str(tmp_path / "chromedriver.log"))
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(SeleniumManager, "binary_paths", no_selenium_manager)
-        driver = webdriver.Chrome(service=service, options=options)
+    driver = start_chromium(tmp_path, (WIDTH, 1000), extra=("--hide-scrollbars",))
     try:
-        driver.set_window_size(WIDTH, 1000)
         yield driver
     finally:
         driver.quit()
