@@ -172,7 +172,6 @@ PROFILES["medium"] = dataclasses.replace(
     pretrain_frames=300_000,
     snapshot_frames=(100_000, 300_000),
     finetune_frames=100_000,
-    seeds=(0, 1, 2, 3, 4),  # rliable: fewer than 5 runs a task and which method is ahead flips often
     long_finetune_frames=100_000,  # figure 4.3 at medium is not sized; its runs are the 100k ones
     eval_every=10_000,
     eval_episodes=10,
