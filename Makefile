@@ -8,7 +8,7 @@
 
 PROFILE ?= small
 BUILD   ?= build
-# The results store: every finished run as a few small committed files (paperlib/store.py).
+# The results store: every finished run as a few small committed files (paperlib/pipeline/store.py).
 RESULTS ?= $(or $(PAPERLIB_RESULTS),results)
 export PAPERLIB_RESULTS := $(RESULTS)
 LAUNCH  ?=
@@ -71,7 +71,7 @@ lock:
 # (CPUs, memory, GPU, time limit); srun streams the job's output into the run's log and exits with
 # the job's status, so a failed job fails its target and nothing else. SRUN_EXTRA adds options
 # (partition, account, ...). --export=ALL: the job runs in the launcher's environment (RUN_ENV, and the
-# lock the launcher holds for it, paperlib.launch.HELD) even where the cluster's default exports nothing.
+# lock the launcher holds for it, paperlib.pipeline.launch.HELD) even where the cluster's default exports nothing.
 ifeq ($(LAUNCH),slurm)
 override LAUNCH = srun --quiet --export=ALL --job-name=paperlib-$(PROFILE) $(SLURM_ARGS) $(SRUN_EXTRA)
 endif
@@ -80,12 +80,12 @@ endif
 RUN_ENV = PAPERLIB_PROGRESS=text OMP_NUM_THREADS=$(RUN_THREADS) JUPYTER_RUNTIME_DIR=$${TMPDIR:-/tmp}/paperlib-jupyter-$${USER:-user} \
   IPYTHONDIR=$${TMPDIR:-/tmp}/paperlib-ipython-$${USER:-user} MPLCONFIGDIR=$${TMPDIR:-/tmp}/paperlib-mpl-$${USER:-user}
 
-# $(call notebook,NOTEBOOK,PARAMS): execute NOTEBOOK into the target $@ (paperlib/launch.py). It locks the
+# $(call notebook,NOTEBOOK,PARAMS): execute NOTEBOOK into the target $@ (paperlib/pipeline/launch.py). It locks the
 # run's folder (a second make reaching a run being written fails that target at once, naming the process),
 # prints one line as the run starts and one as it ends, and writes the output notebook to a temporary file
 # that is renamed onto the target only on success: a failed or interrupted run never looks done.
 define notebook
-	@$(RUN_ENV) $(PY) -m paperlib.launch --target $@ --name "$(RUN_NAME)" --index "$(RUN_INDEX)" --launch "$(LAUNCH)" -- \
+	@$(RUN_ENV) $(PY) -m paperlib.pipeline.launch --target $@ --name "$(RUN_NAME)" --index "$(RUN_INDEX)" --launch "$(LAUNCH)" -- \
 	  $(PY) -m papermill --engine paperlib --log-output --no-progress-bar -k paperlib $(1) $@.tmp.ipynb \
 	  -p profile $(PROFILE) -p build_dir $(BUILD) $(2)
 endef
@@ -96,10 +96,10 @@ endef
 # rebuilt environment, newer by date, re-runs nothing.
 DAG_MK := $(BUILD)/$(PROFILE)/dag.mk
 # A committed run added, changed or removed (a pull, make keep) changes what the figures draw from.
-$(DAG_MK): $(VENV_STAMP) $(wildcard paperlib/*.py) $(wildcard notebooks/*.ipynb) environment.lock \
+$(DAG_MK): $(VENV_STAMP) $(shell find paperlib -name '*.py') $(wildcard notebooks/*.ipynb) environment.lock \
   $(shell find $(RESULTS)/$(PROFILE) -name record.json 2>/dev/null) $(wildcard $(RESULTS)/$(PROFILE))
 	@mkdir -p $(dir $@)
-	@$(PY) -m paperlib.dag --profile $(PROFILE) --build $(BUILD) > $@.tmp && mv $@.tmp $@
+	@$(PY) -m paperlib.commands.dag --profile $(PROFILE) --build $(BUILD) > $@.tmp && mv $@.tmp $@
 
 NO_DAG_GOALS := lock clean help status report venv test unit lab bench bench-learning test-slurm test-browser \
   soak-kernels soak-round lint adopt keep reproducibility
@@ -168,7 +168,7 @@ publish:
 	@echo "published $(PROFILE) figures into figures/$(PROFILE)/"
 
 # A figure's re-made eval curves against those published at AGAINST, run by run: identical at every eval
-# frame, or the first frame where they part (paperlib/reproducibility.py). It writes
+# frame, or the first frame where they part (paperlib/reporting/reproducibility.py). It writes
 # FIGURE_reproducibility.{md,csv} into the build's figures, which `make publish` then publishes with the
 # figure. It reads the published curves from git, so it still compares with them after `make publish`;
 # once those are committed, it refuses to compare a figure with itself and names the AGAINST to give.
@@ -176,7 +176,7 @@ FIGURE  ?= figure-4.2
 AGAINST ?= HEAD
 .PHONY: reproducibility
 reproducibility: $(VENV_STAMP)
-	@$(PY) -m paperlib.reproducibility $(FIGURE) --profile $(PROFILE) --build $(BUILD) --against $(AGAINST)
+	@$(PY) -m paperlib.reporting.reproducibility $(FIGURE) --profile $(PROFILE) --build $(BUILD) --against $(AGAINST)
 
 # --- kernels --------------------------------------------------------------------------------
 # SOAK_KERNELS trivial notebooks started at once through the DAG's launcher and variables (LAUNCH,
@@ -245,30 +245,30 @@ clean:
 	rm -rf $(BUILD)/$(PROFILE)
 
 # Finished runs made with FROM's code carried over to the current commit's, when a short run of each kind
-# involved gives bit-identical tables under both (paperlib/adopt.py); refused, changing nothing, otherwise.
+# involved gives bit-identical tables under both (paperlib/commands/adopt.py); refused, changing nothing, otherwise.
 .PHONY: adopt
 adopt: $(VENV_STAMP)
 	@if [ -z "$(FROM)" ]; then echo "error: say which commit made the runs: make adopt PROFILE=... FROM=<commit>" >&2; exit 2; fi
-	@$(PY) -m paperlib.adopt --profile $(PROFILE) --build $(BUILD) --from $(FROM)
+	@$(PY) -m paperlib.commands.adopt --profile $(PROFILE) --build $(BUILD) --from $(FROM)
 
 # The finished runs of BUILD (or of FROM, another build folder: a clone's long run) written into the results
-# store, to be committed: eval curves byte for byte, a training summary, each run's record (paperlib/keep.py).
+# store, to be committed: eval curves byte for byte, a training summary, each run's record (paperlib/commands/keep.py).
 .PHONY: keep
 keep: $(VENV_STAMP)
-	@$(PY) -m paperlib.keep --profile $(PROFILE) --build $(or $(FROM),$(BUILD))
+	@$(PY) -m paperlib.commands.keep --profile $(PROFILE) --build $(or $(FROM),$(BUILD))
 
 # Each run of the profile (or of FIGURES="table-A.1 figure-4.4 ..."): done / running (its latest frame) / interrupted (a checkpoint, no lock) / stale / missing.
 .PHONY: status
 status: $(VENV_STAMP)
-	@$(PY) -m paperlib.status --profile $(PROFILE) --build $(BUILD) $(if $(FIGURES),--figures $(FIGURES))
+	@$(PY) -m paperlib.commands.status --profile $(PROFILE) --build $(BUILD) $(if $(FIGURES),--figures $(FIGURES))
 
-# The targets and variables, one line each, from the experiment registry (paperlib/experiments.py).
+# The targets and variables, one line each, from the experiment registry (paperlib/reporting/registry.py).
 .PHONY: help
 help: $(VENV_STAMP)
-	@$(PY) -m paperlib.dag --make-help
+	@$(PY) -m paperlib.commands.dag --make-help
 
 # A target nobody defined (`make figure-9`): say so and list the ones there are, as `make help` does.
 .DEFAULT:
 	@echo "error: no target '$@' (PROFILE=$(PROFILE)). The targets are:" >&2
-	@$(PY) -m paperlib.dag --make-help >&2
+	@$(PY) -m paperlib.commands.dag --make-help >&2
 	@exit 2

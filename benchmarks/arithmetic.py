@@ -22,9 +22,9 @@ import sys
 import tempfile
 from pathlib import Path
 
-from paperlib.config import get_profile
-from paperlib.envs import domain_of
-from paperlib.experiments import machine_name
+from paperlib.experiment.profiles import get_profile
+from paperlib.reporting.registry import machine_name
+from paperlib.rl.envs import domain_of
 
 # (name, environment): what differs between the variants; every other variable is this process's
 VARIANTS = (
@@ -37,11 +37,11 @@ VARIANTS = (
 _FRAME_0 = """
 import json, sys
 import torch
-from paperlib import training
-from paperlib.config import get_profile
-from paperlib.results import machine
+from paperlib.experiment.profiles import get_profile
+from paperlib.pipeline import runs
+from paperlib.pipeline.outputs import machine
 profile, task, out = get_profile(sys.argv[1]), sys.argv[2], sys.argv[3]
-curve = training.finetune(task, "ddpg", 0, profile, out, frames=1, progress=False)
+curve = runs.finetune(task, "ddpg", 0, profile, out, frames=1, progress=False)
 print(json.dumps(dict(frame_0_return=float(curve["episode_return"].iloc[0]), machine=machine())))
 """
 

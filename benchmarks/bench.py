@@ -54,8 +54,8 @@ from optimisation_paths import (
 from timing import cpu_busy_elsewhere, machine_info, report_busy, report_machine, write_record
 from update_throughput import add_peak_shares, fixed_cost_rows, report_fixed_cost, report_updates, update_rows
 
-from paperlib.agents import resolve_device
-from paperlib.config import PROFILES
+from paperlib.experiment.profiles import PROFILES
+from paperlib.rl.agents import resolve_device
 
 
 def report(result: dict) -> str:
@@ -112,7 +112,7 @@ def main(argv=None) -> dict:
             ap.error(f"unknown size {s!r}; valid: {', '.join(PROFILES)}")
     if not args.no_loop:
         try:
-            from paperlib import training  # noqa: F401  (the loop needs the simulator)
+            from paperlib.experiment import training  # noqa: F401  (the loop needs the simulator)
         except ImportError as e:
             ap.error(
                 f"the training-loop runs need {e.name or e} (install the project's environment.lock), "

@@ -13,7 +13,8 @@ import sys
 
 import pandas as pd
 
-from paperlib import diagnostics, paths
+from paperlib.pipeline import paths
+from paperlib.reporting import diagnostics
 
 # the end-state coordinates shown per domain: column name -> skill_rollouts' joint name (jaco: a fixed arm)
 POSITION = {

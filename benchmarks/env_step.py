@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from paperlib.envs import dims, domain_of, make_env
-from paperlib.experiments import machine_name
-from paperlib.results import machine as this_machine
+from paperlib.pipeline.outputs import machine as this_machine
+from paperlib.reporting.registry import machine_name
+from paperlib.rl.envs import dims, domain_of, make_env
 
 ONE_PER_DOMAIN = ("walker_run", "quadruped_run", "jaco_reach_top_left")
 

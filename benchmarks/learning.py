@@ -5,7 +5,7 @@ Run from the repository root (after the profile's walker pretraining exists, `ma
 
     python benchmarks/learning.py [--profile small] [--paths plain,optimised,bf16] [--seeds 0,1,2] [--jobs 2]
 
-Every run is paperlib.training.finetune of method `same` on walker_run from the same pretraining
+Every run is paperlib.pipeline.runs.finetune of method `same` on walker_run from the same pretraining
 snapshot (the profile's last one, pretraining seed --snapshot-seed), with the profile's fine-tuning
 frames and evaluation; only the agent's optimisation knobs differ between paths (the paths of
 benchmarks/optimisation_paths.py: `plain` = eager fp32, `optimised` = the profile's own settings, `bf16` = bf16
@@ -32,10 +32,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository's
 
 from optimisation_paths import PATHS  # noqa: E402
 
-from paperlib.config import PROFILES, get_profile, with_agent  # noqa: E402
-from paperlib.results import final_returns  # noqa: E402
-from paperlib.runs import PretrainRun  # noqa: E402
-from paperlib.training import load_snapshot  # noqa: E402
+from paperlib.experiment.pretraining import DIAYN  # noqa: E402
+from paperlib.experiment.profiles import PROFILES, get_profile, with_agent  # noqa: E402
+from paperlib.experiment.snapshots import load_snapshot  # noqa: E402
+from paperlib.pipeline.outputs import final_returns  # noqa: E402
+from paperlib.pipeline.runs import PretrainRun  # noqa: E402
 
 TASK, METHOD, DOMAIN = "walker_run", "same", "walker"
 
@@ -45,13 +46,11 @@ def _run(job: dict) -> dict:
     import torch
 
     torch.set_num_threads(1)
-    from paperlib import training
+    from paperlib.pipeline import runs
 
     profile = with_agent(get_profile(job["profile"]), **PATHS[job["path"]])
     t0 = time.perf_counter()
-    curve = training.finetune(
-        TASK, METHOD, job["seed"], profile, job["out_dir"], snapshot=job["snapshot"], progress=False
-    )
+    curve = runs.finetune(TASK, METHOD, job["seed"], profile, job["out_dir"], snapshot=job["snapshot"], progress=False)
     final = float(final_returns(curve)["episode_return"].iloc[0])
     return dict(path=job["path"], seed=job["seed"], final_return=final, seconds=round(time.perf_counter() - t0, 1))
 
@@ -101,7 +100,7 @@ def main(argv=None) -> dict:
         ap.error(f"--seeds needs at least two distinct seeds (a standard error needs two); got {args.seeds!r}")
     snapshot = PretrainRun(DOMAIN, args.snapshot_seed).snapshot(args.build, profile)  # the one fine-tuning loads
     try:  # the check fine-tuning itself makes (exists, domain, sizes), before any run starts
-        load_snapshot(snapshot, TASK, profile)
+        load_snapshot(snapshot, TASK, profile, DIAYN())
     except (FileNotFoundError, ValueError) as e:
         ap.error(str(e))
     out = Path(args.out or Path(args.build) / f"bench_learning_{profile.name}.json")

@@ -1,18 +1,18 @@
 """Loop fps: frames per second of the real training loop, path by path.
 
-paperlib.training.pretrain on walker, then finetune of `same` on walker_run from that run's last
+paperlib.experiment.training.pretrain on walker, then finetune of `same` on walker_run from that run's last
 snapshot, for each size and path, with short frame counts (LOOP_FRAMES), few seed frames and one
 eval episode at frame 0 and at the end. Reported: fps of run.json (frames / train_seconds, the evals
 included), fps without the evals, and the steady fps after the seed frames and the first
 WARM_UPDATES updates (the part with an update every `update_every` frames; one-time costs such as
 torch.compile left out), with the share of that steady time spent inside agent.update. The evals
-and updates are timed by wrapping paperlib.training.evaluate and the agent class within this
+and updates are timed by wrapping paperlib.experiment.training.evaluate and the agent class of pretraining and finetuning within this
 process only (on cuda the update share is host time: updates are not synchronised, as in the real
 loop).
 
 A loop run whose estimate (from the update timings) would overshoot --budget is skipped, one still
 going at the deadline is stopped (its fps so far kept); both are reported. The cheapest sizes run
-first. The simulator (paperlib.training) is imported only here, and only when a loop runs.
+first. The simulator (paperlib.experiment.training) is imported only here, and only when a loop runs.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from matmul_peak import speed_probe
 from optimisation_paths import FINETUNE_METHOD, FINETUNE_TASK, PRETRAIN_DOMAIN, REFERENCE_PATH, knobs, path_config
 from timing import CpuMeter, fmt_table, pct
 
-from paperlib.config import PROFILES, Profile
+from paperlib.experiment.profiles import PROFILES, Profile
 
 # frames of the loop runs: (pretrain frames, finetune frames, seed frames), per size
 LOOP_FRAMES = {"paper": (700, 700, 400), "small": (3_000, 3_000, 500)}
@@ -43,7 +43,7 @@ class _OutOfBudget(Exception):
 
 
 class _Timers:
-    """Wraps paperlib.training's evaluate and agent class in this process to time evals and updates.
+    """Wraps paperlib.experiment.training's evaluate and agent class in this process to time evals and updates.
 
     The first WARM_UPDATES updates of a run (one-time costs: allocator, kernels, torch.compile) are
     timed apart; the steady window starts when they are done.
@@ -60,10 +60,11 @@ class _Timers:
 
     @contextlib.contextmanager
     def installed(self):
-        from paperlib import training  # here, not at the top: the update tables need no simulator
+        # here, not at the top: the update tables need no simulator
+        from paperlib.experiment import finetuning, pretraining, training
 
         timers = self
-        orig_eval, orig_agent = training.evaluate, training.DDPGAgent
+        orig_eval, orig_agent = training.evaluate, pretraining.DDPGAgent
 
         def evaluate(*a, **k):
             t0 = time.perf_counter()
@@ -88,11 +89,11 @@ class _Timers:
                     raise _OutOfBudget
                 return out
 
-        training.evaluate, training.DDPGAgent = evaluate, TimedAgent
+        training.evaluate, pretraining.DDPGAgent, finetuning.DDPGAgent = evaluate, TimedAgent, TimedAgent
         try:
             yield self
         finally:
-            training.evaluate, training.DDPGAgent = orig_eval, orig_agent
+            training.evaluate, pretraining.DDPGAgent, finetuning.DDPGAgent = orig_eval, orig_agent, orig_agent
 
     def steady(self, end: float, update_every: int) -> dict:
         """fps and update share between the end of the warm updates and `end`."""
@@ -190,7 +191,8 @@ def aborted_row(size, path, phase, profile, timers: _Timers) -> dict:
 def bench_loop(size: str, path: str, frames, device, work: Path, deadline: float = math.inf) -> list[dict]:
     """pretrain, then finetune from its snapshot; a run still going at `deadline` is stopped (and
     reported as aborted, with what it measured so far), and a stopped pretrain skips the finetune."""
-    from paperlib import paths, training
+    from paperlib.pipeline import paths
+    from paperlib.pipeline import runs as one_run
 
     profile = loop_profile(size, path, frames)
     pre_dir, fine_dir = work / f"{size}-{path}" / "pretrain", work / f"{size}-{path}" / "finetune"
@@ -199,13 +201,13 @@ def bench_loop(size: str, path: str, frames, device, work: Path, deadline: float
             "pretrain",
             profile.pretrain_frames,
             pre_dir,
-            lambda: training.pretrain(PRETRAIN_DOMAIN, 0, profile, pre_dir, progress=False),
+            lambda: one_run.pretrain(PRETRAIN_DOMAIN, 0, profile, pre_dir, progress=False),
         ),
         (
             "finetune",
             profile.finetune_frames,
             fine_dir,
-            lambda: training.finetune(
+            lambda: one_run.finetune(
                 FINETUNE_TASK,
                 FINETUNE_METHOD,
                 0,

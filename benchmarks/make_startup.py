@@ -1,6 +1,6 @@
 """Make's start-up cost: the seconds a `make` spends before its first recipe when its DAG is out of date (a
 new build folder, or any change in paperlib/, the notebooks or the lock), writing it (`python -m
-paperlib.dag`, which fingerprints every run and figure of the profile), and how much of that is parsing module
+paperlib.commands.dag`, which fingerprints every run and figure of the profile), and how much of that is parsing module
 sources to find each run's import closure.
 
 Each run's fingerprint walks its code's import closure (`fingerprint.closure`), parsing every module of it
@@ -21,10 +21,11 @@ import tempfile
 import time
 from pathlib import Path
 
-from paperlib import experiments, fingerprint
-from paperlib.config import get_profile
-from paperlib.experiments import machine_name
-from paperlib.results import machine as this_machine
+from paperlib.experiment.profiles import get_profile
+from paperlib.pipeline import fingerprint
+from paperlib.pipeline.outputs import machine as this_machine
+from paperlib.reporting import registry
+from paperlib.reporting.registry import machine_name
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -34,7 +35,7 @@ def dag_seconds(profile_name: str) -> float:
     with tempfile.TemporaryDirectory() as build:
         start = time.perf_counter()
         subprocess.run(
-            [sys.executable, "-m", "paperlib.dag", "--profile", profile_name, "--build", build],
+            [sys.executable, "-m", "paperlib.commands.dag", "--profile", profile_name, "--build", build],
             cwd=ROOT,
             check=True,
             stdout=subprocess.DEVNULL,
@@ -65,17 +66,17 @@ def fingerprint_cost(profile_name: str) -> dict:
     ast.parse, fingerprint.local_imports = counted_parse, timed_local_imports  # measured, then put back
     try:
         start = time.perf_counter()
-        runs = experiments.all_runs(profile)
+        runs = registry.all_runs(profile)
         for r in runs:
             r.fingerprint(profile)
-        for f in experiments.FIGURES.values():
+        for f in registry.FIGURES.values():
             f.fingerprint(profile)
         seconds = time.perf_counter() - start
     finally:
         ast.parse, fingerprint.local_imports = parse, local_imports
     return dict(
         runs=len(runs),
-        figures=len(experiments.FIGURES),
+        figures=len(registry.FIGURES),
         fingerprint_s=seconds,
         parses=parses,
         closure_s=in_closure,

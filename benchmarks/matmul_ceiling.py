@@ -21,7 +21,7 @@ from optimisation_paths import make_agent
 from timing import fmt_table
 from torch.utils._python_dispatch import TorchDispatchMode
 
-from paperlib.config import AgentConfig
+from paperlib.rl.hyperparameters import AgentConfig
 
 MATMUL_OPS = (torch.ops.aten.mm.default, torch.ops.aten.addmm.default, torch.ops.aten.bmm.default)
 

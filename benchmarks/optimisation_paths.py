@@ -13,9 +13,10 @@ import dataclasses
 
 import torch
 
-from paperlib import methods
-from paperlib.agents import DDPGAgent
-from paperlib.config import PROFILES, AgentConfig
+from paperlib.experiment import methods
+from paperlib.experiment.profiles import PROFILES
+from paperlib.rl.agents import DDPGAgent
+from paperlib.rl.hyperparameters import AgentConfig
 
 # AgentConfig fields that change how fast an update runs, not what it computes. Each one's
 # AgentConfig default is its "off" value; the plain path sets them all to that.

@@ -52,7 +52,7 @@ from optimisation_paths import REFERENCE_PATH, fmt_knobs, knobs, make_agent, mak
 from timing import CpuMeter, alternating_rounds, calls_per_round, fmt_table, pct, time_calls
 from torch import nn
 
-from paperlib.agents import DDPGAgent
+from paperlib.rl.agents import DDPGAgent
 
 FIXED_COST_WIDTH = 8  # hidden and batch of the fixed-cost rows
 

@@ -6,7 +6,8 @@ import tempfile
 import pytest
 import torch
 
-from paperlib import paths, training
+from paperlib.experiment.profiles import get_profile
+from paperlib.pipeline import paths, runs
 
 # One torch thread: the tests' networks are tiny, and two threads collapse (5-200x slower) whenever
 # another process holds a core, as the DAG tests' own runs do.
@@ -20,12 +21,12 @@ os.environ["PAPERLIB_RESULTS"] = tempfile.mkdtemp(prefix="paperlib-test-results-
 def tiny_build(tmp_path_factory):
     """A build folder holding a tiny walker pretraining run (seed 0)."""
     build = tmp_path_factory.mktemp("build")
-    training.pretrain("walker", 0, "tiny", paths.pretrain_dir(build, "tiny", "walker", 0), progress=False)
+    runs.pretrain("walker", 0, get_profile("tiny"), paths.pretrain_dir(build, "tiny", "walker", 0), progress=False)
     return build
 
 
 @pytest.fixture(scope="session")
 def walker_snapshot(tiny_build):
-    from paperlib.config import get_profile
+    from paperlib.experiment.profiles import get_profile
 
     return paths.snapshot_path(tiny_build, "tiny", "walker", 0, get_profile("tiny").pretrain_frames)

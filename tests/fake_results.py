@@ -21,7 +21,7 @@ def write_run_records(runs, build, profile, seconds: float = 60.0) -> None:
     """Each run's and its pretraining's `run.json`, as training writes it: its wall time, code and machine."""
     import json
 
-    from paperlib.experiments import with_needs
+    from paperlib.reporting.registry import with_needs
 
     for r in with_needs(runs):
         info = dict(
@@ -38,9 +38,9 @@ def write_snapshots(runs, build, profile, content=lambda run: {}) -> None:
     through a temporary file), each holding its domain and seed (and `content`) instead of weights."""
     import torch
 
-    from paperlib.experiments import with_needs
-    from paperlib.results import atomic_write
-    from paperlib.runs import PretrainRun
+    from paperlib.pipeline.runs import PretrainRun
+    from paperlib.reporting.registry import with_needs
+    from paperlib.rl.checkpoint import atomic_write
 
     for r in [r for r in with_needs(runs) if isinstance(r, PretrainRun)]:
         for frame in profile.snapshot_frames:
@@ -54,18 +54,20 @@ def pretend_made(build, profile, figure_ids=None) -> None:
     it; every run first, then the figures. Nothing is trained."""
     import json
 
-    from paperlib import dag, experiments, paths
-    from paperlib.runs import target
+    from paperlib.commands import dag
+    from paperlib.pipeline import paths
+    from paperlib.pipeline.runs import target
+    from paperlib.reporting import registry
 
     made = [
         (target(r, build, profile), paths.made_with_file(r.folder(build, profile)), r.fingerprint(profile),
          dag.fingerprint_file(r, build, profile))
-        for r in experiments.all_runs(profile, figure_ids)
+        for r in registry.all_runs(profile, figure_ids)
     ]  # fmt: skip
     made += [
         (dag.figure_target(f, build, profile), f.made_with_file(build, profile), f.fingerprint(profile),
          dag.figure_fingerprint_file(f, build, profile))
-        for f in (experiments.FIGURES.values() if figure_ids is None else map(experiments.get_figure, figure_ids))
+        for f in (registry.FIGURES.values() if figure_ids is None else map(registry.get_figure, figure_ids))
     ]  # fmt: skip
     for tgt, record, fp, fp_file in made:  # in this order, each target newer than those it is made from
         tgt.parent.mkdir(parents=True, exist_ok=True)

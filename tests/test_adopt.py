@@ -14,8 +14,8 @@ from repo_copy import copy_of_the_repository, make_in
 pytestmark = pytest.mark.dag
 # the runs made "with the old code": a pretraining and two fine-tunings of walker (so three short checks)
 RUNS = """
-from paperlib import runs
-from paperlib.config import get_profile
+from paperlib.pipeline import runs
+from paperlib.experiment.profiles import get_profile
 p = get_profile("tiny")
 RUNS = [runs.PretrainRun("walker", 0), runs.FinetuneRun.of("walker_run", "ddpg", 0, p),
         runs.FinetuneRun.of("walker_run", "same", 0, p)]
@@ -52,7 +52,7 @@ def repo(tmp_path):
         RUNS
         + """
 import json
-from paperlib import paths
+from paperlib.pipeline import paths
 for r in RUNS:
     t = runs.target(r, "build", p)
     t.parent.mkdir(parents=True, exist_ok=True)
@@ -60,7 +60,7 @@ for r in RUNS:
     paths.made_with_file(t.parent).write_text(json.dumps(r.fingerprint(p)))
 # and one run committed in the results store, with no build folder anywhere
 import pandas as pd
-from paperlib import keep
+from paperlib.commands import keep
 ddpg = RUNS[1]
 curve = pd.DataFrame(dict(frame=[0, ddpg.budget], episode_return=[1.0, 2.0]))
 keep.write_run(ddpg, p, dict(run=ddpg.name, kind="finetune", seed=0, frames=ddpg.budget, commit="x",
@@ -92,13 +92,14 @@ def test_a_pure_refactor_is_adopted_and_make_is_then_up_to_date(repo):
     repo, first = repo
     assert _make(repo, "-q", *_targets(repo)).returncode == 0, "made with the first commit's code"
     # a helper renamed and moved: the code's digest changes, what it computes does not
-    training = repo / "paperlib" / "training.py"
+    training = repo / "paperlib" / "experiment" / "training.py"
     text = training.read_text()
-    start = text.index("def seed_everything(")
-    end = text.index("\ndef ", start + 1)
+    start = text.index("def finite_metrics(")
+    end = text.find("\ndef ", start + 1)
+    end = len(text) if end < 0 else end
     helper = text[start:end].rstrip() + "\n"
-    text = (text[:start] + text[end:].lstrip("\n")).replace("seed_everything(", "_seed_all(")
-    training.write_text(text + "\n\n" + helper.replace("def seed_everything(", "def _seed_all("))
+    text = (text[:start] + text[end:].lstrip("\n")).replace("finite_metrics(", "_checked_metrics(")
+    training.write_text(text.rstrip() + "\n\n\n" + helper.replace("def finite_metrics(", "def _checked_metrics("))
     second = _commit(repo, "rename and move a helper")
     assert _make(repo, "-q", *_targets(repo)).returncode != 0, "a code change makes the runs stale"
 
@@ -118,7 +119,7 @@ def test_a_pure_refactor_is_adopted_and_make_is_then_up_to_date(repo):
 
 def test_a_real_change_is_refused_and_nothing_changes(repo):
     repo, first = repo
-    agents = repo / "paperlib" / "agents.py"
+    agents = repo / "paperlib" / "rl" / "agents.py"
     text = agents.read_text()
     old = "loss = F.mse_loss(q1.float(), target) + F.mse_loss(q2.float(), target)"
     assert old in text
@@ -145,8 +146,9 @@ def test_a_real_change_is_refused_and_nothing_changes(repo):
 
 
 def test_checks_cover_the_pretraining_that_fine_tuning_checks_load():
-    from paperlib import adopt, runs
-    from paperlib.config import get_profile
+    from paperlib.commands import adopt
+    from paperlib.experiment.profiles import get_profile
+    from paperlib.pipeline import runs
 
     p = get_profile("tiny")
     tuned = [runs.FinetuneRun.of(t, m, 0, p) for t, m in (("walker_run", "same"), ("walker_walk", "ddpg"))]
@@ -160,7 +162,7 @@ def test_checks_cover_the_pretraining_that_fine_tuning_checks_load():
 
 
 def test_a_check_that_compared_nothing_refuses(tmp_path):
-    from paperlib import adopt
+    from paperlib.commands import adopt
 
     for side in ("old", "new"):
         (tmp_path / side).mkdir()
@@ -177,8 +179,9 @@ def test_a_check_that_compared_nothing_refuses(tmp_path):
 
 
 def test_a_run_made_anew_is_no_longer_shown_as_adopted(tmp_path):
-    from paperlib import experiments, paths, runs
-    from paperlib.config import get_profile
+    from paperlib.experiment.profiles import get_profile
+    from paperlib.pipeline import paths, runs
+    from paperlib.reporting import registry
 
     p = get_profile("tiny")
     run = runs.PretrainRun("walker", 0)
@@ -191,11 +194,11 @@ def test_a_run_made_anew_is_no_longer_shown_as_adopted(tmp_path):
     paths.made_with_file(folder).write_text(json.dumps(run.fingerprint(p)))
     runs.target(run, tmp_path, p).write_text("{}")  # finished by make
     (folder / "run.json").write_text("{}")
-    assert experiments.provenance_of([run], tmp_path, p)["adopted"].tolist() == [
+    assert registry.provenance_of([run], tmp_path, p)["adopted"].tolist() == [
         "made at aaaaaaaaaa, adopted at bbbbbbbbbb (ok)"
     ]
     paths.made_with_file(folder).write_text(json.dumps({"digest": "made by later code"}))  # a record it did not stamp
-    assert "adopted" not in experiments.provenance_of([run], tmp_path, p)
+    assert "adopted" not in registry.provenance_of([run], tmp_path, p)
     with runs._recording(run, p, tmp_path):  # a run made anew drops its adoption record as it starts
         assert not paths.adopted_file(folder).exists()
     assert json.loads(paths.made_with_file(folder).read_text()) == run.fingerprint(p)
@@ -214,8 +217,9 @@ def test_a_changed_notebook_or_lock_is_refused_before_any_check(repo):
 
 
 def test_a_run_made_again_or_being_made_while_the_checks_ran_is_left_as_it_is(tmp_path, monkeypatch):
-    from paperlib import adopt, launch, paths, runs
-    from paperlib.config import get_profile
+    from paperlib.commands import adopt
+    from paperlib.experiment.profiles import get_profile
+    from paperlib.pipeline import launch, paths, runs
 
     monkeypatch.setattr(launch, "PROBE_GRACE_S", 0.05)
     p = get_profile("tiny")

@@ -7,8 +7,8 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from paperlib.agents import ACTION_LIMIT, DDPGAgent, TwinQHeads, clipped_noise_action
-from paperlib.config import AgentConfig
+from paperlib.rl.agents import ACTION_LIMIT, DDPGAgent, TwinQHeads, clipped_noise_action
+from paperlib.rl.hyperparameters import AgentConfig
 
 # Skipped without CUDA, unless PAPERLIB_REQUIRE_CUDA=1 (benchmarks/gpu_check.sh), where they must run.
 needs_cuda = pytest.mark.skipif(

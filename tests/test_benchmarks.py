@@ -135,12 +135,12 @@ def test_recorded_matmuls_are_the_counted_linears_plus_the_block_diagonal_heads(
 
 def test_the_loop_without_the_simulator_is_refused_up_front(monkeypatch, tmp_path, capsys):
     """As on a GPU image without dm_control: the loop is refused before any timing, --no-loop named."""
-    import paperlib
+    import paperlib.experiment
 
-    monkeypatch.delattr(paperlib, "training", raising=False)
-    monkeypatch.setitem(sys.modules, "paperlib.training", None)
+    monkeypatch.delattr(paperlib.experiment, "training", raising=False)
+    monkeypatch.setitem(sys.modules, "paperlib.experiment.training", None)
     with pytest.raises(SystemExit):
         bench.main(["--quick", "--out", str(tmp_path / "b.json")])
     err = capsys.readouterr().err
-    assert "--no-loop" in err and "paperlib.training" in err
+    assert "--no-loop" in err and "paperlib.experiment.training" in err
     assert not (tmp_path / "b.json").exists()

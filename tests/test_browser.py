@@ -507,17 +507,17 @@ def test_report_page_shows_every_figure(browser, tmp_path):
     from fake_results import write_eval_tables
     from selenium.webdriver.common.by import By
 
-    from paperlib import experiments
-    from paperlib.config import get_profile
+    from paperlib.experiment.profiles import get_profile
+    from paperlib.reporting import registry
 
     # results of the figure-4.2 runs (made up: the page is what is tested), then the figures and the report
     build, p, rng = tmp_path / "build", get_profile("tiny"), np.random.default_rng(0)
-    fig_runs = experiments.get_figure_runs("figure-4.2", p)
+    fig_runs = registry.get_figure_runs("figure-4.2", p)
     write_eval_tables(fig_runs, build, p, rng)
     for r in fig_runs:
         f = r.eval_table(build, p)
         (f.parent / "run.json").write_text(json.dumps(dict(seed=r.seed, frames=r.budget, train_seconds=60.0)))
-    pngs = [f for f in experiments.make_figure("figure-4.2", p, build) if f.suffix == ".png"]  # table 3.1 unbuilt
+    pngs = [f for f in registry.make_figure("figure-4.2", p, build) if f.suffix == ".png"]  # table 3.1 unbuilt
     env = {k: v for k, v in os.environ.items() if not k.startswith("MAKE")}
     r = subprocess.run(
         [

@@ -2,7 +2,7 @@
 
 import pytest
 
-from paperlib.config import PROFILES, get_profile
+from paperlib.experiment.profiles import PROFILES, get_profile
 
 
 @pytest.mark.parametrize("name", list(PROFILES))
@@ -25,8 +25,8 @@ def test_medium_is_urlbs_fine_tuning_protocol_with_the_small_networks():
 
 
 def test_a_bf16_profile_is_refused_on_a_cpu_that_only_emulates_bf16(tmp_path):
-    from paperlib import hardware
-    from paperlib.config import get_profile
+    from paperlib.experiment.profiles import get_profile
+    from paperlib.rl import hardware
 
     paper, medium = get_profile("paper"), get_profile("medium")
     with pytest.raises(RuntimeError, match="profile 'paper' computes in bf16, which this CPU only emulates"):
@@ -40,8 +40,9 @@ def test_a_bf16_profile_is_refused_on_a_cpu_that_only_emulates_bf16(tmp_path):
 
 
 def test_a_run_in_bf16_on_such_a_cpu_is_refused_before_it_trains(tmp_path, monkeypatch):
-    from paperlib import hardware, paths, runs
-    from paperlib.config import get_profile
+    from paperlib.experiment.profiles import get_profile
+    from paperlib.pipeline import paths, runs
+    from paperlib.rl import hardware
 
     monkeypatch.setattr(hardware, "cpu_flags", lambda: {"avx2"})
     monkeypatch.setattr(hardware, "gpu_available", lambda: False)

@@ -6,12 +6,15 @@ import numpy as np
 import pytest
 import torch
 
-from paperlib import contrastive as C
-from paperlib import contrastive_agent as CA
-from paperlib import envs, networks, rollouts, training
-from paperlib import zero_shot as ZS
-from paperlib.config import ContrastiveConfig, get_profile
-from paperlib.replay import ReplayBuffer
+from paperlib.experiment.pretraining import ContrastivePretraining
+from paperlib.experiment.profiles import get_profile
+from paperlib.pipeline import runs
+from paperlib.rl import envs, networks, rollouts
+from paperlib.rl.contrastive import agent as CA
+from paperlib.rl.contrastive import objectives as C
+from paperlib.rl.contrastive import zero_shot as ZS
+from paperlib.rl.hyperparameters import ContrastiveConfig
+from paperlib.rl.replay import ReplayBuffer
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -304,14 +307,14 @@ def test_recomputed_rewards_of_rho_equal_the_env_rewards():
 
 
 def pretrain_contrastive(domain, objective, seed, profile, out_dir, progress):
-    return training.pretrain(domain, seed, profile, out_dir, progress, algorithm=CA.ContrastivePretraining(objective))
+    return runs.pretrain(domain, seed, profile, out_dir, progress, algorithm=ContrastivePretraining(objective))
 
 
 @pytest.fixture(scope="module")
 def tiny_contrastive(tmp_path_factory):
     root = tmp_path_factory.mktemp("contrastive")
     for objective in C.OBJECTIVES:
-        pretrain_contrastive("walker", objective, 0, "tiny", root / objective, progress=False)
+        pretrain_contrastive("walker", objective, 0, get_profile("tiny"), root / objective, progress=False)
     return root
 
 
@@ -393,7 +396,6 @@ def test_bf16_updates_are_finite(objective):
 
 
 def test_a_contrastive_run_of_an_unknown_objective_or_domain_is_refused_as_it_is_named():
-    from paperlib import runs
 
     with pytest.raises(ValueError, match="unknown objective 'infonce'; valid objectives: nce, fb"):
         runs.ContrastiveRun("walker", "infonce", 0)

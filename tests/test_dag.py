@@ -10,10 +10,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from paperlib import experiments, report
-from paperlib.config import get_profile, scale
-from paperlib.experiments import FIGURE_4_3_METHODS
-from paperlib.methods import METHODS
+from paperlib.experiment.methods import METHODS
+from paperlib.experiment.profiles import get_profile, scale
+from paperlib.reporting import registry, report
+from paperlib.reporting.registry import FIGURE_4_3_METHODS
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.dag
@@ -141,7 +141,7 @@ def test_report_page_from_the_finished_runs(tiny_dag):
     page = (tiny_dag / "report" / "index.html").read_text()
     # the page's title, and first, before any figure, the scale and each verdict's words counted
     assert "<title>Reproduction of 'State Representation for Efficient Task Adaptation in Reinforcement" in page
-    top, n = page.split('<h2 id="figure-4.2">')[0], len(experiments.all_runs(get_profile("tiny")))
+    top, n = page.split('<h2 id="figure-4.2">')[0], len(registry.all_runs(get_profile("tiny")))
     assert "What holds and what does not" in top and scale(get_profile("tiny")) in top
     assert f"{n} of {n} runs done" in top and 'href="#table-A.1"' in top
     table_3_1 = page.split('<h2 id="table-3.1">')[1].split("<h2")[0]
@@ -149,32 +149,32 @@ def test_report_page_from_the_finished_runs(tiny_dag):
     assert page.count("<details") == 1 and '<details class="paperlib-provenance">' in page  # closed until opened
     assert "9 of 9 runs identical" in page and "<h3" in page.split("re-made eval curves")[0][-300:]
     pngs = list((tiny_dag / "figures").glob("*.png"))
-    drawn = sum(".png" in f.outputs for f in experiments.FIGURES.values())
+    drawn = sum(".png" in f.outputs for f in registry.FIGURES.values())
     assert page.count('src="data:image/png;base64,') == len(pngs) == drawn == 5  # embedded: readable without a server
     assert all(
-        f'alt="{f.id} at tiny: ' in page for f in experiments.FIGURES.values() if ".png" in f.outputs and not f.part_of
+        f'alt="{f.id} at tiny: ' in page for f in registry.FIGURES.values() if ".png" in f.outputs and not f.part_of
     )
     head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout[:10]
     assert page.count("<tr>") >= 1 + 49 and head in page  # a provenance row per run, naming the commit
     assert "Not built for this profile" not in page and "same 537 ± 22" in page
     # Table A.1's task parts: not drawn by make all, not shown beside the whole table
-    parts = [f for f, fig in experiments.FIGURES.items() if fig.part_of]
+    parts = [f for f, fig in registry.FIGURES.items() if fig.part_of]
     assert (
         len(parts) == 12
         and not any(p in page for p in parts)
         and not list((tiny_dag / "figures").glob("table-A.1-*.ipynb"))
     )
-    with_runs = [f for f in experiments.FIGURES.values() if f.runs(get_profile("tiny")) and f.id not in parts]
+    with_runs = [f for f in registry.FIGURES.values() if f.runs(get_profile("tiny")) and f.id not in parts]
     assert page.count("runs done were made on:</em>") == len(with_runs) and "replicates, not copies" not in page
     assert page.count("<td>optimality gap</td>") == 4 * len(
-        experiments.TWELVE_TASK_METHODS
+        registry.TWELVE_TASK_METHODS
     )  # figure 4.4's aggregates as a table: all tasks, each domain
     assert {p: p.stat().st_mtime for p in tiny_dag.rglob("eval.csv")} == before, "the report trains nothing"
 
 
 def test_the_report_names_the_machines_of_a_figures_runs_and_says_when_they_differ():
     p = get_profile("tiny")
-    names = [r.name for r in experiments.all_runs(p, ["figure-4.3"])]
+    names = [r.name for r in registry.all_runs(p, ["figure-4.3"])]
     prov = pd.DataFrame(dict(run=names, state="done", machine="AMD EPYC, AVX2, 1 thread"))
     assert report.machines("figure-4.3", prov, p) == (
         f"*Its {len(names)} runs done were made on:* AMD EPYC, AVX2, 1 thread ({len(names)})."

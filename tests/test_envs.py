@@ -1,11 +1,11 @@
-"""Tests for paperlib.envs: the 12 URLB tasks, their wrappers and recomputable rewards."""
+"""Tests for paperlib.rl.envs: the 12 URLB tasks, their wrappers and recomputable rewards."""
 
 import dm_env
 import mujoco
 import numpy as np
 import pytest
 
-from paperlib import envs
+from paperlib.rl import envs
 
 OBS_DIM = {"walker": 24, "quadruped": 78, "jaco": 55}
 ACT_DIM = {"walker": 6, "quadruped": 12, "jaco": 9}

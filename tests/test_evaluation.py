@@ -11,16 +11,16 @@ import pandas as pd
 import pytest
 from fake_results import write_eval_tables
 
-from paperlib import evaluation, experiments, plots, report
-from paperlib.config import get_profile
-from paperlib.envs import TASKS
+from paperlib.experiment.profiles import get_profile
+from paperlib.reporting import evaluation, plots, registry, report
+from paperlib.rl.envs import TASKS
 
 
 def fake_finals(value_of):
     rows = [
         dict(task=t, method=m, seed=s, frame=1000, episode_return=value_of(t, m, s))
         for t in TASKS
-        for m in experiments.TWELVE_TASK_METHODS
+        for m in registry.TWELVE_TASK_METHODS
         for s in (0, 1)
     ]
     return pd.DataFrame(rows)
@@ -41,7 +41,7 @@ def test_normalisation_divides_by_the_expert():
 def test_table_a1_rows_carry_the_paper_values_of_the_data_file():
     paper = evaluation.paper_table()
     finals = fake_finals(lambda t, m, s: {"same": 500.0, "urlb_diayn": 400.0, "ddpg": 100.0}[m] + 10 * s)
-    t = evaluation.table_a1(finals, experiments.TWELVE_TASK_METHODS, paper)
+    t = evaluation.table_a1(finals, registry.TWELVE_TASK_METHODS, paper)
     assert len(t) == 12 and set(t["task"]) == set(TASKS)
     for _, row in t.iterrows():
         p = paper[paper["task"] == row["task"]].iloc[0]
@@ -62,7 +62,7 @@ def test_a_higher_mean_within_the_noise_is_not_counted_as_a_clear_win():
     finals = fake_finals(
         lambda t, m, s: {"same": 100.0 if t.startswith("walker") else 190.0, "urlb_diayn": 90.0}.get(m, 0.0) + 40 * s
     )
-    w = evaluation.wins(evaluation.table_a1(finals, experiments.TWELVE_TASK_METHODS, paper), paper)
+    w = evaluation.wins(evaluation.table_a1(finals, registry.TWELVE_TASK_METHODS, paper), paper)
     assert (w["ours"], w["ours_clear"]) == (12, 8)
     assert "above urlb_diayn's on 12 of 12 tasks in this run, by more than 2 combined standard errors on 8;" in (
         evaluation.verdict(w)
@@ -99,8 +99,8 @@ def test_rliable_aggregates_and_profile():
 def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path, monkeypatch):
     profile = get_profile("tiny")
     rng = np.random.default_rng(0)
-    write_eval_tables(experiments.get_figure_runs("table-A.1", profile), tmp_path, profile, rng)
-    table = experiments.make_figure("table-A.1", profile, tmp_path)
+    write_eval_tables(registry.get_figure_runs("table-A.1", profile), tmp_path, profile, rng)
+    table = registry.make_figure("table-A.1", profile, tmp_path)
     md = next(p for p in table if p.suffix == ".md").read_text()
     scale = "pretraining 1k · fine-tuning 1k · width 32 · batch 32 · 1 seed (thesis: 2M · 100k · 1024 · 1024 · 3)"
     assert scale in md and "above urlb_diayn's on" in md and md.count("\n|") == 2 + 12  # header, rule, 12 rows
@@ -113,10 +113,10 @@ def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path, monkeypatch):
     assert "paper_same_mean" not in md  # the numbers are in the full CSV, the table shows mean±s.e.
     # one task's part: its runs are the 12-task table's on that task, its row that table's row
     task = "jaco_reach_top_left"
-    assert experiments.get_figure_runs(f"table-A.1-{task}", profile) == [
-        r for r in experiments.get_figure_runs("table-A.1", profile) if r.task == task
+    assert registry.get_figure_runs(f"table-A.1-{task}", profile) == [
+        r for r in registry.get_figure_runs("table-A.1", profile) if r.task == task
     ]
-    part = experiments.make_figure(f"table-A.1-{task}", profile, tmp_path)
+    part = registry.make_figure(f"table-A.1-{task}", profile, tmp_path)
     part_full = pd.read_csv(next(p for p in part if p.name.endswith("_full.csv"))).set_index("task")
     pd.testing.assert_frame_equal(part_full, full.loc[[task]])
     part_md = next(p for p in part if p.suffix == ".md" and "verdict" not in p.name).read_text()
@@ -125,11 +125,11 @@ def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path, monkeypatch):
     assert f"- {task}, same mean:" in claims and "Over 1 task:" in claims and "One task cannot settle" in claims
     assert "4 tasks of 4" not in claims and "on all 1" not in claims, claims
     assert "walker" not in claims and "all tasks" not in claims and "jaco, " not in claims, claims
-    fig = experiments.make_figure("figure-4.4", profile, tmp_path)
+    fig = registry.make_figure("figure-4.4", profile, tmp_path)
     png = next(p for p in fig if p.suffix == ".png")
     assert png.stat().st_size > 20_000
     # a long caption (an assembled one's) is wrapped: the image keeps the figure's width, 15 inches at 150 dpi
-    data = experiments.figure_inputs("figure-4.4", profile, tmp_path)
+    data = registry.figure_inputs("figure-4.4", profile, tmp_path)
     (tmp_path / "long").mkdir()
     long = plots.figure_4_4(
         dataclasses.replace(data, description=data.description + "; a note" * 80), tmp_path / "long"
@@ -154,17 +154,17 @@ def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path, monkeypatch):
     drawn = {f.parent for fig, files in figures if fig.id == "table-3.1" for f in files}
     assert drawn == {tmp_path / profile.name / "report" / "table-3.1"}, drawn
     assert "table-A.1" in shown and not any(f.startswith("table-A.1-") for f in shown), shown
-    for f in experiments.get_figure("table-A.1").files(tmp_path, profile):
+    for f in registry.get_figure("table-A.1").files(tmp_path, profile):
         f.unlink()
     shown = [fig.id for fig, _ in report.shown(profile, tmp_path)]
     assert f"table-A.1-{task}" in shown and sum(f.startswith("table-A.1-") for f in shown) == 1, shown
 
     # a run still going: its eval table stops short of its frames, and no figure passes it for finished
-    run = experiments.get_figure_runs("table-A.1", profile)[5]
+    run = registry.get_figure_runs("table-A.1", profile)[5]
     table = pd.read_csv(run.eval_table(tmp_path, profile))
     table[table["frame"] == 0].to_csv(run.eval_table(tmp_path, profile), index=False)
     with pytest.raises(ValueError, match=rf"unfinished runs: {re.escape(run.name)} at frame 0; .*make status"):
-        experiments.make_figure("figure-4.4", profile, tmp_path)
+        registry.make_figure("figure-4.4", profile, tmp_path)
 
 
 def test_a_figure_drawn_again_is_the_same_file_byte_for_byte(tmp_path):
@@ -181,7 +181,7 @@ def test_a_figure_drawn_again_is_the_same_file_byte_for_byte(tmp_path):
 
 
 def test_one_seed_has_no_standard_error_and_weighs_no_claim():
-    from paperlib import plots
+    from paperlib.reporting import plots
 
     # one seed against two: an s.e. of the two-seed side alone would make +95 look like +19 s.e.
     assert np.isnan(evaluation.combined_z(500.0, float("nan"), 405.0, 5.0))
@@ -202,7 +202,7 @@ def test_one_seed_has_no_standard_error_and_weighs_no_claim():
 
 
 def test_figure_4_2_verdict_weighs_each_claim_of_the_thesis():
-    from paperlib import plots
+    from paperlib.reporting import plots
 
     returns = {"same": (500, 510), "simple": (300, 700), "urlb_diayn": (200, 210), "ddpg": (250, 262)}
     curves = pd.DataFrame(
@@ -300,9 +300,9 @@ def test_twelve_task_verdict_weighs_each_claim_of_the_thesis(reversed_tasks, lev
         return expert[t] * (share + {"same": 0.01, "urlb_diayn": 0.02, "ddpg": 0.0}[m] * s)  # pairs unalike
 
     finals = fake_finals(value)
-    table = evaluation.table_a1(finals, list(experiments.TWELVE_TASK_METHODS), paper)
+    table = evaluation.table_a1(finals, list(registry.TWELVE_TASK_METHODS), paper)
     norm = evaluation.normalised_finals(finals, paper)
-    agg = evaluation.aggregates_by_domain(norm, list(experiments.TWELVE_TASK_METHODS), 200)
+    agg = evaluation.aggregates_by_domain(norm, list(registry.TWELVE_TASK_METHODS), 200)
     text = evaluation.verdict_12_tasks(table, norm, agg, paper, "scale")
     for w in words:
         assert w in text, (w, text)
@@ -353,7 +353,7 @@ def test_chance_gaps_of_few_seeds_and_the_sign_flip_test():
 
 
 def test_pretraining_length_verdict_labels_each_comparison_and_counts_what_chance_would_label():
-    from paperlib import plots
+    from paperlib.reporting import plots
 
     def runs(method, snap, values):
         return [

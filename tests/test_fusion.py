@@ -4,10 +4,14 @@ import numpy as np
 import pytest
 import torch
 
-from paperlib import fusion, training
-from paperlib.agents import DDPGAgent
-from paperlib.config import AgentConfig, get_profile
-from paperlib.methods import METHODS, get_method
+from paperlib.experiment import finetuning, training
+from paperlib.experiment.methods import METHODS, get_method
+from paperlib.experiment.pretraining import DIAYN
+from paperlib.experiment.profiles import get_profile
+from paperlib.experiment.snapshots import load_snapshot
+from paperlib.rl import fusion
+from paperlib.rl.agents import DDPGAgent
+from paperlib.rl.hyperparameters import AgentConfig
 
 OBS, ACT, K = 6, 2, 16
 
@@ -71,9 +75,9 @@ def test_sequential_methods_pass_the_sampled_skill_through():
 
 
 def test_diayn_controller_starts_as_the_discriminator(walker_snapshot):
-    snap = training.load_snapshot(walker_snapshot, "walker_run", get_profile("tiny"))
-    agent = training.finetune_agent("walker_run", "diayn_ctrl", snap, "tiny")
-    disc = training.DDPGAgent(24, 6, get_profile("tiny").agent, 16, diayn=True).discriminator
+    snap = load_snapshot(walker_snapshot, "walker_run", get_profile("tiny"), DIAYN())
+    agent = finetuning.finetune_agent("walker_run", get_method("diayn_ctrl"), snap, get_profile("tiny"))
+    disc = DDPGAgent(24, 6, get_profile("tiny").agent, 16, diayn=True).discriminator
     disc.load_state_dict(snap["discriminator"])
     obs = torch.randn(10, 24)
     with torch.no_grad():
@@ -81,8 +85,11 @@ def test_diayn_controller_starts_as_the_discriminator(walker_snapshot):
 
 
 def test_pretrained_methods_start_from_the_same_weights(walker_snapshot):
-    snap = training.load_snapshot(walker_snapshot, "walker_run", get_profile("tiny"))
-    agents = {m: training.finetune_agent("walker_run", m, snap, "tiny") for m in ("same", "urlb_diayn")}
+    snap = load_snapshot(walker_snapshot, "walker_run", get_profile("tiny"), DIAYN())
+    agents = {
+        m: finetuning.finetune_agent("walker_run", get_method(m), snap, get_profile("tiny"))
+        for m in ("same", "urlb_diayn")
+    }
     for m, agent in agents.items():
         for k, v in agent.actor.state_dict().items():
             assert torch.equal(v, snap["actor"][k]), (m, k)
@@ -100,10 +107,10 @@ def test_orig_diayn_picks_the_skill_with_the_best_return(monkeypatch):
     returns = np.arange(16.0)
     returns[11] = 99.0  # skill 11 is best
     monkeypatch.setattr(
-        training, "evaluate", lambda env, agent, schedule, episodes: np.array([returns[schedule.fixed.argmax()]])
+        finetuning, "evaluate", lambda env, agent, schedule, episodes: np.array([returns[schedule.fixed.argmax()]])
     )
     run = training.Run("finetune", "walker_run", "orig_diayn", 0, get_profile("tiny"), 100, None)
-    assert training.select_best_skill(None, FakeEnv(), 16, 2, run) == 11
+    assert finetuning.select_best_skill(None, FakeEnv(), 16, 2, run) == 11
     sel = run.info["skill_selection"]
     assert sel["best"] == 11 and sel["returns"][11] == 99.0 and sel["uncounted_frames"] == 16 * 2 * 10
 

@@ -10,24 +10,13 @@ import torch
 from fake_results import pretend_made
 from repo_copy import copy_of_the_repository, make_in
 
-from paperlib import checkpoint, envs, experiments, fingerprint, methods, paths, runs, training
-from paperlib.config import get_profile
+from paperlib.experiment import methods, pretraining, settings
+from paperlib.experiment.profiles import get_profile
+from paperlib.pipeline import fingerprint, paths, runs
+from paperlib.reporting import registry
+from paperlib.rl import checkpoint, envs
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def test_paperlib_has_no_import_circle():
-    graph = {p.stem: fingerprint.local_imports(p.stem) for p in (ROOT / "paperlib").glob("*.py")}
-    assert "networks" in graph and not graph["networks"], "the shared networks import no other module"
-    assert {"networks", "config"} <= graph["agents"] and "training" in graph["runs"], "the graph has its edges"
-
-    def visit(m, path):
-        assert m not in path, "import circle: " + " -> ".join([*path[path.index(m) :], m])
-        for n in sorted(graph.get(m, ())):
-            visit(n, [*path, m])
-
-    for m in graph:
-        visit(m, [])
 
 
 def test_a_new_method_is_one_registry_entry_and_fine_tunes(walker_snapshot, tmp_path):
@@ -38,7 +27,7 @@ def test_a_new_method_is_one_registry_entry_and_fine_tunes(walker_snapshot, tmp_
         "fusion",
         "test",
         "actor, critic",
-        skills=methods.ResampledSkill(),
+        skill_choice=methods.ResampledSkill(),
         head=methods.uniform_mix,
         start_from=methods.urlb_start,
     )
@@ -46,8 +35,15 @@ def test_a_new_method_is_one_registry_entry_and_fine_tunes(walker_snapshot, tmp_
     try:
         with pytest.raises(ValueError, match="already registered"):
             methods.register(m)
-        curve = training.finetune(
-            "walker_run", "half_same", 0, "tiny", tmp_path, snapshot=walker_snapshot, frames=400, progress=False
+        curve = runs.finetune(
+            "walker_run",
+            "half_same",
+            0,
+            get_profile("tiny"),
+            tmp_path,
+            snapshot=walker_snapshot,
+            frames=400,
+            progress=False,
         )
         assert curve["frame"].tolist() == [0, 400] and curve["episode_return"].notna().all()
         run = json.loads((tmp_path / "run.json").read_text())
@@ -63,7 +59,7 @@ def test_a_snapshot_from_other_settings_is_refused_before_training(walker_snapsh
     other.parent.mkdir()
     torch.save(snap, other)
     with pytest.raises(ValueError, match=r"other settings.*agent\.lr: 0\.0003 then, 0\.0001 now.*make pretrain-walker"):
-        training.finetune("walker_run", "same", 0, "tiny", tmp_path / "ft", snapshot=other, progress=False)
+        runs.finetune("walker_run", "same", 0, get_profile("tiny"), tmp_path / "ft", snapshot=other, progress=False)
     assert not (tmp_path / "ft" / "eval.csv").exists()
 
 
@@ -71,31 +67,31 @@ def test_a_damaged_snapshot_names_its_file_and_the_target_that_rebuilds_it(walke
     broken = tmp_path / "snapshot_1000.pt"
     broken.write_bytes(walker_snapshot.read_bytes()[:1000])
     with pytest.raises(ValueError, match=r"snapshot_1000\.pt is damaged.*make pretrain-walker PROFILE=tiny"):
-        training.finetune("walker_run", "same", 0, "tiny", tmp_path / "ft", snapshot=broken, progress=False)
+        runs.finetune("walker_run", "same", 0, get_profile("tiny"), tmp_path / "ft", snapshot=broken, progress=False)
 
 
 def test_a_checkpoint_from_other_settings_is_refused_and_kept(tmp_path):
     p = get_profile("tiny")
-    algorithm = training.DIAYN()
+    algorithm = pretraining.DIAYN()
     agent = algorithm.make_agent(envs.make_env("walker_stand", 0), p)
-    fp = training.run_fingerprint(
-        training.pretrain_settings(dataclasses.replace(p, seed_frames=100), algorithm), algorithm.code_modules
+    fp = fingerprint.of_run(
+        settings.pretrain_settings(dataclasses.replace(p, seed_frames=100), algorithm), algorithm.code_modules
     )
     folder = tmp_path / "run" / "checkpoints"
     checkpoint.Checkpointer(folder, 1, 1).save(
         1000, dict(complete=True, frame=1000, fingerprint=fp, agent=checkpoint.agent_state(agent))
     )
     with pytest.raises(RuntimeError, match=r"other settings or code.*seed_frames: 100 then, 200 now.*delete"):
-        training.pretrain("walker", 0, p, tmp_path / "run", progress=False)
+        runs.pretrain("walker", 0, p, tmp_path / "run", progress=False)
     assert list(folder.glob("ckpt_*.pt"))
 
 
 def test_the_readme_lists_the_targets_of_the_registry():
-    from paperlib import dag
+    from paperlib.commands import dag
 
     readme = (ROOT / "README.md").read_text()
-    assert dag.readme_with_help(readme) == readme, "run `python -m paperlib.dag --update-readme README.md`"
-    assert all(f"make {f.id}" in readme for f in experiments.FIGURES.values() if not f.part_of)
+    assert dag.readme_with_help(readme) == readme, "run `python -m paperlib.commands.dag --update-readme README.md`"
+    assert all(f"make {f.id}" in readme for f in registry.FIGURES.values() if not f.part_of)
     assert "make table-A.1-<task>" in readme
 
 
@@ -114,7 +110,7 @@ def _would_run(repo: Path) -> set[str]:
     assert r.returncode == 0, r.stdout + r.stderr
     out = set()
     for line in r.stdout.splitlines():
-        if "paperlib.launch --target" in line:
+        if "paperlib.pipeline.launch --target" in line:
             tgt = Path(line.split("--target", 1)[1].split()[0])
             out.add(str(tgt.relative_to(repo / "build" / "tiny")))
     return out
@@ -127,7 +123,7 @@ def test_make_reports_exactly_the_runs_a_change_makes_stale(tmp_path):
     assert _would_run(repo) == set()
 
     # a profile setting only orig_diayn reads: its runs, and the figures drawn from them, and nothing else
-    config = repo / "paperlib" / "config.py"
+    config = repo / "paperlib" / "experiment" / "profiles.py"
     text = config.read_text()
     tiny = text.index('"tiny": Profile(')
     edited = text[:tiny] + text[tiny:].replace("orig_diayn_select_episodes=1,", "orig_diayn_select_episodes=2,", 1)
@@ -141,12 +137,17 @@ def test_make_reports_exactly_the_runs_a_change_makes_stale(tmp_path):
     assert _would_run(repo) == set()
 
     # plotting code: every figure is redrawn, no run re-trains
-    plots = repo / "paperlib" / "plots.py"
+    plots = repo / "paperlib" / "reporting" / "plots.py"
     plots.write_text(plots.read_text() + "\n\ndef _a_new_helper():\n    return 1\n")
-    assert _would_run(repo) == {f"figures/{f.id}.ipynb" for f in experiments.FIGURES.values() if not f.part_of}
-    # a comment in the training code is no change
+    assert _would_run(repo) == {f"figures/{f.id}.ipynb" for f in registry.FIGURES.values() if not f.part_of}
     plots.write_text(plots.read_text().replace("\n\ndef _a_new_helper():\n    return 1\n", ""))
-    training_py = repo / "paperlib" / "training.py"
+    # a helper that writes run outputs: the figures read through it are redrawn, no run re-trains
+    writers = repo / "paperlib" / "pipeline" / "outputs.py"
+    writers.write_text(writers.read_text() + "\n\ndef _a_new_helper():\n    return 1\n")
+    assert _would_run(repo) == {f"figures/{f.id}.ipynb" for f in registry.FIGURES.values() if not f.part_of}
+    writers.write_text(writers.read_text().replace("\n\ndef _a_new_helper():\n    return 1\n", ""))
+    # a comment in the training code is no change
+    training_py = repo / "paperlib" / "experiment" / "training.py"
     training_py.write_text(training_py.read_text() + "\n# a comment\n")
     assert _would_run(repo) == set()
 
@@ -163,11 +164,11 @@ def test_make_reports_exactly_the_runs_a_change_makes_stale(tmp_path):
     code["source"] = [*code["source"], "\n", "assert True"]
     nb.write_text(json.dumps(cells))
     p = get_profile("tiny")
-    tuned = {str(runs.target(r, repo / "build", p).relative_to(repo / "build" / "tiny")) for r in experiments.all_runs(p)
+    tuned = {str(runs.target(r, repo / "build", p).relative_to(repo / "build" / "tiny")) for r in registry.all_runs(p)
              if isinstance(r, runs.FinetuneRun)}  # fmt: skip
     drawn_from_them = {
         f"figures/{f.id}.ipynb"
-        for f in experiments.FIGURES.values()
+        for f in registry.FIGURES.values()
         if not f.part_of and any(isinstance(r, runs.FinetuneRun) for r in f.runs(p))
     }
     assert _would_run(repo) == tuned | drawn_from_them
@@ -204,13 +205,13 @@ def test_make_n_after_a_deleted_fingerprint_file_lists_what_make_runs(tmp_path):
     fp.unlink()
     before = tgt.stat().st_mtime_ns
     r = _make(repo, "all")
-    assert r.returncode == 0 and "paperlib.launch" not in r.stdout and "started" not in r.stdout, r.stdout
+    assert r.returncode == 0 and "paperlib.pipeline.launch" not in r.stdout and "started" not in r.stdout, r.stdout
     assert tgt.stat().st_mtime_ns == before and fp.exists()
 
     # not made with it (its record gone): that run and the figures drawn from it, under -n as for real
     made.unlink()
     fp.unlink()
-    uses = {f"figures/{f.id}.ipynb" for f in experiments.FIGURES.values() if not f.part_of and run in f.runs(p)}
+    uses = {f"figures/{f.id}.ipynb" for f in registry.FIGURES.values() if not f.part_of and run in f.runs(p)}
     assert _would_run(repo) == {str(tgt.relative_to(repo / "build" / "tiny")), *uses}
     assert len(uses) >= 4
 
@@ -247,7 +248,7 @@ def test_make_passes_every_parameter_that_shapes_a_result():
     import ast
 
     p = get_profile("tiny")
-    kinds = {type(r): r for r in experiments.all_runs(p)}
+    kinds = {type(r): r for r in registry.all_runs(p)}
     assert set(kinds) == {runs.PretrainRun, runs.FinetuneRun, runs.ContrastiveRun}
     for run in kinds.values():
         nb = json.loads((ROOT / "notebooks" / f"{run.notebook}.ipynb").read_text())

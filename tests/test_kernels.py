@@ -15,8 +15,8 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from paperlib import launch, runs
-from paperlib.config import get_profile
+from paperlib.experiment.profiles import get_profile
+from paperlib.pipeline import launch, runs
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.dag

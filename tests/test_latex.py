@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from fake_results import write_eval_tables
 
-from paperlib import experiments, plots
-from paperlib.config import get_profile
+from paperlib.experiment.profiles import get_profile
+from paperlib.reporting import plots, registry
 
 PDFLATEX = shutil.which("pdflatex")
 pytestmark = pytest.mark.skipif(
@@ -40,9 +40,9 @@ def compiles(tex, folder):
 
 def test_table_a1_and_table_3_1_compile(tmp_path):
     p = get_profile("tiny")
-    write_eval_tables(experiments.get_figure_runs("table-A.1", p), tmp_path, p, np.random.default_rng(0))
-    tables = [f for f in experiments.make_figure("table-A.1", p, tmp_path) if f.suffix == ".tex"]
-    tables += [f for f in experiments.make_figure("table-3.1", p, tmp_path) if f.suffix == ".tex"]
+    write_eval_tables(registry.get_figure_runs("table-A.1", p), tmp_path, p, np.random.default_rng(0))
+    tables = [f for f in registry.make_figure("table-A.1", p, tmp_path) if f.suffix == ".tex"]
+    tables += [f for f in registry.make_figure("table-3.1", p, tmp_path) if f.suffix == ".tex"]
     assert len(tables) == 2
     for tex in tables:
         ok, log = compiles(tex, tex.parent)

@@ -10,8 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from paperlib import experiments, launch, paths, runs, status, store
-from paperlib.config import get_profile
+from paperlib.commands import status
+from paperlib.experiment.profiles import get_profile
+from paperlib.pipeline import launch, paths, runs, store
+from paperlib.reporting import registry
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -31,7 +33,7 @@ def _make(*args, **kw):
 
 def test_status_tells_done_running_interrupted_and_missing(tmp_path):
     p = get_profile("tiny")
-    done, running, interrupted = [r for r in experiments.all_runs(p) if isinstance(r, runs.FinetuneRun)][:3]
+    done, running, interrupted = [r for r in registry.all_runs(p) if isinstance(r, runs.FinetuneRun)][:3]
     # done: the executed notebook, its run.json and what made it
     f = done.folder(tmp_path, p)
     f.mkdir(parents=True)
@@ -74,7 +76,7 @@ def test_status_tells_done_running_interrupted_and_missing(tmp_path):
         "estimate, 200 fps: none of their kind measured)."
     )
     # done, but on a pretraining that is missing, then on one made again since: stale, and why
-    tuned = next(r for r in experiments.all_runs(p) if isinstance(r, runs.FinetuneRun) and r.needs())
+    tuned = next(r for r in registry.all_runs(p) if isinstance(r, runs.FinetuneRun) and r.needs())
     (pre,) = tuned.needs()
     for r in (pre, tuned):  # each recorded as made with the current code, the fine-tuning second
         r.folder(tmp_path, p).mkdir(parents=True, exist_ok=True)
@@ -93,7 +95,7 @@ def test_status_tells_done_running_interrupted_and_missing(tmp_path):
     assert {r["run"]: r for r in status.status(p, str(tmp_path))[0]}[done.name]["state"] == "stale"
     # the runs of some figures only: figure 4.2's fine-tuning runs and the pretraining they need
     rows, summary = status.status(p, str(tmp_path), figure_ids=["figure-4.2"])
-    fig = experiments.get_figure_runs("figure-4.2", p)
+    fig = registry.get_figure_runs("figure-4.2", p)
     assert {r["run"] for r in rows} == {r.name for r in fig} | {n.name for r in fig for n in r.needs()}
     assert summary.startswith(f"tiny (figure-4.2): {len(rows)} runs:")
     with pytest.raises(ValueError, match="unknown figure 'figure-9'; valid figures: figure-4.2"):
@@ -102,7 +104,7 @@ def test_status_tells_done_running_interrupted_and_missing(tmp_path):
 
 def test_status_shows_the_final_returns_of_the_fine_tunings_done_and_only_those(tmp_path, capsys):
     p = get_profile("tiny")
-    by_name = {r.name: r for r in experiments.all_runs(p)}
+    by_name = {r.name: r for r in registry.all_runs(p)}
 
     def made(run, returns=None, seconds=0):
         f = run.folder(tmp_path, p)
@@ -149,7 +151,7 @@ def test_status_shows_the_final_returns_of_the_fine_tunings_done_and_only_those(
 
 def test_status_counts_each_figures_runs_done_and_says_which_can_be_drawn(tmp_path, capsys):
     p = get_profile("tiny")
-    drawable = experiments.all_runs(p, ["figure-4.3"])
+    drawable = registry.all_runs(p, ["figure-4.3"])
     for run in drawable:  # every run figure 4.3 needs, done with the current code (pretrainings first)
         run.folder(tmp_path, p).mkdir(parents=True, exist_ok=True)
         paths.made_with_file(run.folder(tmp_path, p)).write_text(json.dumps(run.fingerprint(p)))
@@ -160,7 +162,7 @@ def test_status_counts_each_figures_runs_done_and_says_which_can_be_drawn(tmp_pa
         figure="figure-4.3", done=len(drawable), committed=0, runs=len(drawable), left_s=0.0
     )
     # figure 4.2 shares some of those runs (walker's pretraining, ddpg, same) and needs more
-    of_4_2 = {r.name for r in experiments.all_runs(p, ["figure-4.2"])}
+    of_4_2 = {r.name for r in registry.all_runs(p, ["figure-4.2"])}
     shared = of_4_2 & {r.name for r in drawable}
     assert 0 < figures["figure-4.2"]["done"] == len(shared) < figures["figure-4.2"]["runs"] == len(of_4_2)
     to_go = [r for r in rows if r["run"] in of_4_2]
@@ -178,7 +180,7 @@ def test_status_counts_each_figures_runs_done_and_says_which_can_be_drawn(tmp_pa
 
 def test_status_says_why_a_run_is_stale_and_the_way_on(tmp_path):
     p = get_profile("tiny")
-    run = next(r for r in experiments.all_runs(p) if isinstance(r, runs.FinetuneRun))
+    run = next(r for r in registry.all_runs(p) if isinstance(r, runs.FinetuneRun))
     now = run.fingerprint(p)
     other_lr = json.loads(json.dumps(now))
     other_lr["settings"]["agent"]["lr"] = 3e-4
@@ -249,7 +251,7 @@ def test_status_of_some_figures_sizes_their_time_by_the_runs_done_outside_them(t
     """`make status FIGURES=<jaco's parts>` in a build where only walker has run: jaco's time is guessed from
     walker's fine-tunings there, as the whole build's status would, not from the profile's estimate."""
     p = get_profile("tiny")
-    walker = next(r for r in experiments.all_runs(p, ["figure-4.2"]) if isinstance(r, runs.FinetuneRun))
+    walker = next(r for r in registry.all_runs(p, ["figure-4.2"]) if isinstance(r, runs.FinetuneRun))
     walker.folder(tmp_path, p).mkdir(parents=True)
     (walker.folder(tmp_path, p) / "run.json").write_text(json.dumps(dict(frames_per_second=50.0, train_seconds=9.0)))
     runs.target(walker, tmp_path, p).write_text("{}")
@@ -271,7 +273,7 @@ def test_a_running_runs_speed_is_read_from_its_progress_bar_since_its_last_start
     """A fresh build's first hour has no run done: the time left is sized by the runs in progress, each at the
     speed of its progress bar's last ten minutes, not by the profile's estimate (3x off for jaco)."""
     p = get_profile("medium")
-    pretrain = next(r for r in experiments.all_runs(p, ["table-A.1-jaco_reach_top_left"]) if r.needs() == [])
+    pretrain = next(r for r in registry.all_runs(p, ["table-A.1-jaco_reach_top_left"]) if r.needs() == [])
     tgt = runs.target(pretrain, tmp_path, p)
     pretrain.folder(tmp_path, p).mkdir(parents=True)
     log = Path(f"{tgt}.log")
@@ -312,11 +314,11 @@ def test_status_counts_the_committed_runs_current_here_and_only_those(tmp_path, 
     code and settings is `committed`, with nothing left to run; one made otherwise is stale, and says why."""
     from fake_results import pretend_made, write_eval_tables, write_run_records, write_snapshots
 
-    from paperlib import keep
+    from paperlib.commands import keep
 
     monkeypatch.setenv("PAPERLIB_RESULTS", str(tmp_path / "results"))
     p, part = get_profile("tiny"), "table-A.1-walker_run"
-    needed = experiments.all_runs(p, [part])
+    needed = registry.all_runs(p, [part])
     made, build = tmp_path / "made", str(tmp_path / "build")
     tuned = [r for r in needed if isinstance(r, runs.FinetuneRun)]
     pretend_made(made, p, [part])

@@ -10,10 +10,12 @@ import sys
 import pandas as pd
 import pytest
 
-from paperlib import launch, paths, runs, training
-from paperlib.config import get_profile
-from paperlib.fingerprint import REPOSITORY
-from paperlib.results import write_json
+from paperlib.experiment.profiles import get_profile
+from paperlib.pipeline import launch, paths, runs
+from paperlib.pipeline.fingerprint import REPOSITORY
+from paperlib.pipeline.outputs import write_json
+
+TINY = get_profile("tiny")
 
 
 def _trained_again(*args, **kwargs):
@@ -38,58 +40,58 @@ def test_a_made_run_is_read_back_and_one_trained_again_is_make_s_to_redo(
     tmp_path, made_pretraining, monkeypatch, capsys
 ):
     run, metrics = made_pretraining
-    monkeypatch.setattr(training, "pretrain", _trained_again)
+    monkeypatch.setattr(runs, "pretrain", _trained_again)
     again = run.execute("tiny", tmp_path, progress=False)
     assert "already made with these settings and code" in capsys.readouterr().out
     pd.testing.assert_frame_equal(again, metrics.reset_index(drop=True))
-    tgt = runs.target(run, tmp_path, "tiny")
+    tgt = runs.target(run, tmp_path, TINY)
     tgt.write_text("{}")  # as make left it
 
     def trained_under_its_lock(*args, **kwargs):
         assert launch.holder(tgt) is not None, "trained without the run's lock"
         _trained_again()
 
-    monkeypatch.setattr(training, "pretrain", trained_under_its_lock)
+    monkeypatch.setattr(runs, "pretrain", trained_under_its_lock)
     with pytest.raises(AssertionError, match="trained again"):
         run.execute("tiny", tmp_path, progress=False, rerun=True)
     assert not tgt.exists(), "make's target outlived a result written without make"
-    assert not runs.made(run, tmp_path, "tiny"), "a rerun cut short left its run looking made"
+    assert not runs.made(run, tmp_path, TINY), "a rerun cut short left its run looking made"
 
 
 def test_made_needs_every_output_this_code_and_settings_and_a_pretraining_made_first(tmp_path, made_pretraining):
     pre, _ = made_pretraining
-    assert runs.made(pre, tmp_path, "tiny")
+    assert runs.made(pre, tmp_path, TINY)
     ft = runs.FinetuneRun.of("walker_run", "urlb_diayn", 0, "tiny")
-    assert not runs.made(ft, tmp_path, "tiny"), "no result yet"
-    folder = ft.folder(tmp_path, "tiny")
+    assert not runs.made(ft, tmp_path, TINY), "no result yet"
+    folder = ft.folder(tmp_path, TINY)
     folder.mkdir(parents=True)
-    ft.eval_table(tmp_path, "tiny").write_text("frame,episode_return\n0,1.0\n")
+    ft.eval_table(tmp_path, TINY).write_text("frame,episode_return\n0,1.0\n")
     record = paths.made_with_file(folder)
     record.write_text('{"digest": "of other code"}')
-    assert not runs.made(ft, tmp_path, "tiny")
-    record.write_text(f'{{"digest": "{ft.fingerprint("tiny")["digest"]}"}}')
-    assert runs.made(ft, tmp_path, "tiny")
+    assert not runs.made(ft, tmp_path, TINY)
+    record.write_text(f'{{"digest": "{ft.fingerprint(TINY)["digest"]}"}}')
+    assert runs.made(ft, tmp_path, TINY)
 
-    pre_record = paths.made_with_file(pre.folder(tmp_path, "tiny"))
+    pre_record = paths.made_with_file(pre.folder(tmp_path, TINY))
     current = pre_record.read_text()
     pre_record.write_text('{"digest": "of other code"}')  # its pretraining is not current
-    assert not runs.made(ft, tmp_path, "tiny")
+    assert not runs.made(ft, tmp_path, TINY)
     pre_record.write_text(current)
-    later = ft.eval_table(tmp_path, "tiny").stat().st_mtime + 10
-    os.utime(pre.result_table(tmp_path, "tiny"), (later, later))  # its pretraining made again since
-    assert not runs.made(ft, tmp_path, "tiny")
-    pre.snapshot(tmp_path, "tiny").unlink()  # what fine-tuning loads
-    assert not runs.made(pre, tmp_path, "tiny")
+    later = ft.eval_table(tmp_path, TINY).stat().st_mtime + 10
+    os.utime(pre.result_table(tmp_path, TINY), (later, later))  # its pretraining made again since
+    assert not runs.made(ft, tmp_path, TINY)
+    pre.snapshot(tmp_path, TINY).unlink()  # what fine-tuning loads
+    assert not runs.made(pre, tmp_path, TINY)
 
 
 def test_a_fine_tuning_whose_pretraining_is_not_made_is_refused_or_pretrains_first(
     tmp_path, made_pretraining, monkeypatch
 ):
     pre, _ = made_pretraining
-    paths.made_with_file(pre.folder(tmp_path, "tiny")).write_text('{"digest": "of other code"}')  # snapshot kept
-    monkeypatch.setattr(training, "finetune", _trained_again)
+    paths.made_with_file(pre.folder(tmp_path, TINY)).write_text('{"digest": "of other code"}')  # snapshot kept
+    monkeypatch.setattr(runs, "finetune", _trained_again)
     ft = runs.FinetuneRun.of("walker_run", "same", 0, "tiny")
-    tgt = runs.target(ft, tmp_path, "tiny")
+    tgt = runs.target(ft, tmp_path, TINY)
     tgt.parent.mkdir(parents=True)
     tgt.write_text("{}")
     with pytest.raises(RuntimeError, match=r"first pretrain walker seed 0, .*`make pretrain-walker PROFILE=tiny`"):
@@ -99,7 +101,7 @@ def test_a_fine_tuning_whose_pretraining_is_not_made_is_refused_or_pretrains_fir
     def pretrained(*a, **k):
         raise AssertionError("pretrained")
 
-    monkeypatch.setattr(training, "pretrain", pretrained)
+    monkeypatch.setattr(runs, "pretrain", pretrained)
     with pytest.raises(AssertionError, match="pretrained"):  # the stale pretraining is made again first
         ft.execute("tiny", tmp_path, progress=False, pretrain_if_missing=True)
 
@@ -108,14 +110,14 @@ def test_a_run_another_process_writes_is_refused_and_under_make_a_made_run_train
     tmp_path, made_pretraining, monkeypatch
 ):
     run, _ = made_pretraining
-    tgt = runs.target(run, tmp_path, "tiny")
-    record = paths.made_with_file(run.folder(tmp_path, "tiny")).read_text()
-    monkeypatch.setattr(training, "pretrain", _trained_again)
+    tgt = runs.target(run, tmp_path, TINY)
+    record = paths.made_with_file(run.folder(tmp_path, TINY)).read_text()
+    monkeypatch.setattr(runs, "pretrain", _trained_again)
     monkeypatch.setattr(launch, "PROBE_GRACE_S", 0.05)
     with launch.locked(tgt):  # as make's launcher holds it (another open file: flock refuses this process too)
         with pytest.raises(RuntimeError, match=r"pretrain walker seed 0: .* is being written by pid \d+"):
             run.execute("tiny", tmp_path, progress=False)
-        assert paths.made_with_file(run.folder(tmp_path, "tiny")).read_text() == record
+        assert paths.made_with_file(run.folder(tmp_path, TINY)).read_text() == record
         # the notebook of that very run, under make (its launcher names the lock it holds): make decided
         monkeypatch.setenv(launch.HELD, str(tgt))
         with pytest.raises(AssertionError, match="trained again"):
@@ -125,7 +127,7 @@ def test_a_run_another_process_writes_is_refused_and_under_make_a_made_run_train
 def test_the_launcher_names_the_run_it_holds_to_its_command(tmp_path):
     tgt = tmp_path / "run" / "pretrain.ipynb"
     probe = (
-        "import os, sys; from pathlib import Path; from paperlib import launch; "
+        "import os, sys; from pathlib import Path; from paperlib.pipeline import launch; "
         f"ok = launch.held_here(Path({str(tgt)!r})); "
         f"Path({str(tgt)!r} + '.tmp.ipynb').write_text(str(ok)); sys.exit(0 if ok else 3)"
     )
@@ -136,27 +138,27 @@ def test_the_launcher_names_the_run_it_holds_to_its_command(tmp_path):
 def test_a_relative_build_folder_is_the_checkouts_in_a_kernel_started_in_notebooks(tmp_path, monkeypatch):
     run = runs.PretrainRun("walker", 0)
     monkeypatch.chdir(REPOSITORY / "notebooks")
-    assert run.folder("build", "tiny") == REPOSITORY / "build" / "tiny" / "pretrain" / "walker" / "seed0"
-    assert run.folder("../build", "tiny") == paths.pretrain_dir("../build", "tiny", "walker", 0)
-    assert run.folder(tmp_path, "tiny") == tmp_path / "tiny" / "pretrain" / "walker" / "seed0"
+    assert run.folder("build", TINY) == REPOSITORY / "build" / "tiny" / "pretrain" / "walker" / "seed0"
+    assert run.folder("../build", TINY) == paths.pretrain_dir("../build", "tiny", "walker", 0)
+    assert run.folder(tmp_path, TINY) == tmp_path / "tiny" / "pretrain" / "walker" / "seed0"
     monkeypatch.chdir(tmp_path)
-    assert run.folder("build", "tiny") == paths.pretrain_dir("build", "tiny", "walker", 0)
+    assert run.folder("build", TINY) == paths.pretrain_dir("build", "tiny", "walker", 0)
 
 
 def test_a_figure_drawn_in_a_notebook_is_make_s_to_redraw_and_refused_while_make_draws_it(tmp_path, monkeypatch):
-    from paperlib import experiments
+    from paperlib.reporting import registry
 
-    fig = experiments.get_figure("table-3.1")  # drawn from no runs
+    fig = registry.get_figure("table-3.1")  # drawn from no runs
     tgt = fig.target(tmp_path, get_profile("tiny"))
     tgt.parent.mkdir(parents=True)
     tgt.write_text("{}")
-    assert experiments.make_figure("table-3.1", get_profile("tiny"), tmp_path) and not tgt.exists()
+    assert registry.make_figure("table-3.1", get_profile("tiny"), tmp_path) and not tgt.exists()
     tgt.write_text("{}")
     with launch.locked(tgt):
         with pytest.raises(RuntimeError, match=r"table-3.1: .* is being written by pid \d+"):
-            experiments.make_figure("table-3.1", get_profile("tiny"), tmp_path)
+            registry.make_figure("table-3.1", get_profile("tiny"), tmp_path)
         monkeypatch.setenv(launch.HELD, str(tgt))  # make's own figures notebook
-        experiments.make_figure("table-3.1", get_profile("tiny"), tmp_path)
+        registry.make_figure("table-3.1", get_profile("tiny"), tmp_path)
     assert tgt.exists()
 
 
@@ -167,8 +169,8 @@ def test_a_read_back_takes_no_lock_so_readers_neither_refuse_each_other_nor_writ
     import threading
 
     run, metrics = made_pretraining
-    monkeypatch.setattr(training, "pretrain", _trained_again)
-    tgt = runs.target(run, tmp_path, "tiny")
+    monkeypatch.setattr(runs, "pretrain", _trained_again)
+    tgt = runs.target(run, tmp_path, TINY)
     lock = launch.lock_path(tgt)
     lock.unlink()
     pd.testing.assert_frame_equal(run.execute("tiny", tmp_path, progress=False), metrics.reset_index(drop=True))
@@ -191,7 +193,7 @@ def test_a_table_read_while_its_run_is_made_again_is_not_taken_for_the_made_one(
     tmp_path, made_pretraining, monkeypatch
 ):
     run, _ = made_pretraining
-    record = paths.made_with_file(run.folder(tmp_path, "tiny"))
+    record = paths.made_with_file(run.folder(tmp_path, TINY))
     read = runs.read_exactly
 
     def read_as_a_writer_starts(path):
@@ -205,13 +207,13 @@ def test_a_table_read_while_its_run_is_made_again_is_not_taken_for_the_made_one(
     monkeypatch.setattr(runs, "read_exactly", read_as_a_rerun_ends)
     assert runs._read_back(run, tmp_path, get_profile("tiny")) is None
     monkeypatch.setattr(runs, "read_exactly", read_as_a_writer_starts)
-    monkeypatch.setattr(training, "pretrain", _trained_again)
+    monkeypatch.setattr(runs, "pretrain", _trained_again)
     with pytest.raises(AssertionError, match="trained again"):  # not made any more: trained, not read back
         run.execute("tiny", tmp_path, progress=False)
 
 
 def test_make_status_tells_a_run_trained_in_a_notebook_from_a_missing_one(tmp_path, made_pretraining):
-    from paperlib import status
+    from paperlib.commands import status
 
     run, _ = made_pretraining  # trained outside make: no executed notebook, which make re-runs it for
     row = status.run_state(run, tmp_path, get_profile("tiny"))
@@ -230,6 +232,6 @@ def test_a_run_to_be_made_in_a_build_folder_that_may_not_be_written_is_refused_n
         yield
 
     monkeypatch.setattr(launch, "locked", read_only)
-    monkeypatch.setattr(training, "pretrain", _trained_again)
+    monkeypatch.setattr(runs, "pretrain", _trained_again)
     with pytest.raises(PermissionError, match=r"pretrain walker seed 0: .* may not be written here \(Read-only file"):
         runs.PretrainRun("walker", 0).execute("tiny", tmp_path, progress=False)

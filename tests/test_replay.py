@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from paperlib.replay import DeviceMirror, ReplayBuffer
+from paperlib.rl.replay import DeviceMirror, ReplayBuffer
 
 # Skipped without CUDA, unless PAPERLIB_REQUIRE_CUDA=1 (benchmarks/gpu_check.sh), where they must run.
 needs_cuda = pytest.mark.skipif(

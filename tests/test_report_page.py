@@ -23,9 +23,9 @@ import pytest
 from fake_results import pretend_made, write_eval_tables, write_run_records, write_snapshots
 from test_browser import _require_browser, start_chromium
 
-from paperlib import experiments, report
-from paperlib.config import PROFILES, get_profile, scale
-from paperlib.runs import FinetuneRun
+from paperlib.experiment.profiles import PROFILES, get_profile, scale
+from paperlib.pipeline.runs import FinetuneRun
+from paperlib.reporting import registry, report
 
 REPO = Path(__file__).resolve().parents[1]
 WIDTH = 1400
@@ -88,7 +88,7 @@ def test_the_notebook_is_thin_and_names_the_page():
 def _fake_build(build: Path, profile) -> None:
     """The runs of FIGURES finished (made-up results; two of them on two machines, one adopted over a code change),
     each figure drawn from them; figure-contrastive's runs left unbuilt."""
-    runs = experiments.all_runs(profile, FIGURES)
+    runs = registry.all_runs(profile, FIGURES)
     write_eval_tables([r for r in runs if isinstance(r, FinetuneRun)], build, profile, np.random.default_rng(0))
     pretend_made(build, profile, FIGURES)
     write_run_records(runs, build, profile)
@@ -104,7 +104,7 @@ def _fake_build(build: Path, profile) -> None:
         )
         (r.folder(build, profile) / "adopted.json").write_text(json.dumps([adopted]))
     for figure_id in FIGURES:
-        experiments.make_figure(figure_id, profile, build)
+        registry.make_figure(figure_id, profile, build)
 
 
 @pytest.fixture(scope="module")
@@ -158,10 +158,10 @@ def test_table_3_1_is_a_table_and_the_figures_keep_their_images_and_claims(page)
     assert section.count("<tr") == 1 + 7  # a row a method
     drawn = ("figure-4.2", "figure-4.3", "figure-4.4", "figure-pretraining")  # figure-contrastive is not built
     assert html.count('src="data:image/png;base64,') == len(drawn)  # each figure's PNG embedded, with its alt text
-    assert all(f'alt="{f} at tiny: {experiments.FIGURES[f].title}"' in html for f in drawn)
-    assert html.count("<em>The thesis:</em>") == sum(bool(experiments.FIGURES[f].thesis) for f in
+    assert all(f'alt="{f} at tiny: {registry.FIGURES[f].title}"' in html for f in drawn)
+    assert html.count("<em>The thesis:</em>") == sum(bool(registry.FIGURES[f].thesis) for f in
                                                      [*FIGURES, "figure-contrastive"])  # fmt: skip
-    assert html.count("<td>optimality gap</td>") == 4 * len(experiments.TWELVE_TASK_METHODS)  # figure 4.4's table
+    assert html.count("<td>optimality gap</td>") == 4 * len(registry.TWELVE_TASK_METHODS)  # figure 4.4's table
     table_a1 = html.split('<h2 id="table-A.1">', 1)[1].split('<h2 id="figure-pretraining">', 1)[0]
     assert "<table" in table_a1 and "<p>|" not in table_a1
 

@@ -11,10 +11,10 @@ import pytest
 from fake_results import pretend_made
 from repo_copy import copy_of_the_repository, make_in
 
-from paperlib import reproducibility
-from paperlib.config import get_profile
-from paperlib.reproducibility import compare_curves
-from paperlib.results import read_exactly, write_table
+from paperlib.experiment.profiles import get_profile
+from paperlib.pipeline.outputs import read_exactly, write_table
+from paperlib.reporting import reproducibility
+from paperlib.reporting.reproducibility import compare_curves
 
 
 def committed(repo, *paths):
@@ -226,7 +226,7 @@ def test_make_reproducibility_compares_with_the_committed_curves_and_publish_car
     assert make_in(repo, "publish", "PROFILE=small").returncode == 0
     assert (repo / "figures" / "small" / "report.html").read_text() == "<html>the page</html>"
     # the training code changed since the runs were made: the figure is no longer current, nor published
-    with open(repo / "paperlib" / "training.py", "a") as f:
+    with open(repo / "paperlib" / "experiment" / "training.py", "a") as f:
         f.write("\nCHANGED = True\n")
     r = make_in(repo, "publish", "PROFILE=small")
     assert r.returncode != 0 and "not current: figure-4.2" in r.stderr

@@ -11,16 +11,18 @@ import pandas as pd
 import pytest
 import torch
 
-from paperlib import checkpoint, training
+from paperlib.experiment.profiles import get_profile
+from paperlib.pipeline import runs
+from paperlib.rl import checkpoint
 
 # A tiny pretraining run long enough to pass several episode ends (1000 frames each on walker).
 RUNNER = """
 import dataclasses, sys
-from paperlib import training
-from paperlib.config import get_profile
+from paperlib.experiment.profiles import get_profile
+from paperlib.pipeline import runs
 p = dataclasses.replace(get_profile("tiny"), pretrain_frames=4000, snapshot_frames=(4000,), eval_every=1000,
                         checkpoint_every_frames=1000, checkpoint_every_seconds=1e9)
-training.pretrain("walker", 0, p, sys.argv[1], progress=False)
+runs.pretrain("walker", 0, p, sys.argv[1], progress=False)
 """
 
 
@@ -93,7 +95,7 @@ def test_a_checkpoint_of_another_agent_layout_is_refused_and_kept(tmp_path):
         1000, dict(complete=True, frame=1000, agent=old)
     )
     with pytest.raises(RuntimeError, match="does not fit this agent.*delete .*checkpoints to start this run afresh"):
-        training.pretrain("walker", 0, "tiny", tmp_path / "run", progress=False)
+        runs.pretrain("walker", 0, get_profile("tiny"), tmp_path / "run", progress=False)
     assert list((tmp_path / "run" / "checkpoints").glob("ckpt_*.pt"))
 
 
@@ -109,30 +111,30 @@ def test_unwritable_output_folder_fails_before_training(tmp_path):
     blocker = tmp_path / "a_file"
     blocker.write_text("")
     with pytest.raises(PermissionError, match="cannot be written"):
-        training.pretrain("walker", 0, "tiny", blocker / "run")
+        runs.pretrain("walker", 0, get_profile("tiny"), blocker / "run")
 
 
 def test_full_disk_fails_before_training(tmp_path, monkeypatch):
     Usage = namedtuple("Usage", "total used free")
     monkeypatch.setattr(checkpoint.shutil, "disk_usage", lambda p: Usage(10**9, 10**9, 1000))
     with pytest.raises(OSError, match="not enough disk space.*GiB needed"):
-        training.pretrain("walker", 0, "tiny", tmp_path / "run", progress=False)
+        runs.pretrain("walker", 0, get_profile("tiny"), tmp_path / "run", progress=False)
     assert not (tmp_path / "run" / "eval.csv").exists()
 
 
 FINETUNE_RUNNER = """
 import dataclasses, sys
-from paperlib import training
-from paperlib.config import get_profile
+from paperlib.experiment.profiles import get_profile
+from paperlib.pipeline import runs
 p = dataclasses.replace(get_profile("tiny"), checkpoint_every_frames=1000, checkpoint_every_seconds=1e9)
-training.finetune("walker_run", "same", 0, p, sys.argv[1], snapshot=sys.argv[2], frames=4000, progress=False)
+runs.finetune("walker_run", "same", 0, p, sys.argv[1], snapshot=sys.argv[2], frames=4000, progress=False)
 """
 
 
 def test_a_fine_tuning_is_not_resumed_from_another_snapshot_than_it_was_trained_from(tmp_path, walker_snapshot, capsys):
     import dataclasses
 
-    from paperlib.config import get_profile
+    from paperlib.experiment.profiles import get_profile
 
     snapshot = tmp_path / "snapshot.pt"
     snapshot.write_bytes(walker_snapshot.read_bytes())
@@ -153,11 +155,11 @@ def test_a_fine_tuning_is_not_resumed_from_another_snapshot_than_it_was_trained_
     torch.save({**made_again, "made": "again"}, snapshot)  # the same settings and code: the same fingerprint
     p = dataclasses.replace(get_profile("tiny"), checkpoint_every_frames=1000, checkpoint_every_seconds=1e9)
     with pytest.raises(RuntimeError, match="trained from another pretraining snapshot .* left as it is"):
-        training.finetune("walker_run", "same", 0, p, out, snapshot=snapshot, frames=4000, progress=False)
+        runs.finetune("walker_run", "same", 0, p, out, snapshot=snapshot, frames=4000, progress=False)
     assert list((out / "checkpoints").glob("ckpt_*.pt"))
     snapshot.write_bytes(original)  # the one it was trained from: it resumes, not starts again
     capsys.readouterr()
-    training.finetune("walker_run", "same", 0, p, out, snapshot=snapshot, frames=4000, progress=False)
+    runs.finetune("walker_run", "same", 0, p, out, snapshot=snapshot, frames=4000, progress=False)
     assert f"resuming from {out / 'checkpoints'}" in capsys.readouterr().out
     curve = pd.read_csv(out / "eval.csv")
     assert list(curve["frame"]) == list(range(0, 4001, p.eval_every)) and not (out / "checkpoints").exists()

@@ -9,9 +9,12 @@ import pandas as pd
 import pytest
 from fake_results import pretend_made, write_eval_tables, write_run_records, write_snapshots
 
-from paperlib import dag, experiments, keep, methods, store
-from paperlib.config import get_profile
-from paperlib.runs import target
+from paperlib.commands import dag, keep
+from paperlib.experiment import methods
+from paperlib.experiment.profiles import get_profile
+from paperlib.pipeline import store
+from paperlib.pipeline.runs import target
+from paperlib.reporting import registry
 
 P = get_profile("tiny")
 
@@ -27,7 +30,7 @@ def results(tmp_path, monkeypatch):
 def finish(build, figure_ids, rng=None, profile=P):
     """The figures' runs finished in `build` as make leaves them (made with this code), with made-up results."""
     rng = rng or np.random.default_rng(0)
-    runs = experiments.all_runs(profile, figure_ids)
+    runs = registry.all_runs(profile, figure_ids)
     tuned = [r for r in runs if hasattr(r, "budget")]
     pretend_made(build, profile, figure_ids)
     write_eval_tables(tuned, build, profile, rng)
@@ -43,7 +46,7 @@ def finish(build, figure_ids, rng=None, profile=P):
 def figure_deps(build, figure_id) -> list[str]:
     """The prerequisites of a figure's rule in the generated Makefile, its fingerprint file aside."""
     rules = dag.makefile(P, str(build))
-    tgt = str(experiments.get_figure(figure_id).target(build, P))
+    tgt = str(registry.get_figure(figure_id).target(build, P))
     line = next(x for x in rules.splitlines() if x.startswith(f"{tgt}: ") and " | notebooks/" in x)
     return [d for d in line.split(":", 1)[1].split("|")[0].split() if not d.endswith("fingerprint.json")]
 
@@ -72,10 +75,10 @@ def test_a_kept_run_is_drawn_from_the_store_without_its_build_folder(tmp_path, r
     shutil.rmtree(build)  # the machine is gone: the store alone remains
     fresh = tmp_path / "fresh"
     assert figure_deps(fresh, "figure-4.2") == [
-        str(store.record_file(r, P)) for r in experiments.get_figure_runs("figure-4.2", P)
+        str(store.record_file(r, P)) for r in registry.get_figure_runs("figure-4.2", P)
     ]
-    data = experiments.figure_inputs("figure-4.2", P, fresh)
-    assert len(data.curves) == 2 * len(experiments.get_figure_runs("figure-4.2", P))
+    data = registry.figure_inputs("figure-4.2", P, fresh)
+    assert len(data.curves) == 2 * len(registry.get_figure_runs("figure-4.2", P))
     assert set(data.provenance["source"]) == {"committed"} and data.provenance["fps"].notna().all()
 
 
@@ -139,7 +142,7 @@ def test_a_new_method_is_compared_against_committed_baselines_and_only_its_runs_
     fresh = tmp_path / "fresh"
     to_make = [d for d in figure_deps(fresh, "figure-4.2") if not d.endswith("record.json")]
     assert to_make == [
-        str(target(r, fresh, P)) for r in experiments.get_figure_runs("figure-4.2", P) if r.method == "same_again"
+        str(target(r, fresh, P)) for r in registry.get_figure_runs("figure-4.2", P) if r.method == "same_again"
     ]
     assert len(to_make) == len(P.seeds)
 
@@ -160,7 +163,7 @@ def test_keep_leaves_a_current_committed_run_and_replaces_a_stale_one(tmp_path, 
 
 def test_a_remade_pretraining_with_the_same_weights_has_the_same_snapshots_digest(tmp_path):
     """Training writes a snapshot through a temporary file whose name torch puts in the zip: not in the digest."""
-    runs = experiments.get_figure_runs("table-A.1-walker_run", P)
+    runs = registry.get_figure_runs("table-A.1-walker_run", P)
     pretraining = runs[0].needs()[0]
     digests = []
     for build, content in (("a", {}), ("b", {}), ("c", {"w": 1})):  # c: other weights

@@ -8,9 +8,13 @@ import pandas as pd
 import pytest
 import torch
 
-from paperlib import paths, training
-from paperlib.config import get_profile
-from paperlib.skills import FixedSkill, NoSkill, UniformOneHot, one_hot
+from paperlib.experiment import training
+from paperlib.experiment.profiles import get_profile
+from paperlib.pipeline import outputs, paths, runs
+from paperlib.rl.agents import DDPGAgent
+from paperlib.rl.skills import FixedSkill, NoSkill, UniformOneHot, one_hot
+
+TINY = get_profile("tiny")
 
 
 def test_skill_resampled_every_50_steps_and_at_episode_start():
@@ -56,10 +60,10 @@ class _Recorder:
 
 
 def test_urlb_diayn_is_evaluated_as_urlb_does_one_skill_per_evaluation_held_throughout():
-    from paperlib.methods import METHODS
-    from paperlib.rollouts import evaluate
+    from paperlib.experiment.methods import METHODS
+    from paperlib.rl.rollouts import evaluate
 
-    train, held = METHODS["urlb_diayn"].skills.schedules(
+    train, held = METHODS["urlb_diayn"].skill_choice.schedules(
         16, 50, np.random.default_rng(0), np.random.default_rng(1), best_skill=None
     )
     rec = _Recorder()
@@ -96,7 +100,7 @@ def test_pretraining_writes_snapshots_eval_rows_and_diagnostics(tiny_build):
 @pytest.mark.parametrize("method", ["ddpg", "urlb_diayn"])
 def test_finetune_eval_curve(tiny_build, walker_snapshot, method):
     out = tiny_build / "ft" / method
-    curve = training.finetune("walker_run", method, 0, "tiny", out, snapshot=walker_snapshot, progress=False)
+    curve = runs.finetune("walker_run", method, 0, get_profile("tiny"), out, snapshot=walker_snapshot, progress=False)
     p = get_profile("tiny")
     assert curve["frame"].tolist() == list(range(0, p.finetune_frames + 1, p.eval_every))
     assert curve["episode_return"].between(0, 1000).all()
@@ -105,15 +109,36 @@ def test_finetune_eval_curve(tiny_build, walker_snapshot, method):
 
 
 def test_same_seed_same_curve(tiny_build, walker_snapshot):
-    a = training.finetune(
-        "walker_run", "urlb_diayn", 3, "tiny", tiny_build / "d1", snapshot=walker_snapshot, frames=600, progress=False
+    a = runs.finetune(
+        "walker_run",
+        "urlb_diayn",
+        3,
+        get_profile("tiny"),
+        tiny_build / "d1",
+        snapshot=walker_snapshot,
+        frames=600,
+        progress=False,
     )
-    b = training.finetune(
-        "walker_run", "urlb_diayn", 3, "tiny", tiny_build / "d2", snapshot=walker_snapshot, frames=600, progress=False
+    b = runs.finetune(
+        "walker_run",
+        "urlb_diayn",
+        3,
+        get_profile("tiny"),
+        tiny_build / "d2",
+        snapshot=walker_snapshot,
+        frames=600,
+        progress=False,
     )
     assert a["episode_return"].tolist() == b["episode_return"].tolist()
-    other = training.finetune(
-        "walker_run", "urlb_diayn", 4, "tiny", tiny_build / "d3", snapshot=walker_snapshot, frames=600, progress=False
+    other = runs.finetune(
+        "walker_run",
+        "urlb_diayn",
+        4,
+        get_profile("tiny"),
+        tiny_build / "d3",
+        snapshot=walker_snapshot,
+        frames=600,
+        progress=False,
     )
     assert other["episode_return"].tolist() != a["episode_return"].tolist(), "another seed, another run"
 
@@ -139,18 +164,19 @@ def test_bad_input_fails_before_any_work(tmp_path, kwargs, match):
         | kwargs
     )
     with pytest.raises(ValueError, match=match):
-        training.finetune(**args)
+        runs.finetune(**{**args, "profile": get_profile(args["profile"])})  # a profile is named at the edge
     assert not (tmp_path / "out").exists()
 
 
 def test_unknown_domain(tmp_path):
     with pytest.raises(ValueError, match="unknown domain 'cheetah'.*walker, quadruped, jaco"):
-        training.pretrain("cheetah", 0, "tiny", tmp_path)
+        runs.pretrain("cheetah", 0, get_profile("tiny"), tmp_path)
+    assert not tmp_path.joinpath("checkpoints").exists()
 
 
 def test_snapshot_of_another_domain_is_refused(walker_snapshot, tmp_path):
     with pytest.raises(ValueError, match="domain 'walker'.*quadruped_walk.*'quadruped'"):
-        training.finetune("quadruped_walk", "same", 0, "tiny", tmp_path / "out", snapshot=walker_snapshot)
+        runs.finetune("quadruped_walk", "same", 0, get_profile("tiny"), tmp_path / "out", snapshot=walker_snapshot)
     assert not (tmp_path / "out").exists()
 
 
@@ -159,7 +185,7 @@ def test_missing_snapshot_names_it_and_keeps_earlier_results(tmp_path):
     out.mkdir()
     (out / "eval.csv").write_text("earlier results\n")
     with pytest.raises(FileNotFoundError, match="snapshot_1000.pt does not exist.*make pretrain-walker"):
-        training.finetune("walker_run", "same", 0, "tiny", out, snapshot=tmp_path / "snapshot_1000.pt")
+        runs.finetune("walker_run", "same", 0, get_profile("tiny"), out, snapshot=tmp_path / "snapshot_1000.pt")
     assert (out / "eval.csv").read_text() == "earlier results\n"
 
 
@@ -167,14 +193,16 @@ def test_nan_loss_stops_with_a_clear_error(tiny_build, walker_snapshot, monkeypa
     def nan_update(self, batch):
         return {"critic_loss": torch.tensor(float("nan"))}
 
-    monkeypatch.setattr(training.DDPGAgent, "update", nan_update)
+    monkeypatch.setattr(DDPGAgent, "update", nan_update)
     with pytest.raises(FloatingPointError, match="non-finite critic_loss"):
-        training.finetune("walker_run", "same", 0, "tiny", tmp_path / "nan", snapshot=walker_snapshot, progress=False)
+        runs.finetune(
+            "walker_run", "same", 0, get_profile("tiny"), tmp_path / "nan", snapshot=walker_snapshot, progress=False
+        )
     assert not (tmp_path / "nan" / "eval.csv").exists()
 
 
 def test_skill_distinctness_measures_the_spread_of_the_skills_end_states():
-    from paperlib import diagnostics
+    from paperlib.reporting import diagnostics
 
     qpos = np.zeros((2, 5, 2))
     qpos[1, -1] = [3.0, 4.0]  # skill 1 ends 5 away from skill 0
@@ -199,20 +227,20 @@ def test_skill_distinctness_measures_the_spread_of_the_skills_end_states():
     ],
 )
 def test_bad_frame_numbers_are_refused_before_any_work_naming_the_valid_ones(kwargs, says):
-    from paperlib.runs import FinetuneRun
+    from paperlib.pipeline.runs import FinetuneRun
 
     with pytest.raises(ValueError, match=re.escape(says)):
         FinetuneRun.of("walker_run", "same", 0, "tiny", **kwargs)
     with pytest.raises(ValueError, match="starts from scratch: it loads no snapshot"):
         FinetuneRun.of("walker_run", "ddpg", 0, "tiny", snapshot_frame=500)
     run = FinetuneRun.of("walker_run", "same", 0, "tiny", snapshot_frame=500)
-    assert "pretrain500" in str(run.folder("b", "tiny")) and "500-frame snapshot" in run.name
+    assert "pretrain500" in str(run.folder("b", TINY)) and "500-frame snapshot" in run.name
 
 
 def test_run_json_names_the_commit_the_run_started_from_and_the_machine_it_ran_on(tmp_path, monkeypatch):
     # HEAD may move while a run trains (a commit in the checkout it runs from): the record is of its start
     head = {"commit": "at-start"}
-    monkeypatch.setattr(training, "code_version", lambda: dict(commit=head["commit"], dirty=False))
+    monkeypatch.setattr(outputs, "code_version", lambda: dict(commit=head["commit"], dirty=False))
     evaluate = training.evaluate
 
     def evaluate_while_head_moves(*args, **kwargs):
@@ -220,16 +248,16 @@ def test_run_json_names_the_commit_the_run_started_from_and_the_machine_it_ran_o
         return evaluate(*args, **kwargs)
 
     monkeypatch.setattr(training, "evaluate", evaluate_while_head_moves)
-    training.finetune("walker_run", "ddpg", 0, "tiny", tmp_path, progress=False)
+    runs.finetune("walker_run", "ddpg", 0, get_profile("tiny"), tmp_path, progress=False)
     info = json.loads((tmp_path / "run.json").read_text())
     assert info["code"] == dict(commit="at-start", dirty=False)
     # its numbers are bit-identical only on the same arithmetic: a comparison of runs says whether they shared it
-    assert info["machines"] == [training.machine()] and info["machines"][0]["threads"] == torch.get_num_threads()
+    assert info["machines"] == [outputs.machine()] and info["machines"][0]["threads"] == torch.get_num_threads()
 
 
 @pytest.mark.parametrize("kwargs", [dict(steps=0), dict(steps=2.5), dict(steps=10, frames_per_skill=-1)])
 def test_skill_rollouts_refuse_a_bad_length_before_loading_anything(kwargs, tmp_path):
-    from paperlib import diagnostics
+    from paperlib.reporting import diagnostics
 
     with pytest.raises(ValueError, match="positive whole number"):
         diagnostics.skill_rollouts(tmp_path / "no-snapshot.pt", **kwargs)

@@ -1,0 +1,1 @@
+"""What make calls: the DAG generator, status, keep and adopt."""

@@ -1,0 +1,399 @@
+"""`make adopt`: finished runs carried over a code change that is checked not to alter results (the same
+eval and metrics tables, bit for bit, from the old and the new code on a short run of each kind involved)."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime as dt
+import hashlib
+import io
+import json
+import os
+import subprocess
+import sys
+import tarfile
+import tempfile
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pandas as pd
+
+from paperlib.commands import keep
+from paperlib.experiment.profiles import Profile, get_profile
+from paperlib.experiment.settings import differences
+from paperlib.pipeline import paths, store
+from paperlib.pipeline.fingerprint import REPOSITORY
+from paperlib.pipeline.outputs import read_exactly, write_json
+from paperlib.pipeline.store import without_method_code
+
+# The short configuration of a check: the profile's own agent (its widths, fused Adam, precision) and
+# run settings, with frame counts that take seconds. Two walker episodes; half of them with updates.
+SHORT = dict(
+    seed_frames=1_000,
+    pretrain_frames=2_000,
+    snapshot_frames=(1_000, 2_000),
+    finetune_frames=2_000,
+    long_finetune_frames=2_000,
+    eval_every=1_000,
+    eval_episodes=1,
+    orig_diayn_select_episodes=1,
+    replay_capacity=10_000,
+    checkpoint_every_frames=10**9,
+    checkpoint_every_seconds=1e9,
+)
+TIMING_COLUMNS = {"fps", "wall_s"}  # how long things took, never what was learned
+# What each kind of run must write, training's own record first (it differs first): a check compares all of
+# them, and a table missing under either code refuses (a check that compared nothing would pass).
+TABLES = {
+    "pretrain": ("metrics.csv", "eval.csv"),
+    "finetune": ("metrics.csv", "eval.csv"),
+    "contrastive": ("metrics.csv", "eval.csv", "zero_shot.csv"),
+}
+
+
+class Refused(Exception):
+    """Adoption refused; nothing was changed."""
+
+
+def git(*args: str, cwd: Path = REPOSITORY) -> str:
+    r = subprocess.run(["git", "-C", str(cwd), *args], capture_output=True, text=True)
+    if r.returncode:
+        raise Refused(f"git {' '.join(args)}: {r.stderr.strip()}")
+    return r.stdout.strip()
+
+
+# What a run reads from the repository: the package, and (fingerprinted by content) the notebooks and the lock.
+EXPORTED = ("paperlib", "notebooks", "environment.lock")
+# The short checks run the package, not the notebooks, in this environment: these must not differ.
+UNCHECKED = ("notebooks/pretrain.ipynb", "notebooks/finetune.ipynb", "notebooks/contrastive.ipynb", "environment.lock")
+
+
+def export(commit: str, dst: Path) -> Path:
+    """The committed package at `commit` (paperlib, its data included), with the notebooks and the lock that
+    fingerprints read, unpacked into `dst`."""
+    there = set(git("ls-tree", "--name-only", commit).split())
+    archive = subprocess.run(
+        ["git", "-C", str(REPOSITORY), "archive", "--format=tar", commit, *[p for p in EXPORTED if p in there]],
+        capture_output=True,
+    )
+    if archive.returncode:
+        raise Refused(f"cannot read commit {commit}: {archive.stderr.decode().strip()}")
+    dst.mkdir(parents=True)
+    with tarfile.open(fileobj=io.BytesIO(archive.stdout)) as tar:
+        tar.extractall(dst, filter="data")
+    return dst
+
+
+# ---- run under one tree's code, in a process of its own -------------------------------------------
+# Both scripts run under the old tree's code and the new one's: a tree from before the package's layers has
+# its modules flat in paperlib/ (paperlib.experiments, paperlib.runs, paperlib.config).
+_IMPORTS = """
+try:
+    from paperlib.reporting import registry
+    from paperlib.pipeline import runs
+    from paperlib.experiment.profiles import get_profile
+except ImportError:
+    from paperlib import experiments as registry, runs
+    from paperlib.config import get_profile
+"""
+
+_FINGERPRINTS = (
+    """
+import json, sys
+"""
+    + _IMPORTS
+    + """
+p = get_profile(sys.argv[1])
+print(json.dumps({str(r.folder("", p)): r.fingerprint(p) for r in registry.all_runs(p)}))
+"""
+)
+
+_CHECK = (
+    """
+import dataclasses, json, sys
+import torch
+torch.set_num_threads(1)
+import paperlib
+"""
+    + _IMPORTS
+    + """
+spec = json.loads(sys.argv[1])
+base = get_profile(spec["profile"])
+p = dataclasses.replace(base, **spec["short"],
+                        contrastive=dataclasses.replace(base.contrastive, reward_samples=spec["reward_samples"]))
+kind, build = spec["kind"], spec["build"]
+if kind == "pretrain":
+    run = runs.PretrainRun(spec["domain"], 0)
+    run.execute(p, build, progress=False)
+elif kind == "finetune":
+    run = runs.FinetuneRun.of(spec["task"], spec["method"], 0, p)
+    run.execute(p, build, progress=False, pretrain_if_missing=True)
+else:
+    run = runs.ContrastiveRun(spec["domain"], spec["objective"], 0)
+    run.execute(p, build, progress=False)
+print(json.dumps(dict(folder=str(run.folder(build, p)), paperlib=paperlib.__file__)))
+"""
+)
+
+
+def _python(tree: Path, script: str, *args: str) -> str:
+    env = {**os.environ, "PYTHONPATH": str(tree), "OMP_NUM_THREADS": "1", "MPLBACKEND": "Agg"}
+    r = subprocess.run([sys.executable, "-c", script, *args], capture_output=True, text=True, env=env, cwd=tree)
+    if r.returncode:
+        raise Refused(f"the code of {tree.name} failed:\n{r.stderr[-3000:]}")
+    return r.stdout.strip().splitlines()[-1]
+
+
+@dataclasses.dataclass(frozen=True)
+class Check:
+    """One short run of a run kind (and domain, method or objective): what both codes must agree on."""
+
+    kind: str
+    domain: str
+    task: str = ""
+    method: str = ""
+    objective: str = ""
+
+    @property
+    def name(self) -> str:
+        return " ".join(x for x in (self.kind, self.task or self.domain, self.method, self.objective) if x)
+
+    def spec(self, profile: Profile, build: Path) -> str:
+        fields = {k: v for k, v in dataclasses.asdict(self).items() if v}
+        reward_samples = min(profile.contrastive.reward_samples, 1_000)
+        return json.dumps(
+            dict(**fields, profile=profile.name, short=SHORT, reward_samples=reward_samples, build=str(build))
+        )
+
+
+def check_of(run) -> Check:
+    """The check that covers `run`'s code path: its kind, domain and method (or objective)."""
+    from paperlib.pipeline.runs import FinetuneRun, PretrainRun
+    from paperlib.rl.envs import domain_of
+
+    if isinstance(run, PretrainRun):
+        return Check("pretrain", run.domain)
+    if isinstance(run, FinetuneRun):
+        return Check("finetune", domain_of(run.task), task=run.task, method=run.method)
+    return Check("contrastive", run.domain, objective=run.objective)
+
+
+def first_difference(a: pd.DataFrame, b: pd.DataFrame) -> str | None:
+    """'column X, row i: A then, B now' for the earliest row that differs and its first differing column
+    (timings aside), or None."""
+    a, b = (t.drop(columns=[c for c in t.columns if c in TIMING_COLUMNS]) for t in (a, b))
+    if list(a.columns) != list(b.columns):
+        return f"columns: {list(a.columns)} then, {list(b.columns)} now"
+    if len(a) != len(b):
+        return f"rows: {len(a)} then, {len(b)} now"
+    differs = ~((a == b) | (a.isna() & b.isna()))
+    if not differs.to_numpy().any():
+        return None
+    i = int(differs.any(axis=1).to_numpy().nonzero()[0][0])
+    col = differs.columns[differs.iloc[i].to_numpy()][0]
+    where = f"row {i}" + (f" (frame {a['frame'].iloc[i]})" if "frame" in a.columns else "")
+    return f"column {col}, {where}: {a[col].iloc[i]!r} then, {b[col].iloc[i]!r} now"
+
+
+def run_side(check: Check, profile: Profile, tree: Path, build: Path) -> Path:
+    """Run `check` under one tree's code into `build`; the folder of the run it made."""
+    out = json.loads(_python(tree, _CHECK, check.spec(profile, build)))  # _python refuses a failed run
+    if not out["paperlib"].startswith(str(tree)):  # the other tree's code ran: the check would be void
+        raise Refused(f"the check of {check.name} imported paperlib from {out['paperlib']}, not {tree}")
+    return Path(out["folder"])
+
+
+def compare(check: Check, folders: dict) -> dict:
+    """The tables of `check`'s old and new runs, bit for bit (timings aside); a Refused names the first
+    difference."""
+    digests = {}
+    for table in TABLES[check.kind]:
+        old, new = folders["old"] / table, folders["new"] / table
+        missing = [side for side, f in (("old", old), ("new", new)) if not f.exists()]
+        if missing:
+            raise Refused(f"{check.name}: the short run under the {' and the '.join(missing)} code wrote no {table}")
+        diff = first_difference(read_exactly(old), read_exactly(new))
+        if diff:
+            raise Refused(f"{check.name}: the short run's {table} differs between the two codes, {diff}")
+        digests[table] = hashlib.sha256(new.read_bytes()).hexdigest()[:16]
+    return dict(check=check.name, identical=sorted(digests), sha256=digests)
+
+
+def checks_for(runs) -> list[Check]:
+    """The checks covering `runs`, pretraining first: also that of each domain whose snapshot a fine-tuning
+    run loads, so that two fine-tuning checks of one domain, running at once, never both pretrain it."""
+    checks = {check_of(r) for r in runs} | {check_of(n) for r in runs for n in r.needs()}
+    return sorted(checks, key=lambda c: (c.kind != "pretrain", c.name))
+
+
+def run_checks(checks, profile: Profile, old_tree: Path, new_tree: Path, work: Path, jobs: int, log=print) -> dict:
+    """Every check under both codes, `jobs` short runs at a time, each code in its own build folder under
+    `work` (which the checks share: fine-tuning loads the pretraining checked before it). The first
+    difference refuses, and no further run starts."""
+    results = {}
+    with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
+        for phase in ([c for c in checks if c.kind == "pretrain"], [c for c in checks if c.kind != "pretrain"]):
+            sides = {
+                (c, side): pool.submit(run_side, c, profile, tree, work / side)
+                for c in phase
+                for side, tree in (("old", old_tree), ("new", new_tree))
+            }
+            c = None
+            try:
+                for c in phase:
+                    results[c] = compare(c, {side: sides[(c, side)].result() for side in ("old", "new")})
+                    log(f"  {c.name}: identical ({', '.join(results[c]['identical'])})")
+            except BaseException as e:  # a refusal, Ctrl-C, or a failure of our own: start no further run
+                pool.shutdown(wait=False, cancel_futures=True)
+                if isinstance(e, (Refused, KeyboardInterrupt)):
+                    raise
+                raise Refused(f"the check of {c.name if c else 'the first run'} failed: {e!r}") from e
+    return results
+
+
+def plan(profile: Profile, build: Path, old: dict, new: dict) -> tuple[list, list[str]]:
+    """The finished runs made with the old code, built in `build` or committed in the store (their record's
+    digest is the old code's), as (run, 'build' | 'store'), and the reasons to refuse (a settings change).
+    Runs made with anything else are left as they are."""
+    from paperlib.pipeline.runs import target
+    from paperlib.reporting import registry
+
+    adoptable, refusals = [], []
+    for run in registry.all_runs(profile):
+        key = str(run.folder("", profile))
+        if key not in old:
+            continue
+        made = paths.made_with_file(run.folder(build, profile))
+        digests = {}
+        if made.exists() and target(run, build, profile).exists():
+            digests["build"] = json.loads(made.read_text()).get("digest")
+        committed = store.read_record(run, profile)  # a damaged one refuses the whole adoption, naming it
+        if committed:
+            digests["store"] = committed["made_with"]["digest"]
+        for where, digest in digests.items():
+            if digest != old[key]["digest"] or digest == new[key]["digest"]:
+                continue
+            diff = differences(without_method_code(old[key]["settings"]), without_method_code(new[key]["settings"]))
+            if diff:
+                refusals.append(f"{run.name}: its settings changed ({'; '.join(diff)}); adoption is for code only")
+            else:
+                adoptable.append((run, where))
+    return adoptable, refusals
+
+
+def adopt(profile: Profile, build: Path, from_commit: str, jobs: int = 1, log=print) -> list:
+    """Carry the finished runs made with `from_commit`'s code over to the current commit's, if every check
+    agrees bit for bit (`jobs` short runs at a time); otherwise raise Refused and change nothing. Returns the
+    adopted runs."""
+    head = git("rev-parse", "HEAD")
+    old_commit = git("rev-parse", "--verify", f"{from_commit}^{{commit}}")
+    if git("status", "--porcelain", "--untracked-files=no"):
+        raise Refused("the working tree has uncommitted changes: commit them first (adoption stamps a commit)")
+    if subprocess.run(["git", "-C", str(REPOSITORY), "merge-base", "--is-ancestor", old_commit, head]).returncode:
+        raise Refused(f"{from_commit} is not an ancestor of HEAD ({head[:10]}): adoption follows history forward")
+    changed = git("diff", "--name-only", old_commit, head, "--", *UNCHECKED).split()
+    if changed:
+        raise Refused(
+            f"{', '.join(changed)} changed between {from_commit} and HEAD: the short checks run the package in "
+            f"this environment, not the notebooks nor another lock, so they cannot show the results unchanged"
+        )
+    with tempfile.TemporaryDirectory(prefix="paperlib-adopt-") as tmp:
+        old_tree, new_tree = export(old_commit, Path(tmp) / "old"), export(head, Path(tmp) / "new")
+        old_fp = json.loads(_python(old_tree, _FINGERPRINTS, profile.name))
+        new_fp = json.loads(_python(new_tree, _FINGERPRINTS, profile.name))
+        runs, refusals = plan(profile, build, old_fp, new_fp)
+        if refusals:
+            raise Refused("\n".join(refusals))
+        if not runs:
+            log(
+                f"no finished run of profile {profile.name} in {build} or in the store was made with "
+                f"{old_commit[:10]}'s code and is out of date: nothing to adopt"
+            )
+            return []
+        checks = checks_for({r for r, _ in runs})
+        log(
+            f"{len(runs)} runs made with {old_commit[:10]}'s code; {len(checks)} checks, old code against new "
+            f"(profile {profile.name}'s agent, {SHORT['finetune_frames']} frames each, {jobs} at a time):"
+        )
+        results = run_checks(checks, profile, old_tree, new_tree, Path(tmp) / "checks", jobs, log)
+    return stamp(runs, profile, build, old_commit, head, old_fp, new_fp, results, log)
+
+
+def stamp(runs, profile: Profile, build: Path, old_commit: str, head: str, old_fp, new_fp, results, log=print) -> list:
+    """Stamp each checked run as made with `head`'s code, recording the adoption. A built run is stamped under
+    its lock and only if it is still the run that was checked (made with the old code, its target there): one
+    made again, or being made, while the checks ran is left as it is, and named. A committed run's record is
+    stamped in the store. Returns the (run, where) stamped."""
+    from paperlib.commands import dag
+    from paperlib.pipeline import launch
+    from paperlib.pipeline.runs import target
+
+    when = dt.datetime.now().astimezone().isoformat(timespec="seconds")
+    stamped, left = [], []
+    for r, where in runs:
+        folder, key, tgt = r.folder(build, profile), str(r.folder("", profile)), target(r, build, profile)
+        made = paths.made_with_file(folder)
+        c = results[check_of(r)]
+        entry = dict(
+            **{
+                "from": old_commit,
+                "to": head,
+                "date": when,
+                "old_digest": old_fp[key]["digest"],
+                "new_digest": new_fp[key]["digest"],
+            },
+            check=dict(
+                summary=f"{c['check']} identical", configuration=SHORT, agent=dataclasses.asdict(profile.agent), **c
+            ),
+        )
+        if where == "store":
+            keep.stamp_adopted(r, profile, entry, new_fp[key])
+            stamped.append((r, where))
+            continue
+        try:
+            with launch.writing(tgt, r.name):
+                try:
+                    unchanged = tgt.exists() and json.loads(made.read_text()).get("digest") == entry["old_digest"]
+                except (OSError, ValueError):
+                    unchanged = False
+                if not unchanged:
+                    left.append(f"{r.name} (made again while the checks ran)")
+                    continue
+                record = paths.adopted_file(folder)
+                history = json.loads(record.read_text()) if record.exists() else []
+                write_json([*history, entry], record)
+                write_json(new_fp[key], made)
+                # the fingerprint file: the new one, dated before the run's target, as a current run's is
+                dag.write_fingerprint(paths.fingerprint_file(folder), new_fp[key], tgt, made)
+        except launch.Busy as busy:
+            left.append(f"{r.name} (being written by {busy.who})")
+            continue
+        stamped.append((r, where))
+    committed = sum(w == "store" for _, w in stamped)
+    log(
+        f"adopted {len(stamped)} runs ({len(stamped) - committed} built, {committed} committed): made with "
+        f"{old_commit[:10]}, now stamped as made with {head[:10]} (recorded in each built run's "
+        f"{paths.adopted_file('').name}, in each committed run's {store.RECORD})"
+        + (f"; not adopted, left as they are: {', '.join(left)}" if left else "")
+    )
+    return stamped
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--profile", required=True)
+    ap.add_argument("--build", default="build", type=Path)
+    ap.add_argument("--from", dest="from_commit", required=True, help="the commit whose code made the runs")
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="short runs at a time (default: the cores)")
+    args = ap.parse_args(argv)
+    try:
+        adopt(get_profile(args.profile), args.build, args.from_commit, args.jobs)
+    except (Refused, ValueError) as e:  # a DamagedRecord is a ValueError
+        print(f"error: adoption refused; nothing was changed.\n{e}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

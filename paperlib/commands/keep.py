@@ -1,0 +1,133 @@
+"""`make keep`: the finished runs of a build folder written into the results store, ready to commit (the store's one writer)."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import re
+import sys
+from pathlib import Path
+
+import pandas as pd
+
+from paperlib.experiment.profiles import Profile, get_profile
+from paperlib.pipeline import store
+from paperlib.pipeline.outputs import read_exactly, write_json, write_table, write_text
+from paperlib.pipeline.runs import build_folder
+from paperlib.pipeline.store import DamagedRecord, folder, read_record, record_file, record_from_build, state
+from paperlib.reporting import registry
+
+METRICS_ROWS = 50  # a training summary: about this many rows of the run's metrics, evenly spread, the last kept
+
+
+def summarise_metrics(metrics: pd.DataFrame, rows: int = METRICS_ROWS) -> pd.DataFrame:
+    """About `rows` of a run's training metrics, evenly spread over it, its last row kept."""
+    if len(metrics) <= rows:
+        return metrics
+    step = -(-len(metrics) // rows)
+    keep = sorted(set(range(0, len(metrics), step)) | {len(metrics) - 1})
+    return metrics.iloc[keep].reset_index(drop=True)
+
+
+def write_run(run, profile: Profile, record: dict, tables: dict[str, pd.DataFrame | str], into=None) -> Path:
+    """Write a run into the store (`into`: another than make's RESULTS): its tables (a DataFrame, or a CSV's
+    text kept byte for byte), then its record, last: a folder without a record is no committed run."""
+    where = folder(run, profile, into)
+    (where / store.RECORD).unlink(missing_ok=True)
+    for old in where.glob("*.csv"):
+        if old.name not in tables:
+            old.unlink()
+    for name, table in tables.items():
+        if isinstance(table, str):
+            write_text(table, where / name)
+        else:
+            write_table(table, where / name)
+    write_json(dict(record, tables=list(tables)), where / store.RECORD)
+    return where
+
+
+def keep(run, build, profile: Profile, into=None) -> str:
+    """Put a finished run of `build` into the store (its eval and result tables byte for byte, a summary of its
+    metrics, its record). Returns what was done: 'kept', 'already kept' (this making is there) or 'left': a
+    committed run that is current is never replaced by another making (one of other code or settings, or a
+    pretraining made again, whose snapshots the committed fine-tunings did not load); delete its folder first
+    to replace it."""
+    record = record_from_build(run, build, profile)
+    try:
+        there = read_record(run, profile, into)
+    except DamagedRecord:
+        there = None  # a damaged committed run is replaced by a whole one
+    if there and all(there.get(k) == v for k, v in record.items() if k != "tables"):  # this very making
+        return "already kept"
+    if there and state(run, profile, into)[0] == "current":
+        return "left"
+    f = run.folder(build, profile)
+    tables = {}
+    for name in record["tables"]:
+        text = (f / name).read_text()
+        tables[name] = summarise_metrics(read_exactly(f / name)) if name == "metrics.csv" else text
+    write_run(run, profile, record, tables, into)
+    return "kept"
+
+
+def stamp_adopted(run, profile: Profile, entry: dict, new_fingerprint: dict, into=None) -> None:
+    """`make adopt` for a committed run: its record now says it is made with the new code, the adoption
+    (with its check) appended to its history."""
+    f = record_file(run, profile, into)
+    record = json.loads(f.read_text())
+    record["adopted"] = [*(record.get("adopted") or []), entry]
+    record["made_with"] = new_fingerprint
+    write_json(record, f)
+
+
+def seeds_in(profile: Profile, build) -> tuple[int, ...]:
+    """The profile's seeds and those of every run folder in `build` (a long run may make seeds beyond the
+    profile's: a run's seed is its own, the profile's seeds choose what figures draw)."""
+    found = {
+        int(m.group(1))
+        for f in (Path(build) / profile.name).rglob("seed*")
+        if (m := re.fullmatch(r"seed(\d+)", f.name))
+    }
+    return tuple(sorted(found | set(profile.seeds)))
+
+
+def keep_all(profile: Profile, build, log=print) -> dict[str, list]:
+    """Every run of the profile that `build` holds finished, of any seed, into the store; the runs by what was
+    done."""
+    build = build_folder(build)
+    if not (Path(build) / profile.name).is_dir():
+        raise ValueError(f"{build} holds no runs of profile {profile.name} (no folder {Path(build) / profile.name})")
+    done: dict[str, list] = {}
+    for run in registry.all_runs(dataclasses.replace(profile, seeds=seeds_in(profile, build))):
+        if store.finished_in(run, build, profile):
+            what = keep(run, build, profile)
+            done.setdefault(what, []).append(run)
+            if what != "already kept":
+                state, why = store.state(run, profile)
+                log(f"{what:<6} {run.name}" + ("" if state == "current" else f"  (not current here: {why})"))
+    counts = ", ".join(f"{len(v)} {k}" for k, v in done.items()) or "no finished run"
+    log(f"{build}: {counts}, into {store.root() / profile.name}" + (": commit it" if done.get("kept") else ""))
+    return done
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--profile", required=True)
+    ap.add_argument("--build", default="build", help="the build folder whose finished runs to keep")
+    args = ap.parse_args(argv)
+    try:
+        profile = get_profile(args.profile)
+        if profile.name == "tiny" and store.root() == store.REPOSITORY / "results":
+            raise ValueError(
+                "the tiny profile's runs mean nothing and are never committed (RESULTS=<folder> for a test)"
+            )
+        keep_all(profile, args.build)
+    except ValueError as e:
+        print(f"error: nothing more kept: {e}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,441 @@
+"""The run kinds of the DAG: where each writes, the settings and code that shape its result, and how it runs."""
+
+from __future__ import annotations
+
+import json
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+
+from paperlib.experiment import finetuning, pretraining, settings
+from paperlib.experiment.methods import METHODS, get_method
+from paperlib.experiment.profiles import Profile, get_profile
+from paperlib.pipeline import fingerprint, launch, paths
+from paperlib.pipeline.fingerprint import REPOSITORY, with_inputs
+from paperlib.pipeline.outputs import provenance, read_exactly, write_json, write_run, write_table
+from paperlib.rl import hardware
+from paperlib.rl.contrastive import zero_shot
+from paperlib.rl.envs import DOMAINS, domain_of
+from paperlib.rl.hyperparameters import OBJECTIVES
+
+
+def _profile(profile: str | Profile) -> Profile:
+    """A notebook's profile name as the Profile it names: done once, where a notebook calls in (`of`, `execute`)."""
+    return get_profile(profile) if isinstance(profile, str) else profile
+
+
+def build_folder(build) -> Path:
+    """Where a build folder is. A relative one is taken from the checkout's root, where make runs, also in a
+    kernel that JupyterLab started in notebooks/ (a notebook's kernel runs in the notebook's folder)."""
+    build = Path(build)
+    if not build.is_absolute() and build.parts[:1] != ("..",) and Path.cwd() == REPOSITORY / "notebooks":
+        return REPOSITORY / build
+    return build
+
+
+def pretrain(domain: str, seed: int, profile: Profile, out_dir, progress: bool = True, algorithm=None) -> pd.DataFrame:
+    """One pretraining into `out_dir` with its fingerprint and provenance, its outputs written; returns its
+    training metrics (`PretrainRun.execute` is the same under the DAG's lock and bookkeeping)."""
+    PretrainRun(domain, seed)  # an unknown domain fails here, naming the valid ones
+    algorithm = algorithm or pretraining.DIAYN()
+    trained = pretraining.pretrain(
+        domain,
+        seed,
+        profile,
+        out_dir,
+        progress,
+        algorithm,
+        fingerprint_of=lambda settings: fingerprint.of_run(settings, algorithm.code_modules),
+        provenance=provenance(),
+    )
+    write_run(trained)
+    return trained.metrics
+
+
+def finetune(
+    task: str, method: str, seed: int, profile: Profile, out_dir, snapshot=None, frames: int = 0, progress: bool = True
+) -> pd.DataFrame:
+    """One fine-tuning into `out_dir` with its fingerprint and provenance, its outputs written; returns its
+    eval curve. `snapshot`: the pretraining snapshot file a pretrained method starts from."""
+    trained = finetuning.finetune(
+        task,
+        get_method(method),
+        seed,
+        profile,
+        out_dir,
+        snapshot,
+        frames,
+        progress,
+        fingerprint_of=lambda settings: fingerprint.of_run(settings, pretraining.TRAINING_CODE),
+        provenance=provenance(),
+    )
+    write_run(trained)
+    return trained.curve
+
+
+@dataclass(frozen=True)
+class PretrainRun:
+    """DIAYN pretraining of one domain and seed."""
+
+    domain: str
+    seed: int
+    notebook = "pretrain"
+
+    @property
+    def name(self) -> str:
+        return f"pretrain {self.domain} seed {self.seed}"
+
+    def folder(self, build, profile: Profile) -> Path:
+        return paths.pretrain_dir(build_folder(build), profile.name, self.domain, self.seed)
+
+    def snapshot(self, build, profile: Profile, frame: int = 0) -> Path:
+        """The snapshot at `frame` (0: the one at the end of pretraining, which fine-tuning loads by default)."""
+        return paths.snapshot_path_in(self.folder(build, profile), frame or profile.pretrain_frames)
+
+    def result_table(self, build, profile: Profile) -> Path:
+        """What `execute` returns, as its file: the training metrics."""
+        return self.folder(build, profile) / "metrics.csv"
+
+    def outputs(self, build, profile: Profile) -> list[Path]:
+        """What the run must have written to be made: its metrics and every snapshot fine-tuning may load."""
+        return [self.result_table(build, profile), *(self.snapshot(build, profile, f) for f in profile.snapshot_frames)]
+
+    def params(self) -> str:
+        return f"-p domain {self.domain} -p seed {self.seed}"
+
+    def frames(self, profile: Profile) -> int:
+        return profile.pretrain_frames
+
+    def needs(self):
+        return []
+
+    def __post_init__(self):
+        if self.domain not in DOMAINS:
+            raise ValueError(f"unknown domain {self.domain!r}; valid domains: {', '.join(DOMAINS)}")
+
+    def fingerprint(self, profile: Profile) -> dict:
+        algorithm = pretraining.DIAYN()
+        return with_inputs(
+            fingerprint.of_run(settings.pretrain_settings(profile, algorithm), algorithm.code_modules), self.notebook
+        )
+
+    def execute(self, profile: str | Profile, build, progress: bool = True, rerun: bool = False):
+        """Pretrain; returns the training metrics (read back if already `made`, unless `rerun`)."""
+        profile = _profile(profile)
+        return _execute(
+            self,
+            profile,
+            build,
+            rerun,
+            lambda: pretrain(self.domain, self.seed, profile, self.folder(build, profile), progress),
+        )
+
+
+@dataclass(frozen=True)
+class FinetuneRun:
+    """Fine-tuning of one method on one task for a frame budget, from the pretraining snapshot it names
+    (pretrained methods; their domain's run is needed first). Build one with `FinetuneRun.of`."""
+
+    task: str
+    method: str
+    seed: int
+    budget: int  # fine-tuning frames
+    snapshot_frame: int  # the pretraining frame of the snapshot it starts from; 0 for methods from scratch
+    notebook = "finetune"
+
+    @property
+    def name(self) -> str:
+        start = f", from the {self.snapshot_frame}-frame snapshot" if self.snapshot_frame else ""
+        return f"finetune {self.task} {self.method} seed {self.seed} ({self.budget} frames{start})"
+
+    def folder(self, build, profile: Profile) -> Path:
+        return paths.finetune_dir(
+            build_folder(build),
+            profile.name,
+            self.task,
+            self.method,
+            self.seed,
+            self.budget,
+            self.snapshot_frame,
+        )
+
+    def eval_table(self, build, profile: Profile) -> Path:
+        return self.folder(build, profile) / "eval.csv"
+
+    def result_table(self, build, profile: Profile) -> Path:
+        """What `execute` returns, as its file: the eval curve."""
+        return self.eval_table(build, profile)
+
+    def outputs(self, build, profile: Profile) -> list[Path]:
+        return [self.result_table(build, profile)]
+
+    def params(self) -> str:
+        return (
+            f"-p task {self.task} -p method {self.method} -p seed {self.seed} -p frames {self.budget} "
+            f"-p snapshot_frame {self.snapshot_frame} -p pretrain_if_missing False"
+        )
+
+    def frames(self, profile: Profile) -> int:
+        return self.budget
+
+    def __post_init__(self):
+        domain_of(self.task), get_method(self.method)  # unknown names fail here, listing the valid ones
+        if self.budget <= 0:
+            raise ValueError(f"{self.name}: fine-tuning frames must be positive, got {self.budget}")
+        if (self.snapshot_frame > 0) != METHODS[self.method].pretrained:
+            raise ValueError(
+                f"{self.name}: method {self.method!r} "
+                + (
+                    "starts from a snapshot: give its frame"
+                    if METHODS[self.method].pretrained
+                    else "starts from scratch: it has no snapshot (0)"
+                )
+            )
+
+    @classmethod
+    def of(
+        cls, task: str, method: str, seed: int, profile: str | Profile, frames: int = 0, snapshot_frame: int = 0
+    ) -> FinetuneRun:
+        """The run with `frames` fine-tuning frames (0: the profile's), from the pretraining snapshot at
+        `snapshot_frame` (0: the profile's last; methods from scratch have none). Bad numbers fail here,
+        before any work, naming the valid choices."""
+        profile = _profile(profile)
+        frames, snapshot_frame = int(frames), int(snapshot_frame)
+        if frames < 0:
+            raise ValueError(
+                f"frames must be a positive number of fine-tuning frames, or 0 for the profile's "
+                f"({profile.finetune_frames} at {profile.name}); got {frames}"
+            )
+        if snapshot_frame and snapshot_frame not in profile.snapshot_frames:
+            raise ValueError(
+                f"profile {profile.name!r} has no snapshot at frame {snapshot_frame}; its snapshots: "
+                f"{', '.join(map(str, profile.snapshot_frames))} (or 0: the last)"
+            )
+        if get_method(method).pretrained:
+            snapshot_frame = snapshot_frame or profile.pretrain_frames
+        elif snapshot_frame:
+            raise ValueError(f"method {method!r} starts from scratch: it loads no snapshot (give 0)")
+        return cls(task, method, seed, frames or profile.finetune_frames, snapshot_frame)
+
+    def pretraining(self) -> PretrainRun | None:
+        return PretrainRun(domain_of(self.task), self.seed) if METHODS[self.method].pretrained else None
+
+    def needs(self):
+        return [r for r in [self.pretraining()] if r is not None]
+
+    def fingerprint(self, profile: Profile) -> dict:
+        fp = fingerprint.of_run(
+            settings.finetune_settings(profile, METHODS[self.method], self.budget, self.snapshot_frame),
+            pretraining.TRAINING_CODE,
+        )
+        return with_inputs(fp, self.notebook)
+
+    def execute(
+        self,
+        profile: str | Profile,
+        build,
+        progress: bool = True,
+        pretrain_if_missing: bool = False,
+        rerun: bool = False,
+    ):
+        """Fine-tune (after pretraining first, if asked and the pretraining is not `made`); returns the eval
+        curve (read back if already `made`, unless `rerun`)."""
+        profile = _profile(profile)
+        pre = self.pretraining()
+        snapshot = pre.snapshot(build, profile, self.snapshot_frame) if pre else None
+        if pre and pretrain_if_missing and not made(pre, build, profile):
+            pre.execute(profile, build, progress)
+        return _execute(
+            self,
+            profile,
+            build,
+            rerun,
+            lambda: finetune(
+                self.task,
+                self.method,
+                self.seed,
+                profile,
+                self.folder(build, profile),
+                snapshot=snapshot,
+                frames=self.budget,
+                progress=progress,
+            ),
+        )
+
+
+@dataclass(frozen=True)
+class ContrastiveRun:
+    """Method B: reward-free pretraining of one objective, then zero-shot evaluation on the domain's tasks."""
+
+    domain: str
+    objective: str
+    seed: int
+    notebook = "contrastive"
+
+    @property
+    def name(self) -> str:
+        return f"contrastive {self.domain} {self.objective} seed {self.seed}"
+
+    def __post_init__(self):
+        if self.domain not in DOMAINS:
+            raise ValueError(f"unknown domain {self.domain!r}; valid domains: {', '.join(DOMAINS)}")
+        if self.objective not in OBJECTIVES:
+            raise ValueError(f"unknown objective {self.objective!r}; valid objectives: {', '.join(OBJECTIVES)}")
+
+    def folder(self, build, profile: Profile) -> Path:
+        return paths.contrastive_dir(build_folder(build), profile.name, self.domain, self.objective, self.seed)
+
+    def snapshot(self, build, profile: Profile) -> Path:
+        return paths.snapshot_path_in(self.folder(build, profile), profile.pretrain_frames)
+
+    def zero_shot_table(self, build, profile: Profile) -> Path:
+        return self.folder(build, profile) / "zero_shot.csv"
+
+    def result_table(self, build, profile: Profile) -> Path:
+        """What `execute` returns, as its file: the zero-shot table."""
+        return self.zero_shot_table(build, profile)
+
+    def outputs(self, build, profile: Profile) -> list[Path]:
+        return [self.result_table(build, profile), self.snapshot(build, profile)]
+
+    def params(self) -> str:
+        return f"-p domain {self.domain} -p objective {self.objective} -p seed {self.seed}"
+
+    def frames(self, profile: Profile) -> int:
+        return profile.pretrain_frames
+
+    def needs(self):
+        return []
+
+    def _algorithm(self):
+        return pretraining.ContrastivePretraining(self.objective)
+
+    def fingerprint(self, profile: Profile) -> dict:
+        algorithm = self._algorithm()
+        read = dict(
+            **settings.pretrain_settings(algorithm.adjust(profile), algorithm), zero_shot_episodes=profile.eval_episodes
+        )
+        return with_inputs(
+            fingerprint.of_run(read, (*algorithm.code_modules, "rl.contrastive.zero_shot")), self.notebook
+        )
+
+    def execute(self, profile: str | Profile, build, progress: bool = True, rerun: bool = False):
+        """Pretrain, then the zero-shot table on every task of the domain; returns the table (read back if
+        already `made`, unless `rerun`)."""
+        profile = _profile(profile)
+
+        def train():
+            pretrain(self.domain, self.seed, profile, self.folder(build, profile), progress, self._algorithm())
+            table = zero_shot.zero_shot_table(
+                self.snapshot(build, profile), self.domain, self.seed, profile.eval_episodes
+            )
+            write_table(table, self.zero_shot_table(build, profile))
+            return table
+
+        return _execute(self, profile, build, rerun, train)
+
+
+def made(run, build, profile: Profile) -> bool:
+    """Whether the run's outputs are there, made (or carried over by `make adopt`) with the settings and code it
+    has now, and after the runs it needs, themselves made so and not being made again, last wrote their
+    results. (A pretraining made again while a fine-tuning from it ran, and finished first, is not told
+    apart: nothing records when a run started.)"""
+    try:
+        if not all(f.exists() for f in run.outputs(build, profile)):
+            return False
+        record = json.loads(paths.made_with_file(run.folder(build, profile)).read_text())
+        ended = run.result_table(build, profile).stat().st_mtime
+    except (OSError, ValueError):  # missing, or being rewritten now
+        return False
+    return (
+        isinstance(record, dict)
+        and record.get("digest") == run.fingerprint(profile)["digest"]
+        and all(_made_before(n, build, profile, ended) for n in run.needs())
+    )
+
+
+def _made_before(need, build, profile: Profile, ended: float) -> bool:
+    """A run's need: made, not being made again now, and its results written by `ended`."""
+    try:
+        return (
+            launch.holder(target(need, build, profile)) is None
+            and made(need, build, profile)
+            and need.result_table(build, profile).stat().st_mtime <= ended
+        )
+    except OSError:
+        return False
+
+
+def _execute(run, profile: Profile, build, rerun: bool, train):
+    """The run's result table. Under make, `train()`'s, under the lock make's launcher holds: make decided the
+    run is to be made. In a notebook, read back (saying so) if the run is `made` and not `rerun`; else trained
+    under the run's lock (a run another process writes is refused, naming it), once the runs it needs are
+    made, with make's target deleted first (what is written now is not what that target was made with: make
+    re-runs it and what follows)."""
+    tgt = target(run, build, profile)
+    if not rerun and not launch.held_here(tgt):
+        table = _read_back(run, build, profile)
+        if table is not None:
+            return table
+    with launch.writing(tgt, run.name) as under_make:
+        if not under_make:
+            table = None if rerun else _read_back(run, build, profile, lock_held=True)  # made by another just now
+            if table is not None:
+                return table
+            missing = [n.name for n in run.needs() if not _made_before(n, build, profile, float("inf"))]
+            if missing:
+                goals = " ".join(f"pretrain-{n.domain}" for n in run.needs())
+                raise RuntimeError(
+                    f"{run.name}: first {' and '.join(missing)}, which is being made, or not made with the "
+                    f"settings and code it has now: `make {goals} PROFILE={profile.name}`, or pretrain_if_missing=True"
+                )
+            tgt.unlink(missing_ok=True)
+        hardware.check_precision(profile)  # before any work: bf16 on a CPU that emulates it would crawl
+        with _recording(run, profile, build):
+            return train()
+
+
+def _read_back(run, build, profile: Profile, lock_held: bool = False) -> pd.DataFrame | None:
+    """A made run's result table, read without its lock unless this process holds it (`lock_held`), so that a
+    read-only build folder can be read and two kernels read one run at once; None if it is not made or is
+    being written, or was rewritten while read (a writer deletes made_with.json before anything else, and
+    every write is a rename: the same record file before and after is the same run)."""
+    record = paths.made_with_file(run.folder(build, profile))
+
+    def identity(st):
+        return st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns
+
+    try:
+        before = identity(record.stat())
+        being_written = not lock_held and launch.holder(target(run, build, profile)) is not None
+        if being_written or not made(run, build, profile):
+            return None
+        table = read_exactly(run.result_table(build, profile))
+        if identity(record.stat()) != before:
+            return None
+    except (OSError, ValueError):  # its record deleted: a writer has started
+        return None
+    print(
+        f"{run.name}: already made with these settings and code; its results are read from "
+        f"{run.folder(build, profile)} (rerun=True trains it again)",
+        flush=True,
+    )
+    return table
+
+
+@contextmanager
+def _recording(run, profile: Profile, build):
+    """Around a run: its fingerprint, taken before it starts, is written to made_with.json once it succeeded."""
+    fp = run.fingerprint(profile)
+    record = paths.made_with_file(run.folder(build, profile))
+    record.unlink(missing_ok=True)  # a result being remade is not yet made with anything
+    paths.adopted_file(run.folder(build, profile)).unlink(missing_ok=True)  # nor carried over from anything
+    yield
+    write_json(fp, record)
+
+
+def target(run, build, profile: Profile) -> Path:
+    """The run's Make target: its executed notebook, written last."""
+    return run.folder(build, profile) / f"{run.notebook}.ipynb"

@@ -1,0 +1,239 @@
+"""The results store: each finished run as a few small committed files under results/<profile>/, and whether it is current."""
+
+from __future__ import annotations
+
+import datetime as dt
+import hashlib
+import json
+import os
+import zipfile
+from pathlib import Path
+
+import pandas as pd
+
+from paperlib.experiment.profiles import Profile
+from paperlib.experiment.settings import differences
+from paperlib.pipeline import paths
+from paperlib.pipeline.fingerprint import REPOSITORY
+from paperlib.pipeline.outputs import read_exactly
+from paperlib.pipeline.runs import target
+
+RECORD = "record.json"
+# The tables a run of each kind writes that the store keeps: the result a figure draws first, then the rest.
+TABLES = {
+    "pretrain": ("metrics.csv", "eval.csv"),
+    "finetune": ("eval.csv", "metrics.csv"),
+    "contrastive": ("zero_shot.csv", "metrics.csv", "eval.csv"),
+}
+# What a figure draws from each kind: without it a committed run cannot stand in for a made one.
+RESULT = {"pretrain": None, "finetune": "eval.csv", "contrastive": "zero_shot.csv"}
+REQUIRED = ("run", "kind", "seed", "frames", "made_with", "tables")
+
+
+class DamagedRecord(ValueError):
+    """A committed run whose files cannot be trusted: named, with what is wrong and how to mend it."""
+
+
+def root() -> Path:
+    """The store's folder: $PAPERLIB_RESULTS (make's RESULTS), relative to the checkout, else results/."""
+    folder = Path(os.environ.get("PAPERLIB_RESULTS") or "results")
+    return folder if folder.is_absolute() else REPOSITORY / folder
+
+
+def kind_of(run) -> str:
+    return run.notebook  # pretrain | finetune | contrastive: the run kind's notebook is its kind's name
+
+
+def folder(run, profile: Profile, store: Path | None = None) -> Path:
+    """Where the store keeps `run`: its build folder's path below the build root (results/medium/finetune/...)."""
+    return (store or root()) / run.folder("", profile)
+
+
+def record_file(run, profile: Profile, store: Path | None = None) -> Path:
+    return folder(run, profile, store) / RECORD
+
+
+def snapshots_digest(run_folder: Path, frames) -> str:
+    """A digest (16 hex) of a pretraining's snapshot files' contents, the weights fine-tuning loads: the same
+    pretraining made again, elsewhere or later, is told to be a copy or a replicate by it. Each snapshot is a
+    zip whose members sit in a folder named after the temporary file it was written to
+    (`results.atomic_write`), so members are hashed by their names within that folder and their bytes."""
+    files = [paths.snapshot_path_in(run_folder, f) for f in frames]
+    if not all(f.exists() for f in files):
+        return "not built"
+    whole = hashlib.sha256()
+    for f in files:
+        with zipfile.ZipFile(f) as snapshot:
+            members = sorted(snapshot.infolist(), key=lambda m: m.filename.split("/", 1)[-1])
+            for m in members:
+                whole.update(m.filename.split("/", 1)[-1].encode() + b"\0" + snapshot.read(m))
+    return whole.hexdigest()[:16]
+
+
+def read_record(run, profile: Profile, store: Path | None = None) -> dict | None:
+    """The committed record of `run`, checked whole (None if the store has none): a record that is not JSON,
+    lacks a field, names another run, or whose tables are missing, unreadable or stop short of the run's
+    frames raises DamagedRecord naming the file."""
+    f = record_file(run, profile, store)
+    if not f.exists():
+        return None
+
+    def damaged(what: str) -> DamagedRecord:
+        return DamagedRecord(
+            f"{f}: {what}. A committed run must be whole: restore it (git checkout -- {f.parent}) or delete "
+            f"the folder, and make re-makes the run"
+        )
+
+    try:
+        record = json.loads(f.read_text())
+    except (OSError, ValueError) as e:
+        raise damaged(f"not a readable record ({e})") from None
+    missing = [k for k in REQUIRED if not isinstance(record, dict) or k not in record]
+    if missing:
+        raise damaged(f"no {', '.join(missing)}")
+    if record["run"] != run.name:
+        raise damaged(f"it is the record of {record['run']!r}, not of {run.name!r}")
+    if not isinstance(record["made_with"], dict) or "digest" not in record["made_with"]:
+        raise damaged("its made_with has no digest")
+    result = RESULT[kind_of(run)]
+    if result and result not in record["tables"]:
+        raise damaged(f"it keeps no {result}, the result a figure draws")
+    for table in record["tables"]:
+        t = f.parent / table
+        try:
+            rows = read_exactly(t)
+        except (OSError, ValueError) as e:
+            raise damaged(f"its {table} is missing or unreadable ({type(e).__name__})") from None
+        if table == "eval.csv" and kind_of(run) == "finetune" and (rows.empty or rows["frame"].max() < run.budget):
+            last = 0 if rows.empty else int(rows["frame"].max())
+            raise damaged(f"its eval.csv stops at frame {last:,} of {run.budget:,}: a partial run")
+    return record
+
+
+def state(run, profile: Profile, store: Path | None = None) -> tuple[str, str]:
+    """('absent' | 'current' | 'stale', why) for `run` in the store. Current: its record's fingerprint is the one
+    this checkout gives the run, and a fine-tuning's pretraining is committed and current with the very
+    snapshots it loaded. A damaged record raises DamagedRecord."""
+    return judge(run, profile, store)[:2]
+
+
+def current_record(run, profile: Profile, store: Path | None = None) -> dict | None:
+    """The committed record of `run` if it is current (`state`), else None: judged and read once."""
+    verdict, _, record = judge(run, profile, store)
+    return record if verdict == "current" else None
+
+
+def judge(run, profile: Profile, store: Path | None = None) -> tuple[str, str, dict | None]:
+    """`state` with the record it read (None if absent), so that no caller reads and checks a record twice."""
+    record = read_record(run, profile, store)
+    if record is None:
+        return "absent", "not in the store", None
+    now = run.fingerprint(profile)
+    if record["made_with"]["digest"] != now["digest"]:
+        return "stale", why_stale(record["made_with"], now, _made_at(record)), record
+    for need in run.needs():
+        need_state, why, need_record = judge(need, profile, store)
+        if need_state != "current":
+            return "stale", f"its pretraining, {need.name}, is {need_state} in the store ({why})", record
+        loaded, there = record.get("pretraining_snapshots"), need_record.get("snapshots")
+        if loaded != there:
+            return "stale", f"it loaded snapshots {loaded}, and {need.name} in the store has {there}", record
+    return "current", "", record
+
+
+def without_method_code(settings: dict) -> dict:
+    """A run's settings less the source digests of its method's parts (those are code, checked by running)."""
+    s = dict(settings)
+    if isinstance(s.get("method"), dict):
+        s["method"] = s["method"].get("name")
+    return s
+
+
+def why_stale(recorded: dict, current: dict, commit: str | None) -> str:
+    """What makes a finished run out of date, from the fingerprint it was made with and the current one, and
+    the way on: a settings change re-runs it; a code change (a method's source included) may instead be
+    carried over by `make adopt`, from the commit that made it."""
+    if not recorded:
+        return "no record of what made it: make re-runs it"
+    then_settings, now_settings = recorded.get("settings", {}), current["settings"]
+    changed = differences(without_method_code(then_settings), without_method_code(now_settings))
+    if changed:
+        more = f" (and {len(changed) - 2} more)" if len(changed) > 2 else ""
+        return f"settings changed: {'; '.join(changed[:2])}{more}: make re-runs it"
+    then, now = (recorded.get("code") or {}).get("modules", {}), current["code"]["modules"]
+    code = sorted(m for m in then.keys() | now.keys() if then.get(m) != now.get(m))
+    code += [k for k in differences(then_settings, now_settings)]  # a method's source
+    what = ", ".join(c.split(":")[0] for c in code) or "its digest"
+    if commit and commit.endswith("+dirty"):
+        return f"code changed since {commit[:10]} with uncommitted changes: {what}; make re-runs it (no commit to adopt from)"
+    since = f" since {commit[:10]}" if commit else ""
+    adopt = f"make adopt FROM={commit[:10]}" if commit else "make adopt FROM=<the commit that made it>"
+    return f"code changed{since}: {what}; make re-runs it, {adopt} can carry it over"
+
+
+def _made_at(record: dict) -> str | None:
+    """The commit whose code the record stands for: its last adoption's, else the commit that made it."""
+    adopted = record.get("adopted") or []
+    if adopted and adopted[-1].get("new_digest") == record["made_with"]["digest"]:
+        return adopted[-1]["to"]
+    commit = record.get("commit")
+    return commit + ("+dirty" if record.get("dirty") else "") if commit else None
+
+
+def is_current(run, profile: Profile, store: Path | None = None) -> bool:
+    return current_record(run, profile, store) is not None
+
+
+def result_table(run, build, profile: Profile) -> Path:
+    """The file a figure reads for `run`: the committed one if current, else the build folder's."""
+    if is_current(run, profile):
+        return folder(run, profile) / RESULT[kind_of(run)]
+    return run.result_table(build, profile)
+
+
+def read_results(files) -> pd.DataFrame:
+    """Runs' result tables as one, each float the double its text was written from (a committed table read and
+    drawn again gives the same text); a missing one is an error that names it."""
+    files = [Path(f) for f in files]
+    missing = [str(f) for f in files if not f.exists()]
+    if missing:
+        raise FileNotFoundError(f"result tables not found (make their runs first): {', '.join(missing)}")
+    return pd.concat([read_exactly(f) for f in files], ignore_index=True)
+
+
+# ---- a finished run of a build folder, as the store keeps it ---------------------------------------
+def finished_in(run, build, profile: Profile) -> bool:
+    """Whether the build folder holds `run` finished by make: its executed notebook, its outputs and its record."""
+    f = run.folder(build, profile)
+    return target(run, build, profile).exists() and paths.made_with_file(f).exists() and (f / "run.json").exists()
+
+
+def record_from_build(run, build, profile: Profile) -> dict:
+    """What the store keeps of a finished run: what made it, on what, how long it took, when it ended."""
+    f = run.folder(build, profile)
+    info = json.loads((f / "run.json").read_text())
+    code = info.get("code") or {}
+    ended = dt.datetime.fromtimestamp((f / "run.json").stat().st_mtime).astimezone()
+    record = dict(
+        run=run.name,
+        kind=kind_of(run),
+        seed=run.seed,
+        frames=run.frames(profile),
+        made_with=json.loads(paths.made_with_file(f).read_text()),
+        settings_digest=(info.get("fingerprint") or {}).get("digest"),  # settings and package code alone
+        commit=code.get("commit"),
+        dirty=code.get("dirty"),
+        machines=info.get("machines", []),
+        wall_s=info.get("train_seconds"),
+        fps=info.get("frames_per_second"),
+        finished=ended.isoformat(timespec="seconds"),
+        tables=[t for t in TABLES[kind_of(run)] if (f / t).exists()],
+    )
+    if kind_of(run) == "pretrain":
+        record["snapshots"] = snapshots_digest(f, profile.snapshot_frames)
+    for need in run.needs():
+        record["pretraining_snapshots"] = snapshots_digest(need.folder(build, profile), profile.snapshot_frames)
+    adopted = paths.adopted_file(f)
+    if adopted.exists():
+        record["adopted"] = json.loads(adopted.read_text())
+    return record

@@ -1,0 +1,92 @@
+"""The package's layers: rl < experiment < pipeline < reporting < commands, each importing only those below it,
+and a run's fingerprint closure holding only what shapes its result."""
+
+import ast
+from pathlib import Path
+
+import pytest
+
+from paperlib.experiment.profiles import get_profile
+from paperlib.pipeline import fingerprint
+from paperlib.pipeline.runs import ContrastiveRun, FinetuneRun, PretrainRun
+
+PACKAGE = Path(fingerprint.PACKAGE)
+LAYERS = ("rl", "experiment", "pipeline", "reporting", "commands")
+
+
+def modules() -> list[str]:
+    """Every module of paperlib as a dotted name below it ('rl.agents'), packages' __init__ aside."""
+    return sorted(
+        ".".join(p.relative_to(PACKAGE).with_suffix("").parts) for p in PACKAGE.rglob("*.py") if p.name != "__init__.py"
+    )
+
+
+GRAPH = {m: fingerprint.local_imports(m) for m in modules()}
+
+
+def layer(module: str) -> int:
+    return LAYERS.index(module.split(".")[0])
+
+
+def test_every_module_lives_in_a_layer_and_says_its_job_in_one_line():
+    assert {m.split(".")[0] for m in GRAPH} == set(LAYERS), "no module outside the layers"
+    for m in GRAPH:
+        doc = ast.get_docstring(ast.parse(fingerprint.source_file(m).read_text()))
+        assert doc and len(doc.splitlines()[0]) > 10, f"{m}: a docstring whose first line says what it is for"
+
+
+def test_the_graph_has_its_edges():
+    # a check that reads no edge would pass any layout: these are known imports, lazy ones included
+    assert {"rl.networks", "rl.fusion"} <= GRAPH["rl.agents"]
+    assert "experiment.training" in GRAPH["experiment.finetuning"]
+    assert {"experiment.pretraining", "experiment.finetuning"} <= GRAPH["pipeline.runs"]
+    assert "reporting.registry" in GRAPH["commands.dag"]
+
+
+def test_no_layer_imports_a_layer_above_it():
+    upward = [f"{m} imports {n}" for m, deps in GRAPH.items() for n in deps if layer(n) > layer(m)]
+    assert not upward, "\n".join(upward)
+
+
+def test_the_rl_core_imports_nothing_of_paperlib_outside_itself():
+    outside = [
+        f"{m} imports {n}" for m, deps in GRAPH.items() if m.startswith("rl.") for n in deps if not n.startswith("rl.")
+    ]
+    assert not outside, "\n".join(outside)
+
+
+def test_no_import_circle():
+    def visit(m, path):
+        assert m not in path, "import circle: " + " -> ".join([*path[path.index(m) :], m])
+        for n in sorted(GRAPH.get(m, ())):
+            visit(n, [*path, m])
+
+    for m in GRAPH:
+        visit(m, [])
+
+
+@pytest.mark.parametrize(
+    "run",
+    [PretrainRun("walker", 0), FinetuneRun.of("walker_run", "same", 0, "tiny"), ContrastiveRun("walker", "nce", 0)],
+    ids=lambda r: r.name.split()[0],
+)
+def test_a_runs_fingerprint_holds_only_the_learning_and_the_run_it_makes(run):
+    # what shapes a result: the RL core and the experiment's loop; not how the pipeline writes, names or
+    # digests a run's files (an edit to a write or path helper leaves every run current)
+    code = set(run.fingerprint(get_profile("tiny"))["code"]["modules"])
+    modules_ = {m for m in code if not m.startswith(("notebooks/", "environment.lock"))}
+    assert {"experiment.training", "rl.agents", "rl.replay"} <= modules_
+    assert all(m.split(".")[0] in ("rl", "experiment") for m in modules_), sorted(modules_)
+    assert not modules_ & fingerprint.BY_VALUE, "the settings carry these by value"
+    assert {"pipeline.outputs", "pipeline.paths", "pipeline.fingerprint"}.isdisjoint(modules_)
+
+
+def test_the_notebooks_names_are_the_layers_modules():
+    import paperlib
+    from paperlib import diagnostics, plots, runs  # as the run notebooks import them
+    from paperlib.pipeline import runs as pipeline_runs
+
+    assert runs is pipeline_runs and plots.__name__ == "paperlib.reporting.plots"
+    assert diagnostics.__name__ == "paperlib.reporting.diagnostics"
+    with pytest.raises(AttributeError, match="no attribute 'training'"):
+        paperlib.training  # noqa: B018
