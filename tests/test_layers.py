@@ -90,3 +90,16 @@ def test_the_notebooks_names_are_the_layers_modules():
     assert diagnostics.__name__ == "paperlib.reporting.diagnostics"
     with pytest.raises(AttributeError, match="no attribute 'training'"):
         paperlib.training  # noqa: B018
+
+
+def test_adoption_runs_a_trees_own_code_and_refuses_a_script_that_reached_the_checkouts(tmp_path):
+    # a tree of another layout lacks the checkout's modules; the editable install would serve them from the
+    # checkout, and a check would compare the new code with itself
+    from paperlib.commands import adopt
+
+    (tmp_path / "paperlib").mkdir()
+    (tmp_path / "paperlib" / "__init__.py").write_text('"""A tree without the layers."""\n')
+    own = "import sys, pathlib, paperlib\n"
+    assert adopt._python(tmp_path, own + adopt._OWN_CODE_ONLY + "print('ok')\n") == "ok"
+    with pytest.raises(adopt.Refused, match=r"outside the tree .*rl/skills\.py"):
+        adopt._python(tmp_path, own + "import paperlib.rl.skills\n" + adopt._OWN_CODE_ONLY)

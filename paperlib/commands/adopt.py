@@ -87,15 +87,28 @@ def export(commit: str, dst: Path) -> Path:
 
 # ---- run under one tree's code, in a process of its own -------------------------------------------
 # Both scripts run under the old tree's code and the new one's: a tree from before the package's layers has
-# its modules flat in paperlib/ (paperlib.experiments, paperlib.runs, paperlib.config).
+# its modules flat in paperlib/ (paperlib.experiments, paperlib.runs, paperlib.config). The layout is read from
+# the tree's files, never by trying an import: a module the tree lacks would be found in the editable
+# install's checkout instead, and the check would run the other code.
 _IMPORTS = """
-try:
+import pathlib
+import paperlib
+if (pathlib.Path(paperlib.__file__).parent / "reporting" / "registry.py").exists():
     from paperlib.reporting import registry
     from paperlib.pipeline import runs
     from paperlib.experiment.profiles import get_profile
-except ImportError:
+else:
     from paperlib import experiments as registry, runs
     from paperlib.config import get_profile
+"""
+
+# Every paperlib module the script loaded must be the tree's own, else it ran the other code: refused.
+_OWN_CODE_ONLY = """
+_tree = str(pathlib.Path(paperlib.__file__).parent)
+_foreign = sorted(m.__file__ for n, m in list(sys.modules.items())
+                  if n.startswith("paperlib") and getattr(m, "__file__", None) and not m.__file__.startswith(_tree))
+if _foreign:
+    sys.exit("imported paperlib modules from outside the tree " + _tree + ": " + ", ".join(_foreign))
 """
 
 _FINGERPRINTS = (
@@ -105,7 +118,11 @@ import json, sys
     + _IMPORTS
     + """
 p = get_profile(sys.argv[1])
-print(json.dumps({str(r.folder("", p)): r.fingerprint(p) for r in registry.all_runs(p)}))
+fingerprints = {str(r.folder("", p)): r.fingerprint(p) for r in registry.all_runs(p)}
+"""
+    + _OWN_CODE_ONLY
+    + """
+print(json.dumps(fingerprints))
 """
 )
 
@@ -132,6 +149,9 @@ elif kind == "finetune":
 else:
     run = runs.ContrastiveRun(spec["domain"], spec["objective"], 0)
     run.execute(p, build, progress=False)
+"""
+    + _OWN_CODE_ONLY
+    + """
 print(json.dumps(dict(folder=str(run.folder(build, p)), paperlib=paperlib.__file__)))
 """
 )
