@@ -22,7 +22,8 @@ from paperlib.rl.hyperparameters import OBJECTIVES
 
 
 def _profile(profile: str | Profile) -> Profile:
-    """A notebook's profile name as the Profile it names: done once, where a notebook calls in (`of`, `execute`)."""
+    """A notebook's profile name as the Profile it names: done where a notebook calls in (`of`, `execute`, and
+    a pretraining's `folder` and `snapshot`); below, functions take the Profile."""
     return get_profile(profile) if isinstance(profile, str) else profile
 
 
@@ -87,11 +88,14 @@ class PretrainRun:
     def name(self) -> str:
         return f"pretrain {self.domain} seed {self.seed}"
 
-    def folder(self, build, profile: Profile) -> Path:
-        return paths.pretrain_dir(build_folder(build), profile.name, self.domain, self.seed)
+    def folder(self, build, profile: str | Profile) -> Path:
+        """Where the run writes (a notebook names its profile)."""
+        return paths.pretrain_dir(build_folder(build), _profile(profile).name, self.domain, self.seed)
 
-    def snapshot(self, build, profile: Profile, frame: int = 0) -> Path:
-        """The snapshot at `frame` (0: the one at the end of pretraining, which fine-tuning loads by default)."""
+    def snapshot(self, build, profile: str | Profile, frame: int = 0) -> Path:
+        """The snapshot at `frame` (0: the one at the end of pretraining, which fine-tuning loads by default; a
+        notebook names its profile)."""
+        profile = _profile(profile)
         return paths.snapshot_path_in(self.folder(build, profile), frame or profile.pretrain_frames)
 
     def result_table(self, build, profile: Profile) -> Path:
