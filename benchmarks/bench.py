@@ -8,7 +8,10 @@ overrides; on cpu torch's thread count is used as it is), each in its own module
 (whose docstring says how):
 
 1. matmul_peak.py: GFLOP/s of an n x n matmul in float32 and bfloat16 (the peaks), and the speed
-   probe taken before every row.
+   probe taken before every row. bf16 only where the device computes it natively (a GPU, or a CPU
+   with AMX or AVX512-BF16): elsewhere torch emulates it about 100x slower than fp32, so bf16 is not
+   measured (the report and the JSON's `bf16_skipped` say why), the probe runs in fp32, `--paths bf16`
+   is refused up front, and a (size, path) whose profile computes in bf16 is skipped (`updates_skipped`).
 2. update_throughput.py: the cost of one update for each network size and path, timed side by side
    in alternating rounds; its FLOPs (counted from the nn.Linear shapes, checked by hooks), achieved
    GFLOP/s and % of peak; the fixed cost of an update at hidden = batch = 8.
@@ -39,7 +42,7 @@ except ImportError:  # run from a checkout without the editable install
 import torch
 from loop_fps import LOOP_FRAMES, LOOP_FRAMES_QUICK, report_loops, run_loops
 from matmul_ceiling import report_ceiling
-from matmul_peak import combine_peaks, measure_peak, report_peak
+from matmul_peak import combine_peaks, measure_peak, probe_dtype, report_peak
 from optimisation_paths import (
     AGENT_DEFAULTS,
     CUDA_DEFAULT_PATHS,
@@ -49,9 +52,10 @@ from optimisation_paths import (
     PATHS,
     REFERENCE_PATH,
     SIZES,
+    computes_in_bf16,
     path_config,
 )
-from timing import cpu_busy_elsewhere, machine_info, report_busy, report_machine, write_record
+from timing import bf16_not_native, cpu_busy_elsewhere, machine_info, report_busy, report_machine, write_record
 from update_throughput import add_peak_shares, fixed_cost_rows, report_fixed_cost, report_updates, update_rows
 
 from paperlib.experiment.profiles import PROFILES
@@ -59,11 +63,14 @@ from paperlib.rl.agents import resolve_device
 
 
 def report(result: dict) -> str:
-    out = report_machine(result["machine"]) + report_peak(result["peak"])
-    out += report_updates(result["updates"]) + report_ceiling(result["updates"])
+    out = report_machine(result["machine"])
+    out += report_peak(result["peak"], result.get("probe_dtype", "bf16"), result.get("bf16_skipped"))
+    out += report_updates(result["updates"])
+    out += [f"{r['size']} {r['path']}: not measured: {r['reason']}" for r in result.get("updates_skipped", [])]
+    out += report_ceiling(result["updates"])
     if result.get("fixed_cost"):
         out += report_fixed_cost(result["updates"], result["fixed_cost"])
-    out += report_loops(result["loops"], result.get("loops_skipped", []))
+    out += report_loops(result["loops"], result.get("loops_skipped", []), result.get("probe_dtype", "bf16"))
     out += report_busy(result["seconds"], result["busy_elsewhere"], result["updates"] + result["loops"])
     return "\n".join(out)
 
@@ -103,6 +110,15 @@ def main(argv=None) -> dict:
     for p in paths:
         if p not in PATHS:
             ap.error(f"unknown path {p!r}; valid: {', '.join(PATHS)}")
+    bf16_skipped = bf16_not_native(device)  # None where bf16 is native
+    if bf16_skipped:
+        asked = [p for p in paths if PATHS[p].get("precision") == "bf16"]
+        if asked:
+            ap.error(
+                f"path {', '.join(map(repr, asked))} computes in bf16, and {bf16_skipped}: it would time "
+                "the emulation, not the path, and take far longer than the whole bench. Run it on a GPU or "
+                f"on a CPU with native bf16; here, use --paths of {', '.join(p for p in PATHS if p not in asked)}"
+            )
     if args.loop_sizes is not None:
         loop_sizes = [s for s in args.loop_sizes.split(",") if s]
     else:
@@ -122,6 +138,13 @@ def main(argv=None) -> dict:
         args.budget = 60.0 if args.quick else 360.0
     if REFERENCE_PATH not in paths:
         paths.insert(0, REFERENCE_PATH)
+    # a (size, path) whose profile computes in bf16 (optimised at paper) is skipped where bf16 is emulated
+    skip = {
+        (s, p): f"its agent computes in bf16 (the {s} profile's precision), and {bf16_skipped}"
+        for s in dict.fromkeys(sizes + loop_sizes)
+        for p in paths
+        if bf16_skipped and computes_in_bf16(s, p)
+    }
     if args.quick:
         args.warmup, args.rounds, args.round_seconds = 1, 1, 0.1
         peak_ns, peak_s, peak_warmup, loop_frames = (1024,), 0.1, 1, LOOP_FRAMES_QUICK
@@ -147,29 +170,36 @@ def main(argv=None) -> dict:
     result = dict(
         machine=machine_info(device),
         quick=args.quick,
+        bf16_skipped=bf16_skipped,
+        probe_dtype=probe_dtype(device),
         paths={p: PATHS[p] for p in paths},
         configs={
             s: {p: dataclasses.asdict(path_config(s, p)) for p in paths} for s in dict.fromkeys(sizes + loop_sizes)
         },
     )
+    result["updates_skipped"] = [dict(size=s, path=p, reason=why) for (s, p), why in skip.items() if s in sizes]
     result["busy_elsewhere"] = {"start": cpu_busy_elsewhere()}
+    if bf16_skipped:
+        print(f"[bench] bf16 not measured: {bf16_skipped}; speed probe in fp32", flush=True)
+    for (s, p), why in skip.items():
+        print(f"[bench] {s} {p} skipped: {why}", flush=True)
     print(f"[bench] matmul peak on {device} ...", flush=True)
     peak_start = measure_peak(device, peak_ns, peak_s, peak_warmup)
 
-    result["updates"] = update_rows(sizes, paths, device, args)
-    result["fixed_cost"] = fixed_cost_rows(sizes, paths, device, args)
+    result["updates"] = update_rows(sizes, paths, device, args, skip)
+    result["fixed_cost"] = fixed_cost_rows(sizes, paths, device, args, skip)
 
     result["busy_elsewhere"]["after_updates"] = cpu_busy_elsewhere()
     result["loops"], result["loops_skipped"] = [], []
     if not args.no_loop:
         result["loops"], result["loops_skipped"] = run_loops(
-            result["updates"], loop_sizes, paths, loop_frames, device, args, t_start
+            result["updates"], loop_sizes, paths, loop_frames, device, args, t_start, skip
         )
 
     print("[bench] matmul peak again, at the end ...", flush=True)
     peak_end = measure_peak(device, peak_ns, peak_s, peak_warmup)
     probes = [r["probe_gflops"] for r in result["updates"] + result["fixed_cost"] + result["loops"]]
-    result["peak"] = combine_peaks(peak_start, peak_end, probes)
+    result["peak"] = combine_peaks(peak_start, peak_end, probes, result["probe_dtype"])
     add_peak_shares(result["updates"], result["peak"])
     result["busy_elsewhere"]["end"] = cpu_busy_elsewhere()
     result["seconds"] = round(time.perf_counter() - t_start, 1)

@@ -31,6 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # optimisation_paths.p
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository's paperlib
 
 from optimisation_paths import PATHS  # noqa: E402
+from timing import bf16_not_native  # noqa: E402
 
 from paperlib.experiment.pretraining import DIAYN  # noqa: E402
 from paperlib.experiment.profiles import PROFILES, get_profile, with_agent  # noqa: E402
@@ -76,7 +77,11 @@ def summarise(rows: list[dict], paths: list[str]) -> dict:
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--profile", default="small", help=f"one of {', '.join(PROFILES)} (default small)")
-    ap.add_argument("--paths", default="plain,optimised,bf16", help=f"comma-separated, of {', '.join(PATHS)}")
+    ap.add_argument(
+        "--paths",
+        default=None,
+        help=f"comma-separated, of {', '.join(PATHS)} (default plain,optimised, and bf16 where it is native)",
+    )
     ap.add_argument("--seeds", default="0,1,2", help="fine-tuning seeds, comma-separated (default 0,1,2)")
     ap.add_argument("--snapshot-seed", type=int, default=0, help="pretraining seed of the snapshot (default 0)")
     ap.add_argument("--build", default="build", help="the DAG's build folder (default build)")
@@ -86,10 +91,18 @@ def main(argv=None) -> dict:
 
     # every check before any run
     profile = get_profile(args.profile)
-    paths = [p for p in args.paths.split(",") if p]
+    import torch
+
+    from paperlib.rl.agents import resolve_device
+
+    emulated = bf16_not_native(torch.device(resolve_device()))
+    default = "plain,optimised" + ("" if emulated else ",bf16")
+    paths = [p for p in (args.paths or default).split(",") if p]
     for p in paths:
         if p not in PATHS:
             ap.error(f"unknown path {p!r}; valid: {', '.join(PATHS)}")
+        if emulated and PATHS[p].get("precision") == "bf16":
+            ap.error(f"path {p!r} computes in bf16, and {emulated}: run it on a GPU or a CPU with native bf16")
     if "plain" not in paths:
         paths.insert(0, "plain")
     try:

@@ -11,8 +11,9 @@ process only (on cuda the update share is host time: updates are not synchronise
 loop).
 
 A loop run whose estimate (from the update timings) would overshoot --budget is skipped, one still
-going at the deadline is stopped (its fps so far kept); both are reported. The cheapest sizes run
-first. The simulator (paperlib.experiment.training) is imported only here, and only when a loop runs.
+going at the deadline is stopped (its fps so far kept); both are reported, as is a run left out
+because its agent computes in bf16 on a CPU that only emulates it (bench.py's `skip`). The cheapest
+sizes run first. The simulator (paperlib.experiment.training) is imported only here, and only when a loop runs.
 """
 
 from __future__ import annotations
@@ -241,11 +242,19 @@ def bench_loop(size: str, path: str, frames, device, work: Path, deadline: float
 
 
 def run_loops(
-    updates: list[dict], loop_sizes: list[str], paths: list[str], loop_frames: dict, device, args, t_start: float
+    updates: list[dict],
+    loop_sizes: list[str],
+    paths: list[str],
+    loop_frames: dict,
+    device,
+    args,
+    t_start: float,
+    skip: dict | None = None,
 ) -> tuple[list[dict], list[dict]]:
     """(loop rows, skipped runs): bench_loop of every loop size (cheapest first, by the plain path's
-    estimate from the update rows) and path, within --budget from `t_start`; then each row's
-    speed-ups over plain."""
+    estimate from the update rows) and path, within --budget from `t_start`, but those of `skip`
+    ({(size, path): why}); then each row's speed-ups over plain."""
+    skip = skip or {}
     loops, loops_skipped = [], []
     with contextlib.ExitStack() as stack:
         work = (
@@ -260,6 +269,9 @@ def run_loops(
 
         for size in sorted(loop_sizes, key=plain_cost):
             for path in paths:
+                if (size, path) in skip:
+                    loops_skipped.append(dict(size=size, path=path, reason=skip[size, path]))
+                    continue
                 frames = loop_frames.get(size, loop_frames["small"])
                 est = estimate_loop_seconds(updates, size, path, frames)
                 left = args.budget - (time.perf_counter() - t_start) if args.budget > 0 else math.inf
@@ -294,8 +306,9 @@ def run_loops(
     return loops, loops_skipped
 
 
-def report_loops(loops: list[dict], loops_skipped: list[dict]) -> list[str]:
-    """The training-loop table (when any loop ran) and a line per skipped run."""
+def report_loops(loops: list[dict], loops_skipped: list[dict], probe_dtype: str = "bf16") -> list[str]:
+    """The training-loop table (when any loop ran) and a line per skipped run; `probe_dtype` is the
+    speed probe's (matmul_peak.probe_dtype)."""
     out = []
     if loops:
         rows = [
@@ -342,13 +355,16 @@ def report_loops(loops: list[dict], loops_skipped: list[dict]) -> list[str]:
             "fps(run.json) = frames / train_seconds (2 evals of 1 episode included); fps(-eval) excludes "
             "them; fps(steady) = frames after the seed frames and the first 3 updates / their time, evals "
             "excluded (an update every update_every frames); upd share = time in agent.update / steady time; speed-up on fps(steady).",
-            "probe = bf16 GFLOP/s of a short n=1024 matmul just before the row was measured: this VM's "
+            f"probe = {probe_dtype} GFLOP/s of a short n=1024 matmul just before the row was measured: this VM's "
             "speed drifts by 2x and more within minutes, with nothing else running, so compare rows of "
             "similar probe (and the side-by-side update ratios over the sequential loop ratios).",
             "other% = CPU time other processes (and steal) took during the measurement, % of all cores; "
             "(stopped) = cut at the --budget deadline: frames and fps(steady) are those done so far.",
         ]
     for r in loops_skipped:
+        if r.get("reason"):
+            out.append(f"loop {r['size']} {r['path']} skipped: {r['reason']}")
+            continue
         out.append(
             f"loop {r['size']} {r['path']} skipped: estimated {r['estimate_s']} s, {r['left_s']} s of the "
             "budget left (see --budget)"

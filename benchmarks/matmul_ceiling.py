@@ -6,7 +6,8 @@ backward; op, shapes, strides, dtypes, as autocast and autograd handed them over
 the updates (update_throughput.bench_updates). Their time over the update's is the matmuls' share;
 FLOPs per update / their time = the ceiling GFLOP/s (and % of peak) of an update whose non-matmul
 work took no time; plain ms / a path's matmul ms = the ceiling of its speed-up (speedup_ceiling and
-ceiling_pct_bf16_peak are filled in with the other speed-ups and % of peak, in update_throughput).
+ceiling_pct_bf16_peak are filled in with the other speed-ups and % of peak, in update_throughput;
+where bf16 is not measured the % of bf16 peak columns show —).
 The record also counts the twin Q heads' block-diagonal output matmul, which is not an nn.Linear
 and so not in the FLOPs count: 2·B·(2·width)·2 FLOPs per product.
 """
@@ -18,7 +19,7 @@ import statistics
 
 import torch
 from optimisation_paths import make_agent
-from timing import fmt_table
+from timing import fmt_table, num
 from torch.utils._python_dispatch import TorchDispatchMode
 
 from paperlib.rl.hyperparameters import AgentConfig
@@ -122,8 +123,8 @@ def report_ceiling(updates: list[dict]) -> list[str]:
             f"{r['matmul_ms']:.2f}",
             f"{100 * r['matmul_share']:.0f}",
             f"{r['gflops_ceiling']:.1f}",
-            f"{r['pct_bf16_peak']:.1f}",
-            f"{r['ceiling_pct_bf16_peak']:.1f}",
+            num(r.get("pct_bf16_peak")),
+            num(r.get("ceiling_pct_bf16_peak")),
             f"{r['speedup']:.2f}x",
             f"{r['speedup_ceiling']:.2f}x",
         ]

@@ -5,6 +5,10 @@ A path is a named set of AgentConfig overrides applied on top of the profile's o
 without --paths. "plain" sets every field of OPTIMISATION_KNOBS to its AgentConfig default (off); a
 new knob goes into that tuple (bench.py warns about AgentConfig fields it knows neither as knob nor
 as hyperparameter).
+
+On a CPU that only emulates bf16, bench.py refuses a path that sets precision="bf16" (`bf16`) up
+front, and skips a (size, path) whose agent computes in bf16 through its profile (`computes_in_bf16`, e.g.
+`optimised` at `paper`).
 """
 
 from __future__ import annotations
@@ -45,7 +49,7 @@ PATHS: dict[str, dict] = {
     "plain": {k: AGENT_DEFAULTS[k] for k in OPTIMISATION_KNOBS},
     "optimised": {},
     "compiled": dict(compile=True),  # torch.compile: its compile time is excluded from the timings
-    "bf16": dict(precision="bf16"),
+    "bf16": dict(precision="bf16"),  # refused where bf16 is only emulated (a CPU without AMX/AVX512-BF16)
     "fp32": dict(precision="fp32"),
     "graphed": dict(cuda_graph=True),  # CUDA graph of the whole update (cuda only; on cpu = optimised)
 }
@@ -61,6 +65,11 @@ PRETRAIN_DOMAIN, FINETUNE_TASK, FINETUNE_METHOD = "walker", "walker_run", "same"
 
 def path_config(size: str, path: str) -> AgentConfig:
     return dataclasses.replace(PROFILES[size].agent, **PATHS[path])
+
+
+def computes_in_bf16(size: str, path: str) -> bool:
+    """Whether the agent of `path` at `size` computes in bf16 (the path's precision, or its profile's)."""
+    return path_config(size, path).precision == "bf16"
 
 
 def knobs(cfg: AgentConfig, size: str) -> dict:

@@ -1,5 +1,9 @@
-"""What every benchmark here shares: the machine, how busy it is with other work, timed calls in
-alternating rounds, the report's tables and the JSON record.
+"""What every benchmark here shares: the machine (and whether it computes bf16 natively), how busy it
+is with other work, timed calls in alternating rounds, the report's tables and the JSON record.
+
+bf16 is measured only where the device computes it natively (`bf16_not_native`): a CUDA device, or
+a CPU with one of paperlib.rl.hardware.BF16_FLAGS. Elsewhere torch emulates it, about 100x slower
+than fp32, and the benchmarks leave it out and say why.
 
 Each measurement records how much CPU other processes and the hypervisor (steal) took meanwhile
 (`CpuMeter`, other%); the report warns when that is high (`BUSY_WARN`), since such timings are
@@ -17,6 +21,8 @@ from pathlib import Path
 
 import torch
 
+from paperlib.rl import hardware
+
 BUSY_WARN = 0.15  # warn when other processes keep more than this fraction of the CPUs busy
 
 
@@ -24,6 +30,17 @@ BUSY_WARN = 0.15  # warn when other processes keep more than this fraction of th
 def sync(device: torch.device) -> None:
     if device.type == "cuda":
         torch.cuda.synchronize(device)
+
+
+def bf16_not_native(device: torch.device) -> str | None:
+    """Why `device` does not compute bf16 natively, in words; None where it does (a CUDA device, or a
+    CPU whose flags include one of hardware.BF16_FLAGS)."""
+    if device.type == "cuda" or hardware.cpu_flags() & hardware.BF16_FLAGS:
+        return None
+    return (
+        f"this CPU only emulates it (none of its flags is {' or '.join(sorted(hardware.BF16_FLAGS))}), "
+        "about 100x slower than fp32"
+    )
 
 
 def machine_info(device: torch.device) -> dict:
@@ -129,6 +146,11 @@ def fmt_table(header: list[str], rows: list[list]) -> str:
         return "  ".join(c.rjust(w) if k else c.ljust(w) for k, (c, w) in enumerate(zip(r, width)))
 
     return "\n".join([line(cells[0]), line(["-" * w for w in width])] + [line(r) for r in cells[1:]])
+
+
+def num(x, spec: str = ".1f") -> str:
+    """`x` formatted by `spec`; "—" where there is none (a share of a peak that was not measured)."""
+    return "—" if x is None else format(x, spec)
 
 
 def pct(x) -> str:

@@ -36,7 +36,9 @@ One update (agents.DDPGAgent.update), network by network, for a batch of B:
 The count is checked against a second one taken by hooks on every nn.Linear during one real update
 (forward hooks for the calls, gradient hooks on their outputs for the backward part).
 Achieved GFLOP/s = FLOPs per update / seconds per update, also as % of the fp32 and bf16 peaks
-(matmul_peak.py).
+(matmul_peak.py); where bf16 is not measured (a CPU that only emulates it) the % of the bf16 peak is
+None in the record and — in the report. Where bf16 is not native, a (size, path) whose agent computes
+in bf16 (e.g. `optimised` at a profile with precision="bf16") is skipped (bench.py's `skip`).
 """
 
 from __future__ import annotations
@@ -49,7 +51,7 @@ import torch
 from matmul_ceiling import ceiling_fields, matmul_replay, record_matmuls
 from matmul_peak import speed_probe
 from optimisation_paths import REFERENCE_PATH, fmt_knobs, knobs, make_agent, make_batch, path_config
-from timing import CpuMeter, alternating_rounds, calls_per_round, fmt_table, pct, time_calls
+from timing import CpuMeter, alternating_rounds, calls_per_round, fmt_table, num, pct, time_calls
 from torch import nn
 
 from paperlib.rl.agents import DDPGAgent
@@ -207,13 +209,15 @@ def bench_updates(size: str, phase: str, paths: list[str], device, args, width: 
     return out
 
 
-def update_rows(sizes: list[str], paths: list[str], device, args) -> list[dict]:
-    """bench_updates of every size and phase, with each path's speed-ups over plain."""
+def update_rows(sizes: list[str], paths: list[str], device, args, skip=()) -> list[dict]:
+    """bench_updates of every size and phase, with each path's speed-ups over plain; the (size, path)
+    pairs in `skip` are left out."""
     updates = []
     for size in sizes:
+        here = [p for p in paths if (size, p) not in skip]
         for phase in ("pretrain", "finetune"):
             print(f"[bench] updates: {size} {phase} ...", flush=True)
-            rows = bench_updates(size, phase, paths, device, args)
+            rows = bench_updates(size, phase, here, device, args)
             ref = next(r for r in rows if r["path"] == REFERENCE_PATH)
             for r in rows:
                 r["speedup"] = round(ref["ms_per_update"] / r["ms_per_update"], 3)
@@ -224,22 +228,26 @@ def update_rows(sizes: list[str], paths: list[str], device, args) -> list[dict]:
     return updates
 
 
-def fixed_cost_rows(sizes: list[str], paths: list[str], device, args) -> list[dict]:
-    """bench_updates at hidden = batch = FIXED_COST_WIDTH, when the small size is benched."""
+def fixed_cost_rows(sizes: list[str], paths: list[str], device, args, skip=()) -> list[dict]:
+    """bench_updates at hidden = batch = FIXED_COST_WIDTH, when the small size is benched (the
+    (size, path) pairs in `skip` left out)."""
     fixed_cost = []
     if "small" in sizes:  # what an update costs when its arithmetic is nearly nil
+        here = [p for p in paths if ("small", p) not in skip]
         for phase in ("pretrain", "finetune"):
             print(f"[bench] fixed cost: {phase} at hidden = batch = {FIXED_COST_WIDTH} ...", flush=True)
-            fixed_cost += bench_updates("small", phase, paths, device, args, width=FIXED_COST_WIDTH)
+            fixed_cost += bench_updates("small", phase, here, device, args, width=FIXED_COST_WIDTH)
     return fixed_cost
 
 
 def add_peak_shares(updates: list[dict], peak: dict) -> None:
-    """Each update row's achieved GFLOP/s and its ceiling as % of the run's peaks (matmul_peak.combine_peaks)."""
+    """Each update row's achieved GFLOP/s and its ceiling as % of the run's peaks (matmul_peak.combine_peaks);
+    the bf16 shares are None where the run has no bf16 peak (not measured: bf16 not native)."""
+    bf16 = peak.get("bf16", {}).get("peak_gflops")
     for r in updates:
         r["pct_fp32_peak"] = round(100 * r["gflops_achieved"] / peak["fp32"]["peak_gflops"], 2)
-        r["pct_bf16_peak"] = round(100 * r["gflops_achieved"] / peak["bf16"]["peak_gflops"], 2)
-        r["ceiling_pct_bf16_peak"] = round(100 * r["gflops_ceiling"] / peak["bf16"]["peak_gflops"], 2)
+        r["pct_bf16_peak"] = round(100 * r["gflops_achieved"] / bf16, 2) if bf16 else None
+        r["ceiling_pct_bf16_peak"] = round(100 * r["gflops_ceiling"] / bf16, 2) if bf16 else None
 
 
 # ---- report ------------------------------------------------------------------------------------
@@ -260,7 +268,7 @@ def report_updates(updates: list[dict]) -> list[str]:
                 f"{r['flops_per_update'] / 1e9:.3f}",
                 f"{r['gflops_achieved']:.1f}",
                 f"{r['pct_fp32_peak']:.1f}",
-                f"{r['pct_bf16_peak']:.1f}",
+                num(r.get("pct_bf16_peak")),
                 f"{r['speedup']:.2f}x",
                 f"{r['speedup_best']:.2f}x",
                 "ok" if r["flops_check_ok"] else f"MISMATCH {r['flops_hook_check']}",

@@ -19,6 +19,8 @@ import matmul_peak  # noqa: E402
 import optimisation_paths  # noqa: E402
 import update_throughput  # noqa: E402
 
+from paperlib.rl import hardware  # noqa: E402
+
 
 @pytest.mark.parametrize(
     "main, argv, says",
@@ -96,6 +98,9 @@ def test_peak_is_the_fastest_matmul_seen_in_the_run():
     assert peak["fp32"]["peak_gflops"] == 310.0
     assert peak["bf16"]["peak_gflops"] == 1200.0
     assert peak["bf16"]["gflops_by_n_start"] == {"1024": 700.0}
+    # where bf16 is not native the probes run in fp32 and count for the fp32 peak, and there is no bf16 peak
+    peak = matmul_peak.combine_peaks({"fp32": start["fp32"]}, {"fp32": end["fp32"]}, [400.0], probe_dtype="fp32")
+    assert set(peak) == {"fp32"} and peak["fp32"]["peak_gflops"] == 400.0
 
 
 def test_quick_bench_reports_every_figure(tmp_path):
@@ -106,9 +111,12 @@ def test_quick_bench_reports_every_figure(tmp_path):
     assert set(rows) == {(ph, p) for ph in ("pretrain", "finetune") for p in ("plain", "optimised")}
     for r in rows.values():
         assert r["flops_check_ok"] and r["ms_best"] <= r["ms_per_update"] and r["probe_gflops"] > 0
-        assert r["pct_bf16_peak"] == pytest.approx(
-            100 * r["gflops_achieved"] / result["peak"]["bf16"]["peak_gflops"], abs=0.01
-        )
+        if result["bf16_skipped"]:  # a CPU that only emulates bf16: no bf16 peak, no share of it
+            assert "bf16" not in result["peak"] and r["pct_bf16_peak"] is None
+        else:
+            assert r["pct_bf16_peak"] == pytest.approx(
+                100 * r["gflops_achieved"] / result["peak"]["bf16"]["peak_gflops"], abs=0.01
+            )
         assert r["matmuls"] > 0 and 0 < r["matmul_ms"] and r["gflops_ceiling"] > 0 and r["speedup_ceiling"] > 0
         assert r["matmul_share"] == pytest.approx(r["matmul_ms"] / r["ms_per_update"], abs=2e-3)
     assert {(r["phase"], r["hidden"], r["batch"]) for r in result["fixed_cost"]} == {
@@ -144,3 +152,120 @@ def test_the_loop_without_the_simulator_is_refused_up_front(monkeypatch, tmp_pat
     err = capsys.readouterr().err
     assert "--no-loop" in err and "paperlib.experiment.training" in err
     assert not (tmp_path / "b.json").exists()
+
+
+def _bench_without_timing(monkeypatch, flags: set[str]) -> list[torch.dtype]:
+    """bench.main on a CPU with these `flags`, its timed parts stubbed: every matmul of the peaks and
+    speed probes is recorded (its dtype, returned) and not run; the update rows are made up, each with a
+    real call of the speed probe; no fixed-cost rows, no idle sampling."""
+    monkeypatch.setattr(hardware, "cpu_flags", lambda: set(flags))
+    dtypes = []
+
+    def matmul_gflops(n, dtype, device, seconds, warmup):
+        dtypes.append(dtype)
+        return {torch.float32: 90.0, torch.bfloat16: 400.0}[dtype] + n / 1024
+
+    def update_rows(sizes, paths, device, args, skip=()):
+        return [
+            dict(
+                size=size,
+                phase=phase,
+                path=p,
+                knobs={},
+                hidden=256,
+                batch=256,
+                first_update_s=0.1,
+                ms_per_update=10.0,
+                ms_best=9.0,
+                flops_per_update=10**9,
+                flops_hook_check=10**9,
+                flops_check_ok=True,
+                gflops_achieved=45.0,
+                speedup=1.0,
+                speedup_best=1.0,
+                cpu_others=0.0,
+                probe_gflops=matmul_peak.speed_probe(device),
+                matmuls=36,
+                flops_dispatched_matmuls=10**9,
+                matmul_ms=5.0,
+                matmul_share=0.5,
+                gflops_ceiling=200.0,
+                speedup_ceiling=2.0,
+            )
+            for size in sizes
+            for phase in ("pretrain", "finetune")
+            for p in paths
+            if (size, p) not in skip
+        ]
+
+    monkeypatch.setattr(matmul_peak, "matmul_gflops", matmul_gflops)
+    monkeypatch.setattr(bench, "resolve_device", lambda: "cpu")
+    monkeypatch.setattr(bench, "update_rows", update_rows)
+    monkeypatch.setattr(bench, "fixed_cost_rows", lambda *a, **k: [])
+    monkeypatch.setattr(bench, "cpu_busy_elsewhere", lambda: 0.0)
+    return dtypes
+
+
+def test_bench_measures_bf16_where_the_cpu_computes_it_natively(monkeypatch, tmp_path, capsys):
+    dtypes = _bench_without_timing(monkeypatch, {"avx2", "amx_bf16"})
+    out = tmp_path / "bench.json"
+    result = bench.main(["--quick", "--no-loop", "--sizes", "paper,small", "--out", str(out)])
+    assert torch.bfloat16 in dtypes and torch.float32 in dtypes
+    assert result["bf16_skipped"] is None and result["probe_dtype"] == "bf16" and result["updates_skipped"] == []
+    assert result["peak"]["bf16"]["peak_gflops"] == 401.0 and result["peak"]["fp32"]["peak_gflops"] == 91.0
+    assert {(r["size"], r["path"]) for r in result["updates"]} == {
+        (s, p) for s in ("paper", "small") for p in ("plain", "optimised")
+    }  # paper's optimised computes in bf16: native here, so it runs
+    for r in result["updates"]:
+        assert r["probe_gflops"] == 401.0
+        assert r["pct_bf16_peak"] == pytest.approx(100 * 45.0 / 401.0, abs=0.01)
+        assert r["ceiling_pct_bf16_peak"] == pytest.approx(100 * 200.0 / 401.0, abs=0.01)
+    assert json.loads(out.read_text())["peak"] == result["peak"]
+    text = capsys.readouterr().out
+    assert "not measured" not in text and "probe = bf16 GFLOP/s" in text and "—" not in text
+
+
+def test_bench_skips_bf16_where_the_cpu_only_emulates_it(monkeypatch, tmp_path, capsys):
+    """No bf16 matmul is ever run: the peaks are fp32 alone, the probe runs in fp32, paper's optimised
+    (bf16 through its profile) is skipped, and the report and the record say why."""
+    dtypes = _bench_without_timing(monkeypatch, {"avx2", "fma"})
+    out = tmp_path / "bench.json"
+    result = bench.main(["--quick", "--no-loop", "--sizes", "paper,small", "--out", str(out)])
+    assert dtypes and set(dtypes) == {torch.float32}
+    assert set(result["peak"]) == {"fp32"} and result["peak"]["fp32"]["peak_gflops"] == 91.0
+    assert result["probe_dtype"] == "fp32" and "only emulates" in result["bf16_skipped"]
+    assert [(r["size"], r["path"]) for r in result["updates_skipped"]] == [("paper", "optimised")]
+    assert {(r["size"], r["path"]) for r in result["updates"]} == {
+        ("paper", "plain"),
+        ("small", "plain"),
+        ("small", "optimised"),
+    }
+    for r in result["updates"]:
+        assert r["pct_bf16_peak"] is None and r["ceiling_pct_bf16_peak"] is None
+        assert r["pct_fp32_peak"] == pytest.approx(100 * 45.0 / 91.0, abs=0.01)
+    record = json.loads(out.read_text())
+    assert record["bf16_skipped"] == result["bf16_skipped"] and "bf16" not in record["peak"]
+    text = capsys.readouterr().out
+    assert (
+        "bf16: not measured: this CPU only emulates it (none of its flags is amx_bf16 or avx512_bf16), "
+        "about 100x slower than fp32" in text
+    )
+    assert "probe = fp32 GFLOP/s" in text and "paper optimised: not measured: its agent computes in bf16" in text
+    assert "—" in text  # the % of bf16 peak columns
+
+
+def test_the_bf16_path_is_refused_up_front_where_the_cpu_only_emulates_it(monkeypatch, tmp_path, capsys):
+    dtypes = _bench_without_timing(monkeypatch, {"avx2"})
+    with pytest.raises(SystemExit):
+        bench.main(["--paths", "plain,bf16", "--no-loop", "--out", str(tmp_path / "b.json")])
+    err = capsys.readouterr().err
+    assert "'bf16' computes in bf16, and this CPU only emulates it" in err
+    assert "--paths of plain, optimised, compiled, fp32, graphed" in err
+    assert dtypes == [] and not (tmp_path / "b.json").exists()  # before any timing
+
+
+def test_learning_refuses_a_bf16_path_where_bf16_is_emulated(monkeypatch, capsys):
+    monkeypatch.setattr(learning, "bf16_not_native", lambda device: "this CPU only emulates it")
+    with pytest.raises(SystemExit):
+        learning.main(["--profile", "tiny", "--paths", "plain,bf16", "--out", "/nonexistent/never-written.json"])
+    assert "path 'bf16' computes in bf16, and this CPU only emulates it" in capsys.readouterr().err
