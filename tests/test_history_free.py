@@ -31,9 +31,11 @@ PATTERNS = {
 COMPILED = {what: re.compile(p) for what, p in PATTERNS.items()}
 
 # What is never read for prose: build products drawn as images or pages, the lock's pins, the results store's
-# records and tables (a run's record names the commits that made it: that is provenance, kept as data), and
-# this file.
-SKIPPED = re.compile(r"^figures/.*\.(png|pdf|html)$|^environment\.lock$|^results/.*\.(json|csv)$")
+# records and tables and the published provenance tables (a run's record names the commits that made it and
+# carried it over: that is provenance, kept as data), and this file.
+SKIPPED = re.compile(
+    r"^figures/.*\.(png|pdf|html)$|^figures/.*_provenance\.csv$|^environment\.lock$|^results/.*\.(json|csv)$"
+)
 # Test data that must hold such strings to test what handles them (none so far).
 TEST_DATA: tuple[str, ...] = ()
 
