@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from paperlib.experiment import finetuning, pretraining, settings
+from paperlib.experiment import batched, finetuning, pretraining, settings
 from paperlib.experiment.methods import METHODS, get_method
 from paperlib.experiment.profiles import Profile, get_profile
 from paperlib.pipeline import fingerprint, launch, paths
@@ -74,6 +74,53 @@ def finetune(
     )
     write_run(trained)
     return trained.curve
+
+
+# A batched run's members are made by its own module, besides the single runs' code.
+BATCHED_CODE = (*pretraining.TRAINING_CODE, "experiment.batched")
+
+
+def pretrain_batched(domain: str, seeds, profile: Profile, out_dirs, progress: bool = True) -> list[pd.DataFrame]:
+    """DIAYN pretrainings of `seeds` as one batched run (experiment/batched.py), member k into out_dirs[k] with
+    its fingerprint (settings marked batched) and provenance, each member's outputs written as a single run's;
+    returns each member's training metrics."""
+    PretrainRun(domain, int(seeds[0]) if len(seeds) else 0)  # an unknown domain fails here, naming the valid ones
+    hardware.check_precision(profile)
+    members = batched.pretrain_members(
+        domain,
+        seeds,
+        profile,
+        out_dirs,
+        progress,
+        fingerprint_of=lambda settings: fingerprint.of_run(settings, BATCHED_CODE),
+        provenance=provenance(),
+    )
+    for trained in members:
+        write_run(trained)
+    return [t.metrics for t in members]
+
+
+def finetune_batched(
+    task: str, method: str, seeds, profile: Profile, out_dirs, snapshots=None, frames: int = 0, progress: bool = True
+) -> list[pd.DataFrame]:
+    """Fine-tunings of `seeds` as one batched run, member k from snapshots[k] into out_dirs[k], each member's
+    outputs written as a single run's; returns each member's eval curve."""
+    hardware.check_precision(profile)
+    members = batched.finetune_members(
+        task,
+        get_method(method),
+        seeds,
+        profile,
+        out_dirs,
+        snapshots,
+        frames,
+        progress,
+        fingerprint_of=lambda settings: fingerprint.of_run(settings, BATCHED_CODE),
+        provenance=provenance(),
+    )
+    for trained in members:
+        write_run(trained)
+    return [t.curve for t in members]
 
 
 @dataclass(frozen=True)
