@@ -101,7 +101,7 @@ $(DAG_MK): $(VENV_STAMP) $(shell find paperlib -name '*.py') $(wildcard notebook
 	@mkdir -p $(dir $@)
 	@$(PY) -m paperlib.commands.dag --profile $(PROFILE) --build $(BUILD) > $@.tmp && mv $@.tmp $@
 
-NO_DAG_GOALS := lock clean help status report venv test unit lab bench bench-learning test-slurm test-browser \
+NO_DAG_GOALS := lock clean help status report venv test unit lab bench bench-learning bench-batched test-slurm test-browser \
   soak-kernels soak-round lint adopt keep reproducibility
 
 # A build folder inside another git checkout holds that checkout's runs: this checkout's DAG would rewrite
@@ -201,7 +201,7 @@ $(SOAK_DIR)/%/soak.ipynb: tests/kernel_soak.ipynb $(VENV_STAMP)
 	$(call notebook,tests/kernel_soak.ipynb,)
 
 # --- tests and tools ------------------------------------------------------------------------
-.PHONY: test unit lab clean bench bench-learning test-slurm test-browser lint
+.PHONY: test unit lab clean bench bench-learning bench-batched test-slurm test-browser lint
 # Style (ruff: linter and formatter, settings in pyproject.toml) and CITATION.cff. cffconvert pins
 # jsonschema < 4, which Jupyter cannot use, so it lives in a small environment of its own.
 CFFCONVERT := .tools/cffconvert/bin/cffconvert
@@ -226,6 +226,11 @@ bench: $(VENV_STAMP)
 # the profile's walker pretraining: make pretrain-walker).
 bench-learning: $(VENV_STAMP)
 	$(PY) benchmarks/learning.py --profile $(PROFILE) --build $(BUILD)
+
+# Several seeds in one process (batched runs) against as many single runs, at PROFILE's agent sizes (about
+# 15 minutes at medium on 2 busy cores).
+bench-batched: $(VENV_STAMP)
+	$(PY) benchmarks/batched_speed.py --profile $(PROFILE) --out $(BUILD)/batched_speed.json
 
 test: $(VENV_STAMP)
 	$(PY) -m pytest -q tests

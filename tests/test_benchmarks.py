@@ -10,6 +10,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import arithmetic  # noqa: E402
+import batched_speed  # noqa: E402
 import bench  # noqa: E402
 import env_step  # noqa: E402
 import learning  # noqa: E402
@@ -35,6 +36,10 @@ from paperlib.rl import hardware  # noqa: E402
         (env_step.main, ["--tasks", "walker_run", "walker_fly"], "unknown task 'walker_fly'; valid tasks: walker_"),
         (env_step.main, ["--fps", "0"], "--fps above 0"),
         (make_startup.main, ["--profiles", "tiny", "huge"], "unknown profile 'huge'; valid profiles: tiny"),
+        (batched_speed.main, ["--profile", "huge"], "unknown profile 'huge'"),
+        (batched_speed.main, ["--members", "1,0"], "member counts must be at least 1"),
+        (batched_speed.main, ["--loop-frames", "500", "--loop-seed-frames", "500"], "--loop-seed-frames must be"),
+        (batched_speed.main, ["--profile", "paper"], "computes in bf16; batched runs are fp32"),
     ],
 )
 def test_bad_arguments_are_refused_with_the_valid_choices(main, argv, says, capsys):
@@ -269,3 +274,19 @@ def test_learning_refuses_a_bf16_path_where_bf16_is_emulated(monkeypatch, capsys
     with pytest.raises(SystemExit):
         learning.main(["--profile", "tiny", "--paths", "plain,bf16", "--out", "/nonexistent/never-written.json"])
     assert "path 'bf16' computes in bf16, and this CPU only emulates it" in capsys.readouterr().err
+
+
+def test_batched_speed_times_every_member_count_and_both_kinds_of_loop(tmp_path):
+    out = tmp_path / "b.json"
+    argv = ["--profile", "tiny", "--members", "1,3", "--rounds", "1", "--calls", "1", "--loop-members", "2",
+            "--loop-frames", "300", "--loop-seed-frames", "100", "--out", str(out)]  # fmt: skip
+    result = batched_speed.main(argv)
+    assert json.loads(out.read_text())["profile"] == "tiny"
+    assert [(r["phase"], r["kind"], r["members"]) for r in result["update"]] == [
+        (phase, kind, n)
+        for phase in ("pretrain", "finetune")
+        for kind, n in (("single", 1), ("batched", 1), ("batched", 3))
+    ]
+    assert all(r["ms_per_member_update"] > 0 for r in result["update"])
+    assert [r["kind"] for r in result["loop"]] == ["single", "batched"]
+    assert all(r["vs_urlb"] is None for r in result["loop"])  # URLB was measured at width 256, tiny is 32

@@ -46,6 +46,7 @@ TOOLS = {
     "lab": "JupyterLab with the kernel 'Python (paperlib)'",
     "bench": "update and loop throughput (benchmarks/)",
     "bench-learning": "the optimised paths learn what the plain one does",
+    "bench-batched": "N seeds in one process against N single runs: update and loop speed per member",
     "test-slurm": "the tiny DAG through a throw-away one-node Slurm cluster",
     "soak-kernels": "SOAK_KERNELS notebooks at once (16), SOAK_ROUNDS times (10): kernels never collide",
     "venv": "build .venv from environment.lock (goals that run code do it first when it or pyproject.toml changed)",
