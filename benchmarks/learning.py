@@ -3,14 +3,16 @@
 
 Run from the repository root (after the profile's walker pretraining exists, `make pretrain-walker`):
 
-    python benchmarks/learning.py [--profile small] [--paths plain,optimised,bf16] [--seeds 0,1,2] [--jobs 2]
+    python benchmarks/learning.py [--profile small] [--paths plain,optimised,bf16,batched] [--seeds 0,1,2] [--jobs 2]
 
 Every run is paperlib.pipeline.runs.finetune of method `same` on walker_run from the same pretraining
 snapshot (the profile's last one, pretraining seed --snapshot-seed), with the profile's fine-tuning
 frames and evaluation; only the agent's optimisation knobs differ between paths (the paths of
 benchmarks/optimisation_paths.py: `plain` = eager fp32, `optimised` = the profile's own settings, `bf16` = bf16
-autocast). A path "learns the same" when its mean final return is within two standard errors of the
-difference from plain's (Welch); with a handful of seeds this catches a broken path, not a 5% shift.
+autocast), and `batched`: the profile's own settings with every seed a member of one batched run
+(paperlib/experiment/batched.py) instead of a single run each. A path "learns the same" when its mean
+final return is within two standard errors of the difference from plain's (Welch); with a handful of
+seeds this catches a broken path, not a 5% shift.
 Results go to --out (JSON) and are printed as a table. This is a benchmark, not a test: it takes
 minutes (about two per run and core at `small`).
 """
@@ -40,20 +42,35 @@ from paperlib.pipeline.outputs import final_returns  # noqa: E402
 from paperlib.pipeline.runs import PretrainRun  # noqa: E402
 
 TASK, METHOD, DOMAIN = "walker_run", "same", "walker"
+BATCHED = "batched"  # not an optimisation path: the profile's own settings, all seeds in one batched run
+CHOICES = (*PATHS, BATCHED)
 
 
-def _run(job: dict) -> dict:
-    """One fine-tuning run in a fresh process with one torch thread (as the DAG runs them)."""
+def _run(job: dict) -> list[dict]:
+    """One fine-tuning run (or, for `batched`, one batched run of all seeds) in a fresh process with one torch
+    thread (as the DAG runs them); a row per seed."""
     import torch
 
     torch.set_num_threads(1)
     from paperlib.pipeline import runs
 
-    profile = with_agent(get_profile(job["profile"]), **PATHS[job["path"]])
     t0 = time.perf_counter()
-    curve = runs.finetune(TASK, METHOD, job["seed"], profile, job["out_dir"], snapshot=job["snapshot"], progress=False)
-    final = float(final_returns(curve)["episode_return"].iloc[0])
-    return dict(path=job["path"], seed=job["seed"], final_return=final, seconds=round(time.perf_counter() - t0, 1))
+    if job["path"] == BATCHED:
+        profile = get_profile(job["profile"])
+        dirs = [Path(job["out_dir"]) / f"seed{s}" for s in job["seeds"]]
+        snaps = [job["snapshot"]] * len(dirs)
+        curves = runs.finetune_batched(TASK, METHOD, job["seeds"], profile, dirs, snaps, progress=False)
+    else:
+        profile = with_agent(get_profile(job["profile"]), **PATHS[job["path"]])
+        curves = [runs.finetune(TASK, METHOD, job["seeds"][0], profile, job["out_dir"], snapshot=job["snapshot"],
+                                progress=False)]  # fmt: skip
+    seconds = round(time.perf_counter() - t0, 1)
+    return [
+        dict(
+            path=job["path"], seed=seed, final_return=float(final_returns(c)["episode_return"].iloc[0]), seconds=seconds
+        )
+        for seed, c in zip(job["seeds"], curves)
+    ]
 
 
 def summarise(rows: list[dict], paths: list[str]) -> dict:
@@ -80,7 +97,7 @@ def main(argv=None) -> dict:
     ap.add_argument(
         "--paths",
         default=None,
-        help=f"comma-separated, of {', '.join(PATHS)} (default plain,optimised, and bf16 where it is native)",
+        help=f"comma-separated, of {', '.join(CHOICES)} (default plain,optimised, and bf16 where it is native)",
     )
     ap.add_argument("--seeds", default="0,1,2", help="fine-tuning seeds, comma-separated (default 0,1,2)")
     ap.add_argument("--snapshot-seed", type=int, default=0, help="pretraining seed of the snapshot (default 0)")
@@ -99,9 +116,9 @@ def main(argv=None) -> dict:
     default = "plain,optimised" + ("" if emulated else ",bf16")
     paths = [p for p in (args.paths or default).split(",") if p]
     for p in paths:
-        if p not in PATHS:
-            ap.error(f"unknown path {p!r}; valid: {', '.join(PATHS)}")
-        if emulated and PATHS[p].get("precision") == "bf16":
+        if p not in CHOICES:
+            ap.error(f"unknown path {p!r}; valid: {', '.join(CHOICES)}")
+        if emulated and PATHS.get(p, {}).get("precision") == "bf16":
             ap.error(f"path {p!r} computes in bf16, and {emulated}: run it on a GPU or a CPU with native bf16")
     if "plain" not in paths:
         paths.insert(0, "plain")
@@ -120,25 +137,36 @@ def main(argv=None) -> dict:
 
     with tempfile.TemporaryDirectory(prefix="paperlib-learning-") as work:
         jobs = [
-            dict(profile=profile.name, path=p, seed=s, snapshot=str(snapshot), out_dir=str(Path(work) / p / f"seed{s}"))
+            dict(
+                profile=profile.name,
+                path=p,
+                seeds=[s],
+                snapshot=str(snapshot),
+                out_dir=str(Path(work) / p / f"seed{s}"),
+            )
             for s in seeds
             for p in paths
+            if p != BATCHED
         ]
+        if BATCHED in paths:  # first: the longest job
+            jobs.insert(0, dict(profile=profile.name, path=BATCHED, seeds=seeds, snapshot=str(snapshot),
+                                out_dir=str(Path(work) / BATCHED)))  # fmt: skip
         print(
-            f"[learning] {len(jobs)} runs of {METHOD} on {TASK} ({profile.finetune_frames} frames, "
+            f"[learning] {len(jobs)} jobs of {METHOD} on {TASK} ({profile.finetune_frames} frames, "
             f"profile {profile.name}, snapshot {snapshot}), {args.jobs} at a time ...",
             flush=True,
         )
         t0 = time.perf_counter()
         with mp.get_context("spawn").Pool(args.jobs) as pool:
             rows = []
-            for r in pool.imap_unordered(_run, jobs):
-                print(
-                    f"[learning]   {r['path']:>10} seed {r['seed']}: final return {r['final_return']:.1f} "
-                    f"({r['seconds']:.0f} s)",
-                    flush=True,
-                )
-                rows.append(r)
+            for job_rows in pool.imap_unordered(_run, jobs):
+                for r in job_rows:
+                    print(
+                        f"[learning]   {r['path']:>10} seed {r['seed']}: final return {r['final_return']:.1f} "
+                        f"({r['seconds']:.0f} s)",
+                        flush=True,
+                    )
+                    rows.append(r)
     rows.sort(key=lambda r: (paths.index(r["path"]), r["seed"]))
 
     summary = summarise(rows, paths)
@@ -157,7 +185,7 @@ def main(argv=None) -> dict:
         frames=profile.finetune_frames,
         seeds=seeds,
         snapshot=str(snapshot),
-        paths={p: PATHS[p] for p in paths},
+        paths={p: PATHS.get(p, "the profile's own settings, the seeds batched") for p in paths},
         runs=rows,
         summary=summary,
         seconds=round(time.perf_counter() - t0, 1),

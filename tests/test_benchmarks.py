@@ -64,7 +64,7 @@ def test_learning_compares_each_path_with_plain(tiny_build, tmp_path):
             "--build",
             str(tiny_build),
             "--paths",
-            "plain,optimised",
+            "plain,optimised,batched",
             "--seeds",
             "0,1",
             "--jobs",
@@ -75,11 +75,13 @@ def test_learning_compares_each_path_with_plain(tiny_build, tmp_path):
     )
     assert json.loads(out.read_text())["summary"] == result["summary"]
     runs = {(r["path"], r["seed"]): r["final_return"] for r in result["runs"]}
-    assert set(runs) == {(p, s) for p in ("plain", "optimised") for s in (0, 1)}
+    assert set(runs) == {(p, s) for p in ("plain", "optimised", "batched") for s in (0, 1)}
     # tiny sets no optimisation knob, so `optimised` is `plain`: same seed, one thread each -> same returns
     assert all(runs["optimised", s] == runs["plain", s] for s in (0, 1))
     assert runs["plain", 0] != runs["plain", 1]  # the seeds do differ
     assert result["summary"]["optimised"]["learns_the_same"] is True
+    assert result["summary"]["batched"]["n"] == 2  # both seeds as members of one run, compared with plain
+    assert runs["batched", 0] != runs["batched", 1]  # two members, each its own seed's run
 
 
 def test_learning_tells_a_path_that_learns_less_from_one_within_the_noise():
