@@ -94,12 +94,20 @@ endef
 # whose change (settings, training code, the run's notebook or the lock, by content) is what makes a finished
 # run out of date. A run's notebook and the environment are order-only prerequisites: a fresh clone or a
 # rebuilt environment, newer by date, re-runs nothing.
-DAG_MK := $(BUILD)/$(PROFILE)/dag.mk
+# BATCH_SEEDS=1: the seeds still to make of each pretraining and fine-tuning are one batched run (one process,
+# N members: docs/speed.md says when it pays). Its DAG is a file of its own, remade whenever a run here finishes
+# (which seeds are still to make is read when it is written).
+BATCH_SEEDS ?=
+ifneq ($(filter-out 1,$(BATCH_SEEDS)),)
+$(error BATCH_SEEDS=$(BATCH_SEEDS): 1 batches the seeds of each run, empty (the default) makes one run each)
+endif
+DAG_MK := $(BUILD)/$(PROFILE)/dag$(if $(BATCH_SEEDS),-batched).mk
 # A committed run added, changed or removed (a pull, make keep) changes what the figures draw from.
 $(DAG_MK): $(VENV_STAMP) $(shell find paperlib -name '*.py') $(wildcard notebooks/*.ipynb) environment.lock \
-  $(shell find $(RESULTS)/$(PROFILE) -name record.json 2>/dev/null) $(wildcard $(RESULTS)/$(PROFILE))
+  $(shell find $(RESULTS)/$(PROFILE) -name record.json 2>/dev/null) $(wildcard $(RESULTS)/$(PROFILE)) \
+  $(if $(BATCH_SEEDS),$(shell find $(BUILD)/$(PROFILE) -name made_with.json 2>/dev/null))
 	@mkdir -p $(dir $@)
-	@$(PY) -m paperlib.commands.dag --profile $(PROFILE) --build $(BUILD) > $@.tmp && mv $@.tmp $@
+	@$(PY) -m paperlib.commands.dag --profile $(PROFILE) --build $(BUILD) $(if $(BATCH_SEEDS),--batch-seeds) > $@.tmp && mv $@.tmp $@
 
 NO_DAG_GOALS := lock clean help status report venv test unit lab bench bench-learning bench-batched test-slurm test-browser \
   soak-kernels soak-round lint adopt keep reproducibility

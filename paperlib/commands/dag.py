@@ -4,6 +4,7 @@ target's fingerprint file: a run re-runs when the settings or code that shape it
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -12,7 +13,7 @@ from pathlib import Path
 from paperlib.experiment.profiles import PROFILES, Profile, get_profile
 from paperlib.pipeline import paths, store
 from paperlib.pipeline.outputs import write_text
-from paperlib.pipeline.runs import PretrainRun, target
+from paperlib.pipeline.runs import BATCHABLE, BatchedRun, PretrainRun, fingerprints, made, target
 from paperlib.reporting import registry
 
 # `make help`: the variables (the targets come from the registry)
@@ -21,6 +22,7 @@ VARIABLES = {
     "BUILD": "output folder (default build); runs and figures are made in BUILD/PROFILE/",
     "RESULTS": "the results store (default results): finished runs as committed data, RESULTS/PROFILE/",
     "RUN_THREADS": "torch threads per run (default 1: runs go in parallel, one per core)",
+    "BATCH_SEEDS": "1: the seeds still to make of each pretraining and fine-tuning as one batched run (default: one run each)",
     "LAUNCH": "prefix for each run: empty runs here, LAUNCH=slurm submits each run with srun",
     "SRUN_EXTRA": "extra srun options with LAUNCH=slurm (partition, account, ...)",
     "FROM": "make adopt: the commit whose code made the runs being carried over; make keep: the build folder",
@@ -60,17 +62,18 @@ def fingerprint_file(run, build, profile: Profile) -> Path:
     return paths.fingerprint_file(run.folder(build, profile))
 
 
-def write_fingerprint(path: Path, fp: dict, tgt: Path, made: Path) -> bool:
+def write_fingerprint(path: Path, fp: dict, tgt: Path, made: Path, current: set[str] | None = None) -> bool:
     """Write `fp` to `path` if it changed. A new or changed file makes `tgt` out of date for Make, except
-    when `tgt` was made with exactly this fingerprint (its `made` record says so, as after `make adopt`):
-    then the file is dated just before it, written or not. True if written."""
+    when `tgt` was made with a current fingerprint (its `made` record carries one of `current`, by default
+    `fp`'s digest: as after `make adopt`, or a batched member's): then the file is dated just before it,
+    written or not. True if written."""
     text = json.dumps(fp, indent=1, sort_keys=True) + "\n"
     written = not (path.exists() and path.read_text() == text)
     if written:
         write_text(text, path)
     if tgt.exists() and made.exists() and path.stat().st_mtime >= tgt.stat().st_mtime:
         try:
-            same = json.loads(made.read_text()).get("digest") == fp["digest"]
+            same = json.loads(made.read_text()).get("digest") in (current or {fp["digest"]})
         except ValueError:
             same = False
         if same:
@@ -79,13 +82,14 @@ def write_fingerprint(path: Path, fp: dict, tgt: Path, made: Path) -> bool:
     return written
 
 
-def write_fingerprints(profile: Profile, build: str) -> None:
-    for r in registry.all_runs(profile):
+def write_fingerprints(profile: Profile, build: str, batches: list[BatchedRun] = ()) -> None:
+    for r in [*registry.all_runs(profile), *batches]:
         write_fingerprint(
             fingerprint_file(r, build, profile),
             r.fingerprint(profile),
             target(r, build, profile),
             paths.made_with_file(r.folder(build, profile)),
+            {fp["digest"] for fp in fingerprints(r, profile)},
         )
     for f in registry.FIGURES.values():
         write_fingerprint(
@@ -122,24 +126,52 @@ def _rule(tgt: Path, notebook: str, params: str, deps: list[Path], slurm: str, n
     ]
 
 
-def makefile(profile: Profile, build: str) -> str:
+def batches_to_make(profile: Profile, build: str) -> list[BatchedRun]:
+    """The seeds still to make (neither current in the store nor made here) of each pretraining and
+    fine-tuning, grouped into one batched run per run alike but for the seed; a run left alone stays single."""
+    groups: dict = {}
+    for r in registry.all_runs(profile):
+        if type(r) in BATCHABLE and not store.is_current(r, profile) and not made(r, build, profile):
+            groups.setdefault(dataclasses.replace(r, seed=0), []).append(r)
+    return [BatchedRun(tuple(sorted(g, key=lambda r: r.seed))) for g in groups.values() if len(g) > 1]
+
+
+def makefile(profile: Profile, build: str, batches: list[BatchedRun] = ()) -> str:
     """Rules for every run and figure of `profile`. Each target is an executed notebook, which the
     Makefile's `notebook` macro writes last and atomically; the run's tables sit beside it. Each target
-    also depends on its fingerprint file, which `write_fingerprints` rewrites only when it changes."""
+    also depends on its fingerprint file, which `write_fingerprints` rewrites only when it changes.
+    A member of one of `batches` is made by its batched run, whose executed notebook becomes its target."""
+    flag = " --batch-seeds" if batches else ""
     lines = [
-        f"# generated by `python -m paperlib.commands.dag --profile {profile.name} --build {build}`; do not edit",
+        f"# generated by `python -m paperlib.commands.dag --profile {profile.name} --build {build}{flag}`; do not edit",
         "",
     ]
     runs = registry.all_runs(profile)
+    batch_of = {m: b for b in batches for m in b.members}
     # what a figure draws each run from: its committed record where that is current (no training, no snapshot),
     # else its target here; a damaged committed run stops the DAG here, naming its file, before any run starts
     drawn_from = {
         r: store.record_file(r, profile) if store.is_current(r, profile) else target(r, build, profile) for r in runs
     }
-    fingerprints = []
+    fingerprint_files = []
+    for i, b in enumerate(batches, 1):
+        fp = fingerprint_file(b, build, profile)
+        fingerprint_files.append(str(fp))
+        lines += _rule(
+            target(b, build, profile),
+            b.notebook,
+            b.params(),
+            [fp, *[target(n, build, profile) for n in b.needs()]],
+            slurm_args(profile, b.frames(profile)),
+            b.name,
+            f"batch {i}/{len(batches)}",
+        )
     for i, r in enumerate(runs, 1):
         fp = fingerprint_file(r, build, profile)
-        fingerprints.append(str(fp))
+        fingerprint_files.append(str(fp))
+        if r in batch_of:  # made by its batch: the batch's executed notebook is the one that made it
+            lines += [f"{target(r, build, profile)}: {target(batch_of[r], build, profile)}", "\tcp $< $@", ""]
+            continue
         lines += _rule(
             target(r, build, profile),
             r.notebook,
@@ -153,7 +185,7 @@ def makefile(profile: Profile, build: str) -> str:
     for f in registry.FIGURES.values():
         tgt = figure_target(f, build, profile)
         fp = figure_fingerprint_file(f, build, profile)
-        fingerprints.append(str(fp))
+        fingerprint_files.append(str(fp))
         figure_targets.append(str(tgt))
         if not f.part_of:
             wholes.append(str(tgt))
@@ -173,7 +205,13 @@ def makefile(profile: Profile, build: str) -> str:
     # A deleted fingerprint file makes this file out of date; make remakes an included makefile before
     # anything else, under -n too, and generating it writes every fingerprint file. So `make -n` lists
     # exactly the runs that `make` then runs (a recipe writing the files would not run under -n).
-    lines += ["FINGERPRINTS := " + " ".join(fingerprints), "", "$(FINGERPRINTS):", "$(DAG_MK): $(FINGERPRINTS)", ""]
+    lines += [
+        "FINGERPRINTS := " + " ".join(fingerprint_files),
+        "",
+        "$(FINGERPRINTS):",
+        "$(DAG_MK): $(FINGERPRINTS)",
+        "",
+    ]
     # every figure (what `make publish` looks through); `make all`'s: the wholes, not the parts drawn before them
     lines += ["FIGURE_TARGETS := " + " ".join(figure_targets), "WHOLE_FIGURE_TARGETS := " + " ".join(wholes), ""]
     # the parts, which `make publish` puts in a folder of their own beside their wholes
@@ -217,6 +255,7 @@ def main(argv=None) -> None:
     ap.add_argument("--build", default="build")
     ap.add_argument("--make-help", action="store_true", help="print `make help`")
     ap.add_argument("--update-readme", type=Path, help="rewrite the list of targets in this README")
+    ap.add_argument("--batch-seeds", action="store_true", help="the seeds still to make of a run as one batched run")
     args = ap.parse_args(argv)
     if args.make_help:
         sys.stdout.write(make_help())
@@ -226,10 +265,11 @@ def main(argv=None) -> None:
         return
     try:  # an unknown profile, or a damaged committed run (store.DamagedRecord): refused before any run starts
         profile = get_profile(args.profile or "")
-        rules = makefile(profile, args.build)
+        batches = batches_to_make(profile, args.build) if args.batch_seeds else []
+        rules = makefile(profile, args.build, batches)
     except ValueError as e:
         sys.exit(f"error: {e}")
-    write_fingerprints(profile, args.build)
+    write_fingerprints(profile, args.build, batches)
     sys.stdout.write(rules)
 
 

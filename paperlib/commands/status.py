@@ -16,7 +16,7 @@ import pandas as pd
 from paperlib.experiment.profiles import Profile, get_profile
 from paperlib.pipeline import paths, store
 from paperlib.pipeline.launch import holder, lock_path
-from paperlib.pipeline.runs import FinetuneRun, target
+from paperlib.pipeline.runs import FinetuneRun, fingerprint_like, target
 from paperlib.pipeline.store import why_stale
 from paperlib.reporting import registry
 from paperlib.rl.envs import domain_of
@@ -75,8 +75,8 @@ def run_state(run, build, profile) -> dict:
     if who is not None:
         row.update(state="running", by=who, frame=latest_frame(folder, tgt), fps=recent_fps(tgt))
     elif tgt.exists():
-        current = run.fingerprint(profile)
         recorded = json.loads(record.read_text()) if record.exists() else {}
+        current = fingerprint_like(run, profile, recorded)  # a batched member's, for a member made batched
         row.update(state="done" if recorded.get("digest") == current["digest"] else "stale")
         run_json = folder / "run.json"
         info = json.loads(run_json.read_text()) if run_json.exists() else {}

@@ -73,7 +73,8 @@ def _torch_stream() -> torch.Generator:
     return g
 
 
-def _batched_settings(settings: dict) -> dict:
+def batched_settings(settings: dict) -> dict:
+    """A single run's settings, marked as a batched member's."""
     return {**settings, BATCHED_SETTING: True}
 
 
@@ -92,7 +93,7 @@ def pretrain_members(
     seeds = check_seeds(seeds, out_dirs)
     algorithm, task = DIAYN(), envs.PRETRAIN_TASK[domain]
     plain = pretrain_settings(profile, algorithm)
-    fp = fingerprint_of(_batched_settings(plain)) if fingerprint_of else dict(digest=None)
+    fp = fingerprint_of(batched_settings(plain)) if fingerprint_of else dict(digest=None)
     members = []
     for seed, out_dir in zip(seeds, out_dirs):
         rng = seed_everything(seed)
@@ -144,7 +145,7 @@ def finetune_members(
         if len({s["frame"] for s in snaps}) != 1:
             raise ValueError(f"the members' snapshots are of different frames: {[s['frame'] for s in snaps]}")
     snapshot_frame = snaps[0]["frame"] if snaps[0] else 0
-    settings = _batched_settings(finetune_settings(profile, method, frames, snapshot_frame))
+    settings = batched_settings(finetune_settings(profile, method, frames, snapshot_frame))
     fp = fingerprint_of(settings) if fingerprint_of else {}
     members = []
     for k, (seed, out_dir, snap) in enumerate(zip(seeds, out_dirs, snaps)):

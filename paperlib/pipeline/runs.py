@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -172,6 +173,11 @@ class PretrainRun:
             fingerprint.of_run(settings.pretrain_settings(profile, algorithm), algorithm.code_modules), self.notebook
         )
 
+    def batched_fingerprint(self, profile: Profile) -> dict:
+        """What a member of a batched run of this pretraining carries (`BatchedRun`)."""
+        plain = settings.pretrain_settings(profile, pretraining.DIAYN())
+        return with_inputs(fingerprint.of_run(batched.batched_settings(plain), BATCHED_CODE), BatchedRun.notebook)
+
     def execute(self, profile: str | Profile, build, progress: bool = True, rerun: bool = False):
         """Pretrain; returns the training metrics (read back if already `made`, unless `rerun`)."""
         profile = _profile(profile)
@@ -283,6 +289,11 @@ class FinetuneRun:
         )
         return with_inputs(fp, self.notebook)
 
+    def batched_fingerprint(self, profile: Profile) -> dict:
+        """What a member of a batched run of this fine-tuning carries (`BatchedRun`)."""
+        plain = settings.finetune_settings(profile, METHODS[self.method], self.budget, self.snapshot_frame)
+        return with_inputs(fingerprint.of_run(batched.batched_settings(plain), BATCHED_CODE), BatchedRun.notebook)
+
     def execute(
         self,
         profile: str | Profile,
@@ -314,6 +325,122 @@ class FinetuneRun:
                 progress=progress,
             ),
         )
+
+
+@dataclass(frozen=True)
+class BatchedRun:
+    """The seeds of one domain's pretraining, or of one fine-tuning (task, method, budget, snapshot), trained as
+    one batched run (experiment/batched.py). Its members are the single runs they stand for: each is written
+    where its single run writes, with a batched member's fingerprint, and is current as that run would be."""
+
+    members: tuple  # PretrainRun | FinetuneRun, alike but for the seed
+    notebook = "batched"
+
+    def __post_init__(self):
+        members = self.members
+        if len(members) < 2 or len({type(m) for m in members}) != 1 or type(members[0]) not in BATCHABLE:
+            raise ValueError(
+                "a batched run is two or more runs of one kind, of " + " or ".join(k.__name__ for k in BATCHABLE)
+            )
+        first = members[0]
+        if any(dataclasses.replace(m, seed=first.seed) != first for m in members):
+            raise ValueError(f"a batched run's members differ only in their seed: {[m.name for m in members]}")
+        if len({m.seed for m in members}) != len(members):
+            raise ValueError(f"a batched run's members have distinct seeds: {[m.seed for m in members]}")
+
+    @property
+    def seeds(self) -> list[int]:
+        return [m.seed for m in self.members]
+
+    @property
+    def name(self) -> str:
+        """'batched finetune walker_run same seeds 0,1,2 (100000 frames, from the 300000-frame snapshot)'."""
+        first = self.members[0]
+        before, after = first.name.split(f" seed {first.seed}", 1)
+        return f"batched {before} seeds {','.join(map(str, self.seeds))}{after}"
+
+    def folder(self, build, profile: Profile) -> Path:
+        """build/<profile>/batched/<the first member's path below the profile, its seed folder named by all seeds>."""
+        one = self.members[0].folder(build, profile)
+        below = one.parent.relative_to(build_folder(build) / profile.name)
+        return build_folder(build) / profile.name / "batched" / below / ("seeds" + "-".join(map(str, self.seeds)))
+
+    def member_folders(self, build, profile: str | Profile) -> list[Path]:
+        """Where each member writes (a notebook names its profile)."""
+        return [m.folder(build, _profile(profile)) for m in self.members]
+
+    def params(self) -> str:
+        # seeds joined by '-', as in its folder's name: a comma would split make's $(call) arguments
+        first, seeds = self.members[0], "-".join(map(str, self.seeds))
+        if isinstance(first, PretrainRun):
+            return f"-p phase pretrain -p domain {first.domain} -r seeds {seeds}"
+        return (
+            f"-p phase finetune -p task {first.task} -p method {first.method} -r seeds {seeds} "
+            f"-p frames {first.budget} -p snapshot_frame {first.snapshot_frame}"
+        )
+
+    def frames(self, profile: Profile) -> int:
+        return self.members[0].frames(profile)
+
+    def needs(self):
+        return [n for m in self.members for n in m.needs()]
+
+    def fingerprint(self, profile: Profile) -> dict:
+        """What every member carries (a member's settings do not name its seed)."""
+        return self.members[0].batched_fingerprint(profile)
+
+    @classmethod
+    def of(cls, phase: str, seeds, profile: str | Profile, domain: str = "", task: str = "", method: str = "",
+           frames: int = 0, snapshot_frame: int = 0) -> BatchedRun:  # fmt: skip
+        """The batched run of `seeds` (a list, or separated by ',' or '-') of a pretraining (`domain`) or a fine-tuning
+        (`task`, `method`, and as `FinetuneRun.of`, `frames` and `snapshot_frame`); bad input fails here."""
+        profile = _profile(profile)
+        seeds = [int(s) for s in (seeds.replace("-", ",").split(",") if isinstance(seeds, str) else seeds)]
+        if phase == "pretrain":
+            return cls(tuple(PretrainRun(domain, s) for s in seeds))
+        if phase == "finetune":
+            return cls(tuple(FinetuneRun.of(task, method, s, profile, frames, snapshot_frame) for s in seeds))
+        raise ValueError(f"unknown phase {phase!r}; valid phases: pretrain, finetune")
+
+    def execute(self, profile: str | Profile, build, progress: bool = True, rerun: bool = False) -> list[pd.DataFrame]:
+        """Train, as one batched run, the members not `made` (all of them if `rerun`), each under its own lock, once
+        the runs they need are made; returns every member's result table."""
+        profile = _profile(profile)
+        todo = [m for m in self.members if rerun or not made(m, build, profile)]
+        if todo:
+            with launch.writing(target(self, build, profile), self.name), ExitStack() as held:
+                for m in todo:
+                    held.enter_context(launch.writing(target(m, build, profile), m.name))
+                missing = [n.name for m in todo for n in m.needs() if not _made_before(n, build, profile, float("inf"))]
+                if missing:
+                    raise RuntimeError(f"{self.name}: first {', '.join(missing)}, not made with the settings and code "
+                                       f"it has now (`make pretrain-<domain> PROFILE={profile.name}`)")  # fmt: skip
+                hardware.check_precision(profile)
+                self._train(todo, profile, build, progress)
+        else:
+            print(f"{self.name}: every member is already made; read back", flush=True)
+        return [read_exactly(m.result_table(build, profile)) for m in self.members]
+
+    def _train(self, todo: list, profile: Profile, build, progress: bool) -> None:
+        fp = self.fingerprint(profile)
+        for m in todo:  # each member not made (nor carried over) until it is made again
+            target(m, build, profile).unlink(missing_ok=True)
+            paths.made_with_file(m.folder(build, profile)).unlink(missing_ok=True)
+            paths.adopted_file(m.folder(build, profile)).unlink(missing_ok=True)
+        seeds, folders = [m.seed for m in todo], [m.folder(build, profile) for m in todo]
+        first = todo[0]
+        if isinstance(first, PretrainRun):
+            pretrain_batched(first.domain, seeds, profile, folders, progress)
+        else:
+            snapshots = (
+                [m.pretraining().snapshot(build, profile, m.snapshot_frame) for m in todo] if first.needs() else None
+            )
+            finetune_batched(first.task, first.method, seeds, profile, folders, snapshots, first.budget, progress)
+        for m in todo:
+            write_json(fp, paths.made_with_file(m.folder(build, profile)))
+
+
+BATCHABLE = (PretrainRun, FinetuneRun)  # DIAYN and the fine-tuning methods: the kinds with a DDPG agent
 
 
 @dataclass(frozen=True)
@@ -402,9 +529,29 @@ def made(run, build, profile: Profile) -> bool:
         return False
     return (
         isinstance(record, dict)
-        and record.get("digest") == run.fingerprint(profile)["digest"]
+        and record.get("digest") == fingerprint_like(run, profile, record)["digest"]
         and all(_made_before(n, build, profile, ended) for n in run.needs())
     )
+
+
+def fingerprints(run, profile: Profile) -> list[dict]:
+    """The fingerprints a made run may carry and be current: its single run's, and for a kind that can be
+    batched, a batched member's (a figure may mix the two; each run's record says which it is)."""
+    return [
+        run.fingerprint(profile),
+        *([run.batched_fingerprint(profile)] if hasattr(run, "batched_fingerprint") else []),
+    ]
+
+
+def fingerprint_like(run, profile: Profile, recorded: dict) -> dict:
+    """Of the run's `fingerprints`, the one a made_with record `recorded` is judged against: the one it carries,
+    if current; else the batched one for a member made batched, and the single run's for any other."""
+    candidates = fingerprints(run, profile)
+    for fp in candidates:
+        if fp["digest"] == recorded.get("digest"):
+            return fp
+    made_batched = bool((recorded.get("settings") or {}).get(batched.BATCHED_SETTING))
+    return candidates[-1] if made_batched and len(candidates) > 1 else candidates[0]
 
 
 def _made_before(need, build, profile: Profile, ended: float) -> bool:

@@ -16,7 +16,7 @@ from paperlib.experiment.settings import differences
 from paperlib.pipeline import paths
 from paperlib.pipeline.fingerprint import REPOSITORY
 from paperlib.pipeline.outputs import read_exactly
-from paperlib.pipeline.runs import target
+from paperlib.pipeline.runs import fingerprint_like, target
 
 RECORD = "record.json"
 # The tables a run of each kind writes that the store keeps: the result a figure draws first, then the rest.
@@ -128,7 +128,7 @@ def judge(run, profile: Profile, store: Path | None = None) -> tuple[str, str, d
     record = read_record(run, profile, store)
     if record is None:
         return "absent", "not in the store", None
-    now = run.fingerprint(profile)
+    now = fingerprint_like(run, profile, record["made_with"])  # a batched member's, for a member made batched
     if record["made_with"]["digest"] != now["digest"]:
         return "stale", why_stale(record["made_with"], now, _made_at(record)), record
     for need in run.needs():
@@ -229,6 +229,8 @@ def record_from_build(run, build, profile: Profile) -> dict:
         finished=ended.isoformat(timespec="seconds"),
         tables=[t for t in TABLES[kind_of(run)] if (f / t).exists()],
     )
+    if info.get("batched"):  # a member of a batched run: its seeds, and which member it was
+        record["batched"] = info["batched"]
     if kind_of(run) == "pretrain":
         record["snapshots"] = snapshots_digest(f, profile.snapshot_frames)
     for need in run.needs():

@@ -251,6 +251,8 @@ def provenance_of(runs, build, profile: Profile) -> pd.DataFrame:
             snapshots=record.get("snapshots", ""),
             source=source,
         )
+        if record.get("batched"):  # a figure may mix batched members and single runs: it says which is which
+            row["batched"] = "seeds " + ",".join(map(str, record["batched"]["seeds"])) + " in one process"
         last = (record.get("adopted") or [None])[-1]
         if last and last.get("new_digest") == digest:
             row.update(

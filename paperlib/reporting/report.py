@@ -204,6 +204,8 @@ COLUMNS = {
     "code with its notebook and the environment lock; where this checkout's differs, `make` trains it again",
     "snapshots": "for a pretraining, a digest of its snapshot files, the weights fine-tuning starts from",
     "source": "committed (kept in the repository's results store) or built (only in this build folder)",
+    "batched": "for a member of a batched run (`BATCH_SEEDS=1`): the seeds trained with it in one process, "
+    "as a replicate of its single run (its own weights, data and generators; batched kernels may round otherwise)",
     "adopted": "for a run made by older code: the commit it was made at, the commit it was adopted at, and the "
     "check (`make adopt`) that the change between them leaves its results as they were",
 }
