@@ -7,8 +7,8 @@ Two measurements, each side by side in one run (alternating rounds, so that the 
   loop:   frames per second per member of the real training loop (DIAYN pretraining on walker, short runs,
           one eval episode at the start and at the end), for --loop-members members batched against as many
           single runs one after the other, each run of --loop-frames frames after --loop-seed-frames.
-The loop's per-member fps is also set against URLB's own code (URLB_FPS: measured side by side with this
-project's single runs on this machine, width 256, DIAYN pretraining on walker, one thread).
+The loop's per-member speed is also set against URLB's own code: its speed-up over single runs here, times the
+ratio of single runs to URLB measured side by side on this machine (URLB_FPS, SINGLE_FPS_BESIDE_URLB).
 
 Writes the tables as JSON (--out) and prints them.
 """
@@ -35,9 +35,12 @@ from paperlib.rl.agents import DDPGAgent
 from paperlib.rl.batched import BatchedDDPGAgent
 
 OBS, ACT, SKILLS = 24, 6, 16  # walker's
-# URLB's DIAYN pretraining on walker at width 256 and batch 256 (medium's agent), one thread, measured side by
-# side with this project's single runs (102-106 fps then): its frames per second, lowest and highest
+# URLB's own code against this project's single runs, side by side on this machine (DIAYN pretraining on walker,
+# width 256 and batch 256: medium's agent, one thread each, two runs on two cores): frames per second, lowest and
+# highest. A batched member's rate against URLB is its speed-up over single runs measured here, times that ratio:
+# the machine's speed drifts, and other work may share it, so fps measured now cannot be set against fps then.
 URLB_FPS = (45.0, 54.0)
+SINGLE_FPS_BESIDE_URLB = (102.0, 106.0)
 URLB_WIDTH = 256
 
 
@@ -121,7 +124,8 @@ def loop_table(profile, n: int, frames: int, seed_frames: int, rounds: int) -> l
     for row in rows:
         row["speedup"] = row["fps_per_member"] / single_fps
         at_urlbs_sizes = profile.agent.hidden_dim == URLB_WIDTH  # elsewhere a ratio to URLB would mean nothing
-        row["vs_urlb"] = [row["fps_per_member"] / f for f in URLB_FPS[::-1]] if at_urlbs_sizes else None
+        ours_vs_urlb = (SINGLE_FPS_BESIDE_URLB[0] / URLB_FPS[1], SINGLE_FPS_BESIDE_URLB[1] / URLB_FPS[0])
+        row["vs_urlb"] = [row["speedup"] * r for r in ours_vs_urlb] if at_urlbs_sizes else None
     return rows
 
 
@@ -141,9 +145,7 @@ def report(result: dict) -> str:
         lines += [
             "",
             f"the real loop: DIAYN pretraining on walker, {result['loop'][0]['frames']} frames a run",
-            fmt_table(
-                ["kind", "N", "fps per member", "speed-up", f"vs URLB ({URLB_FPS[0]:g}-{URLB_FPS[1]:g} fps)"], lp
-            ),
+            fmt_table(["kind", "N", "fps per member", "speed-up", "vs URLB"], lp),
         ]
     return "\n".join(lines)
 

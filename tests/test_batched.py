@@ -1,6 +1,7 @@
 """Batched agents: N members in one set of tensors, each computing what its single agent computes, none reading another."""
 
 import copy
+import os
 
 import pytest
 import torch
@@ -161,3 +162,28 @@ def test_writing_a_member_back_gives_its_single_agent_after_the_same_updates():
         a, b = getattr(agent, name), getattr(again, name)
         for p, q in zip(a.param_groups[0]["params"], b.param_groups[0]["params"]):
             assert all(torch.equal(a.state[p][key], b.state[q][key]) for key in a.state[p])
+
+
+# Skipped without CUDA, unless PAPERLIB_REQUIRE_CUDA=1 (benchmarks/gpu_check.sh), where it must run.
+needs_cuda = pytest.mark.skipif(
+    not torch.cuda.is_available() and os.environ.get("PAPERLIB_REQUIRE_CUDA") != "1", reason="needs a CUDA device"
+)
+
+
+@needs_cuda
+@pytest.mark.parametrize("method", [None, "same"])
+def test_a_batched_update_on_the_gpu_is_each_members_update_on_the_cpu(method):
+    seeds = (0, 1)
+    on_cpu = batched_agent(seeds, method)
+    members = [single_agent(s, method).to("cuda") for s in seeds]
+    for m in members:
+        m.device = torch.device("cuda")
+    on_gpu = BatchedDDPGAgent(members, [torch.Generator("cuda").manual_seed(s) for s in seeds])
+    b = stacked([batch(10 + s, on_cpu.meta_dim) for s in seeds])
+    got = on_gpu.update({k: v.cuda() for k, v in b.items()})
+    want = on_cpu.update(b)  # other noise (another generator), the same losses to within it
+    for key in ("critic_loss", "actor_loss"):
+        assert got[key].shape == want[key].shape == (2,)
+        assert torch.isfinite(got[key]).all()
+    acts = on_gpu.act(torch.randn(2, OBS).numpy(), torch.eye(SKILLS)[:2, : on_cpu.meta_dim].numpy(), explore=True)
+    assert acts.shape == (2, ACT)

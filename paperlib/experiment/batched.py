@@ -66,10 +66,11 @@ def check_seeds(seeds, out_dirs) -> tuple[int, ...]:
     return seeds
 
 
-def _torch_stream() -> torch.Generator:
-    """A generator standing where the global one stands now: what a single run would draw from next."""
-    g = torch.Generator()
-    g.set_state(torch.get_rng_state())
+def _torch_stream(device: torch.device) -> torch.Generator:
+    """A generator standing where the global one of `device` stands now: what a single run would draw from next
+    (its noise is drawn on its agent's device, from that device's generator)."""
+    g = torch.Generator(device=device)
+    g.set_state(torch.cuda.get_rng_state(device) if device.type == "cuda" else torch.get_rng_state())
     return g
 
 
@@ -99,7 +100,7 @@ def pretrain_members(
         rng = seed_everything(seed)
         env, eval_env = envs.make_env(task, seed), envs.make_env(task, eval_seed(seed))
         agent = algorithm.make_agent(env, profile)
-        torch_rng = _torch_stream()
+        torch_rng = _torch_stream(agent.device)
         schedule, eval_schedule = algorithm.schedules(profile, rng, np.random.default_rng(eval_seed(seed)))
         run = Run(
             "pretrain", task, algorithm.name, seed, profile, profile.pretrain_frames, out_dir,
@@ -152,7 +153,7 @@ def finetune_members(
         rng = seed_everything(seed)
         env, eval_env = envs.make_env(task, seed), envs.make_env(task, eval_seed(seed))
         agent = finetune_agent(task, method, snap, profile)
-        torch_rng = _torch_stream()
+        torch_rng = _torch_stream(agent.device)
         run = Run(
             "finetune", task, method.name, seed, profile, frames, out_dir, snapshot_frame=snapshot_frame,
             fingerprint=fp, provenance=provenance or {},
@@ -203,8 +204,10 @@ def _episode_over(steps) -> bool:
 def _member_state(member: Member, agent: BatchedDDPGAgent, k: int, frame: int, elapsed: float, curve, logged):
     """Member k's checkpoint: exactly what its single run's checkpoint holds (resume.training_state)."""
     agent.write_member(k, member.agent)
-    # training_state reads the global torch generator, which a single run draws from: put member k's stream there
-    torch.set_rng_state(member.torch_rng.get_state())
+    # training_state reads the global CPU generator, which a single run on the CPU draws from: put member k's
+    # stream there (a run on a GPU keeps no GPU generator state in its checkpoint, single or batched)
+    if member.torch_rng.device.type == "cpu":
+        torch.set_rng_state(member.torch_rng.get_state())
     return resume.training_state(
         member.run, frame, elapsed, curve, logged, member.agent, member.replay, member.rng, member.eval_schedule,
         member.env, member.eval_env,
@@ -229,7 +232,7 @@ def _resume(members: list[Member]):
         curve, logged, frame, elapsed = resume.restore(
             state, m.run, m.ckpt.folder, m.agent, m.replay, m.rng, m.eval_schedule, m.env, m.eval_env
         )
-        m.torch_rng = _torch_stream()  # restore() put the member's torch stream in the global generator
+        m.torch_rng = _torch_stream(m.agent.device)  # restore() put the member's stream in the global generator
         tables.append((curve, logged))
     return tables, frames[0], elapsed
 
