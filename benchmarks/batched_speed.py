@@ -2,8 +2,8 @@
 
 Two measurements, each side by side in one run (alternating rounds, so that the machine's drift hits both):
   update: ms per member-update of `BatchedDDPGAgent.update` over N members (N = --members), against one
-          `DDPGAgent.update` (N = 1 single), on random batches with walker's sizes (obs 24, action 6, 16
-          skills), at the profile's agent (width, batch, Adam): DIAYN pretraining and `same`'s fine-tuning;
+          `DDPGAgent.update` (N = 1 single), on random batches with walker's sizes (optimisation_paths: obs 24,
+          action 6, 16 skills), at the profile's agent (width, batch, Adam): DIAYN pretraining and `same`'s fine-tuning;
   loop:   frames per second per member of the real training loop (DIAYN pretraining on walker, short runs,
           one eval episode at the start and at the end), for --loop-members members batched against as many
           single runs one after the other, each run of --loop-frames frames after --loop-seed-frames.
@@ -25,16 +25,15 @@ import time
 from pathlib import Path
 
 import torch
-import torch.nn.functional as F
+from optimisation_paths import make_agent, make_batch
 from timing import CpuMeter, fmt_table, machine_info
 
 from paperlib.experiment import batched
 from paperlib.experiment.pretraining import pretrain
 from paperlib.experiment.profiles import PROFILES, get_profile
-from paperlib.rl.agents import DDPGAgent
 from paperlib.rl.batched import BatchedDDPGAgent
 
-OBS, ACT, SKILLS = 24, 6, 16  # walker's
+CPU = torch.device("cpu")
 # URLB's own code against this project's single runs, side by side on this machine (DIAYN pretraining on walker,
 # width 256 and batch 256: medium's agent, one thread each, two runs on two cores): frames per second, lowest and
 # highest. A batched member's rate against URLB is its speed-up over single runs measured here, times that ratio:
@@ -44,42 +43,18 @@ SINGLE_FPS_BESIDE_URLB = (102.0, 106.0)
 URLB_WIDTH = 256
 
 
-def random_batch(meta_dim: int, batch_size: int, seed: int) -> dict:
-    g = torch.Generator().manual_seed(seed)
-    meta = F.one_hot(torch.randint(0, SKILLS, (batch_size,), generator=g), SKILLS).float()[:, :meta_dim]
-    return dict(
-        obs=torch.randn(batch_size, OBS, generator=g),
-        action=torch.rand(batch_size, ACT, generator=g) * 2 - 1,
-        reward=torch.rand(batch_size, generator=g),
-        discount=torch.full((batch_size,), 0.97),
-        next_obs=torch.randn(batch_size, OBS, generator=g),
-        meta=meta,
-        next_meta=meta,
-    )
-
-
-def make_single(cfg, phase: str, seed: int) -> DDPGAgent:
-    torch.manual_seed(seed)
-    if phase == "pretrain":
-        return DDPGAgent(OBS, ACT, cfg, meta_dim=SKILLS, diayn=True)
-    from paperlib.experiment.methods import METHODS
-
-    same = METHODS["same"]
-    return DDPGAgent(OBS, ACT, cfg, meta_dim=0, head=same.make_head(OBS, SKILLS, cfg.hidden_dim))
-
-
 def update_table(profile, members: list[int], rounds: int, calls: int) -> list[dict]:
     """ms per member-update, batched at each N against the single agent, in alternating rounds."""
     cfg = profile.agent
     rows = []
     for phase in ("pretrain", "finetune"):
-        single = make_single(cfg, phase, 0)
-        single_batch = random_batch(single.meta_dim, cfg.batch_size, 0)
+        single = make_agent(cfg, phase, CPU, 0)
+        single_batch = make_batch(single, cfg.batch_size, CPU, 0)
         timed = {"single": lambda a=single, b=single_batch: a.update(b)}
         for n in members:
-            agents = [make_single(cfg, phase, s) for s in range(n)]
+            agents = [make_agent(cfg, phase, CPU, s) for s in range(n)]
             agent = BatchedDDPGAgent(agents, [torch.Generator().manual_seed(s) for s in range(n)])
-            batches = [random_batch(agents[0].meta_dim, cfg.batch_size, s) for s in range(n)]
+            batches = [make_batch(agents[0], cfg.batch_size, CPU, s) for s in range(n)]
             stacked = {k: torch.stack([b[k] for b in batches]) for k in batches[0]}
             timed[n] = lambda a=agent, b=stacked: a.update(b)
         for fn in timed.values():  # warm: first calls allocate
