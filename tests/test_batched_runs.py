@@ -8,7 +8,7 @@ from repo_copy import copy_of_the_repository, make_in
 
 from paperlib.commands import dag
 from paperlib.experiment.profiles import get_profile
-from paperlib.pipeline import paths
+from paperlib.pipeline import launch, paths
 from paperlib.pipeline.runs import BatchedRun, FinetuneRun, PretrainRun, made, target
 
 TWO_SEEDS = dataclasses.replace(get_profile("tiny"), seeds=(0, 1))
@@ -108,3 +108,18 @@ def test_make_with_batch_seeds_makes_runs_that_make_without_it_finds_current(tmp
 def test_a_bad_batch_seeds_value_is_refused_naming_the_valid_ones(tmp_path):
     r = make_in(copy_of_the_repository(tmp_path), "BATCH_SEEDS=yes", "-n", "all")
     assert r.returncode != 0 and "BATCH_SEEDS=yes: 1 batches the seeds of each run" in r.stderr
+
+
+def test_the_launchers_lines_for_a_batch_read_its_members(tmp_path):
+    members = [tmp_path / "finetune" / f"seed{s}" for s in (0, 1)]
+    for folder, final in zip(members, (312.4, 280.0)):
+        (folder / "checkpoints").mkdir(parents=True)
+        (folder / "checkpoints" / "ckpt_000004000.pt").touch()
+        (folder / "run.json").write_text(json.dumps(dict(frames_per_second=95.2)))
+        (folder / "eval.csv").write_text(f"frame,episode_return\n0,1.0\n1000,{final}\n")
+    batch = tmp_path / "batched"
+    batch.mkdir()
+    (batch / launch.MEMBERS_FILE).write_text(json.dumps([str(f) for f in members]))
+    assert launch.summary(batch, 161) == "2 m 41 s, 95 fps, final returns 312, 280"
+    assert launch.stopped_at(batch) == "checkpoint at frame 4000"
+    assert launch.summary(members[0], 161) == "2 m 41 s, 95 fps, final return 312"  # a single run, as before

@@ -132,25 +132,40 @@ def _minutes(seconds: float) -> str:
     return f"{m} m {s:02d} s" if m else f"{s} s"
 
 
+# A batched run's folder lists its members' folders here (pipeline/runs.py, BatchedRun): they hold its results.
+MEMBERS_FILE = "members.json"
+
+
+def member_folders(folder: Path) -> list[Path]:
+    """The folders of a batched run's members, or [folder] itself for a single run."""
+    listed = folder / MEMBERS_FILE
+    return [Path(f) for f in json.loads(listed.read_text())] if listed.exists() else [folder]
+
+
 def summary(folder: Path, wall: float) -> str:
-    """'2 m 41 s, 280 fps, final return 312' from the run's own records (what of it exists)."""
-    parts = [_minutes(wall)]
-    run_json = folder / "run.json"
-    if run_json.exists():
-        fps = json.loads(run_json.read_text()).get("frames_per_second")
-        if fps:
-            parts.append(f"{fps:.0f} fps")
-    evals = folder / "eval.csv"
-    if evals.exists() and "finetune" in folder.parts:  # a pretraining run's return is of no task
-        rows = list(csv.DictReader(evals.open()))
-        if rows:
-            parts.append(f"final return {float(rows[-1]['episode_return']):.0f}")
+    """'2 m 41 s, 280 fps, final return 312' from the run's own records (what of it exists); for a batched run
+    its members' fps (each member's) and final returns, 'final returns 312, 280'."""
+    parts, fps, finals = [_minutes(wall)], None, []
+    for f in member_folders(folder):
+        run_json = f / "run.json"
+        if run_json.exists():
+            fps = json.loads(run_json.read_text()).get("frames_per_second") or fps
+        evals = f / "eval.csv"
+        if evals.exists() and "finetune" in f.parts:  # a pretraining run's return is of no task
+            rows = list(csv.DictReader(evals.open()))
+            if rows:
+                finals.append(f"{float(rows[-1]['episode_return']):.0f}")
+    if fps:
+        parts.append(f"{fps:.0f} fps")
+    if finals:
+        parts.append(f"final return{'s' * (len(finals) > 1)} {', '.join(finals)}")
     return ", ".join(parts)
 
 
 def stopped_at(folder: Path) -> str:
-    """Where a stopped run can continue from: its newest checkpoint's frame, if it has one."""
-    ckpts = sorted((folder / "checkpoints").glob("ckpt_*.pt"))
+    """Where a stopped run can continue from: its newest checkpoint's frame (a batched run's members', which
+    stand at one frame), if it has one."""
+    ckpts = sorted(c for f in member_folders(folder) for c in (f / "checkpoints").glob("ckpt_*.pt"))
     if not ckpts:
         return "no checkpoint (it restarts from the beginning)"
     return f"checkpoint at frame {int(ckpts[-1].stem.split('_')[1])}"

@@ -423,6 +423,8 @@ class BatchedRun:
 
     def _train(self, todo: list, profile: Profile, build, progress: bool) -> None:
         fp = self.fingerprint(profile)
+        # where the launcher's lines find the members' results and checkpoints
+        write_json([str(m.folder(build, profile)) for m in todo], self.folder(build, profile) / launch.MEMBERS_FILE)
         for m in todo:  # each member not made (nor carried over) until it is made again
             target(m, build, profile).unlink(missing_ok=True)
             paths.made_with_file(m.folder(build, profile)).unlink(missing_ok=True)
