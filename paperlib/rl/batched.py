@@ -211,7 +211,7 @@ class BatchedDDPGAgent(nn.Module):
                 f"a batched agent computes in plain fp32 (precision={cfg.precision!r}, compile={cfg.compile}); "
                 "run these settings as single runs"
             )
-        self.cfg, self.members, self.generators = cfg, len(members), generators
+        self.cfg, self.member_count, self.generators = cfg, len(members), generators
         self.obs_dim, self.action_dim, self.meta_dim = members[0].obs_dim, members[0].action_dim, members[0].meta_dim
         self.device = members[0].device
         self.head = stack_members([m.head for m in members])
@@ -262,7 +262,7 @@ class BatchedDDPGAgent(nn.Module):
     def act(self, obs: np.ndarray, meta: np.ndarray, explore: bool) -> np.ndarray:
         """Actions (N, action_dim) for the members' observations (N, obs_dim) and metas (N, meta_dim)."""
         obs_t = torch.as_tensor(np.asarray(obs, np.float32), device=self.device).unsqueeze(1)
-        meta_t = torch.as_tensor(np.asarray(meta, np.float32), device=self.device).reshape(self.members, 1, -1)
+        meta_t = torch.as_tensor(np.asarray(meta, np.float32), device=self.device).reshape(self.member_count, 1, -1)
         mean = self.actor(obs_t, self.head(obs_t, meta_t))
         action = self.noisy(mean, None) if explore else mean
         return action[:, 0].cpu().numpy()
