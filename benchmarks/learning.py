@@ -11,8 +11,11 @@ frames and evaluation; only the agent's optimisation knobs differ between paths 
 benchmarks/optimisation_paths.py: `plain` = eager fp32, `optimised` = the profile's own settings, `bf16` = bf16
 autocast), and `batched`: the profile's own settings with every seed a member of one batched run
 (paperlib/experiment/batched.py) instead of a single run each. A path "learns the same" when its mean
-final return is within two standard errors of the difference from plain's (Welch); with a handful of
-seeds this catches a broken path, not a 5% shift.
+final return is within two standard errors of the difference from the reference path's (Welch; `plain`
+unless --reference names another); with a handful of seeds this catches a broken path, not a 5% shift.
+A path whose agent settings differ from those the snapshot was pretrained under is refused up front, as
+fine-tuning would refuse the snapshot (at `small`, `plain` turns off its fused Adam: judge batched members
+there with `--paths optimised,batched --reference optimised`).
 Results go to --out (JSON) and are printed as a table. This is a benchmark, not a test: it takes
 minutes (about two per run and core at `small`).
 """
@@ -73,21 +76,21 @@ def _run(job: dict) -> list[dict]:
     ]
 
 
-def summarise(rows: list[dict], paths: list[str]) -> dict:
-    """Per path: the final return's mean and s.e. over seeds, its difference from `plain`, and whether that
-    difference is within 2 combined standard errors (`learns_the_same`; None for plain itself)."""
+def summarise(rows: list[dict], paths: list[str], reference: str = "plain") -> dict:
+    """Per path: the final return's mean and s.e. over seeds, its difference from the reference path's, and
+    whether that difference is within 2 combined standard errors (`learns_the_same`; None for the reference)."""
     summary = {}
     for p in paths:
         returns = [r["final_return"] for r in rows if r["path"] == p]
         summary[p] = dict(
             mean=statistics.fmean(returns), se=statistics.stdev(returns) / math.sqrt(len(returns)), n=len(returns)
         )
-    base = summary["plain"]
+    base = summary[reference]
     for p in paths:
         s = summary[p]
-        s["diff_vs_plain"] = s["mean"] - base["mean"]
+        s["diff_vs_reference"] = s["mean"] - base["mean"]
         s["se_diff"] = math.sqrt(s["se"] ** 2 + base["se"] ** 2)
-        s["learns_the_same"] = bool(abs(s["diff_vs_plain"]) <= 2 * s["se_diff"]) if p != "plain" else None
+        s["learns_the_same"] = bool(abs(s["diff_vs_reference"]) <= 2 * s["se_diff"]) if p != reference else None
     return summary
 
 
@@ -98,6 +101,12 @@ def main(argv=None) -> dict:
         "--paths",
         default=None,
         help=f"comma-separated, of {', '.join(CHOICES)} (default plain,optimised, and bf16 where it is native)",
+    )
+    ap.add_argument(
+        "--reference",
+        default="plain",
+        help="the path the others are judged against (default plain; optimised: single runs of the profile's own "
+        "settings, what batched members replicate)",
     )
     ap.add_argument("--seeds", default="0,1,2", help="fine-tuning seeds, comma-separated (default 0,1,2)")
     ap.add_argument("--snapshot-seed", type=int, default=0, help="pretraining seed of the snapshot (default 0)")
@@ -115,13 +124,15 @@ def main(argv=None) -> dict:
     emulated = bf16_not_native(torch.device(resolve_device()))
     default = "plain,optimised" + ("" if emulated else ",bf16")
     paths = [p for p in (args.paths or default).split(",") if p]
-    for p in paths:
+    for p in [*paths, args.reference]:
         if p not in CHOICES:
             ap.error(f"unknown path {p!r}; valid: {', '.join(CHOICES)}")
         if emulated and PATHS.get(p, {}).get("precision") == "bf16":
             ap.error(f"path {p!r} computes in bf16, and {emulated}: run it on a GPU or a CPU with native bf16")
-    if "plain" not in paths:
-        paths.insert(0, "plain")
+    if args.reference == BATCHED:
+        ap.error("--reference must be a path of single runs, not batched")
+    if args.reference not in paths:
+        paths.insert(0, args.reference)
     try:
         seeds = [int(s) for s in args.seeds.split(",") if s]
     except ValueError:
@@ -129,10 +140,11 @@ def main(argv=None) -> dict:
     if len(set(seeds)) < 2:
         ap.error(f"--seeds needs at least two distinct seeds (a standard error needs two); got {args.seeds!r}")
     snapshot = PretrainRun(DOMAIN, args.snapshot_seed).snapshot(args.build, profile)  # the one fine-tuning loads
-    try:  # the check fine-tuning itself makes (exists, domain, sizes), before any run starts
-        load_snapshot(snapshot, TASK, profile, DIAYN())
-    except (FileNotFoundError, ValueError) as e:
-        ap.error(str(e))
+    for p in paths:  # the check each path's fine-tuning makes (exists, domain, sizes, settings), before any run
+        try:
+            load_snapshot(snapshot, TASK, with_agent(profile, **PATHS.get(p, {})), DIAYN())
+        except (FileNotFoundError, ValueError) as e:
+            ap.error(f"path {p!r}: {e}" if p in PATHS and PATHS[p] else str(e))
     out = Path(args.out or Path(args.build) / f"bench_learning_{profile.name}.json")
 
     with tempfile.TemporaryDirectory(prefix="paperlib-learning-") as work:
@@ -169,21 +181,23 @@ def main(argv=None) -> dict:
                     rows.append(r)
     rows.sort(key=lambda r: (paths.index(r["path"]), r["seed"]))
 
-    summary = summarise(rows, paths)
+    summary = summarise(rows, paths, args.reference)
+    ref = args.reference
 
     print(f"\nfinal return of {METHOD} on {TASK}, profile {profile.name}, seeds {seeds}, mean ± s.e.:")
-    print(f"{'path':>10} | {'return':>14} | {'minus plain':>14} | same as plain (|diff| <= 2 s.e.)")
+    print(f"{'path':>10} | {'return':>14} | {'minus ' + ref:>16} | same as {ref} (|diff| <= 2 s.e.)")
     for p in paths:
         s = summary[p]
-        same = "" if p == "plain" else ("yes" if s["learns_the_same"] else "NO")
-        diff = "" if p == "plain" else f"{s['diff_vs_plain']:+.1f} ± {s['se_diff']:.1f}"
-        print(f"{p:>10} | {s['mean']:7.1f} ± {s['se']:4.1f} | {diff:>14} | {same}")
+        same = "" if p == ref else ("yes" if s["learns_the_same"] else "NO")
+        diff = "" if p == ref else f"{s['diff_vs_reference']:+.1f} ± {s['se_diff']:.1f}"
+        print(f"{p:>10} | {s['mean']:7.1f} ± {s['se']:4.1f} | {diff:>16} | {same}")
     result = dict(
         profile=profile.name,
         task=TASK,
         method=METHOD,
         frames=profile.finetune_frames,
         seeds=seeds,
+        reference=ref,
         snapshot=str(snapshot),
         paths={p: PATHS.get(p, "the profile's own settings, the seeds batched") for p in paths},
         runs=rows,

@@ -31,6 +31,8 @@ from paperlib.rl import hardware  # noqa: E402
         (learning.main, ["--paths", "warp"], "unknown path 'warp'"),
         (learning.main, ["--profile", "huge"], "unknown profile 'huge'"),
         (learning.main, ["--seeds", "3"], "at least two distinct seeds"),
+        (learning.main, ["--reference", "batched"], "--reference must be a path of single runs"),
+        (learning.main, ["--reference", "warp"], "unknown path 'warp'"),
         (arithmetic.main, ["--profile", "huge"], "unknown profile 'huge'"),
         (arithmetic.main, ["--task", "walker_fly"], "unknown task 'walker_fly'"),
         (env_step.main, ["--tasks", "walker_run", "walker_fly"], "unknown task 'walker_fly'; valid tasks: walker_"),
@@ -93,7 +95,7 @@ def test_learning_tells_a_path_that_learns_less_from_one_within_the_noise():
     summary = learning.summarise(rows, ["plain", "level", "worse"])
     assert summary["plain"]["learns_the_same"] is None and summary["plain"]["se"] == pytest.approx(5.0)
     assert summary["level"]["learns_the_same"] is True  # +5, 0.7 combined s.e.
-    assert summary["worse"]["learns_the_same"] is False and summary["worse"]["diff_vs_plain"] == -200.0
+    assert summary["worse"]["learns_the_same"] is False and summary["worse"]["diff_vs_reference"] == -200.0
 
 
 def test_peak_is_the_fastest_matmul_seen_in_the_run():
