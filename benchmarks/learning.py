@@ -144,7 +144,13 @@ def main(argv=None) -> dict:
         try:
             load_snapshot(snapshot, TASK, with_agent(profile, **PATHS.get(p, {})), DIAYN())
         except (FileNotFoundError, ValueError) as e:
-            ap.error(f"path {p!r}: {e}" if p in PATHS and PATHS[p] else str(e))
+            if not PATHS.get(p) or isinstance(e, FileNotFoundError):
+                ap.error(str(e))
+            ap.error(
+                f"path {p!r} fine-tunes with other agent settings than the snapshot was pretrained under, and "
+                f"fine-tuning refuses such a snapshot ({e}). Leave {p!r} out; to judge against single runs of "
+                f"the profile's own settings: --paths optimised,... --reference optimised"
+            )
     out = Path(args.out or Path(args.build) / f"bench_learning_{profile.name}.json")
 
     with tempfile.TemporaryDirectory(prefix="paperlib-learning-") as work:

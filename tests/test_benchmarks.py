@@ -57,6 +57,13 @@ def test_learning_without_a_snapshot_names_the_make_target(tmp_path, capsys):
     assert "does not exist" in err and "make pretrain-walker PROFILE=tiny" in err
 
 
+def test_learning_refuses_a_path_whose_settings_the_snapshot_was_not_pretrained_under(tiny_build, capsys):
+    with pytest.raises(SystemExit):  # `compiled` turns torch.compile on; tiny's snapshot was pretrained without it
+        learning.main(["--profile", "tiny", "--build", str(tiny_build), "--paths", "plain,compiled"])
+    err = capsys.readouterr().err
+    assert "path 'compiled' fine-tunes with other agent settings" in err and "--reference optimised" in err
+
+
 def test_learning_compares_each_path_with_plain(tiny_build, tmp_path):
     out = tmp_path / "learning.json"
     result = learning.main(
