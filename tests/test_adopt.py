@@ -100,6 +100,9 @@ def test_a_pure_refactor_is_adopted_and_make_is_then_up_to_date(repo):
     helper = text[start:end].rstrip() + "\n"
     text = (text[:start] + text[end:].lstrip("\n")).replace("finite_metrics(", "_checked_metrics(")
     training.write_text(text.rstrip() + "\n\n\n" + helper.replace("def finite_metrics(", "def _checked_metrics("))
+    for user in (repo / "paperlib").rglob("*.py"):  # and wherever else it is used (the batched loop)
+        if user != training and "finite_metrics" in user.read_text():
+            user.write_text(user.read_text().replace("finite_metrics", "_checked_metrics"))
     second = _commit(repo, "rename and move a helper")
     assert _make(repo, "-q", *_targets(repo)).returncode != 0, "a code change makes the runs stale"
 
