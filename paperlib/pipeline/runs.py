@@ -86,19 +86,8 @@ def pretrain_batched(domain: str, seeds, profile: Profile, out_dirs, progress: b
     its fingerprint (settings marked batched) and provenance, each member's outputs written as a single run's;
     returns each member's training metrics."""
     PretrainRun(domain, int(seeds[0]) if len(seeds) else 0)  # an unknown domain fails here, naming the valid ones
-    hardware.check_precision(profile)
-    members = batched.pretrain_members(
-        domain,
-        seeds,
-        profile,
-        out_dirs,
-        progress,
-        fingerprint_of=lambda settings: fingerprint.of_run(settings, BATCHED_CODE),
-        provenance=provenance(),
-    )
-    for trained in members:
-        write_run(trained)
-    return [t.metrics for t in members]
+    return [t.metrics for t in _written_members(profile, batched.pretrain_members, domain, seeds, profile, out_dirs,
+                                                progress)]  # fmt: skip
 
 
 def finetune_batched(
@@ -106,26 +95,33 @@ def finetune_batched(
 ) -> list[pd.DataFrame]:
     """Fine-tunings of `seeds` as one batched run, member k from snapshots[k] into out_dirs[k], each member's
     outputs written as a single run's; returns each member's eval curve."""
+    args = (task, get_method(method), seeds, profile, out_dirs, snapshots, frames, progress)
+    return [t.curve for t in _written_members(profile, batched.finetune_members, *args)]
+
+
+def _written_members(profile: Profile, train_members, *args) -> list:
+    """`train_members(*args)` (experiment/batched.py) with each member's fingerprint and provenance, checked for
+    the profile's precision before any work; every member's outputs written, as a single run's are."""
     hardware.check_precision(profile)
-    members = batched.finetune_members(
-        task,
-        get_method(method),
-        seeds,
-        profile,
-        out_dirs,
-        snapshots,
-        frames,
-        progress,
-        fingerprint_of=lambda settings: fingerprint.of_run(settings, BATCHED_CODE),
-        provenance=provenance(),
+    members = train_members(
+        *args, fingerprint_of=lambda settings: fingerprint.of_run(settings, BATCHED_CODE), provenance=provenance()
     )
     for trained in members:
         write_run(trained)
-    return [t.curve for t in members]
+    return members
+
+
+class Batchable:
+    """A run kind whose seeds can be the members of a `BatchedRun`: the fingerprint such a member carries, from
+    the settings its single run reads (`run_settings`)."""
+
+    def batched_fingerprint(self, profile: Profile) -> dict:
+        marked = batched.batched_settings(self.run_settings(profile))
+        return with_inputs(fingerprint.of_run(marked, BATCHED_CODE), BatchedRun.notebook)
 
 
 @dataclass(frozen=True)
-class PretrainRun:
+class PretrainRun(Batchable):
     """DIAYN pretraining of one domain and seed."""
 
     domain: str
@@ -167,16 +163,12 @@ class PretrainRun:
         if self.domain not in DOMAINS:
             raise ValueError(f"unknown domain {self.domain!r}; valid domains: {', '.join(DOMAINS)}")
 
-    def fingerprint(self, profile: Profile) -> dict:
-        algorithm = pretraining.DIAYN()
-        return with_inputs(
-            fingerprint.of_run(settings.pretrain_settings(profile, algorithm), algorithm.code_modules), self.notebook
-        )
+    def run_settings(self, profile: Profile) -> dict:
+        return settings.pretrain_settings(profile, pretraining.DIAYN())
 
-    def batched_fingerprint(self, profile: Profile) -> dict:
-        """What a member of a batched run of this pretraining carries (`BatchedRun`)."""
-        plain = settings.pretrain_settings(profile, pretraining.DIAYN())
-        return with_inputs(fingerprint.of_run(batched.batched_settings(plain), BATCHED_CODE), BatchedRun.notebook)
+    def fingerprint(self, profile: Profile) -> dict:
+        code = pretraining.DIAYN.code_modules
+        return with_inputs(fingerprint.of_run(self.run_settings(profile), code), self.notebook)
 
     def execute(self, profile: str | Profile, build, progress: bool = True, rerun: bool = False):
         """Pretrain; returns the training metrics (read back if already `made`, unless `rerun`)."""
@@ -191,7 +183,7 @@ class PretrainRun:
 
 
 @dataclass(frozen=True)
-class FinetuneRun:
+class FinetuneRun(Batchable):
     """Fine-tuning of one method on one task for a frame budget, from the pretraining snapshot it names
     (pretrained methods; their domain's run is needed first). Build one with `FinetuneRun.of`."""
 
@@ -282,17 +274,11 @@ class FinetuneRun:
     def needs(self):
         return [r for r in [self.pretraining()] if r is not None]
 
-    def fingerprint(self, profile: Profile) -> dict:
-        fp = fingerprint.of_run(
-            settings.finetune_settings(profile, METHODS[self.method], self.budget, self.snapshot_frame),
-            pretraining.TRAINING_CODE,
-        )
-        return with_inputs(fp, self.notebook)
+    def run_settings(self, profile: Profile) -> dict:
+        return settings.finetune_settings(profile, METHODS[self.method], self.budget, self.snapshot_frame)
 
-    def batched_fingerprint(self, profile: Profile) -> dict:
-        """What a member of a batched run of this fine-tuning carries (`BatchedRun`)."""
-        plain = settings.finetune_settings(profile, METHODS[self.method], self.budget, self.snapshot_frame)
-        return with_inputs(fingerprint.of_run(batched.batched_settings(plain), BATCHED_CODE), BatchedRun.notebook)
+    def fingerprint(self, profile: Profile) -> dict:
+        return with_inputs(fingerprint.of_run(self.run_settings(profile), pretraining.TRAINING_CODE), self.notebook)
 
     def execute(
         self,
@@ -415,7 +401,7 @@ class BatchedRun:
                 if missing:
                     raise RuntimeError(f"{self.name}: first {', '.join(missing)}, not made with the settings and code "
                                        f"it has now (`make pretrain-<domain> PROFILE={profile.name}`)")  # fmt: skip
-                hardware.check_precision(profile)
+                hardware.check_precision(profile)  # before the members' records are cleared below
                 self._train(todo, profile, build, progress)
         else:
             print(f"{self.name}: every member is already made; read back", flush=True)
@@ -541,7 +527,7 @@ def fingerprints(run, profile: Profile) -> list[dict]:
     batched, a batched member's (a figure may mix the two; each run's record says which it is)."""
     return [
         run.fingerprint(profile),
-        *([run.batched_fingerprint(profile)] if hasattr(run, "batched_fingerprint") else []),
+        *([run.batched_fingerprint(profile)] if isinstance(run, Batchable) else []),
     ]
 
 
