@@ -192,9 +192,8 @@ def test_one_seed_has_no_standard_error_and_weighs_no_claim():
             for s in (0, 1)
         ]
     )
-    stats = plots.final_stats(curves)
-    assert np.isnan(stats.loc["same", "se"])
-    text = plots.verdict_4_2(stats, get_profile("small"))
+    assert np.isnan(plots.final_stats(curves).loc["same", "se"])
+    text = plots.verdict_4_2(curves, get_profile("small"))
     assert "same 500 (one seed);" in text and "(n=1)" not in text, text
     assert "- same > urlb_diayn: **cannot tell**" in text, text
     t = evaluation.table_a1(fake_finals(lambda t, m, s: 100.0).query("seed == 0"), ["same"], evaluation.paper_table())
@@ -213,7 +212,7 @@ def test_figure_4_2_verdict_weighs_each_claim_of_the_thesis():
             for f in (0, 100)
         ]
     )
-    text = plots.verdict_4_2(plots.final_stats(curves), get_profile("small"))
+    text = plots.verdict_4_2(curves, get_profile("small"))
     assert text.index("same 505 ± 5") < text.index("simple 500 ± 200") < text.index("ddpg 256 ± 6")
     assert "- same > urlb_diayn: **agrees**" in text  # 300 apart, s.e. about 7
     assert "- simple > urlb_diayn: **cannot tell**" in text  # s.e. 200
@@ -231,7 +230,7 @@ def test_figure_4_2_verdict_weighs_each_claim_of_the_thesis():
             for m, vs in dict(returns, ddpg=ddpg).items()
             for s, v in enumerate(vs)
         ]
-        other = plots.verdict_4_2(plots.final_stats(pd.DataFrame(finals)), get_profile("small"))
+        other = plots.verdict_4_2(pd.DataFrame(finals), get_profile("small"))
         assert says in other, other
     # five claims run, 2 seeds a side: chance alone gives a word to 2 x 9.2% of them (t), 2 x 14.8% (Welch)
     assert "chance alone would put about 0.9 of these 5 comparisons past that line (Student's t; up to 1.5" in text
@@ -402,3 +401,27 @@ def test_the_twelve_task_verdict_says_which_words_the_added_seeds_changed():
     assert lines and "**Since 2 seeds** (seeds 0, 1 against all 5)" in lines[-1]
     assert "walker_run: level → above" in lines[-1], lines[-1]
     assert evaluation.words_since_fewer_seeds(norm[norm["seed"] < 2], paper, "same", "urlb_diayn") == []
+
+
+def test_figure_4_2_verdict_says_which_claims_the_added_seeds_changed():
+    from paperlib.reporting import plots
+
+    # same > urlb_diayn: seeds 0-1 straddle (cannot tell), all five clearly apart (agrees); ddpg > urlb_diayn
+    # agrees at both counts; the claims of methods not run are left out
+    returns = {
+        "same": (300, 150, 310, 305, 300),
+        "urlb_diayn": (200, 205, 198, 202, 201),
+        "ddpg": (250, 252, 251, 249, 250),
+    }
+    curves = pd.DataFrame(
+        [
+            dict(task="walker_run", method=m, seed=s, frame=100, episode_return=float(v))
+            for m, vs in returns.items()
+            for s, v in enumerate(vs)
+        ]
+    )
+    text = plots.verdict_4_2(curves, get_profile("small"))
+    since = next(line for line in text.splitlines() if line.startswith("**Since 2 seeds**"))
+    assert since.startswith("**Since 2 seeds** (seeds 0, 1 against all 5): 1 of 3 claims changed their word"), since
+    assert "same > urlb_diayn: cannot tell → agrees" in since and "ddpg > urlb_diayn" not in since, since
+    assert "Since 2 seeds" not in plots.verdict_4_2(curves[curves["seed"] < 2], get_profile("small"))

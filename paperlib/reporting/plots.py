@@ -135,17 +135,23 @@ def _compare(a: str, b: str, stats: pd.DataFrame) -> tuple[float, float, str]:
     return ma - mb, z, f"{a} {mean_pm(ma, sa)} vs {b} {mean_pm(mb, sb)}: {_signed(ma - mb)}, {spread}"
 
 
+def claim_verdict(z: float, z_needed: float = 2.0) -> str:
+    """The bare word on a claim 'a > b' whose gap is z combined s.e.: agrees, opposite or cannot tell."""
+    return "agrees" if z > z_needed else "opposite" if z < -z_needed else "cannot tell"  # nan: cannot tell
+
+
 def claim_word(z: float, z_needed: float = 2.0) -> str:
     """The verdict on a claim 'a > b' whose gap is z combined s.e.: agrees past +z_needed, opposite past -z_needed
     (the data has the other order), else cannot tell, saying which way the gap leans."""
+    word = claim_verdict(z, z_needed)
     if np.isnan(z):
-        return "**cannot tell** (no s.e. to weigh it by)"
-    if z > z_needed:
-        return "**agrees**"
-    if z < -z_needed:
-        return f"**opposite** (the other way, by {evaluation.in_se(-z)[1:]})"
-    lean = "the thesis's way" if z > 0 else "the other way"
-    return f"**cannot tell** (within 2 s.e., leaning {lean})"
+        return f"**{word}** (no s.e. to weigh it by)"
+    if word == "opposite":
+        return f"**{word}** (the other way, by {evaluation.in_se(-z)[1:]})"
+    if word == "cannot tell":
+        lean = "the thesis's way" if z > 0 else "the other way"
+        return f"**{word}** (within 2 s.e., leaning {lean})"
+    return f"**{word}**"
 
 
 def _claim(a: str, b: str, stats: pd.DataFrame, z_needed: float = 2.0) -> str:
@@ -222,9 +228,61 @@ def _finals_line(stats: pd.DataFrame) -> str:
     )
 
 
-def verdict_4_2(stats: pd.DataFrame, profile: Profile) -> str:
-    """What figure 4.2's data shows, and the thesis's ordering (same ≈ simple > controllers ≈ orig_diayn >
-    ddpg > urlb_diayn at 100k frames) claim by claim."""
+# The thesis's orderings 'a > b' that figures 4.2 and 4.3 weigh, in the order their verdicts list them.
+FIGURE_4_2_CLAIMS = (
+    ("same", "urlb_diayn"),
+    ("simple", "urlb_diayn"),
+    ("same", "ddpg"),
+    ("simple", "ddpg"),
+    ("ddpg", "urlb_diayn"),
+    ("same", "scratch_ctrl"),
+    ("same", "diayn_ctrl"),
+    ("simple", "scratch_ctrl"),
+    ("simple", "diayn_ctrl"),
+    ("orig_diayn", "ddpg"),
+    ("scratch_ctrl", "ddpg"),
+    ("diayn_ctrl", "ddpg"),
+)
+FIGURE_4_3_CLAIMS = (
+    ("same", "scratch_ctrl"),
+    ("same", "diayn_ctrl"),
+    ("simple", "scratch_ctrl"),
+    ("simple", "diayn_ctrl"),
+    ("diayn_ctrl", "scratch_ctrl"),
+)
+
+
+def claims_since_fewer_seeds(curves: pd.DataFrame, claims, fewer: int = 2) -> list[str]:
+    """Where the curves have more seeds than `fewer`: each claim whose word differs between the first `fewer`
+    seeds and all of them (what the added seeds changed), as verdict lines; none otherwise."""
+    seeds = sorted(curves["seed"].unique())
+    if len(seeds) <= fewer:
+        return []
+    then, now = final_stats(curves[curves["seed"].isin(seeds[:fewer])]), final_stats(curves)
+
+    def word(stats: pd.DataFrame, a: str, b: str) -> str:
+        return claim_verdict(_compare(a, b, stats)[1])
+
+    run = [(a, b) for a, b in claims if {a, b} <= set(now.index)]
+    changed = [
+        f"{a} > {b}: {word(then, a, b)} → {word(now, a, b)}" for a, b in run if word(then, a, b) != word(now, a, b)
+    ]
+    return [
+        "",
+        f"**Since {fewer} seeds** (seeds {', '.join(map(str, seeds[:fewer]))} against all {len(seeds)}): "
+        + (
+            f"{len(changed)} of {len(run)} claims changed their word: " + "; ".join(changed)
+            if changed
+            else f"no claim's word changed ({len(run)} claims)"
+        )
+        + ".",
+    ]
+
+
+def verdict_4_2(curves: pd.DataFrame, profile: Profile) -> str:
+    """What figure 4.2's eval curves show at their last frame, and the thesis's ordering (same ≈ simple >
+    controllers ≈ orig_diayn > ddpg > urlb_diayn at 100k frames) claim by claim."""
+    stats = final_stats(curves)
     lines = [_finals_line(stats), ""]
     pairs = [(m, "urlb_diayn") for m in ("same", "simple") if m in stats.index and "urlb_diayn" in stats.index]
     pairs += [(m, "ddpg") for m in stats.index.drop("ddpg")] if "ddpg" in stats.index else []
@@ -246,28 +304,16 @@ def verdict_4_2(stats: pd.DataFrame, profile: Profile) -> str:
         "each of its orderings 'a > b': agrees (a ahead by more than 2 combined s.e.), opposite (b ahead by "
         "more than 2), or cannot tell, leaning one way or the other:",
     ]
-    claims = [
-        ("same", "urlb_diayn"),
-        ("simple", "urlb_diayn"),
-        ("same", "ddpg"),
-        ("simple", "ddpg"),
-        ("ddpg", "urlb_diayn"),
-        ("same", "scratch_ctrl"),
-        ("same", "diayn_ctrl"),
-        ("simple", "scratch_ctrl"),
-        ("simple", "diayn_ctrl"),
-        ("orig_diayn", "ddpg"),
-        ("scratch_ctrl", "ddpg"),
-        ("diayn_ctrl", "ddpg"),
-    ]
-    lines += [_claim(a, b, stats) for a, b in claims]
-    lines += _chance_line(_seed_counts(claims, stats))
+    lines += [_claim(a, b, stats) for a, b in FIGURE_4_2_CLAIMS]
+    lines += _chance_line(_seed_counts(FIGURE_4_2_CLAIMS, stats))
+    lines += claims_since_fewer_seeds(curves, FIGURE_4_2_CLAIMS)
     return "\n".join(lines + ["", _scale_note(profile)]) + "\n"
 
 
-def verdict_4_3(stats: pd.DataFrame, profile: Profile) -> str:
+def verdict_4_3(curves: pd.DataFrame, profile: Profile) -> str:
     """Figure 4.3's claim: state-aware (controllers) overtake state-agnostic (same, simple) by 2M frames,
     diayn_ctrl above scratch_ctrl; what this length can and cannot show."""
+    stats = final_stats(curves)
     frame = int(stats["frame"].max())
     lines = [
         _finals_line(stats),
@@ -277,15 +323,9 @@ def verdict_4_3(stats: pd.DataFrame, profile: Profile) -> str:
         f"{frame / 2_000_000:.1%} of the thesis's length, so whether the controllers overtake later cannot be "
         f"seen here; what can be seen is the early phase, where the thesis has the mixes ahead:",
     ]
-    claims = [
-        ("same", "scratch_ctrl"),
-        ("same", "diayn_ctrl"),
-        ("simple", "scratch_ctrl"),
-        ("simple", "diayn_ctrl"),
-        ("diayn_ctrl", "scratch_ctrl"),
-    ]
-    lines += [_claim(a, b, stats) for a, b in claims]
-    lines += _chance_line(_seed_counts(claims, stats))
+    lines += [_claim(a, b, stats) for a, b in FIGURE_4_3_CLAIMS]
+    lines += _chance_line(_seed_counts(FIGURE_4_3_CLAIMS, stats))
+    lines += claims_since_fewer_seeds(curves, FIGURE_4_3_CLAIMS)
     return "\n".join(lines + ["", _scale_note(profile)]) + "\n"
 
 
@@ -298,7 +338,7 @@ def _curve_figure(data: FigureInputs, folder: Path, verdict, title: str = "") ->
         write_table(data.curves, _out(folder, data.figure_id, "_curves.csv")),
         write_table(finals, _out(folder, data.figure_id, "_final.csv")),
         write_table(data.provenance, _out(folder, data.figure_id, "_provenance.csv")),
-        write_text(verdict(stats, data.profile), _out(folder, data.figure_id, "_verdict.md")),
+        write_text(verdict(data.curves, data.profile), _out(folder, data.figure_id, "_verdict.md")),
     ]
 
 
