@@ -95,6 +95,18 @@ def test_the_readme_lists_the_targets_of_the_registry():
     assert "make table-A.1-<task>" in readme
 
 
+def test_the_results_page_quotes_only_what_the_published_verdicts_say():
+    # docs/results.md quotes the verdicts; a figure drawn again must not leave its old words quoted there
+    said = set()
+    for f in (ROOT / "figures").rglob("*.md"):
+        said |= set(f.read_text().splitlines())
+    page = (ROOT / "docs" / "results.md").read_text().splitlines()
+    quoted = [line[2:] for line in page if line.startswith("> ") and line[2:].strip()]
+    assert quoted, "docs/results.md quotes no verdict"
+    stale = [q for q in quoted if q not in said]
+    assert not stale, "quoted in docs/results.md but in no published file: " + " | ".join(q[:80] for q in stale)
+
+
 # ---- make -q knows what is stale -------------------------------------------------------------
 _copy_of_the_repository, _make = copy_of_the_repository, make_in
 
