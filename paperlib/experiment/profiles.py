@@ -128,6 +128,7 @@ PROFILES["medium"] = dataclasses.replace(
     long_finetune_frames=100_000,  # figure 4.3 at medium is not sized; its runs are the 100k ones
     eval_every=10_000,
     eval_episodes=10,
+    seeds=(0, 1, 2, 3, 4),  # rliable: fewer than 5 runs a task and which method is ahead flips often
     checkpoint_every_frames=50_000,
     checkpoint_every_seconds=600,
     resources=Resources(cpus=1, mem_gb=6, frames_per_second=150),
