@@ -251,8 +251,8 @@ WALKER = ("walker_flip", "walker_run", "walker_stand", "walker_walk")
                 "- all tasks: same's expert-normalised mean above urlb_diayn's (the thesis: 0.76 against 0.42): **agrees**",
                 "; with no true difference on any task, chance alone would put about 2.2 of these 12 above or below "
                 "(up to 3.5 by Welch's bound).",
-                "- walker: the thesis has same above urlb_diayn on all 4 (by more than 2 s.e. on 4): **cannot tell** "
-                "(here above on 4 of 4: p = 0.062 for that many or more",
+                "- walker: the thesis has same above urlb_diayn on all 4 (by more than 2 s.e. on 4): **cannot tell**, "
+                "leaning the thesis's way (here above on 4 of 4: p = 0.062 for that many or more",
                 "- walker: same's expert-normalised mean above urlb_diayn's (the thesis: 0.85 against 0.58): **agrees**",
             ],
         ),
@@ -272,6 +272,9 @@ WALKER = ("walker_flip", "walker_run", "walker_stand", "walker_walk")
                 "- quadruped: same's expert-normalised mean above urlb_diayn's (the thesis: 0.78 against 0.59): "
                 "**opposite**",
                 "- 12 tasks: the thesis has same above urlb_diayn on all 12 (by more than 2 s.e. on 10): **cannot tell**",
+                # the whole domain reversed, short of p < 0.05 (0 of 4 is 1 in 16): not a bare 'cannot tell'
+                "- quadruped: the thesis has same above urlb_diayn on all 4 (by more than 2 s.e. on 2): **cannot tell**, "
+                "leaning the other way (here above on 0 of 4",
                 "- walker: same's expert-normalised mean above urlb_diayn's (the thesis: 0.85 against 0.58): **agrees**",
             ],
         ),

@@ -39,8 +39,9 @@ MACHINES = [
 
 def test_scale_line_against_the_thesis():
     assert scale(get_profile("medium")) == (
-        "pretraining 300k · fine-tuning 100k · width 256 · batch 256 · 2 seeds (thesis: 2M · 100k · 1024 · 1024 · 3)"
+        "pretraining 300k · fine-tuning 100k · width 256 · batch 256 · 5 seeds (thesis: 2M · 100k · 1024 · 1024 · 3)"
     )
+    assert scale(get_profile("medium"), seeds=2).endswith("· 2 seeds (thesis: 2M · 100k · 1024 · 1024 · 3)")
     assert scale(get_profile("tiny")) == (
         "pretraining 1k · fine-tuning 1k · width 32 · batch 32 · 1 seed (thesis: 2M · 100k · 1024 · 1024 · 3)"
     )

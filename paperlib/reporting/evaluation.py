@@ -385,16 +385,12 @@ def verdict_12_tasks(
     )
     pairs = paired_differences(norm, a, b)
 
-    def word(p_up: float, p_down: float) -> str:
-        return (
-            "cannot tell"
-            if np.isnan(p_up)
-            else "opposite"
-            if p_down < 0.05
-            else "agrees"
-            if p_up < 0.05
-            else "cannot tell"
-        )
+    def word(p_up: float, p_down: float, lean: float) -> str:
+        """The claim's word in bold; a 'cannot tell' says which way the data leans (`lean`: above 0 the thesis's)."""
+        said = "opposite" if p_down < 0.05 else "agrees" if p_up < 0.05 else "cannot tell"  # nan: cannot tell
+        if said != "cannot tell" or lean == 0 or np.isnan(lean):
+            return f"**{said}**"
+        return f"**{said}**, leaning " + ("the thesis's way" if lean > 0 else "the other way")
 
     def tasks_claim(label: str, d: pd.DataFrame) -> str:
         p_up, p_down = sign_flip_p(pairs[pairs["task"].isin(d["task"])], "wins")
@@ -405,7 +401,7 @@ def verdict_12_tasks(
             else f"(by {'more' if clear else 'less'} than 2 s.e.)"
         )
         return (
-            f"- {label}: the thesis has {a} above {b} {thesis}: **{word(p_up, p_down)}** (here above on {wins} of "
+            f"- {label}: the thesis has {a} above {b} {thesis}: {word(p_up, p_down, wins - len(d) / 2)} (here above on {wins} of "
             f"{len(d)}: p = {p_up:.2g} for that many or more, {p_down:.2g} for that few or fewer, "
             f"{sign_flip_method(pairs[pairs['task'].isin(d['task'])], 'wins')}; by more than 2 "
             f"s.e. above on {int((d['where'] == 'above').sum())}, below on {int((d['where'] == 'below').sum())})"
@@ -420,7 +416,7 @@ def verdict_12_tasks(
         vb, lb, hb = interval(domain, b, "mean")
         return (
             f"- {label}: {a}'s expert-normalised mean above {b}'s (the thesis: {thesis[a]:.2f} against "
-            f"{thesis[b]:.2f}): **{word(p_up, p_down)}** (here {va:.2f} [{la:.2f}, {ha:.2f}] against {vb:.2f} "
+            f"{thesis[b]:.2f}): {word(p_up, p_down, va - vb)} (here {va:.2f} [{la:.2f}, {ha:.2f}] against {vb:.2f} "
             f"[{lb:.2f}, {hb:.2f}]: p = {p_up:.2g} for a mean gap that large or larger, {p_down:.2g} for one "
             f"that small or smaller, {sign_flip_method(mine, 'mean')})"
         )
@@ -433,7 +429,7 @@ def verdict_12_tasks(
         f"reversed; p is the share of all those reversals giving a result at least as far that way (for a task "
         f"count, the tasks where {a}'s mean is above; for a mean, the expert-normalised mean difference). A claim "
         f"**agrees** where p < 0.05 with {a} ahead, **opposite** where p < 0.05 with {a} behind, and cannot tell "
-        f"otherwise. "
+        f"otherwise, saying which way the data leans. "
         + (
             f"With {seeds} seeds a task's mean is above by chance half the time, so 4 tasks of 4 (p about 1/16) "
             "cannot make a domain's task count agree; its mean can."

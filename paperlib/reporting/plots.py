@@ -196,10 +196,11 @@ def final_stats(curves: pd.DataFrame) -> pd.DataFrame:
     return out.sort_values("mean", ascending=False)
 
 
-def _scale_note(profile: Profile) -> str:
-    n = len(profile.seeds)
+def _scale_note(profile: Profile, seeds: int) -> str:
+    """The scale beside the thesis's, and what `seeds` seeds a side (the data's, not the profile's) can tell."""
+    n = seeds
     alike, bound = evaluation.chance_beyond(2.0, n, n)
-    return f"Scale: {scale(profile)}. With so few seeds a standard error is a rough guide" + (
+    return f"Scale: {scale(profile, seeds=n)}. With so few seeds a standard error is a rough guide" + (
         f": with {n} seeds a side, chance alone puts one method more than 2 combined standard errors ahead "
         f"of an equal one {alike:.0%} of the time each way where the two vary alike across seeds (Student's "
         f"t), up to {bound:.0%} where they do not (Welch's bound), against 2% for a normal distribution."
@@ -307,7 +308,7 @@ def verdict_4_2(curves: pd.DataFrame, profile: Profile) -> str:
     lines += [_claim(a, b, stats) for a, b in FIGURE_4_2_CLAIMS]
     lines += _chance_line(_seed_counts(FIGURE_4_2_CLAIMS, stats))
     lines += claims_since_fewer_seeds(curves, FIGURE_4_2_CLAIMS)
-    return "\n".join(lines + ["", _scale_note(profile)]) + "\n"
+    return "\n".join(lines + ["", _scale_note(profile, curves["seed"].nunique())]) + "\n"
 
 
 def verdict_4_3(curves: pd.DataFrame, profile: Profile) -> str:
@@ -326,7 +327,7 @@ def verdict_4_3(curves: pd.DataFrame, profile: Profile) -> str:
     lines += [_claim(a, b, stats) for a, b in FIGURE_4_3_CLAIMS]
     lines += _chance_line(_seed_counts(FIGURE_4_3_CLAIMS, stats))
     lines += claims_since_fewer_seeds(curves, FIGURE_4_3_CLAIMS)
-    return "\n".join(lines + ["", _scale_note(profile)]) + "\n"
+    return "\n".join(lines + ["", _scale_note(profile, curves["seed"].nunique())]) + "\n"
 
 
 def _curve_figure(data: FigureInputs, folder: Path, verdict, title: str = "") -> list[Path]:
@@ -438,7 +439,7 @@ def verdict_pretraining(stats: pd.DataFrame, profile: Profile) -> str:
         "part of our distance from its values; a fall points elsewhere (network width, seeds, the method "
         "itself); 'cannot tell', with this few seeds, leaves both open.",
         "",
-        _scale_note(profile),
+        _scale_note(profile, int(stats["seeds"].max())),
     ]
     return "\n".join(lines) + "\n"
 
@@ -522,7 +523,7 @@ def table_a1(data: FigureInputs, folder: Path) -> list[Path]:
     )
     norm = evaluation.normalised_finals(final_returns(data.curves), paper)
     agg = evaluation.aggregates_by_domain(norm, data.methods, data.profile.bootstrap_reps)
-    claims = evaluation.verdict_12_tasks(t, norm, agg, paper, _scale_note(data.profile))
+    claims = evaluation.verdict_12_tasks(t, norm, agg, paper, _scale_note(data.profile, data.curves["seed"].nunique()))
     return [
         *_write_tables(t[shown].rename(columns=names), folder, data.figure_id, caption, label),
         write_table(t, _out(folder, data.figure_id, "_full.csv")),
