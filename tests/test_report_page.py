@@ -48,6 +48,29 @@ def test_scale_line_against_the_thesis():
     assert scale(PROFILES["paper"]).startswith("pretraining 2M · fine-tuning 100k · width 1024")
 
 
+def test_a_figure_not_built_names_its_published_drawing_and_its_seeds(tmp_path):
+    table, part, medium = (
+        registry.get_figure("table-A.1"),
+        registry.get_figure("table-A.1-walker_run"),
+        get_profile("medium"),
+    )
+    assert report.published_drawing(table, medium, root=tmp_path) is None  # nothing published: nothing said
+    folder = tmp_path / "figures" / "medium"
+    (folder / "parts").mkdir(parents=True)
+    (folder / "table-A.1.md").write_text("| task |\n")
+    (folder / "table-A.1_provenance.csv").write_text(
+        "run,state,seed\npretrain walker seed 0,done,0\nfinetune walker_run same seed 1,done,1\nfinetune x seed 4,not built,4\n"
+    )
+    said = report.published_drawing(table, medium, root=tmp_path)
+    assert said.startswith("its last published drawing, from 2 seeds a run, is in `figures/medium/` (`table-A.1.md`"), (
+        said
+    )
+    (folder / "parts" / "table-A.1-walker_run.md").write_text("| task |\n")  # a part is published in parts/
+    assert "is in `figures/medium/parts/` (`table-A.1-walker_run.md`" in report.published_drawing(
+        part, medium, root=tmp_path
+    )
+
+
 def test_a_verdicts_words_are_counted_one_claim_a_bullet():
     text = "\n".join(
         [

@@ -126,6 +126,26 @@ def machines(figure_id: str, prov: pd.DataFrame, profile: Profile) -> str | None
     return line
 
 
+def published_drawing(fig, profile: Profile, root: Path = REPOSITORY) -> str | None:
+    """For a figure not built here: where its last published drawing is (figures/<profile>/, committed) and
+    how many seeds its runs had, since it may be from fewer seeds, or other code, than this checkout's; None
+    where nothing of it is published."""
+    files = [root / fig.published(profile.name, suffix) for suffix in fig.outputs]
+    files = [f for f in files if f.exists()]
+    if not files:
+        return None
+    seeds, prov = "", root / fig.published(profile.name, "_provenance.csv")
+    if prov.exists():
+        done = pd.read_csv(prov).query("state == 'done'")
+        n = done["seed"].nunique()
+        seeds = f", from {n} seed{'s' * (n != 1)} a run,"
+    folder = files[0].parent.relative_to(root)
+    return (
+        f"its last published drawing{seeds} is in `{folder}/` (`{files[0].name}`, ...), to stand until it is drawn "
+        f"again from this profile's runs"
+    )
+
+
 # --- the summary at the top: each figure's verdict, its words counted ------------------------------------------
 
 # The words a verdict file (`<figure>_verdict.md`) gives each claim, one claim a bullet, in the order the summary
@@ -164,7 +184,7 @@ def summary(figures: list[tuple]) -> str:
         if words:
             n = sum(words.values())
             lines.append(f"- [{fig.id}](#{fig.id}): {counted(words)} (of {n} claim{'s' * (n != 1)}) — {fig.title}")
-    missing = [fig.id for fig, files in figures if not files]
+    missing = [fig for fig, files in figures if not files]
     text = [
         "## What holds and what does not",
         "",
@@ -182,7 +202,7 @@ def summary(figures: list[tuple]) -> str:
         *(lines or ["- No figure with a verdict is built for this profile yet."]),
     ]
     if missing:
-        text += ["", "Not built for this profile yet: " + ", ".join(f"`{m}`" for m in missing) + "."]
+        text += ["", "Not built for this profile yet: " + ", ".join(f"`{fig.id}`" for fig in missing) + "."]
     return "\n".join(text)
 
 
@@ -325,7 +345,13 @@ def show(profile: Profile, build) -> None:
         if fig.id == "figure-4.2":  # Table A.1's values are at 100k fine-tuning frames: figure 4.2's length
             display(Markdown(_paper_walker_run()))
         if not files:
-            display(Markdown(f"*Not built for this profile* (`make {fig.id} PROFILE={profile.name}`)."))
+            published = published_drawing(fig, profile)
+            display(
+                Markdown(
+                    f"*Not built for this profile* (`make {fig.id} PROFILE={profile.name}`)"
+                    + (f"; {published}." if published else ".")
+                )
+            )
             continue
         for line in (source.currency(fig, profile), machines(fig.id, source.of_figure(fig, prov, profile), profile)):
             if line:
