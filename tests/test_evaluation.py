@@ -404,6 +404,8 @@ def test_the_twelve_task_verdict_says_which_words_the_added_seeds_changed():
     assert lines and "**Since 2 seeds** (seeds 0, 1 against all 5)" in lines[-1]
     assert "walker_run: level → above" in lines[-1], lines[-1]
     assert evaluation.words_since_fewer_seeds(norm[norm["seed"] < 2], paper, "same", "urlb_diayn") == []
+    one = evaluation.words_since_fewer_seeds(norm[norm["task"] == "walker_walk"], paper, "same", "urlb_diayn")
+    assert one[-1].endswith("no task's word changed (1 task)."), one  # a part of the table: one task
 
 
 def test_figure_4_2_verdict_says_which_claims_the_added_seeds_changed():

@@ -287,7 +287,7 @@ def words_since_fewer_seeds(norm: pd.DataFrame, paper: pd.DataFrame, a: str, b: 
         + (
             f"{len(changed)} of {len(now)} task{'s' * (len(now) != 1)} changed their word: " + "; ".join(changed)
             if changed
-            else f"no task's word changed ({len(now)} tasks)"
+            else f"no task's word changed ({len(now)} task{'s' * (len(now) != 1)})"
         )
         + ".",
     ]

@@ -272,9 +272,9 @@ def claims_since_fewer_seeds(curves: pd.DataFrame, claims, fewer: int = 2) -> li
         "",
         f"**Since {fewer} seeds** (seeds {', '.join(map(str, seeds[:fewer]))} against all {len(seeds)}): "
         + (
-            f"{len(changed)} of {len(run)} claims changed their word: " + "; ".join(changed)
+            f"{len(changed)} of {len(run)} claim{'s' * (len(run) != 1)} changed their word: " + "; ".join(changed)
             if changed
-            else f"no claim's word changed ({len(run)} claims)"
+            else f"no claim's word changed ({len(run)} claim{'s' * (len(run) != 1)})"
         )
         + ".",
     ]
