@@ -88,20 +88,22 @@ def test_make_with_batch_seeds_makes_runs_that_make_without_it_finds_current(tmp
     text = profiles.read_text()
     assert text.count("        seeds=(0,),\n") == 1  # tiny's
     profiles.write_text(text.replace("        seeds=(0,),\n", "        seeds=(0, 1),\n"))
-    r = make_in(repo, "BATCH_SEEDS=1", "table-A.1-walker_run", timeout=900)
+    p = TWO_SEEDS
+    # `same` on walker_run, both seeds: the fewest goals that need a batched pretraining and a batched fine-tuning
+    same = [FinetuneRun.of("walker_run", "same", seed, p) for seed in (0, 1)]
+    goals = [str(target(run, repo / "build", p)) for run in same]
+    r = make_in(repo, "BATCH_SEEDS=1", *goals, timeout=900)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert "batched pretrain walker seeds 0,1: started" in r.stdout
     assert "batched finetune walker_run same seeds 0,1 (1000 frames, from" in r.stdout
     assert "finetune walker_run same seed 1" not in r.stdout  # no single run
-    p = TWO_SEEDS
-    for seed in (0, 1):
-        run = FinetuneRun.of("walker_run", "ddpg", seed, p)
+    for run in same:
         assert json.loads((run.folder(repo / "build", p) / "run.json").read_text())["batched"]["seeds"] == [0, 1]
     # without the switch, the batched members are current: nothing is made again
-    q = make_in(repo, "-q", "table-A.1-walker_run")
-    assert q.returncode == 0, make_in(repo, "-n", "table-A.1-walker_run").stdout[-2000:]
+    q = make_in(repo, "-q", *goals)
+    assert q.returncode == 0, make_in(repo, "-n", *goals).stdout[-2000:]
     lines = make_in(repo, "status").stdout.splitlines()
-    for name in [f"finetune walker_run {m} seed {s} (1000 frames" for m in ("ddpg", "same") for s in (0, 1)]:
+    for name in [f"{kind} seed {s}" for kind in ("pretrain walker", "finetune walker_run same") for s in (0, 1)]:
         assert any(line.split()[:1] == ["done"] and name in line for line in lines), (name, lines[:40])
 
 
