@@ -370,7 +370,7 @@ def test_pretraining_length_verdict_labels_each_comparison_and_counts_what_chanc
         + runs("urlb_diayn", 100_000, [150.0, 250.0])  # 200 ± 50
         + runs("urlb_diayn", 300_000, [160.0, 260.0])  # 210 ± 50: within 2 s.e.
     )
-    text = plots.verdict_pretraining(plots.pretraining_length_stats(curves), get_profile("medium"))
+    text = plots.verdict_pretraining(curves, get_profile("medium"))
     assert "- same, 100,000 pretraining frames: 200 ± 10 (n=2)" in text, text
     assert "- same, 100,000 → 300,000 pretraining frames: +200 (+14.1 s.e.): **grows**" in text, text
     assert "- urlb_diayn, 100,000 → 300,000 pretraining frames: +10 (+0.1 s.e.): **cannot tell**" in text, text
@@ -383,10 +383,26 @@ def test_pretraining_length_verdict_labels_each_comparison_and_counts_what_chanc
     # one seed a side: no s.e., no label, nothing for chance to count; a gap that rounds to nothing is +0
     one = curves[curves["seed"] == 0].copy()
     one.loc[one["method"] == "urlb_diayn", "episode_return"] = [150.2, 149.9]
-    text = plots.verdict_pretraining(plots.pretraining_length_stats(one), get_profile("medium"))
+    text = plots.verdict_pretraining(one, get_profile("medium"))
     assert "- same, 100,000 pretraining frames: 190 (one seed)\n" in text, text
     assert "pretraining frames: +0: cannot tell (no s.e. to weigh it by)" in text and "-0" not in text, text
     assert "chance alone would put" not in text
+    assert "Since 2 seeds" not in plots.verdict_pretraining(curves, get_profile("medium"))  # two seeds: nothing since
+
+    # three more seeds: urlb_diayn's 300k runs climb, so it grows past 2 s.e. and moves ahead of DDPG
+    more = pd.DataFrame(
+        runs("ddpg", 0, [140.0, 160.0, 150.0, 150.0, 150.0])
+        + runs("same", 100_000, [190.0, 210.0, 200.0, 200.0, 200.0])
+        + runs("same", 300_000, [390.0, 410.0, 400.0, 400.0, 400.0])
+        + runs("urlb_diayn", 100_000, [150.0, 250.0, 120.0, 280.0, 200.0])  # 200 ± 29: still level with DDPG
+        + runs("urlb_diayn", 300_000, [190.0, 290.0, 420.0, 420.0, 420.0])  # 348 ± 47
+    )
+    since = next(
+        line for line in plots.verdict_pretraining(more, get_profile("medium")).splitlines() if "Since" in line
+    )
+    assert since.startswith("**Since 2 seeds** (seeds 0, 1 against all 5): 2 of 6 comparisons changed their word: ")
+    assert "urlb_diayn, 100,000 → 300,000 pretraining frames: cannot tell → grows" in since, since
+    assert "urlb_diayn from 300,000 pretraining frames against DDPG from scratch: cannot tell → ahead" in since, since
 
 
 def test_the_twelve_task_verdict_says_which_words_the_added_seeds_changed():

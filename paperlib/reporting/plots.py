@@ -383,8 +383,87 @@ def _where_word(z: float) -> str:
     )
 
 
-def verdict_pretraining(stats: pd.DataFrame, profile: Profile) -> str:
+@dataclass(frozen=True)
+class LengthComparison:
+    """One comparison of figure-pretraining's verdict: a method across pretraining lengths, or one length of it
+    against DDPG from scratch; the gap `diff` is `z` combined s.e."""
+
+    label: str  # "same, 100,000 → 300,000 pretraining frames", "same from 100,000 pretraining frames against DDPG from scratch"
+    kind: str  # "length" or "scratch"
+    method: str
+    diff: float
+    z: float
+    seeds: tuple[int, int]
+
+    @property
+    def word(self) -> str:
+        """Its bare word: grows / falls (length), ahead / behind (against DDPG), or cannot tell."""
+        up, down = ("grows", "falls") if self.kind == "length" else ("ahead", "behind")
+        return up if self.z > 2 else down if self.z < -2 else "cannot tell"  # nan: cannot tell
+
+
+def pretraining_comparisons(stats: pd.DataFrame) -> list[LengthComparison]:
+    """Each pretrained method from its shortest to its longest snapshot, then each snapshot against DDPG from
+    scratch (what pretraining of that length buys over none), in the verdict's order."""
+    out = []
+    for method in [m for m in METHODS if m in set(stats["method"]) and m != "ddpg"]:
+        s = stats[stats["method"] == method].set_index("snapshot_frame").sort_index()
+        if len(s) < 2:
+            continue
+        lo, hi = s.index[0], s.index[-1]
+        z = evaluation.combined_z(s.loc[hi, "mean"], s.loc[hi, "se"], s.loc[lo, "mean"], s.loc[lo, "se"])
+        out.append(
+            LengthComparison(f"{method}, {lo:,} → {hi:,} pretraining frames", "length", method,
+                             s.loc[hi, "mean"] - s.loc[lo, "mean"], z, (s.loc[hi, "seeds"], s.loc[lo, "seeds"]))
+        )  # fmt: skip
+    if "ddpg" in set(stats["method"]):
+        scratch = stats[stats["method"] == "ddpg"].iloc[0]
+        for (method, snap), r in stats[stats["method"] != "ddpg"].set_index(["method", "snapshot_frame"]).iterrows():
+            z = evaluation.combined_z(r["mean"], r["se"], scratch["mean"], scratch["se"])
+            out.append(
+                LengthComparison(f"{method} from {snap:,} pretraining frames against DDPG from scratch", "scratch",
+                                 method, r["mean"] - scratch["mean"], z, (r["seeds"], scratch["seeds"]))
+            )  # fmt: skip
+    return out
+
+
+def _length_word(c: LengthComparison) -> str:
+    """The comparison's word as the verdict prints it: in bold, a 'cannot tell' with its lean."""
+    if np.isnan(c.z):
+        return "cannot tell (no s.e. to weigh it by)" if c.kind == "length" else "cannot tell (no s.e.)"
+    if c.word != "cannot tell":
+        return f"**{c.word}**" + (": the opposite of what pretraining is for" if c.word == "behind" else "")
+    lean = ("growing" if c.z > 0 else "falling") if c.kind == "length" else ("ahead" if c.z > 0 else "behind")
+    return f"**cannot tell** (within 2 s.e., {lean})"
+
+
+def pretraining_words_since_fewer_seeds(curves: pd.DataFrame, fewer: int = 2) -> list[str]:
+    """Where the curves have more seeds than `fewer`: each comparison whose word differs between the first
+    `fewer` seeds and all of them, as verdict lines; none otherwise."""
+    seeds = sorted(curves["seed"].unique())
+    if len(seeds) <= fewer:
+        return []
+    then = {
+        c.label: c.word
+        for c in pretraining_comparisons(pretraining_length_stats(curves[curves["seed"].isin(seeds[:fewer])]))
+    }
+    now = pretraining_comparisons(pretraining_length_stats(curves))
+    changed = [f"{c.label}: {then[c.label]} → {c.word}" for c in now if c.label in then and then[c.label] != c.word]
+    return [
+        "",
+        f"**Since {fewer} seeds** (seeds {', '.join(map(str, seeds[:fewer]))} against all {len(seeds)}): "
+        + (
+            f"{len(changed)} of {len(now)} comparison{'s' * (len(now) != 1)} changed their word: " + "; ".join(changed)
+            if changed
+            else f"no comparison's word changed ({len(now)} comparison{'s' * (len(now) != 1)})"
+        )
+        + ".",
+    ]
+
+
+def verdict_pretraining(curves: pd.DataFrame, profile: Profile) -> str:
     """Does fine-tuned return grow with pretraining length, and how far is it from the thesis's 2M frames?"""
+    stats = pretraining_length_stats(curves)
     paper = evaluation.paper_table().set_index("task").loc["walker_run"]
     frame = int(stats["frame"].max())
     lines = [
@@ -395,44 +474,18 @@ def verdict_pretraining(stats: pd.DataFrame, profile: Profile) -> str:
     for (method, snap), r in stats.set_index(["method", "snapshot_frame"]).iterrows():
         lines.append(f"- {method}, {snap:,} pretraining frames: {_mean_seeds(r)}")
     lines.append("")
-    seed_counts = []  # of each comparison given a word
-    for method in [m for m in METHODS if m in set(stats["method"]) and m != "ddpg"]:
-        s = stats[stats["method"] == method].set_index("snapshot_frame").sort_index()
-        if len(s) < 2:
-            continue
-        lo, hi = s.index[0], s.index[-1]
-        diff = s.loc[hi, "mean"] - s.loc[lo, "mean"]
-        z = evaluation.combined_z(s.loc[hi, "mean"], s.loc[hi, "se"], s.loc[lo, "mean"], s.loc[lo, "se"])
-        seed_counts.append((s.loc[hi, "seeds"], s.loc[lo, "seeds"]))
-        word = (
-            "cannot tell (no s.e. to weigh it by)"
-            if np.isnan(z)
-            else "**grows**"
-            if z > 2
-            else "**falls**"
-            if z < -2
-            else f"**cannot tell** (within 2 s.e., {'growing' if z > 0 else 'falling'})"
-        )
-        thesis = paper.get(f"{method}_mean")
+    comparisons = pretraining_comparisons(stats)
+    for c in comparisons:
+        thesis = paper.get(f"{c.method}_mean") if c.kind == "length" else None
         lines.append(
-            f"- {method}, {lo:,} → {hi:,} pretraining frames: {_signed(diff)}"
-            + ("" if np.isnan(z) else f" ({evaluation.in_se(z)})")
-            + f": {word}"
-            + (f"; the thesis has {thesis:.0f} ± {paper[f'{method}_se']:.0f} after 2M." if thesis else ".")
+            f"- {c.label}: {_signed(c.diff)}"
+            + ("" if np.isnan(c.z) else f" ({evaluation.in_se(c.z)})")
+            + f": {_length_word(c)}"
+            + (f"; the thesis has {thesis:.0f} ± {paper[f'{c.method}_se']:.0f} after 2M." if thesis else "")
+            + ("." if c.kind == "length" and not thesis else "")
         )
-    if "ddpg" in set(stats["method"]):  # what pretraining of each length buys over none
-        scratch = stats[stats["method"] == "ddpg"].iloc[0]
-        for (method, snap), r in stats[stats["method"] != "ddpg"].set_index(["method", "snapshot_frame"]).iterrows():
-            z = evaluation.combined_z(r["mean"], r["se"], scratch["mean"], scratch["se"])
-            seed_counts.append((r["seeds"], scratch["seeds"]))
-            where = "cannot tell (no s.e.)" if np.isnan(z) else _where_word(z)
-            lines.append(
-                f"- {method} from {snap:,} pretraining frames against DDPG from scratch: "
-                f"{_signed(r['mean'] - scratch['mean'])}"
-                + ("" if np.isnan(z) else f" ({evaluation.in_se(z)})")
-                + f": {where}"
-            )
-    lines += _chance_line(seed_counts)
+    lines += _chance_line([c.seeds for c in comparisons])
+    lines += pretraining_words_since_fewer_seeds(curves)
     lines += [
         "",
         "A return that grows with pretraining here makes the thesis's longer pretraining (2M frames) a plausible "
@@ -490,7 +543,7 @@ def figure_pretraining(data: FigureInputs, folder: Path) -> list[Path]:
         *_save(fig, folder, data.figure_id),
         write_table(stats, _out(folder, data.figure_id, "_final.csv")),
         write_table(data.provenance, _out(folder, data.figure_id, "_provenance.csv")),
-        write_text(verdict_pretraining(stats, data.profile), _out(folder, data.figure_id, "_verdict.md")),
+        write_text(verdict_pretraining(data.curves, data.profile), _out(folder, data.figure_id, "_verdict.md")),
     ]
 
 
