@@ -281,13 +281,20 @@ def words_since_fewer_seeds(norm: pd.DataFrame, paper: pd.DataFrame, a: str, b: 
     then = task_words(norm[norm["seed"].isin(seeds[:fewer])], paper, a, b)
     now = task_words(norm, paper, a, b)
     changed = [f"{t}: {then[t]} → {now[t]}" for t in now if then.get(t) != now[t]]
+    return since_fewer_seeds_lines(seeds, fewer, changed, len(now), "task")
+
+
+def since_fewer_seeds_lines(seeds, fewer: int, changed: list[str], total: int, noun: str) -> list[str]:
+    """The verdict lines saying which of `total` words (each a `noun`: task, claim, comparison) the seeds
+    beyond the first `fewer` of `seeds` changed; `changed`: 'what: then → now' for each."""
+    many = f"{noun}{'s' * (total != 1)}"
     return [
         "",
         f"**Since {fewer} seeds** (seeds {', '.join(map(str, seeds[:fewer]))} against all {len(seeds)}): "
         + (
-            f"{len(changed)} of {len(now)} task{'s' * (len(now) != 1)} changed their word: " + "; ".join(changed)
+            f"{len(changed)} of {total} {many} changed their word: " + "; ".join(changed)
             if changed
-            else f"no task's word changed ({len(now)} task{'s' * (len(now) != 1)})"
+            else f"no {noun}'s word changed ({total} {many})"
         )
         + ".",
     ]

@@ -268,16 +268,7 @@ def claims_since_fewer_seeds(curves: pd.DataFrame, claims, fewer: int = 2) -> li
     changed = [
         f"{a} > {b}: {word(then, a, b)} → {word(now, a, b)}" for a, b in run if word(then, a, b) != word(now, a, b)
     ]
-    return [
-        "",
-        f"**Since {fewer} seeds** (seeds {', '.join(map(str, seeds[:fewer]))} against all {len(seeds)}): "
-        + (
-            f"{len(changed)} of {len(run)} claim{'s' * (len(run) != 1)} changed their word: " + "; ".join(changed)
-            if changed
-            else f"no claim's word changed ({len(run)} claim{'s' * (len(run) != 1)})"
-        )
-        + ".",
-    ]
+    return evaluation.since_fewer_seeds_lines(seeds, fewer, changed, len(run), "claim")
 
 
 def verdict_4_2(curves: pd.DataFrame, profile: Profile) -> str:
@@ -449,16 +440,7 @@ def pretraining_words_since_fewer_seeds(curves: pd.DataFrame, fewer: int = 2) ->
     }
     now = pretraining_comparisons(pretraining_length_stats(curves))
     changed = [f"{c.label}: {then[c.label]} → {c.word}" for c in now if c.label in then and then[c.label] != c.word]
-    return [
-        "",
-        f"**Since {fewer} seeds** (seeds {', '.join(map(str, seeds[:fewer]))} against all {len(seeds)}): "
-        + (
-            f"{len(changed)} of {len(now)} comparison{'s' * (len(now) != 1)} changed their word: " + "; ".join(changed)
-            if changed
-            else f"no comparison's word changed ({len(now)} comparison{'s' * (len(now) != 1)})"
-        )
-        + ".",
-    ]
+    return evaluation.since_fewer_seeds_lines(seeds, fewer, changed, len(now), "comparison")
 
 
 def verdict_pretraining(curves: pd.DataFrame, profile: Profile) -> str:
