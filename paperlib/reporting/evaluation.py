@@ -275,26 +275,26 @@ def task_words(norm: pd.DataFrame, paper: pd.DataFrame, a: str, b: str) -> dict[
 def words_since_fewer_seeds(norm: pd.DataFrame, paper: pd.DataFrame, a: str, b: str, fewer: int = 2) -> list[str]:
     """Where the finals have more seeds than `fewer`: each task whose word for `a` against `b` differs between
     its first `fewer` seeds and all of them (what the added seeds changed), as verdict lines; none otherwise."""
-    seeds = sorted(norm["seed"].unique())
+    return changed_words(norm, lambda rows: task_words(rows, paper, a, b), "task", fewer)
+
+
+def changed_words(data: pd.DataFrame, words, noun: str, fewer: int = 2) -> list[str]:
+    """Where `data` (rows with a seed) has more seeds than `fewer`: which of the words `words(rows)` gives
+    (label → word; each label a `noun`: task, claim, comparison) differ between its first `fewer` seeds and all
+    of them, as verdict lines; none otherwise."""
+    seeds = sorted(data["seed"].unique())
     if len(seeds) <= fewer:
         return []
-    then = task_words(norm[norm["seed"].isin(seeds[:fewer])], paper, a, b)
-    now = task_words(norm, paper, a, b)
-    changed = [f"{t}: {then[t]} → {now[t]}" for t in now if then.get(t) != now[t]]
-    return since_fewer_seeds_lines(seeds, fewer, changed, len(now), "task")
-
-
-def since_fewer_seeds_lines(seeds, fewer: int, changed: list[str], total: int, noun: str) -> list[str]:
-    """The verdict lines saying which of `total` words (each a `noun`: task, claim, comparison) the seeds
-    beyond the first `fewer` of `seeds` changed; `changed`: 'what: then → now' for each."""
-    many = f"{noun}{'s' * (total != 1)}"
+    then, now = words(data[data["seed"].isin(seeds[:fewer])]), words(data)
+    changed = [f"{k}: {then.get(k)} → {w}" for k, w in now.items() if then.get(k) != w]
+    many = f"{noun}{'s' * (len(now) != 1)}"
     return [
         "",
         f"**Since {fewer} seeds** (seeds {', '.join(map(str, seeds[:fewer]))} against all {len(seeds)}): "
         + (
-            f"{len(changed)} of {total} {many} changed their word: " + "; ".join(changed)
+            f"{len(changed)} of {len(now)} {many} changed their word: " + "; ".join(changed)
             if changed
-            else f"no {noun}'s word changed ({total} {many})"
+            else f"no {noun}'s word changed ({len(now)} {many})"
         )
         + ".",
     ]

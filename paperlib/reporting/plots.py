@@ -196,9 +196,8 @@ def final_stats(curves: pd.DataFrame) -> pd.DataFrame:
     return out.sort_values("mean", ascending=False)
 
 
-def _scale_note(profile: Profile, seeds: int) -> str:
-    """The scale beside the thesis's, and what `seeds` seeds a side (the data's, not the profile's) can tell."""
-    n = seeds
+def _scale_note(profile: Profile, n: int) -> str:
+    """The scale beside the thesis's, and what `n` seeds a side (the data's, not the profile's) can tell."""
     alike, bound = evaluation.chance_beyond(2.0, n, n)
     return f"Scale: {scale(profile, seeds=n)}. With so few seeds a standard error is a rough guide" + (
         f": with {n} seeds a side, chance alone puts one method more than 2 combined standard errors ahead "
@@ -256,19 +255,13 @@ FIGURE_4_3_CLAIMS = (
 def claims_since_fewer_seeds(curves: pd.DataFrame, claims, fewer: int = 2) -> list[str]:
     """Where the curves have more seeds than `fewer`: each claim whose word differs between the first `fewer`
     seeds and all of them (what the added seeds changed), as verdict lines; none otherwise."""
-    seeds = sorted(curves["seed"].unique())
-    if len(seeds) <= fewer:
-        return []
-    then, now = final_stats(curves[curves["seed"].isin(seeds[:fewer])]), final_stats(curves)
 
-    def word(stats: pd.DataFrame, a: str, b: str) -> str:
-        return claim_verdict(_compare(a, b, stats)[1])
+    def words(rows: pd.DataFrame) -> dict[str, str]:
+        stats = final_stats(rows)
+        run = [(a, b) for a, b in claims if {a, b} <= set(stats.index)]
+        return {f"{a} > {b}": claim_verdict(_compare(a, b, stats)[1]) for a, b in run}
 
-    run = [(a, b) for a, b in claims if {a, b} <= set(now.index)]
-    changed = [
-        f"{a} > {b}: {word(then, a, b)} → {word(now, a, b)}" for a, b in run if word(then, a, b) != word(now, a, b)
-    ]
-    return evaluation.since_fewer_seeds_lines(seeds, fewer, changed, len(run), "claim")
+    return evaluation.changed_words(curves, words, "claim", fewer)
 
 
 def verdict_4_2(curves: pd.DataFrame, profile: Profile) -> str:
@@ -431,16 +424,11 @@ def _length_word(c: LengthComparison) -> str:
 def pretraining_words_since_fewer_seeds(curves: pd.DataFrame, fewer: int = 2) -> list[str]:
     """Where the curves have more seeds than `fewer`: each comparison whose word differs between the first
     `fewer` seeds and all of them, as verdict lines; none otherwise."""
-    seeds = sorted(curves["seed"].unique())
-    if len(seeds) <= fewer:
-        return []
-    then = {
-        c.label: c.word
-        for c in pretraining_comparisons(pretraining_length_stats(curves[curves["seed"].isin(seeds[:fewer])]))
-    }
-    now = pretraining_comparisons(pretraining_length_stats(curves))
-    changed = [f"{c.label}: {then[c.label]} → {c.word}" for c in now if c.label in then and then[c.label] != c.word]
-    return evaluation.since_fewer_seeds_lines(seeds, fewer, changed, len(now), "comparison")
+
+    def words(rows: pd.DataFrame) -> dict[str, str]:
+        return {c.label: c.word for c in pretraining_comparisons(pretraining_length_stats(rows))}
+
+    return evaluation.changed_words(curves, words, "comparison", fewer)
 
 
 def verdict_pretraining(curves: pd.DataFrame, profile: Profile) -> str:
