@@ -32,7 +32,14 @@ def local_imports(module: str) -> set[str]:
     """The paperlib modules `module` imports, as dotted names below paperlib ('rl.agents'), at any depth of
     its code (lazy imports included). A package's __init__ that an import runs on the way holds no code
     that shapes a result and is left out."""
-    tree = ast.parse(source_file(module).read_text())
+    return set(_imports_in(module, source_file(module).read_text()))
+
+
+@cache
+def _imports_in(module: str, source: str) -> frozenset[str]:
+    # keyed by the source itself: a DAG fingerprints every run's closure, and parsing each module once per run
+    # was most of the time `make` took to write it
+    tree = ast.parse(source)
     package = module.split(".")[:-1] if source_file(module).name != "__init__.py" else module.split(".")
     found = set()
     for node in ast.walk(tree):
@@ -48,7 +55,7 @@ def local_imports(module: str) -> set[str]:
                 found.add(sub if source_file(sub) else ".".join(parts))
         elif isinstance(node, ast.Import):
             found |= {a.name.split(".", 1)[1] for a in node.names if a.name.startswith("paperlib.")}
-    return {m for m in found if m and source_file(m) and source_file(m).name != "__init__.py"} - {module}
+    return frozenset({m for m in found if m and source_file(m) and source_file(m).name != "__init__.py"} - {module})
 
 
 def closure(modules) -> list[str]:
