@@ -443,6 +443,6 @@ def test_figure_4_2_verdict_says_which_claims_the_added_seeds_changed():
     )
     text = plots.verdict_4_2(curves, get_profile("small"))
     since = next(line for line in text.splitlines() if line.startswith("**Since 2 seeds**"))
-    assert since.startswith("**Since 2 seeds** (seeds 0, 1 against all 5): 1 of 3 claims changed their word"), since
+    assert since.startswith("**Since 2 seeds** (seeds 0, 1 against all 5): 1 of 3 claims changed its word"), since
     assert "same > urlb_diayn: cannot tell → agrees" in since and "ddpg > urlb_diayn" not in since, since
     assert "Since 2 seeds" not in plots.verdict_4_2(curves[curves["seed"] < 2], get_profile("small"))

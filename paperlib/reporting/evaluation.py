@@ -292,7 +292,8 @@ def changed_words(data: pd.DataFrame, words, noun: str, fewer: int = 2) -> list[
         "",
         f"**Since {fewer} seeds** (seeds {', '.join(map(str, seeds[:fewer]))} against all {len(seeds)}): "
         + (
-            f"{len(changed)} of {len(now)} {many} changed their word: " + "; ".join(changed)
+            f"{len(changed)} of {len(now)} {many} changed {'its' if len(changed) == 1 else 'their'} word: "
+            + "; ".join(changed)
             if changed
             else f"no {noun}'s word changed ({len(now)} {many})"
         )
