@@ -103,3 +103,17 @@ def test_adoption_runs_a_trees_own_code_and_refuses_a_script_that_reached_the_ch
     assert adopt._python(tmp_path, own + adopt._OWN_CODE_ONLY + "print('ok')\n") == "ok"
     with pytest.raises(adopt.Refused, match=r"outside the tree .*rl/skills\.py"):
         adopt._python(tmp_path, own + "import paperlib.rl.skills\n" + adopt._OWN_CODE_ONLY)
+
+
+def test_an_import_added_in_this_process_is_in_the_closure_at_once(tmp_path, monkeypatch):
+    # the imports are cached by source: an edited module must be read again, not served from the cache
+    monkeypatch.setattr(fingerprint, "PACKAGE", tmp_path)
+    (tmp_path / "rl").mkdir()
+    for name in ("a", "b", "c"):
+        (tmp_path / "rl" / f"{name}.py").write_text('"""A module."""\n')
+    (tmp_path / "rl" / "a.py").write_text("from paperlib.rl import b\n")
+    assert fingerprint.closure(["rl.a"]) == ["rl.a", "rl.b"]
+    (tmp_path / "rl" / "a.py").write_text(
+        "from paperlib.rl import b\n\n\ndef later():\n    from paperlib.rl import c\n"
+    )
+    assert fingerprint.closure(["rl.a"]) == ["rl.a", "rl.b", "rl.c"]
