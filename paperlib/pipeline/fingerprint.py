@@ -32,30 +32,35 @@ def local_imports(module: str) -> set[str]:
     """The paperlib modules `module` imports, as dotted names below paperlib ('rl.agents'), at any depth of
     its code (lazy imports included). A package's __init__ that an import runs on the way holds no code
     that shapes a result and is left out."""
-    return set(_imports_in(module, source_file(module).read_text()))
+    file = source_file(module)
+    package = module.split(".")[:-1] if file.name != "__init__.py" else module.split(".")
+    imported, from_imports = _import_statements(file.read_text())
+    found = {name.split(".", 1)[1] for name in imported if name.startswith("paperlib.")}
+    for level, name, aliases in from_imports:
+        if level:  # relative: from . import x, from ..rl.agents import y
+            parts = package[: len(package) - level + 1] + (name.split(".") if name else [])
+        elif name.split(".")[0] == "paperlib":
+            parts = name.split(".")[1:]
+        else:
+            continue
+        for alias in aliases:  # `from paperlib.rl import agents` names a module; `import Agent`, a symbol
+            sub = ".".join([*parts, alias])
+            found.add(sub if source_file(sub) else ".".join(parts))
+    return {m for m in found if m and source_file(m) and source_file(m).name != "__init__.py"} - {module}
 
 
 @cache
-def _imports_in(module: str, source: str) -> frozenset[str]:
-    # keyed by the source itself: a DAG fingerprints every run's closure, and parsing each module once per run
-    # was most of the time `make` took to write it
-    tree = ast.parse(source)
-    package = module.split(".")[:-1] if source_file(module).name != "__init__.py" else module.split(".")
-    found = set()
-    for node in ast.walk(tree):
+def _import_statements(source: str) -> tuple[tuple[str, ...], tuple[tuple[int, str, tuple[str, ...]], ...]]:
+    """The source's imports: the names of its `import` statements, and each `from` import as (level, module,
+    names), module '' for `from . import x`. Parsed once per text, since a DAG fingerprints every run's
+    closure; which names are modules is read from the files at each call."""
+    imported, from_imports = [], []
+    for node in ast.walk(ast.parse(source)):
         if isinstance(node, ast.ImportFrom):
-            if node.level:  # relative: from . import x, from ..rl.agents import y
-                parts = package[: len(package) - node.level + 1] + (node.module.split(".") if node.module else [])
-            elif (node.module or "").split(".")[0] == "paperlib":
-                parts = node.module.split(".")[1:]
-            else:
-                continue
-            for alias in node.names:  # `from paperlib.rl import agents` names a module; `import Agent`, a symbol
-                sub = ".".join([*parts, alias.name])
-                found.add(sub if source_file(sub) else ".".join(parts))
+            from_imports.append((node.level, node.module or "", tuple(a.name for a in node.names)))
         elif isinstance(node, ast.Import):
-            found |= {a.name.split(".", 1)[1] for a in node.names if a.name.startswith("paperlib.")}
-    return frozenset({m for m in found if m and source_file(m) and source_file(m).name != "__init__.py"} - {module})
+            imported += [a.name for a in node.names]
+    return tuple(imported), tuple(from_imports)
 
 
 def closure(modules) -> list[str]:
