@@ -117,3 +117,13 @@ def test_an_import_added_in_this_process_is_in_the_closure_at_once(tmp_path, mon
         "from paperlib.rl import b\n\n\ndef later():\n    from paperlib.rl import c\n"
     )
     assert fingerprint.closure(["rl.a"]) == ["rl.a", "rl.b", "rl.c"]
+
+
+def test_a_module_created_after_its_import_was_read_is_in_the_closure(tmp_path, monkeypatch):
+    # only the parse is cached: whether an imported name is a module is read from the files each time
+    monkeypatch.setattr(fingerprint, "PACKAGE", tmp_path)
+    (tmp_path / "rl").mkdir()
+    (tmp_path / "rl" / "a.py").write_text("from paperlib.rl import d\n")
+    assert fingerprint.closure(["rl.a"]) == ["rl.a"]
+    (tmp_path / "rl" / "d.py").write_text('"""A module."""\n')
+    assert fingerprint.closure(["rl.a"]) == ["rl.a", "rl.d"]
