@@ -12,7 +12,8 @@ import pytest
 from repo_copy import copy_of_the_repository, make_in
 
 pytestmark = pytest.mark.dag
-# the runs made "with the old code": a pretraining and two fine-tunings of walker (so three short checks)
+# the runs made "with the old code": a pretraining and two fine-tunings of walker, the ddpg one built as a member
+# of a batched run (so four short checks, one of them batched)
 RUNS = """
 from paperlib.pipeline import runs
 from paperlib.experiment.profiles import get_profile
@@ -57,7 +58,8 @@ for r in RUNS:
     t = runs.target(r, "build", p)
     t.parent.mkdir(parents=True, exist_ok=True)
     t.write_text("{}")
-    paths.made_with_file(t.parent).write_text(json.dumps(r.fingerprint(p)))
+    made_with = r.batched_fingerprint(p) if r is RUNS[1] else r.fingerprint(p)
+    paths.made_with_file(t.parent).write_text(json.dumps(made_with))
 # and one run committed in the results store, with no build folder anywhere
 import pandas as pd
 from paperlib.commands import keep
@@ -109,7 +111,9 @@ def test_a_pure_refactor_is_adopted_and_make_is_then_up_to_date(repo):
     r = _make(repo, "adopt", f"FROM={first[:8]}")
     assert r.returncode == 0, r.stdout + r.stderr
     assert "pretrain walker: identical" in r.stdout and "finetune walker_run same: identical" in r.stdout
-    assert "adopted 4 runs (3 built, 1 committed)" in r.stdout
+    assert "batched finetune walker_run ddpg: identical" in r.stdout, r.stdout
+    assert "batched pretrain walker" not in r.stdout, "ddpg loads no snapshot: no batched pretraining is checked"
+    assert "adopted 4 runs (3 built, 1 committed; 1 of them members of batched runs)" in r.stdout
     assert _make(repo, "-q", *_targets(repo)).returncode == 0, "adopted runs are current"
     committed = json.loads(next((repo / "results").rglob("record.json")).read_text())
     (entry,) = committed["adopted"]
@@ -117,7 +121,14 @@ def test_a_pure_refactor_is_adopted_and_make_is_then_up_to_date(repo):
     for tgt in _targets(repo):
         (entry,) = json.loads((Path(tgt).parent / "adopted.json").read_text())
         assert entry["from"] == first and entry["to"] == second
-        assert "metrics.csv" in entry["check"]["identical"] and entry["check"]["configuration"]["finetune_frames"]
+        assert entry["check"]["configuration"]["finetune_frames"]
+        made_with = json.loads((Path(tgt).parent / "made_with.json").read_text())
+        assert made_with["digest"] == entry["new_digest"]
+        if "/ddpg/" in tgt:  # the batched member: checked by a batched run's members, stamped as one
+            assert entry["check"]["identical"] == [f"seed{s}/{t}" for s in (0, 1) for t in ("eval.csv", "metrics.csv")]
+            assert made_with["settings"]["batched"]
+        else:
+            assert "metrics.csv" in entry["check"]["identical"] and "batched" not in made_with["settings"]
 
 
 def test_a_real_change_is_refused_and_nothing_changes(repo):
@@ -138,6 +149,22 @@ def test_a_real_change_is_refused_and_nothing_changes(repo):
     assert "the short run's metrics.csv differs between the two codes, column critic_loss" in r.stderr, r.stderr
     assert _records(repo) == before
     assert _make(repo, "-q", *_targets(repo)).returncode != 0
+
+    # a change to batched training alone: single runs stay current, the batched member's check refuses
+    agents.write_text(text)
+    batched = repo / "paperlib" / "rl" / "batched.py"
+    loss = "per_member = ((q1 - target) ** 2).mean((1, 2)) + ((q2 - target) ** 2).mean((1, 2))"
+    assert loss in batched.read_text()
+    batched.write_text(batched.read_text().replace(loss, loss.replace("+ ((q2", "+ 1.01 * ((q2")))
+    _commit(repo, "a constant in the batched critic's loss")
+    r = _make(repo, "adopt", f"FROM={first}")
+    assert r.returncode != 0, r.stdout
+    assert "1 runs made with" in r.stdout and "finetune walker_run same" not in r.stdout, r.stdout
+    assert (
+        "batched finetune walker_run ddpg (member 0, seed 0): the short run's metrics.csv differs between the two "
+        "codes, column critic_loss" in r.stderr
+    ), r.stderr
+    assert _records(repo) == before
 
     _git(repo, "checkout", "-q", "-b", "elsewhere", first)
     (repo / "README").write_text("another line of history\n")
@@ -162,6 +189,17 @@ def test_checks_cover_the_pretraining_that_fine_tuning_checks_load():
         "finetune walker_run same",
         "finetune walker_walk ddpg",
     ]
+    # a batched member's check is a batched run's, which loads the batched pretraining check's snapshots
+    checks = adopt.checks_for([tuned[0]], batched=[tuned[0], runs.FinetuneRun.of("walker_walk", "ddpg", 0, p)])
+    assert [c.name for c in checks] == [
+        "batched pretrain walker",
+        "pretrain walker",
+        "batched finetune walker_run same",
+        "batched finetune walker_walk ddpg",
+        "finetune walker_run same",
+    ]
+    with pytest.raises(ValueError, match="only pretraining and fine-tuning runs are made batched"):
+        adopt.checks_for([], batched=[runs.ContrastiveRun("walker", "nce", 0)])
 
 
 def test_a_check_that_compared_nothing_refuses(tmp_path):
@@ -179,6 +217,19 @@ def test_a_check_that_compared_nothing_refuses(tmp_path):
     ):
         adopt.compare(check, folders)
     assert adopt.compare(adopt.Check("pretrain", "walker"), folders)["identical"] == ["eval.csv", "metrics.csv"]
+
+    # a batched check compares every member: the first to differ is named, with its seed
+    members = {side: [tmp_path / side, tmp_path / f"{side}1"] for side in ("old", "new")}
+    for side in ("old", "new"):
+        (tmp_path / f"{side}1").mkdir()
+        for table in ("metrics.csv", "eval.csv"):
+            (tmp_path / f"{side}1" / table).write_text(f"frame,value\n0,{2.5 if side == 'new' else 1.5}\n")
+    with pytest.raises(
+        adopt.Refused,
+        match=r"batched pretrain walker \(member 1, seed 1\): the short run's metrics.csv differs between the two "
+        r"codes, column value, row 0 \(frame 0\): 1.5 then, 2.5 now",
+    ):
+        adopt.compare(adopt.Check("pretrain", "walker", batched=True), members)
 
 
 def test_a_run_made_anew_is_no_longer_shown_as_adopted(tmp_path):
@@ -230,17 +281,17 @@ def test_a_run_made_again_or_being_made_while_the_checks_ran_is_left_as_it_is(tm
     old_fp, new_fp = {}, {}
     for i, r in enumerate(checked):
         key = str(r.folder("", p))
-        old_fp[key], new_fp[key] = dict(digest=f"old {i}", settings={}), dict(digest=f"new {i}", settings={})
+        old_fp[key], new_fp[key] = dict(single=dict(digest=f"old {i}")), dict(single=dict(digest=f"new {i}"))
         tgt = runs.target(r, tmp_path, p)
         tgt.parent.mkdir(parents=True)
         tgt.write_text("{}")
-        paths.made_with_file(tgt.parent).write_text(json.dumps(old_fp[key]))
+        paths.made_with_file(tgt.parent).write_text(json.dumps(old_fp[key]["single"]))
     made_again = checked[1].folder(tmp_path, p)
     paths.made_with_file(made_again).write_text('{"digest": "a notebook\'s rerun"}')
     said = []
     with launch.locked(runs.target(checked[2], tmp_path, p)):  # being made by make now
         stamped = adopt.stamp(
-            [(r, "build") for r in checked],
+            [adopt.Adoptable(r, "build") for r in checked],
             p,
             tmp_path,
             "a" * 40,
@@ -250,7 +301,7 @@ def test_a_run_made_again_or_being_made_while_the_checks_ran_is_left_as_it_is(tm
             {adopt.check_of(r): {"check": "c"} for r in checked},
             said.append,
         )
-    assert stamped == [(checked[0], "build")]
+    assert stamped == [adopt.Adoptable(checked[0], "build")]
     assert json.loads(paths.made_with_file(checked[0].folder(tmp_path, p)).read_text())["digest"] == "new 0"
     assert paths.adopted_file(checked[0].folder(tmp_path, p)).exists()
     for r in checked[1:]:

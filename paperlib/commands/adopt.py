@@ -1,5 +1,6 @@
 """`make adopt`: finished runs carried over a code change that is checked not to alter results (the same
-eval and metrics tables, bit for bit, from the old and the new code on a short run of each kind involved)."""
+eval and metrics tables, bit for bit, from the old and the new code on a short run of each kind involved;
+for members of batched runs, a short batched run's members)."""
 
 from __future__ import annotations
 
@@ -42,6 +43,8 @@ SHORT = dict(
     checkpoint_every_frames=10**9,
     checkpoint_every_seconds=1e9,
 )
+# A batched check trains these seeds as one batched run: two members, so that one reading another would show.
+BATCHED_SEEDS = (0, 1)
 TIMING_COLUMNS = {"fps", "wall_s"}  # how long things took, never what was learned
 # What each kind of run must write, training's own record first (it differs first): a check compares all of
 # them, and a table missing under either code refuses (a check that compared nothing would pass).
@@ -118,7 +121,13 @@ import json, sys
     + _IMPORTS
     + """
 p = get_profile(sys.argv[1])
-fingerprints = {str(r.folder("", p)): r.fingerprint(p) for r in registry.all_runs(p)}
+# per run, the fingerprint its single run carries and, for a kind that can be batched (in a tree that has
+# batched runs), the one a batched member carries
+fingerprints = {
+    str(r.folder("", p)): dict(single=r.fingerprint(p),
+                               **({"batched": r.batched_fingerprint(p)} if hasattr(r, "batched_fingerprint") else {}))
+    for r in registry.all_runs(p)
+}
 """
     + _OWN_CODE_ONLY
     + """
@@ -140,7 +149,12 @@ base = get_profile(spec["profile"])
 p = dataclasses.replace(base, **spec["short"],
                         contrastive=dataclasses.replace(base.contrastive, reward_samples=spec["reward_samples"]))
 kind, build = spec["kind"], spec["build"]
-if kind == "pretrain":
+if spec.get("seeds"):  # a batched run's members (a fine-tuning's snapshots made by the batched pretraining check)
+    run = runs.BatchedRun.of(kind, spec["seeds"], p, domain=spec.get("domain", ""), task=spec.get("task", ""),
+                             method=spec.get("method", ""))
+    run.execute(p, build, progress=False)
+    folders = run.member_folders(build, p)
+elif kind == "pretrain":
     run = runs.PretrainRun(spec["domain"], 0)
     run.execute(p, build, progress=False)
 elif kind == "finetune":
@@ -149,10 +163,12 @@ elif kind == "finetune":
 else:
     run = runs.ContrastiveRun(spec["domain"], spec["objective"], 0)
     run.execute(p, build, progress=False)
+if not spec.get("seeds"):
+    folders = [run.folder(build, p)]
 """
     + _OWN_CODE_ONLY
     + """
-print(json.dumps(dict(folder=str(run.folder(build, p)), paperlib=paperlib.__file__)))
+print(json.dumps(dict(folders=[str(f) for f in folders], paperlib=paperlib.__file__)))
 """
 )
 
@@ -167,35 +183,46 @@ def _python(tree: Path, script: str, *args: str) -> str:
 
 @dataclasses.dataclass(frozen=True)
 class Check:
-    """One short run of a run kind (and domain, method or objective): what both codes must agree on."""
+    """One short run of a run kind (and domain, method or objective), or for members of batched runs one short
+    batched run of BATCHED_SEEDS: what both codes must agree on."""
 
     kind: str
     domain: str
     task: str = ""
     method: str = ""
     objective: str = ""
+    batched: bool = False
 
     @property
     def name(self) -> str:
-        return " ".join(x for x in (self.kind, self.task or self.domain, self.method, self.objective) if x)
+        words = ("batched" if self.batched else "", self.kind, self.task or self.domain, self.method, self.objective)
+        return " ".join(x for x in words if x)
+
+    @property
+    def members(self) -> int:
+        return len(BATCHED_SEEDS) if self.batched else 1
 
     def spec(self, profile: Profile, build: Path) -> str:
-        fields = {k: v for k, v in dataclasses.asdict(self).items() if v}
+        fields = {k: v for k, v in dataclasses.asdict(self).items() if v and k != "batched"}
         reward_samples = min(profile.contrastive.reward_samples, 1_000)
+        seeds = dict(seeds=list(BATCHED_SEEDS)) if self.batched else {}
         return json.dumps(
-            dict(**fields, profile=profile.name, short=SHORT, reward_samples=reward_samples, build=str(build))
+            dict(**fields, **seeds, profile=profile.name, short=SHORT, reward_samples=reward_samples, build=str(build))
         )
 
 
-def check_of(run) -> Check:
-    """The check that covers `run`'s code path: its kind, domain and method (or objective)."""
+def check_of(run, batched: bool = False) -> Check:
+    """The check that covers `run`'s code path: its kind, domain and method (or objective); for a member of a
+    batched run, its kind's batched check."""
     from paperlib.pipeline.runs import FinetuneRun, PretrainRun
     from paperlib.rl.envs import domain_of
 
     if isinstance(run, PretrainRun):
-        return Check("pretrain", run.domain)
+        return Check("pretrain", run.domain, batched=batched)
     if isinstance(run, FinetuneRun):
-        return Check("finetune", domain_of(run.task), task=run.task, method=run.method)
+        return Check("finetune", domain_of(run.task), task=run.task, method=run.method, batched=batched)
+    if batched:
+        raise ValueError(f"{run.name}: only pretraining and fine-tuning runs are made batched")
     return Check("contrastive", run.domain, objective=run.objective)
 
 
@@ -212,50 +239,69 @@ def first_difference(a: pd.DataFrame, b: pd.DataFrame) -> str | None:
         return None
     i = int(differs.any(axis=1).to_numpy().nonzero()[0][0])
     col = differs.columns[differs.iloc[i].to_numpy()][0]
-    where = f"row {i}" + (f" (frame {a['frame'].iloc[i]})" if "frame" in a.columns else "")
-    return f"column {col}, {where}: {a[col].iloc[i]!r} then, {b[col].iloc[i]!r} now"
+    then, now = (_plain(t[col].iloc[i]) for t in (a, b))
+    where = f"row {i}" + (f" (frame {_plain(a['frame'].iloc[i])})" if "frame" in a.columns else "")
+    return f"column {col}, {where}: {then!r} then, {now!r} now"
 
 
-def run_side(check: Check, profile: Profile, tree: Path, build: Path) -> Path:
-    """Run `check` under one tree's code into `build`; the folder of the run it made."""
+def _plain(value):
+    """A table's cell as Python writes it (1.5, not np.float64(1.5)): every digit of a float kept."""
+    return value.item() if hasattr(value, "item") else value
+
+
+def run_side(check: Check, profile: Profile, tree: Path, build: Path) -> list[Path]:
+    """Run `check` under one tree's code into `build`; the folders of the runs it made (a batched check's
+    members, in seed order)."""
     out = json.loads(_python(tree, _CHECK, check.spec(profile, build)))  # _python refuses a failed run
     if not out["paperlib"].startswith(str(tree)):  # the other tree's code ran: the check would be void
         raise Refused(f"the check of {check.name} imported paperlib from {out['paperlib']}, not {tree}")
-    return Path(out["folder"])
+    folders = [Path(f) for f in out["folders"]]
+    if len(folders) != check.members:
+        raise Refused(f"the check of {check.name} made {len(folders)} runs, not {check.members}")
+    return folders
 
 
 def compare(check: Check, folders: dict) -> dict:
-    """The tables of `check`'s old and new runs, bit for bit (timings aside); a Refused names the first
-    difference."""
+    """The tables of `check`'s old and new runs (each member's, for a batched check), bit for bit (timings
+    aside); a Refused names the first difference. `folders` maps 'old' and 'new' to a run's folder, or to
+    the members' folders in seed order."""
+    sides = {side: [f] if isinstance(f, Path) else list(f) for side, f in folders.items()}
     digests = {}
-    for table in TABLES[check.kind]:
-        old, new = folders["old"] / table, folders["new"] / table
-        missing = [side for side, f in (("old", old), ("new", new)) if not f.exists()]
-        if missing:
-            raise Refused(f"{check.name}: the short run under the {' and the '.join(missing)} code wrote no {table}")
-        diff = first_difference(read_exactly(old), read_exactly(new))
-        if diff:
-            raise Refused(f"{check.name}: the short run's {table} differs between the two codes, {diff}")
-        digests[table] = hashlib.sha256(new.read_bytes()).hexdigest()[:16]
+    for k, (old_run, new_run) in enumerate(zip(sides["old"], sides["new"], strict=True)):
+        member = f" (member {k}, seed {BATCHED_SEEDS[k]})" if check.batched else ""
+        for table in TABLES[check.kind]:
+            old, new = old_run / table, new_run / table
+            missing = [side for side, f in (("old", old), ("new", new)) if not f.exists()]
+            if missing:
+                raise Refused(
+                    f"{check.name}{member}: the short run under the {' and the '.join(missing)} code wrote no {table}"
+                )
+            diff = first_difference(read_exactly(old), read_exactly(new))
+            if diff:
+                raise Refused(f"{check.name}{member}: the short run's {table} differs between the two codes, {diff}")
+            name = f"seed{BATCHED_SEEDS[k]}/{table}" if check.batched else table
+            digests[name] = hashlib.sha256(new.read_bytes()).hexdigest()[:16]
     return dict(check=check.name, identical=sorted(digests), sha256=digests)
 
 
-def checks_for(runs) -> list[Check]:
-    """The checks covering `runs`, pretraining first: also that of each domain whose snapshot a fine-tuning
-    run loads, so that two fine-tuning checks of one domain, running at once, never both pretrain it."""
-    checks = {check_of(r) for r in runs} | {check_of(n) for r in runs for n in r.needs()}
+def checks_for(runs, batched=()) -> list[Check]:
+    """The checks covering `runs` (and the members of batched runs, `batched`), pretraining first: also that of
+    each domain whose snapshot a fine-tuning run loads, so that two fine-tuning checks of one domain, running
+    at once, never both pretrain it (a batched fine-tuning check loads the batched pretraining check's)."""
+    checks = {check_of(r, b) for rs, b in ((runs, False), (batched, True)) for r in rs}
+    checks |= {check_of(n, b) for rs, b in ((runs, False), (batched, True)) for r in rs for n in r.needs()}
     return sorted(checks, key=lambda c: (c.kind != "pretrain", c.name))
 
 
 def run_checks(checks, profile: Profile, old_tree: Path, new_tree: Path, work: Path, jobs: int, log=print) -> dict:
     """Every check under both codes, `jobs` short runs at a time, each code in its own build folder under
-    `work` (which the checks share: fine-tuning loads the pretraining checked before it). The first
-    difference refuses, and no further run starts."""
+    `work`, the batched checks in one of their own (the checks of a folder share it: fine-tuning loads the
+    pretraining checked before it). The first difference refuses, and no further run starts."""
     results = {}
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
         for phase in ([c for c in checks if c.kind == "pretrain"], [c for c in checks if c.kind != "pretrain"]):
             sides = {
-                (c, side): pool.submit(run_side, c, profile, tree, work / side)
+                (c, side): pool.submit(run_side, c, profile, tree, work / side / ("batched" if c.batched else "single"))
                 for c in phase
                 for side, tree in (("old", old_tree), ("new", new_tree))
             }
@@ -272,10 +318,21 @@ def run_checks(checks, profile: Profile, old_tree: Path, new_tree: Path, work: P
     return results
 
 
-def plan(profile: Profile, build: Path, old: dict, new: dict) -> tuple[list, list[str]]:
+@dataclasses.dataclass(frozen=True)
+class Adoptable:
+    """A finished run made with the old code: where it is ('build' or 'store'), and which fingerprint it
+    carries ('single', or 'batched' for a member of a batched run)."""
+
+    run: object
+    where: str
+    made_as: str = "single"
+
+
+def plan(profile: Profile, build: Path, old: dict, new: dict) -> tuple[list[Adoptable], list[str]]:
     """The finished runs made with the old code, built in `build` or committed in the store (their record's
-    digest is the old code's), as (run, 'build' | 'store'), and the reasons to refuse (a settings change).
-    Runs made with anything else are left as they are."""
+    digest is the old code's single run's or batched member's), and the reasons to refuse (a settings
+    change). Runs made with anything else are left as they are. `old` and `new` map each run's folder to
+    its fingerprints by how it was made."""
     from paperlib.pipeline.runs import target
     from paperlib.reporting import registry
 
@@ -292,13 +349,15 @@ def plan(profile: Profile, build: Path, old: dict, new: dict) -> tuple[list, lis
         if committed:
             digests["store"] = committed["made_with"]["digest"]
         for where, digest in digests.items():
-            if digest != old[key]["digest"] or digest == new[key]["digest"]:
-                continue
-            diff = differences(without_method_code(old[key]["settings"]), without_method_code(new[key]["settings"]))
+            made_as = next((m for m, fp in old[key].items() if fp["digest"] == digest), None)
+            then, now = old[key].get(made_as), new.get(key, {}).get(made_as)
+            if then is None or now is None or digest == now["digest"]:
+                continue  # made with other code, by a kind the new code has not, or current already
+            diff = differences(without_method_code(then["settings"]), without_method_code(now["settings"]))
             if diff:
                 refusals.append(f"{run.name}: its settings changed ({'; '.join(diff)}); adoption is for code only")
             else:
-                adoptable.append((run, where))
+                adoptable.append(Adoptable(run, where, made_as))
     return adoptable, refusals
 
 
@@ -331,7 +390,9 @@ def adopt(profile: Profile, build: Path, from_commit: str, jobs: int = 1, log=pr
                 f"{old_commit[:10]}'s code and is out of date: nothing to adopt"
             )
             return []
-        checks = checks_for({r for r, _ in runs})
+        checks = checks_for(
+            {a.run for a in runs if a.made_as == "single"}, {a.run for a in runs if a.made_as == "batched"}
+        )
         log(
             f"{len(runs)} runs made with {old_commit[:10]}'s code; {len(checks)} checks, old code against new "
             f"(profile {profile.name}'s agent, {SHORT['finetune_frames']} frames each, {jobs} at a time):"
@@ -341,35 +402,38 @@ def adopt(profile: Profile, build: Path, from_commit: str, jobs: int = 1, log=pr
 
 
 def stamp(runs, profile: Profile, build: Path, old_commit: str, head: str, old_fp, new_fp, results, log=print) -> list:
-    """Stamp each checked run as made with `head`'s code, recording the adoption. A built run is stamped under
-    its lock and only if it is still the run that was checked (made with the old code, its target there): one
-    made again, or being made, while the checks ran is left as it is, and named. A committed run's record is
-    stamped in the store. Returns the (run, where) stamped."""
+    """Stamp each checked run (an `Adoptable`) as made with `head`'s code, with the fingerprint of how it was
+    made, recording the adoption. A built run is stamped under its lock and only if it is still the run that
+    was checked (made with the old code, its target there): one made again, or being made, while the checks
+    ran is left as it is, and named. A committed run's record is stamped in the store. Returns the
+    Adoptables stamped."""
     from paperlib.commands import dag
     from paperlib.pipeline import launch
     from paperlib.pipeline.runs import target
 
     when = dt.datetime.now().astimezone().isoformat(timespec="seconds")
     stamped, left = [], []
-    for r, where in runs:
+    for a in runs:
+        r, where = a.run, a.where
         folder, key, tgt = r.folder(build, profile), str(r.folder("", profile)), target(r, build, profile)
         made = paths.made_with_file(folder)
-        c = results[check_of(r)]
+        then, now = old_fp[key][a.made_as], new_fp[key][a.made_as]
+        c = results[check_of(r, a.made_as == "batched")]
         entry = dict(
             **{
                 "from": old_commit,
                 "to": head,
                 "date": when,
-                "old_digest": old_fp[key]["digest"],
-                "new_digest": new_fp[key]["digest"],
+                "old_digest": then["digest"],
+                "new_digest": now["digest"],
             },
             check=dict(
                 summary=f"{c['check']} identical", configuration=SHORT, agent=dataclasses.asdict(profile.agent), **c
             ),
         )
         if where == "store":
-            keep.stamp_adopted(r, profile, entry, new_fp[key])
-            stamped.append((r, where))
+            keep.stamp_adopted(r, profile, entry, now)
+            stamped.append(a)
             continue
         try:
             with launch.writing(tgt, r.name):
@@ -383,16 +447,19 @@ def stamp(runs, profile: Profile, build: Path, old_commit: str, head: str, old_f
                 record = paths.adopted_file(folder)
                 history = json.loads(record.read_text()) if record.exists() else []
                 write_json([*history, entry], record)
-                write_json(new_fp[key], made)
+                write_json(now, made)
                 # the fingerprint file: the new one, dated before the run's target, as a current run's is
-                dag.write_fingerprint(paths.fingerprint_file(folder), new_fp[key], tgt, made)
+                dag.write_fingerprint(paths.fingerprint_file(folder), now, tgt, made)
         except launch.Busy as busy:
             left.append(f"{r.name} (being written by {busy.who})")
             continue
-        stamped.append((r, where))
-    committed = sum(w == "store" for _, w in stamped)
+        stamped.append(a)
+    committed = sum(a.where == "store" for a in stamped)
+    batched = sum(a.made_as == "batched" for a in stamped)
     log(
-        f"adopted {len(stamped)} runs ({len(stamped) - committed} built, {committed} committed): made with "
+        f"adopted {len(stamped)} runs ({len(stamped) - committed} built, {committed} committed"
+        + (f"; {batched} of them members of batched runs" if batched else "")
+        + f"): made with "
         f"{old_commit[:10]}, now stamped as made with {head[:10]} (recorded in each built run's "
         f"{paths.adopted_file('').name}, in each committed run's {store.RECORD})"
         + (f"; not adopted, left as they are: {', '.join(left)}" if left else "")
