@@ -149,21 +149,18 @@ base = get_profile(spec["profile"])
 p = dataclasses.replace(base, **spec["short"],
                         contrastive=dataclasses.replace(base.contrastive, reward_samples=spec["reward_samples"]))
 kind, build = spec["kind"], spec["build"]
-if spec.get("seeds"):  # a batched run's members (a fine-tuning's snapshots made by the batched pretraining check)
-    run = runs.BatchedRun.of(kind, spec["seeds"], p, domain=spec.get("domain", ""), task=spec.get("task", ""),
-                             method=spec.get("method", ""))
-    run.execute(p, build, progress=False)
-    folders = run.member_folders(build, p)
-elif kind == "pretrain":
+if kind == "pretrain":
     run = runs.PretrainRun(spec["domain"], 0)
-    run.execute(p, build, progress=False)
 elif kind == "finetune":
     run = runs.FinetuneRun.of(spec["task"], spec["method"], 0, p)
-    run.execute(p, build, progress=False, pretrain_if_missing=True)
 else:
     run = runs.ContrastiveRun(spec["domain"], spec["objective"], 0)
+if spec.get("seeds"):  # a batched run of these seeds; a fine-tuning loads the batched pretraining check's snapshots
+    run = runs.BatchedRun(tuple(dataclasses.replace(run, seed=s) for s in spec["seeds"]))
     run.execute(p, build, progress=False)
-if not spec.get("seeds"):
+    folders = run.member_folders(build, p)
+else:
+    run.execute(p, build, progress=False, **({"pretrain_if_missing": True} if kind == "finetune" else {}))
     folders = [run.folder(build, p)]
 """
     + _OWN_CODE_ONLY
