@@ -160,7 +160,7 @@ def test_report_page_from_the_finished_runs(tiny_dag):
     # Table A.1's task parts: not drawn by make all, not shown beside the whole table
     parts = [f for f, fig in registry.FIGURES.items() if fig.part_of]
     assert (
-        len(parts) == 12
+        len(parts) == 3 + 12  # each domain's rows, each task's row
         and not any(p in page for p in parts)
         and not list((tiny_dag / "figures").glob("table-A.1-*.ipynb"))
     )

@@ -125,6 +125,17 @@ def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path, monkeypatch):
     assert f"- {task}, same mean:" in claims and "Over 1 task:" in claims and "One task cannot settle" in claims
     assert "4 tasks of 4" not in claims and "on all 1" not in claims, claims
     assert "walker" not in claims and "all tasks" not in claims and "jaco, " not in claims, claims
+    # one domain's part: its 4 tasks' rows, judged as a domain (its sign test and aggregates), no other domain's
+    assert registry.get_figure(f"table-A.1-{task}").part_of == "table-A.1-jaco"
+    domain = registry.make_figure("table-A.1-jaco", profile, tmp_path)
+    domain_full = pd.read_csv(next(p for p in domain if p.name.endswith("_full.csv"))).set_index("task")
+    pd.testing.assert_frame_equal(domain_full, full[full.index.str.startswith("jaco_")])
+    domain_md = next(p for p in domain if p.suffix == ".md" and "verdict" not in p.name).read_text()
+    assert "its jaco rows" in domain_md and domain_md.count("\n|") == 2 + 4, domain_md
+    claims = next(p for p in domain if p.name.endswith("_verdict.md")).read_text()
+    assert "Over 4 tasks:" in claims and "- jaco's 4 tasks, same mean:" in claims, claims
+    assert "- jaco's 4 tasks: the thesis has same above urlb_diayn on all 4" in claims, claims
+    assert "walker" not in claims and "all tasks" not in claims and "quadruped" not in claims, claims
     fig = registry.make_figure("figure-4.4", profile, tmp_path)
     png = next(p for p in fig if p.suffix == ".png")
     assert png.stat().st_size > 20_000
@@ -155,6 +166,10 @@ def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path, monkeypatch):
     assert drawn == {tmp_path / profile.name / "report" / "table-3.1"}, drawn
     assert "table-A.1" in shown and not any(f.startswith("table-A.1-") for f in shown), shown
     for f in registry.get_figure("table-A.1").files(tmp_path, profile):
+        f.unlink()
+    shown = [fig.id for fig, _ in report.shown(profile, tmp_path)]
+    assert "table-A.1-jaco" in shown and sum(f.startswith("table-A.1-") for f in shown) == 1, shown  # not its task
+    for f in registry.get_figure("table-A.1-jaco").files(tmp_path, profile):
         f.unlink()
     shown = [fig.id for fig, _ in report.shown(profile, tmp_path)]
     assert f"table-A.1-{task}" in shown and sum(f.startswith("table-A.1-") for f in shown) == 1, shown

@@ -92,7 +92,7 @@ def test_the_readme_lists_the_targets_of_the_registry():
     readme = (ROOT / "README.md").read_text()
     assert dag.readme_with_help(readme) == readme, "run `python -m paperlib.commands.dag --update-readme README.md`"
     assert all(f"make {f.id}" in readme for f in registry.FIGURES.values() if not f.part_of)
-    assert "make table-A.1-<task>" in readme
+    assert "make table-A.1-<task>" in readme and "make table-A.1-<domain>" in readme
 
 
 def test_the_results_page_quotes_only_what_the_published_verdicts_say():

@@ -222,11 +222,13 @@ def makefile(profile: Profile, build: str, batches: list[BatchedRun] = ()) -> st
 def make_help() -> str:
     """`make help`: the targets and variables, one line each, from the registry."""
     wholes = [f for f in registry.FIGURES.values() if not f.part_of]
-    names = [*(f.id for f in wholes), *TOOLS, *VARIABLES, "table-A.1-<task>", "pretrain-<domain>"]
+    names = [*(f.id for f in wholes), *TOOLS, *VARIABLES, "table-A.1-<domain>", "table-A.1-<task>", "pretrain-<domain>"]
     width = 5 + max(map(len, names)) + 1
     out = ["Figures and tables (each builds just the runs it needs):"]
     out += [f"  make {f.id:<{width - 5}} {f.title}" for f in wholes]
     out += [
+        f"  make {'table-A.1-<domain>':<{width - 5}} Table A.1's rows of one domain (table-A.1-walker, ...), with its "
+        "verdict: a part, published before the whole",
         f"  make {'table-A.1-<task>':<{width - 5}} Table A.1's row of one task (table-A.1-walker_run, ...): a part, "
         "published before the whole",
         f"  make {'pretrain-<domain>':<{width - 5}} DIAYN pretraining of one domain (walker, quadruped, jaco)",

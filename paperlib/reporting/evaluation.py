@@ -446,7 +446,7 @@ def verdict_12_tasks(
             f"least {1 / 2**seeds:.2g}; the whole Table A.1 judges them."
         ),
         "",
-        tasks_claim(f"{n} task{'s' * (n != 1)}", per),
+        tasks_claim(whole if len(domains) == 1 and n > 1 else f"{n} task{'s' * (n != 1)}", per),
         mean_claim(whole, "all"),
     ]
     if len(domains) > 1:  # one domain's claims are the lines above

@@ -528,7 +528,8 @@ def table_3_1_files(data: FigureInputs, folder: Path) -> list[Path]:
 
 
 def table_a1(data: FigureInputs, folder: Path) -> list[Path]:
-    """Table A.1 on the tasks of the figure's runs: all 12, or one task's row (a part, `table-A.1-<task>`)."""
+    """Table A.1 on the tasks of the figure's runs: all 12, one domain's rows or one task's (a part,
+    `table-A.1-<domain>`, `table-A.1-<task>`)."""
     paper = evaluation.paper_table()
     paper = paper[paper["task"].isin(data.curves["task"])]
     t = evaluation.table_a1(final_returns(data.curves), data.methods, paper)
@@ -537,8 +538,11 @@ def table_a1(data: FigureInputs, folder: Path) -> list[Path]:
         names |= {f"paper_{m}": f"{METHODS[m].label}, thesis", f"ours_{m}": f"{METHODS[m].label}, reproduced"}
     shown = [c for c in t.columns if not c.endswith(("_mean", "_se", "_seeds"))]
     verdict = evaluation.verdict(evaluation.wins(t, paper))
-    part = f", its {paper['task'].iloc[0]} row" if len(paper) == 1 else ""
-    label = f"tab:twelve-tasks-{paper['task'].iloc[0]}" if part else "tab:twelve-tasks"
+    # the whole table, or a part: one task's row, or one domain's rows
+    domains = list(dict.fromkeys(paper["domain"]))
+    only = paper["task"].iloc[0] if len(paper) == 1 else domains[0] if len(domains) == 1 else ""
+    part = f", its {only} row{'s' * (len(paper) > 1)}" if only else ""
+    label = f"tab:twelve-tasks-{only}" if only else "tab:twelve-tasks"
     caption = (
         f"Table A.1 reproduced{part}: return after fine-tuning, mean ± s.e. over seeds; the thesis's values "
         f"(Same over its 3 seeds; URLB's DIAYN and best other method as URLB reported them) beside the "

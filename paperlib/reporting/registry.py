@@ -25,6 +25,7 @@ TWELVE_TASK_METHODS = ("same", "urlb_diayn", "ddpg")  # ddpg from scratch is the
 PRETRAINING_LENGTH_METHODS = ("same", "urlb_diayn")
 CONTRASTIVE_OBJECTIVES = ("nce", "fb")
 CONTRASTIVE_DOMAIN = "walker"
+DOMAINS = tuple(dict.fromkeys(TASKS.values()))  # the thesis's order: walker, quadruped, jaco
 
 
 @dataclass(frozen=True)
@@ -37,7 +38,8 @@ class Figure:
     draw: Callable[[plots.FigureInputs, Path], list]  # writes its files into the folder, returns them
     outputs: tuple[str, ...]  # the files it writes, as suffixes of its id
     thesis: str = ""  # what the thesis reports there, for the report page
-    # the figure this is a part of (drawn and published before the whole can be; `make all` draws the whole only)
+    # the figure this is a part of (drawn and published before the whole can be; `make all` draws the whole only):
+    # a task's row of Table A.1 is a part of its domain's rows, which are a part of the table
     part_of: str = ""
 
     def fingerprint(self, profile: Profile) -> dict:
@@ -80,6 +82,12 @@ def _runs_one_task(task: str):
     before the others' (the 12-task run spans sessions, each on a fresh machine, and one domain's runs outlast a
     session; a part fits one: its two pretrainings and six fine-tunings)."""
     return lambda p: [r for r in _runs_12_tasks(p) if r.task == task]
+
+
+def _runs_one_domain(domain: str):
+    """Table A.1's runs on one domain's 4 tasks: a part whose verdict judges the thesis's claims on that domain
+    (its sign test and aggregates), drawn once the domain's runs are done."""
+    return lambda p: [r for r in _runs_12_tasks(p) if TASKS[r.task] == domain]
 
 
 def _runs_pretraining(p: Profile):
@@ -138,15 +146,27 @@ FIGURES: dict[str, Figure] = {
         ),
         *(
             Figure(
+                f"table-A.1-{d}",
+                f"Table A.1's {d} rows alone: drawn once its 4 tasks' runs are done, a part of the table",
+                _runs_one_domain(d),
+                plots.table_a1,
+                (*_TABLE, "_full.csv", "_normalised.csv", "_verdict.md", "_provenance.csv"),
+                f"same's mean above URLB DIAYN's on {d}'s 4 tasks, and its expert-normalised mean",
+                part_of="table-A.1",
+            )
+            for d in DOMAINS
+        ),
+        *(
+            Figure(
                 f"table-A.1-{t}",
-                f"Table A.1's {t} row alone: drawn once its runs are done, a part of the table",
+                f"Table A.1's {t} row alone: drawn once its runs are done, a part of the {d} rows",
                 _runs_one_task(t),
                 plots.table_a1,
                 (*_TABLE, "_full.csv", "_normalised.csv", "_verdict.md", "_provenance.csv"),
                 f"same's mean above URLB DIAYN's on {t}",
-                part_of="table-A.1",
+                part_of=f"table-A.1-{d}",
             )
-            for t in TASKS
+            for t, d in TASKS.items()
         ),
         Figure(
             "figure-pretraining",

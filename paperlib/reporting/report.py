@@ -100,13 +100,20 @@ class Built:
 
 def shown(profile: Profile, source) -> list[tuple]:
     """The page's figures with their files, in the registry's order; a part, drawn to be published before its
-    whole, only while it is there and the whole is not."""
+    whole, only while it is drawn and nothing it is a part of is (a task's row gives way to its domain's rows,
+    and both to the whole table)."""
     source = source if isinstance(source, Built) else Built(build_folder(source))
     files_of = {fig.id: source.files(fig, profile) for fig in registry.FIGURES.values()}
+
+    def wholes(fig):
+        while fig.part_of:
+            fig = registry.FIGURES[fig.part_of]
+            yield fig
+
     return [
         (fig, files_of[fig.id])
         for fig in registry.FIGURES.values()
-        if not fig.part_of or (files_of[fig.id] and not files_of[fig.part_of])
+        if not fig.part_of or (files_of[fig.id] and not any(files_of[w.id] for w in wholes(fig)))
     ]
 
 
