@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 from fake_results import pretend_made, write_eval_tables, write_run_records, write_snapshots
 
-from paperlib.commands import dag, keep
+from paperlib.commands import dag, keep, status
 from paperlib.experiment import methods
 from paperlib.experiment.profiles import get_profile
 from paperlib.pipeline import store
@@ -80,6 +80,20 @@ def test_a_kept_run_is_drawn_from_the_store_without_its_build_folder(tmp_path, r
     data = registry.figure_inputs("figure-4.2", P, fresh)
     assert len(data.curves) == 2 * len(registry.get_figure_runs("figure-4.2", P))
     assert set(data.provenance["source"]) == {"committed"} and data.provenance["fps"].notna().all()
+
+    # a fine-tuning still to make from the committed pretraining's earlier snapshot: the store keeps no
+    # snapshot, so make trains the pretraining again first, and status counts its time and says so
+    rows, summary = status.status(P, str(fresh), jobs=1, figure_ids=["figure-pretraining"])
+    by_name = {r["run"]: r for r in rows}
+    pretraining = tuned.pretraining()
+    assert by_name[pretraining.name]["state"] == "committed" and "which the store does not keep" in by_name[
+        pretraining.name
+    ].get("remake", ""), by_name[pretraining.name]
+    assert "1 committed pretraining to train again here" in summary, summary
+    to_go = [r for r in rows if r["state"] not in ("committed", "done")]
+    assert status.seconds_left(rows, rows, P) > status.seconds_left(to_go, rows, P) > 0
+    rows, summary = status.status(P, str(fresh), jobs=1, figure_ids=["figure-4.2"])  # all committed: nothing to train
+    assert not any(r.get("remake") for r in rows) and "to train again" not in summary
 
 
 def test_a_committed_run_of_other_code_or_settings_is_stale_and_made_again(tmp_path, results):

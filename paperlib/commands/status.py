@@ -204,11 +204,12 @@ def unmeasured(rows: list[dict], timed: list[dict] | None = None) -> tuple[list[
 
 def seconds_left(these: list[dict], rows: list[dict], profile: Profile) -> float:
     """The run time `these` runs still need, one after another: each run's frames to go at its expected
-    frames per second (from all of `rows`), plus the notebook's own overhead."""
+    frames per second (from all of `rows`), plus the notebook's own overhead; a committed pretraining to
+    train again for its snapshot (`remake`) counts too."""
     return sum(
         (r["frames"] - (r.get("frame") or 0)) / expected_fps(r, rows, profile) + _median(rows, r, "overhead_s", 0.0)
         for r in these
-        if r["state"] not in FINISHED
+        if r["state"] not in FINISHED or r.get("remake")
     )
 
 
@@ -245,6 +246,13 @@ def survey(profile: Profile, build: str, figure_ids=None) -> tuple[list[dict], l
                 row.update(state="stale", why=f"{need.name} was made again since: make re-runs this")
             if row["state"] == "stale":  # not a current result: no final return to show
                 row.pop("final", None)
+    # a fine-tuning still to make loads its pretraining's snapshot, which the store does not keep: a committed
+    # pretraining not made in this build is trained again first, and its time counts
+    for run, row in zip(runs, rows):
+        for need in run.needs() if row["state"] not in FINISHED else ():
+            need_row = by_name.get(need.name)
+            if need_row and need_row["state"] == "committed" and not target(need, build, profile).exists():
+                need_row.setdefault("remake", f"{run.name} loads its snapshot, which the store does not keep")
     return rows, timed_elsewhere(profile, build, rows)
 
 
@@ -264,9 +272,16 @@ def summary_of(profile: Profile, rows: list[dict], elsewhere: list[dict], jobs: 
             f"{', '.join(from_profile)} (the profile's estimate, {fps:.0f} fps: none of their kind measured)"
         )
     which = f" ({', '.join(figure_ids)})" if figure_ids else ""
+    remade = sum(bool(r.get("remake")) for r in rows)
     return (
         f"{profile.name}{which}: {len(rows)} runs: "
         + ", ".join(f"{n} {s}" for s, n in counts.items() if n)
+        + (
+            f" ({remade} committed pretraining{'s' * (remade != 1)} to train again here: fine-tunings still to make "
+            "load snapshots, which the store does not keep)"
+            if remade
+            else ""
+        )
         + (
             f". About {_duration(left / jobs)} left at {jobs} runs at a time, from the frames per second of the "
             f"runs committed, done or running"
@@ -320,6 +335,8 @@ def main(argv=None) -> None:
             extra += f"  ({r['by']})" + (f"  {r['fps']:.0f} fps now" if r.get("fps") else "")
         if r["state"] in FINISHED and r.get("fps"):
             extra = f"  {r['fps']:.0f} fps"
+        if r.get("remake"):
+            extra += f"  (to train again here first: {r['remake']})"
         if "final" in r:
             extra += f"  final return {r['final']:.1f} at frame {r['final_frame']:,}"
         if r["state"] == "stale":
