@@ -174,6 +174,21 @@ def test_keep_leaves_a_current_committed_run_and_replaces_a_stale_one(tmp_path, 
     assert keep.keep(ddpg, build, P) == "kept" and store.is_current(ddpg, P)
     assert json.loads(f.read_text())["fps"] == 1.0
 
+    # a pretraining made again beside its committed one is left, saying whether its snapshots are the
+    # committed ones (what the fine-tunings made from them here need to be current against the store)
+    pretraining = next(r for r in runs if not hasattr(r, "budget"))
+    run_json = pretraining.folder(build, P) / "run.json"
+    run_json.write_text(json.dumps(dict(json.loads(run_json.read_text()), frames_per_second=2.0)))
+    said = []
+    keep.keep_all(P, build, said.append)
+    (line,) = [x for x in said if pretraining.name in x]
+    assert line.startswith("left") and "its snapshots are the committed ones" in line and "a copy" in line, line
+    write_snapshots(runs, build, P, lambda r: {"w": 7})  # other weights: a replicate
+    said = []
+    keep.keep_all(P, build, said.append)
+    (line,) = [x for x in said if pretraining.name in x]
+    assert "are not the committed ones" in line and "stale against the store" in line, line
+
 
 def test_a_remade_pretraining_with_the_same_weights_has_the_same_snapshots_digest(tmp_path):
     """Training writes a snapshot through a temporary file whose name torch puts in the zip: not in the digest."""

@@ -92,6 +92,21 @@ def seeds_in(profile: Profile, build) -> tuple[int, ...]:
     return tuple(sorted(found | set(profile.seeds)))
 
 
+def _snapshots_against_committed(run, build, profile: Profile) -> str:
+    """For a pretraining made again beside its committed one: whether its snapshots are the committed ones
+    (the fine-tunings made from them here are current against the store) or not."""
+    committed = (store.read_record(run, profile) or {}).get("snapshots")
+    if not committed:
+        return ""
+    here = store.snapshots_digest(run.folder(build, profile), profile.snapshot_frames)
+    if here == committed:
+        return f"  (its snapshots are the committed ones, {here}: a copy)"
+    return (
+        f"  (its snapshots, {here}, are not the committed ones, {committed}: a replicate; the fine-tunings made "
+        f"from them in {build} are stale against the store)"
+    )
+
+
 def keep_all(profile: Profile, build, log=print) -> dict[str, list]:
     """Every run of the profile that `build` holds finished, of any seed, into the store; the runs by what was
     done."""
@@ -105,7 +120,11 @@ def keep_all(profile: Profile, build, log=print) -> dict[str, list]:
             done.setdefault(what, []).append(run)
             if what != "already kept":
                 state, why = store.state(run, profile)
-                log(f"{what:<6} {run.name}" + ("" if state == "current" else f"  (not current here: {why})"))
+                log(
+                    f"{what:<6} {run.name}"
+                    + ("" if state == "current" else f"  (not current here: {why})")
+                    + (_snapshots_against_committed(run, build, profile) if what == "left" else "")
+                )
     counts = ", ".join(f"{len(v)} {k}" for k, v in done.items()) or "no finished run"
     log(f"{build}: {counts}, into {store.root() / profile.name}" + (": commit it" if done.get("kept") else ""))
     return done
