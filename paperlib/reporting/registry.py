@@ -109,6 +109,7 @@ def _runs_contrastive(p: Profile):
 
 _CURVES = (".png", ".pdf", "_curves.csv", "_final.csv", "_verdict.md", "_provenance.csv")
 _TABLE = (".md", ".tex", ".csv")
+_TABLE_A1 = (*_TABLE, "_full.csv", "_normalised.csv", "_verdict.md", "_provenance.csv")  # the whole and its parts
 FIGURES: dict[str, Figure] = {
     f.id: f
     for f in [
@@ -141,7 +142,7 @@ FIGURES: dict[str, Figure] = {
             "Return after fine-tuning on the 12 tasks, beside the paper's (thesis Table A.1)",
             _runs_12_tasks,
             plots.table_a1,
-            (*_TABLE, "_full.csv", "_normalised.csv", "_verdict.md", "_provenance.csv"),
+            _TABLE_A1,
             "same beats URLB's DIAYN on 12 of 12 tasks, URLB's best other method on 9",
         ),
         *(
@@ -150,7 +151,7 @@ FIGURES: dict[str, Figure] = {
                 f"Table A.1's {d} rows alone: drawn once its 4 tasks' runs are done, a part of the table",
                 _runs_one_domain(d),
                 plots.table_a1,
-                (*_TABLE, "_full.csv", "_normalised.csv", "_verdict.md", "_provenance.csv"),
+                _TABLE_A1,
                 f"same's mean above URLB DIAYN's on {d}'s 4 tasks, and its expert-normalised mean",
                 part_of="table-A.1",
             )
@@ -162,7 +163,7 @@ FIGURES: dict[str, Figure] = {
                 f"Table A.1's {t} row alone: drawn once its runs are done, a part of the {d} rows",
                 _runs_one_task(t),
                 plots.table_a1,
-                (*_TABLE, "_full.csv", "_normalised.csv", "_verdict.md", "_provenance.csv"),
+                _TABLE_A1,
                 f"same's mean above URLB DIAYN's on {t}",
                 part_of=f"table-A.1-{d}",
             )
