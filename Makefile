@@ -147,13 +147,18 @@ report: $(VENV_STAMP)
 # one that is not stops the whole publish, naming it, before anything is copied; so does a report page, or
 # a figure's reproducibility report, older than the figure.
 FIGURES_DIR = $(BUILD)/$(PROFILE)/figures
+# A figure's files are <id>.* and <id>_*, less those of a figure whose id extends its own by `_` (a domain's
+# rows, table-A.1-walker, are not its tasks' rows, table-A.1-walker_run)
+FIGURE_IDS = $(basename $(notdir $(FIGURE_TARGETS)))
 .PHONY: publish
 publish:
 	@if [ "$(PROFILE)" = tiny ]; then echo "error: the tiny profile is not published" >&2; exit 1; fi
 	@shopt -s nullglob; files=(); stale=""; \
 	for t in $(FIGURE_TARGETS); do id=$$(basename $$t .ipynb); mine=(); \
 	  for f in $(FIGURES_DIR)/$$id.* $(FIGURES_DIR)/$${id}_*; do \
-	    case $$f in *.png|*.pdf|*.md|*.tex|*.csv) mine+=("$$f");; esac; done; \
+	    case $$f in *.png|*.pdf|*.md|*.tex|*.csv) ;; *) continue;; esac; b=$$(basename $$f); \
+	    for o in $(FIGURE_IDS); do case $$o in $${id}_*) case $$b in $$o.*|$${o}_*) continue 2;; esac;; esac; done; \
+	    mine+=("$$f"); done; \
 	  [ $${#mine[@]} -gt 0 ] || continue; \
 	  if $(MAKE) -q --no-print-directory $$t; then files+=("$${mine[@]}"); else stale="$$stale $$id"; fi; \
 	  for f in $(FIGURES_DIR)/$${id}_reproducibility.*; do if [ $$t -nt $$f ]; then \

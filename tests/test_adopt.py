@@ -12,8 +12,8 @@ import pytest
 from repo_copy import copy_of_the_repository, make_in
 
 pytestmark = pytest.mark.dag
-# the runs made "with the old code": a pretraining and two fine-tunings of walker, the ddpg one built as a member
-# of a batched run (so four short checks, one of them batched)
+# the runs made "with the old code": a pretraining and two fine-tunings of walker, the `same` one built as a member
+# of a batched run (so four short checks: the batched fine-tuning's loads the batched pretraining check's snapshots)
 RUNS = """
 from paperlib.pipeline import runs
 from paperlib.experiment.profiles import get_profile
@@ -58,7 +58,7 @@ for r in RUNS:
     t = runs.target(r, "build", p)
     t.parent.mkdir(parents=True, exist_ok=True)
     t.write_text("{}")
-    made_with = r.batched_fingerprint(p) if r is RUNS[1] else r.fingerprint(p)
+    made_with = r.batched_fingerprint(p) if r is RUNS[2] else r.fingerprint(p)
     paths.made_with_file(t.parent).write_text(json.dumps(made_with))
 # and one run committed in the results store, with no build folder anywhere
 import pandas as pd
@@ -110,9 +110,14 @@ def test_a_pure_refactor_is_adopted_and_make_is_then_up_to_date(repo):
 
     r = _make(repo, "adopt", f"FROM={first[:8]}")
     assert r.returncode == 0, r.stdout + r.stderr
-    assert "pretrain walker: identical" in r.stdout and "finetune walker_run same: identical" in r.stdout
-    assert "batched finetune walker_run ddpg: identical" in r.stdout, r.stdout
-    assert "batched pretrain walker" not in r.stdout, "ddpg loads no snapshot: no batched pretraining is checked"
+    for check in (
+        "pretrain walker",
+        "finetune walker_run ddpg",
+        "batched pretrain walker",
+        "batched finetune walker_run same",
+    ):
+        assert f"\n  {check}: identical" in r.stdout, r.stdout
+    assert "4 checks" in r.stdout, r.stdout
     assert "adopted 4 runs (3 built, 1 committed; 1 of them members of batched runs)" in r.stdout
     assert _make(repo, "-q", *_targets(repo)).returncode == 0, "adopted runs are current"
     committed = json.loads(next((repo / "results").rglob("record.json")).read_text())
@@ -124,7 +129,7 @@ def test_a_pure_refactor_is_adopted_and_make_is_then_up_to_date(repo):
         assert entry["check"]["configuration"]["finetune_frames"]
         made_with = json.loads((Path(tgt).parent / "made_with.json").read_text())
         assert made_with["digest"] == entry["new_digest"]
-        if "/ddpg/" in tgt:  # the batched member: checked by a batched run's members, stamped as one
+        if "/same/" in tgt:  # the batched member: checked by a batched run's members, stamped as one
             assert entry["check"]["identical"] == [f"seed{s}/{t}" for s in (0, 1) for t in ("eval.csv", "metrics.csv")]
             assert made_with["settings"]["batched"]
         else:
@@ -159,9 +164,9 @@ def test_a_real_change_is_refused_and_nothing_changes(repo):
     _commit(repo, "a constant in the batched critic's loss")
     r = _make(repo, "adopt", f"FROM={first}")
     assert r.returncode != 0, r.stdout
-    assert "1 runs made with" in r.stdout and "finetune walker_run same" not in r.stdout, r.stdout
-    assert (
-        "batched finetune walker_run ddpg (member 0, seed 0): the short run's metrics.csv differs between the two "
+    assert "1 runs made with" in r.stdout and "finetune walker_run ddpg" not in r.stdout, r.stdout
+    assert (  # the batched DIAYN's critic is the same code: the pretraining check, run first, refuses
+        "batched pretrain walker (member 0, seed 0): the short run's metrics.csv differs between the two "
         "codes, column critic_loss" in r.stderr
     ), r.stderr
     assert _records(repo) == before
@@ -200,6 +205,24 @@ def test_checks_cover_the_pretraining_that_fine_tuning_checks_load():
     ]
     with pytest.raises(ValueError, match="only pretraining and fine-tuning runs are made batched"):
         adopt.checks_for([], batched=[runs.ContrastiveRun("walker", "nce", 0)])
+
+
+def test_every_notebook_a_runs_fingerprint_reads_is_unchecked_and_so_refused_when_changed():
+    """The short checks run the package, not the notebooks: a change to any notebook a run's (or a batched
+    member's) fingerprint reads must refuse adoption before any check."""
+    from paperlib.commands import adopt
+    from paperlib.experiment.profiles import get_profile
+    from paperlib.pipeline import runs
+
+    p = get_profile("tiny")
+    made = [runs.PretrainRun("walker", 0), runs.FinetuneRun.of("walker_run", "same", 0, p)]
+    fingerprints = [r.fingerprint(p) for r in made] + [r.batched_fingerprint(p) for r in made]
+    fingerprints.append(runs.ContrastiveRun("walker", "nce", 0).fingerprint(p))
+    read = {
+        k for fp in fingerprints for k in fp["code"]["modules"] if k.startswith("notebooks/") or k.endswith(".lock")
+    }
+    assert read == set(adopt.UNCHECKED), read  # so the gate names each, and nothing else
+    assert "notebooks/batched.ipynb" in read
 
 
 def test_a_check_that_compared_nothing_refuses(tmp_path):

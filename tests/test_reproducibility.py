@@ -225,6 +225,15 @@ def test_make_reproducibility_compares_with_the_committed_curves_and_publish_car
     report.touch()
     assert make_in(repo, "publish", "PROFILE=small").returncode == 0
     assert (repo / "figures" / "small" / "report.html").read_text() == "<html>the page</html>"
+    # a task's row of Table A.1, drawn before its domain's rows: published into parts/, and the domain's rows,
+    # whose id its files' names begin with, are not taken for drawn (nor refused as not current)
+    pretend_made(repo / "build", get_profile("small"), ["figure-4.2", "table-A.1-walker_run"])  # runs shared
+    (build_figures / "table-A.1-walker_run.md").write_text("| task |\n")
+    for later in (*build_figures.glob("figure-4.2_reproducibility.*"), report):
+        later.touch()
+    r = make_in(repo, "publish", "PROFILE=small")
+    assert r.returncode == 0, r.stderr
+    assert (repo / "figures" / "small" / "parts" / "table-A.1-walker_run.md").read_text() == "| task |\n"
     # the training code changed since the runs were made: the figure is no longer current, nor published
     with open(repo / "paperlib" / "experiment" / "training.py", "a") as f:
         f.write("\nCHANGED = True\n")

@@ -94,6 +94,11 @@ def test_a_kept_run_is_drawn_from_the_store_without_its_build_folder(tmp_path, r
     assert status.seconds_left(rows, rows, P) > status.seconds_left(to_go, rows, P) > 0
     rows, summary = status.status(P, str(fresh), jobs=1, figure_ids=["figure-4.2"])  # all committed: nothing to train
     assert not any(r.get("remake") for r in rows) and "to train again" not in summary
+    # over every figure, the pretraining's time counts where a run still to make loads it, not in figure 4.2
+    rows, _ = status.status(P, str(fresh), jobs=1)
+    figures = {f["figure"]: f for f in status.by_figure(P, rows, jobs=1)}
+    assert {r["run"]: r for r in rows}[pretraining.name].get("remake")
+    assert figures["figure-4.2"]["left_s"] == 0 < figures["figure-pretraining"]["left_s"]
 
 
 def test_a_committed_run_of_other_code_or_settings_is_stale_and_made_again(tmp_path, results):

@@ -68,8 +68,15 @@ def git(*args: str, cwd: Path = REPOSITORY) -> str:
 
 # What a run reads from the repository: the package, and (fingerprinted by content) the notebooks and the lock.
 EXPORTED = ("paperlib", "notebooks", "environment.lock")
-# The short checks run the package, not the notebooks, in this environment: these must not differ.
-UNCHECKED = ("notebooks/pretrain.ipynb", "notebooks/finetune.ipynb", "notebooks/contrastive.ipynb", "environment.lock")
+# The short checks run the package, not the notebooks, in this environment: these must not differ (every
+# notebook a run's fingerprint reads, a batched member's included, and the lock).
+UNCHECKED = (
+    "notebooks/pretrain.ipynb",
+    "notebooks/finetune.ipynb",
+    "notebooks/contrastive.ipynb",
+    "notebooks/batched.ipynb",
+    "environment.lock",
+)
 
 
 def export(commit: str, dst: Path) -> Path:
@@ -445,8 +452,10 @@ def stamp(runs, profile: Profile, build: Path, old_commit: str, head: str, old_f
                 history = json.loads(record.read_text()) if record.exists() else []
                 write_json([*history, entry], record)
                 write_json(now, made)
-                # the fingerprint file: the new one, dated before the run's target, as a current run's is
-                dag.write_fingerprint(paths.fingerprint_file(folder), now, tgt, made)
+                # the fingerprint file as make's DAG writes it (the single run's, a batched member's record
+                # current beside it), dated before the run's target, as a current run's is
+                single, current = new_fp[key]["single"], {fp["digest"] for fp in new_fp[key].values()}
+                dag.write_fingerprint(paths.fingerprint_file(folder), single, tgt, made, current)
         except launch.Busy as busy:
             left.append(f"{r.name} (being written by {busy.who})")
             continue

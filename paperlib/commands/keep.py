@@ -99,6 +99,8 @@ def _snapshots_against_committed(run, build, profile: Profile) -> str:
     if not committed:
         return ""
     here = store.snapshots_digest(run.folder(build, profile), profile.snapshot_frames)
+    if here == "not built":
+        return f"  (its snapshots are not in {build}: nothing here loads them)"
     if here == committed:
         return f"  (its snapshots are the committed ones, {here}: a copy)"
     return (

@@ -16,7 +16,7 @@ import pandas as pd
 from paperlib.experiment.profiles import Profile, get_profile
 from paperlib.pipeline import paths, store
 from paperlib.pipeline.launch import holder, lock_path
-from paperlib.pipeline.runs import FinetuneRun, fingerprint_like, target
+from paperlib.pipeline.runs import FinetuneRun, fingerprint_like, made, target
 from paperlib.pipeline.store import why_stale
 from paperlib.reporting import registry
 from paperlib.rl.envs import domain_of
@@ -223,10 +223,14 @@ def by_figure(
     jobs = jobs or os.cpu_count() or 1
     out = []
     for figure_id in figure_ids or list(registry.FIGURES):
-        mine = [by_name[r.name] for r in registry.all_runs(profile, [figure_id])]
+        runs = registry.all_runs(profile, [figure_id])
+        mine = [by_name[r.name] for r in runs]
         done = sum(r["state"] in FINISHED for r in mine)
         committed = sum(r["state"] == "committed" for r in mine)
-        left = seconds_left(mine, [*rows, *timed], profile) / jobs
+        # a pretraining trained again counts where one of this figure's runs still to make loads it
+        loaded = {n.name for r in runs if by_name[r.name]["state"] not in FINISHED for n in r.needs()}
+        to_make = [r for r in mine if not r.get("remake") or r["run"] in loaded]
+        left = seconds_left(to_make, [*rows, *timed], profile) / jobs
         out.append(dict(figure=figure_id, done=done, committed=committed, runs=len(mine), left_s=left))
     return out
 
@@ -247,11 +251,11 @@ def survey(profile: Profile, build: str, figure_ids=None) -> tuple[list[dict], l
             if row["state"] == "stale":  # not a current result: no final return to show
                 row.pop("final", None)
     # a fine-tuning still to make loads its pretraining's snapshot, which the store does not keep: a committed
-    # pretraining not made in this build is trained again first, and its time counts
+    # pretraining not made in this build (absent, or made with other code) is trained again first, its time counted
     for run, row in zip(runs, rows):
         for need in run.needs() if row["state"] not in FINISHED else ():
             need_row = by_name.get(need.name)
-            if need_row and need_row["state"] == "committed" and not target(need, build, profile).exists():
+            if need_row and need_row["state"] == "committed" and not made(need, build, profile):
                 need_row.setdefault("remake", f"{run.name} loads its snapshot, which the store does not keep")
     return rows, timed_elsewhere(profile, build, rows)
 
