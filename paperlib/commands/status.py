@@ -16,7 +16,7 @@ import pandas as pd
 from paperlib.experiment.profiles import Profile, get_profile
 from paperlib.pipeline import paths, store
 from paperlib.pipeline.launch import holder, lock_path
-from paperlib.pipeline.runs import FinetuneRun, fingerprint_like, made, target
+from paperlib.pipeline.runs import FinetuneRun, fingerprint_like, target
 from paperlib.pipeline.store import why_stale
 from paperlib.reporting import registry
 from paperlib.rl.envs import domain_of
@@ -251,11 +251,12 @@ def survey(profile: Profile, build: str, figure_ids=None) -> tuple[list[dict], l
             if row["state"] == "stale":  # not a current result: no final return to show
                 row.pop("final", None)
     # a fine-tuning still to make loads its pretraining's snapshot, which the store does not keep: a committed
-    # pretraining not made in this build (absent, or made with other code) is trained again first, its time counted
+    # pretraining whose target is not in this build is trained again first, its time counted. (Not judged by
+    # this checkout's code: a long run's build, read from another checkout, was made by its own commit's.)
     for run, row in zip(runs, rows):
         for need in run.needs() if row["state"] not in FINISHED else ():
             need_row = by_name.get(need.name)
-            if need_row and need_row["state"] == "committed" and not made(need, build, profile):
+            if need_row and need_row["state"] == "committed" and not target(need, build, profile).exists():
                 need_row.setdefault("remake", f"{run.name} loads its snapshot, which the store does not keep")
     return rows, timed_elsewhere(profile, build, rows)
 
