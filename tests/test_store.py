@@ -193,6 +193,12 @@ def test_keep_leaves_a_current_committed_run_and_replaces_a_stale_one(tmp_path, 
     keep.keep_all(P, build, said.append)
     (line,) = [x for x in said if pretraining.name in x]
     assert "are not the committed ones" in line and "stale against the store" in line, line
+    for frame in P.snapshot_frames:  # and one whose snapshots are gone: nothing here can load them
+        pretraining.snapshot(build, P, frame).unlink()
+    said = []
+    keep.keep_all(P, build, said.append)
+    (line,) = [x for x in said if pretraining.name in x]
+    assert "its snapshots are not in" in line and "replicate" not in line, line
 
 
 def test_a_remade_pretraining_with_the_same_weights_has_the_same_snapshots_digest(tmp_path):
