@@ -241,22 +241,20 @@ def survey(profile: Profile, build: str, figure_ids=None) -> tuple[list[dict], l
     runs = registry.all_runs(profile, figure_ids)
     rows = [run_state(r, build, profile) for r in runs]
     by_name = {r["run"]: r for r in rows}
-    for run, row in zip(runs, rows):  # done, but on a pretraining that make re-makes first (or made since)
-        for need in run.needs() if row["state"] == "done" else ():
-            state, need_target = by_name[need.name]["state"], target(need, build, profile)
-            if state not in FINISHED or not need_target.exists():  # a fine-tuning made here needs its snapshot here
-                row.update(state="stale", why=f"{need.name} is {state}: make re-makes it, then this")
-            elif need_target.stat().st_mtime > target(run, build, profile).stat().st_mtime:
-                row.update(state="stale", why=f"{need.name} was made again since: make re-runs this")
-            if row["state"] == "stale":  # not a current result: no final return to show
-                row.pop("final", None)
-    # a fine-tuning still to make loads its pretraining's snapshot, which the store does not keep: a committed
-    # pretraining whose target is not in this build is trained again first, its time counted. (Not judged by
-    # this checkout's code: a long run's build, read from another checkout, was made by its own commit's.)
     for run, row in zip(runs, rows):
-        for need in run.needs() if row["state"] not in FINISHED else ():
-            need_row = by_name.get(need.name)
-            if need_row and need_row["state"] == "committed" and not target(need, build, profile).exists():
+        for need in run.needs():
+            need_row, need_target = by_name[need.name], target(need, build, profile)
+            if row["state"] == "done":  # done, but on a pretraining that make re-makes first (or made since)
+                if need_row["state"] not in FINISHED or not need_target.exists():  # its snapshot is needed here
+                    row.update(state="stale", why=f"{need.name} is {need_row['state']}: make re-makes it, then this")
+                elif need_target.stat().st_mtime > target(run, build, profile).stat().st_mtime:
+                    row.update(state="stale", why=f"{need.name} was made again since: make re-runs this")
+                if row["state"] == "stale":  # not a current result: no final return to show
+                    row.pop("final", None)
+            # still to make, it loads the pretraining's snapshot, which the store does not keep: a committed
+            # pretraining whose target is not in this build is trained again first, its time counted. (Not judged
+            # by this checkout's code: a long run's build, read from another checkout, was made by its own commit's.)
+            if row["state"] not in FINISHED and need_row["state"] == "committed" and not need_target.exists():
                 need_row.setdefault("remake", f"{run.name} loads its snapshot, which the store does not keep")
     return rows, timed_elsewhere(profile, build, rows)
 
