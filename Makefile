@@ -141,44 +141,14 @@ report: $(VENV_STAMP)
 	@$(VENV)/bin/jupyter nbconvert --to html --no-input --log-level WARN $(dir $(REPORT))report.ipynb --output index.html
 	@echo "report: $(REPORT)"
 
-# Copy the figures this profile has built into figures/PROFILE/, a whole's parts into figures/PROFILE/parts/
-# (tiny is never published). Only current figures are published: each figure with files here must be up to date for make
-# (`make -q`: every run done, with the code and settings of this checkout, and the figure drawn since);
-# one that is not stops the whole publish, naming it, before anything is copied; so does a report page, or
-# a figure's reproducibility report, older than the figure.
-FIGURES_DIR = $(BUILD)/$(PROFILE)/figures
-# A figure's files are <id>.* and <id>_*, less those of a figure whose id extends its own by `_` (a domain's
-# rows, table-A.1-walker, are not its tasks' rows, table-A.1-walker_run)
-FIGURE_IDS = $(basename $(notdir $(FIGURE_TARGETS)))
+# Copy the figures this profile has drawn into figures/PROFILE/, a whole's parts into figures/PROFILE/parts/, each
+# by the files its registry entry names (paperlib/commands/publish.py; tiny is never published). Only current
+# figures are published: each drawn here must be up to date for make (`make -q`: every run done, with the code
+# and settings of this checkout, and the figure drawn since); one that is not stops the whole publish, naming it,
+# before anything is copied; so does a report page, or a figure's reproducibility report, older than the figure.
 .PHONY: publish
-publish:
-	@if [ "$(PROFILE)" = tiny ]; then echo "error: the tiny profile is not published" >&2; exit 1; fi
-	@shopt -s nullglob; files=(); stale=""; \
-	for t in $(FIGURE_TARGETS); do id=$$(basename $$t .ipynb); mine=(); \
-	  for f in $(FIGURES_DIR)/$$id.* $(FIGURES_DIR)/$${id}_*; do \
-	    case $$f in *.png|*.pdf|*.md|*.tex|*.csv) ;; *) continue;; esac; b=$$(basename $$f); \
-	    for o in $(FIGURE_IDS); do case $$o in $${id}_*) case $$b in $$o.*|$${o}_*) continue 2;; esac;; esac; done; \
-	    mine+=("$$f"); done; \
-	  [ $${#mine[@]} -gt 0 ] || continue; \
-	  if $(MAKE) -q --no-print-directory $$t; then files+=("$${mine[@]}"); else stale="$$stale $$id"; fi; \
-	  for f in $(FIGURES_DIR)/$${id}_reproducibility.*; do if [ $$t -nt $$f ]; then \
-	    echo "error: nothing published: $$(basename $$f) is older than $$id; make reproducibility" \
-	      "PROFILE=$(PROFILE) FIGURE=$$id first" >&2; exit 1; fi; done; \
-	done; \
-	if [ -n "$$stale" ]; then \
-	  echo "error: nothing published: not current:$$stale (a run missing, unfinished, or made with other code or" \
-	    "settings, or the figure older than its runs). Make them first: make$$stale PROFILE=$(PROFILE)" \
-	    "(make status PROFILE=$(PROFILE) lists the runs)" >&2; exit 1; fi; \
-	if [ -e $(REPORT) ]; then for t in $(FIGURE_TARGETS) $(FIGURES_DIR)/*_reproducibility.md; do \
-	  if [ $$t -nt $(REPORT) ]; then echo "error: nothing published: the report page is older than" \
-	    "$$(basename $$t .ipynb); make report PROFILE=$(PROFILE) first" >&2; exit 1; fi; done; fi; \
-	mkdir -p figures/$(PROFILE)/parts; \
-	for f in "$${files[@]}"; do b=$$(basename "$$f"); sub=""; \
-	  for part in $(PART_IDS); do case $$b in $$part.*|$${part}_*) sub=parts/;; esac; done; \
-	  cp "$$f" "figures/$(PROFILE)/$$sub$$b"; done; \
-	rmdir figures/$(PROFILE)/parts 2>/dev/null || true; \
-	if [ -e $(REPORT) ]; then cp $(REPORT) figures/$(PROFILE)/report.html; fi
-	@echo "published $(PROFILE) figures into figures/$(PROFILE)/"
+publish: $(VENV_STAMP)
+	@$(PY) -m paperlib.commands.publish --profile $(PROFILE) --build $(BUILD) --make "$(MAKE)"
 
 # A figure's re-made eval curves against those published at AGAINST, run by run: identical at every eval
 # frame, or the first frame where they part (paperlib/reporting/reproducibility.py). It writes

@@ -3,6 +3,7 @@
 import hashlib
 import json
 import os
+import shutil
 import subprocess
 from pathlib import Path
 
@@ -10,6 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from paperlib.commands import publish
 from paperlib.experiment.methods import METHODS
 from paperlib.experiment.profiles import get_profile, scale
 from paperlib.reporting import registry, report
@@ -183,3 +185,32 @@ def test_the_report_names_the_machines_of_a_figures_runs_and_says_when_they_diff
     line = report.machines("figure-4.3", prov, p)
     assert f"AMD EPYC, AVX2, 1 thread ({len(names) - 2}); Intel Xeon, AVX512, 1 thread (1)." in line
     assert "compared as replicates" in line and report.machines("table-3.1", prov, p) is None
+
+
+def test_publish_copies_each_figures_own_files_and_a_parts_into_parts(tiny_dag, tmp_path):
+    p, build = get_profile("tiny"), tmp_path / "build"
+    shutil.copytree(tiny_dag.parent, build, ignore=shutil.ignore_patterns("*.pt"))  # the runs' results, no snapshots
+    registry.make_figure("table-A.1-walker_run", p, build)  # a part: its id extends its domain's and the table's
+    drawn = {
+        f.name for f in (build / "tiny" / "figures").iterdir() if f.suffix in (".png", ".pdf", ".csv", ".md", ".tex")
+    }
+    named = {f"{fig.id}{s}" for fig in registry.FIGURES.values() for s in fig.outputs}
+    assert drawn <= named, f"drawn, but named by no figure's outputs: {sorted(drawn - named)}"
+
+    written = publish.publish(p, build, is_current=lambda fig: True, root=tmp_path)
+    part = registry.get_figure("table-A.1-walker_run")
+    expected = {tmp_path / fig.published("tiny", s) for fig in registry.FIGURES.values() for s in fig.outputs}
+    expected = {e for e in expected if e.name in drawn}
+    assert set(written) - {tmp_path / "figures/tiny/report.html"} == expected
+    assert {tmp_path / "figures/tiny/parts" / f"table-A.1-walker_run{s}" for s in part.outputs} <= set(written)
+    assert not (tmp_path / "figures/tiny/table-A.1-walker_run.md").exists()
+    assert (tmp_path / "figures/tiny/table-A.1.md").read_text() == (build / "tiny/figures/table-A.1.md").read_text()
+
+
+def test_publish_refuses_a_figure_not_current_before_copying_anything(tiny_dag, tmp_path):
+    with pytest.raises(ValueError, match=r"not current: figure-4\.3 \(.*make figure-4\.3 PROFILE=tiny"):
+        publish.publish(get_profile("tiny"), tiny_dag.parent, is_current=lambda f: f.id != "figure-4.3", root=tmp_path)
+    assert not (tmp_path / "figures").exists()
+    # and make publish refuses the tiny profile, whose runs mean nothing, before it looks at any figure
+    r = make("publish", "PROFILE=tiny", f"BUILD={tiny_dag.parent}")
+    assert r.returncode != 0 and "error: nothing published: the tiny profile is not published" in r.stderr

@@ -181,12 +181,11 @@ def makefile(profile: Profile, build: str, batches: list[BatchedRun] = ()) -> st
             r.name,
             f"{i}/{len(runs)}",
         )
-    figure_targets, wholes = [], []
+    wholes = []
     for f in registry.FIGURES.values():
         tgt = figure_target(f, build, profile)
         fp = figure_fingerprint_file(f, build, profile)
         fingerprint_files.append(str(fp))
-        figure_targets.append(str(tgt))
         if not f.part_of:
             wholes.append(str(tgt))
         lines += _rule(
@@ -212,10 +211,8 @@ def makefile(profile: Profile, build: str, batches: list[BatchedRun] = ()) -> st
         "$(DAG_MK): $(FINGERPRINTS)",
         "",
     ]
-    # every figure (what `make publish` looks through); `make all`'s: the wholes, not the parts drawn before them
-    lines += ["FIGURE_TARGETS := " + " ".join(figure_targets), "WHOLE_FIGURE_TARGETS := " + " ".join(wholes), ""]
-    # the parts, which `make publish` puts in a folder of their own beside their wholes
-    lines += ["PART_IDS := " + " ".join(f.id for f in registry.FIGURES.values() if f.part_of), ""]
+    # `make all`'s figures: the wholes, not the parts drawn before them
+    lines += ["WHOLE_FIGURE_TARGETS := " + " ".join(wholes), ""]
     return "\n".join(lines)
 
 
