@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-import hashlib
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -12,27 +11,17 @@ import pandas as pd
 import torch
 
 from paperlib.experiment import resume
-from paperlib.experiment.finetuning import finetune_agent, select_best_skill
+from paperlib.experiment.finetuning import setup_finetune
 from paperlib.experiment.methods import Method
-from paperlib.experiment.pretraining import DIAYN
+from paperlib.experiment.pretraining import DIAYN, setup_pretrain, snapshot_record
 from paperlib.experiment.profiles import Profile
 from paperlib.experiment.settings import finetune_settings, pretrain_settings
 from paperlib.experiment.snapshots import load_snapshot, write_snapshot
-from paperlib.experiment.training import (
-    Run,
-    RunInterrupted,
-    Trained,
-    eval_row,
-    finite_metrics,
-    progress_bar,
-    seed_everything,
-)
-from paperlib.rl import checkpoint, envs
+from paperlib.experiment.training import RunInterrupted, Setup, Trained, eval_row, finite_metrics, progress_bar
+from paperlib.rl import checkpoint
 from paperlib.rl.batched import BatchedDDPGAgent, member_metrics
 from paperlib.rl.checkpoint import Checkpointer, check_disk_space, check_writable
 from paperlib.rl.replay import ReplayBuffer
-from paperlib.rl.rollouts import eval_seed
-from paperlib.rl.skills import Schedule
 
 # A batched member is a replicate of its single run, not a copy: its arithmetic runs in batched kernels, whose
 # rounding may differ. Its settings say so (`batched`), so that its fingerprint tells it from a single run's.
@@ -40,19 +29,18 @@ BATCHED_SETTING = "batched"
 
 
 @dataclass
-class Member:
-    """One seed of a batched run: all that its single run would hold, but its agent's training."""
+class Member(Setup):
+    """One seed of a batched run: all that its single run would hold (its `agent`: the weights it starts from;
+    checkpoints and snapshots are written from it), but its agent's training."""
 
-    run: Run
-    agent: object  # its single DDPGAgent: the weights it starts from; checkpoints and snapshots are written from it
-    torch_rng: torch.Generator  # where its single run's global torch generator would stand
-    env: object
-    eval_env: object
-    schedule: Schedule
-    eval_schedule: Schedule
-    rng: np.random.Generator
+    torch_rng: torch.Generator | None = None  # where its single run's global torch generator would stand
     replay: ReplayBuffer | None = None
     ckpt: Checkpointer | None = None
+
+    @classmethod
+    def of(cls, s: Setup) -> Member:
+        """The member of a run set up as its single run (`s`), its torch stream taken where the run's stands."""
+        return cls(**{f.name: getattr(s, f.name) for f in fields(Setup)}, torch_rng=_torch_stream(s.agent.device))
 
 
 def check_seeds(seeds, out_dirs) -> tuple[int, ...]:
@@ -92,30 +80,21 @@ def pretrain_members(
     what `pretraining.pretrain` writes for that seed (snapshots included)."""
     out_dirs = [Path(d) for d in out_dirs]
     seeds = check_seeds(seeds, out_dirs)
-    algorithm, task = DIAYN(), envs.PRETRAIN_TASK[domain]
+    algorithm = DIAYN()
     plain = pretrain_settings(profile, algorithm)
     fp = fingerprint_of(batched_settings(plain)) if fingerprint_of else dict(digest=None)
     members = []
     for seed, out_dir in zip(seeds, out_dirs):
-        rng = seed_everything(seed)
-        env, eval_env = envs.make_env(task, seed), envs.make_env(task, eval_seed(seed))
-        agent = algorithm.make_agent(env, profile)
-        torch_rng = _torch_stream(agent.device)
-        schedule, eval_schedule = algorithm.schedules(profile, rng, np.random.default_rng(eval_seed(seed)))
-        run = Run(
-            "pretrain", task, algorithm.name, seed, profile, profile.pretrain_frames, out_dir,
-            algorithm.snapshot_frames(profile), fingerprint=fp if fingerprint_of else {}, provenance=provenance or {},
-        )  # fmt: skip
-        members.append(Member(run, agent, torch_rng, env, eval_env, schedule, eval_schedule, rng))
+        s = setup_pretrain(domain, seed, profile, out_dir, algorithm, fp if fingerprint_of else {}, provenance)
+        members.append(Member.of(s))
 
     def save_snapshot(member: Member, frame: int) -> None:
-        snap = dict(
-            domain=domain, task=task, obs_dim=member.env.obs_dim, action_dim=member.env.action_dim, frame=frame,
-            # the settings a fine-tuning checks it against are the algorithm's; the fingerprint tells batched apart
-            seed=member.run.seed, profile=profile.name, settings=plain, fingerprint=fp["digest"],
-            **algorithm.snapshot(member.agent, member.replay, frame, member.run.seed),
-        )  # fmt: skip
-        write_snapshot(member.run.out_dir, frame, snap)
+        # the settings a fine-tuning checks it against are the algorithm's; the fingerprint tells batched apart
+        write_snapshot(
+            member.run.out_dir,
+            frame,
+            snapshot_record(domain, member, algorithm, member.replay, frame, plain, fp["digest"]),
+        )
 
     return train_members(members, save_snapshot, progress)
 
@@ -148,28 +127,14 @@ def finetune_members(
     snapshot_frame = snaps[0]["frame"] if snaps[0] else 0
     settings = batched_settings(finetune_settings(profile, method, frames, snapshot_frame))
     fp = fingerprint_of(settings) if fingerprint_of else {}
-    members = []
-    for k, (seed, out_dir, snap) in enumerate(zip(seeds, out_dirs, snaps)):
-        rng = seed_everything(seed)
-        env, eval_env = envs.make_env(task, seed), envs.make_env(task, eval_seed(seed))
-        agent = finetune_agent(task, method, snap, profile)
-        torch_rng = _torch_stream(agent.device)
-        run = Run(
-            "finetune", task, method.name, seed, profile, frames, out_dir, snapshot_frame=snapshot_frame,
-            fingerprint=fp, provenance=provenance or {},
-        )  # fmt: skip
-        if snap is not None:
-            run.info["snapshot"] = str(snapshots[k])
-            run.info["snapshot_fingerprint"] = snap.get("fingerprint")
-            run.info["snapshot_sha256"] = hashlib.sha256(Path(snapshots[k]).read_bytes()).hexdigest()
-
-        def best_skill(agent=agent, eval_env=eval_env, run=run) -> int:
-            return select_best_skill(agent, eval_env, profile.agent.skill_dim, profile.orig_diayn_select_episodes, run)
-
-        schedule, eval_schedule = method.skill_choice.schedules(
-            profile.agent.skill_dim, profile.agent.skill_every, rng, np.random.default_rng(eval_seed(seed)), best_skill
+    members = [
+        Member.of(
+            setup_finetune(
+                task, method, seed, profile, out_dir, frames, snap, snapshots[k] if snap else None, fp, provenance
+            )
         )
-        members.append(Member(run, agent, torch_rng, env, eval_env, schedule, eval_schedule, rng))
+        for k, (seed, out_dir, snap) in enumerate(zip(seeds, out_dirs, snaps))
+    ]
     return train_members(members, None, progress)
 
 

@@ -12,7 +12,7 @@ from paperlib.experiment.pretraining import DIAYN
 from paperlib.experiment.profiles import Profile
 from paperlib.experiment.settings import finetune_settings
 from paperlib.experiment.snapshots import load_snapshot
-from paperlib.experiment.training import Run, Trained, seed_everything, train
+from paperlib.experiment.training import Run, Setup, Trained, seed_everything, train
 from paperlib.rl import envs
 from paperlib.rl.agents import DDPGAgent, resolve_device
 from paperlib.rl.checkpoint import check_writable
@@ -68,7 +68,24 @@ def finetune(
     check_writable(out_dir)
     settings = finetune_settings(profile, method, frames, snap["frame"] if snap else 0)
     fp = fingerprint_of(settings) if fingerprint_of else {}
+    s = setup_finetune(task, method, seed, profile, out_dir, frames, snap, snapshot, fp, provenance)
+    return train(s.run, s.env, s.eval_env, s.agent, s.schedule, s.eval_schedule, s.rng, progress=progress)
 
+
+def setup_finetune(
+    task: str,
+    method: Method,
+    seed: int,
+    profile: Profile,
+    out_dir: Path,
+    frames: int,
+    snap: dict | None,
+    snapshot_file,
+    fingerprint: dict,
+    provenance: dict | None,
+) -> Setup:
+    """One fine-tuning seeded and set up: `snap` the loaded pretraining snapshot (None: a method that starts
+    from scratch), read from `snapshot_file`, whose bytes the run records."""
     rng = seed_everything(seed)
     env, eval_env = envs.make_env(task, seed), envs.make_env(task, eval_seed(seed))
     agent = finetune_agent(task, method, snap, profile)
@@ -81,14 +98,14 @@ def finetune(
         frames,
         out_dir,
         snapshot_frame=snap["frame"] if snap else 0,
-        fingerprint=fp,
+        fingerprint=fingerprint,
         provenance=provenance or {},
     )
     if snap is not None:
-        run.info["snapshot"] = str(snapshot)
+        run.info["snapshot"] = str(snapshot_file)
         run.info["snapshot_fingerprint"] = snap.get("fingerprint")
         # its bytes: a snapshot made again under the same settings and code has the same fingerprint
-        run.info["snapshot_sha256"] = hashlib.sha256(Path(snapshot).read_bytes()).hexdigest()
+        run.info["snapshot_sha256"] = hashlib.sha256(Path(snapshot_file).read_bytes()).hexdigest()
 
     def best_skill() -> int:
         return select_best_skill(agent, eval_env, profile.agent.skill_dim, profile.orig_diayn_select_episodes, run)
@@ -96,7 +113,7 @@ def finetune(
     schedule, eval_schedule = method.skill_choice.schedules(
         profile.agent.skill_dim, profile.agent.skill_every, rng, np.random.default_rng(eval_seed(seed)), best_skill
     )
-    return train(run, env, eval_env, agent, schedule, eval_schedule, rng, progress=progress)
+    return Setup(run, env, eval_env, agent, schedule, eval_schedule, rng)
 
 
 def select_best_skill(agent: DDPGAgent, env, skill_dim: int, episodes: int, run: Run) -> int:

@@ -11,7 +11,7 @@ import numpy as np
 from paperlib.experiment.profiles import Profile
 from paperlib.experiment.settings import pretrain_settings
 from paperlib.experiment.snapshots import write_snapshot
-from paperlib.experiment.training import Run, Trained, seed_everything, train
+from paperlib.experiment.training import Run, Setup, Trained, seed_everything, train
 from paperlib.rl import envs
 from paperlib.rl.agents import DDPGAgent, resolve_device
 from paperlib.rl.checkpoint import check_writable
@@ -133,11 +133,30 @@ def pretrain(
     fingerprint (what its checkpoints and snapshots carry; None: none), and `provenance`."""
     algorithm = algorithm or DIAYN()
     profile = algorithm.adjust(profile)
-    task = envs.PRETRAIN_TASK[domain]
     out_dir = Path(out_dir)
     check_writable(out_dir)
     settings = pretrain_settings(profile, algorithm)
     fp = fingerprint_of(settings) if fingerprint_of else dict(digest=None, settings=settings)
+    s = setup_pretrain(domain, seed, profile, out_dir, algorithm, fp if fingerprint_of else {}, provenance)
+
+    def save_snapshot(frame: int, replay) -> None:
+        snap = snapshot_record(domain, s, algorithm, replay, frame, fp["settings"], fp["digest"])
+        write_snapshot(out_dir, frame, snap)
+
+    return train(s.run, s.env, s.eval_env, s.agent, s.schedule, s.eval_schedule, s.rng, save_snapshot, progress)
+
+
+def setup_pretrain(
+    domain: str,
+    seed: int,
+    profile: Profile,
+    out_dir: Path,
+    algorithm: PretrainingAlgorithm,
+    fingerprint: dict,
+    provenance: dict | None,
+) -> Setup:
+    """One pretraining seeded and set up on the domain's pretraining env (`profile` as `algorithm.adjust` gave it)."""
+    task = envs.PRETRAIN_TASK[domain]
     rng = seed_everything(seed)
     env, eval_env = envs.make_env(task, seed), envs.make_env(task, eval_seed(seed))
     agent = algorithm.make_agent(env, profile)
@@ -151,23 +170,27 @@ def pretrain(
         profile.pretrain_frames,
         out_dir,
         algorithm.snapshot_frames(profile),
-        fingerprint=fp if fingerprint_of else {},
+        fingerprint=fingerprint,
         provenance=provenance or {},
     )
+    return Setup(run, env, eval_env, agent, schedule, eval_schedule, rng)
 
-    def save_snapshot(frame: int, replay) -> None:
-        snap = dict(
-            domain=domain,
-            task=task,
-            obs_dim=env.obs_dim,
-            action_dim=env.action_dim,
-            frame=frame,
-            seed=seed,
-            profile=profile.name,
-            settings=fp["settings"],
-            fingerprint=fp["digest"],
-            **algorithm.snapshot(agent, replay, frame, seed),
-        )
-        write_snapshot(out_dir, frame, snap)
 
-    return train(run, env, eval_env, agent, schedule, eval_schedule, rng, save_snapshot, progress)
+def snapshot_record(
+    domain: str, s: Setup, algorithm: PretrainingAlgorithm, replay, frame: int, settings: dict, digest: str | None
+) -> dict:
+    """What a snapshot file holds: what a fine-tuning checks it against (`settings`: the algorithm's, which a
+    batched member shares with its single run; `digest`: the fingerprint, which tells them apart), then the
+    algorithm's weights at `frame`."""
+    return dict(
+        domain=domain,
+        task=s.run.task,
+        obs_dim=s.env.obs_dim,
+        action_dim=s.env.action_dim,
+        frame=frame,
+        seed=s.run.seed,
+        profile=s.run.profile.name,
+        settings=settings,
+        fingerprint=digest,
+        **algorithm.snapshot(s.agent, replay, frame, s.run.seed),
+    )

@@ -64,6 +64,20 @@ class Trained:
     metrics: pd.DataFrame
 
 
+@dataclass
+class Setup:
+    """A run set up, before its first frame: its record, envs, agent, skill schedules and generator, as `train`
+    takes them (a batched member is set up by the same function as its single run)."""
+
+    run: Run
+    env: object
+    eval_env: object
+    agent: object
+    schedule: Schedule
+    eval_schedule: Schedule
+    rng: np.random.Generator
+
+
 def progress_bar(**kwargs):
     """A live widget in JupyterLab; text lines where PAPERLIB_PROGRESS=text (the DAG's logs, for tail -f)."""
     if os.environ.get("PAPERLIB_PROGRESS") == "text":
