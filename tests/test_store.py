@@ -178,6 +178,13 @@ def test_keep_leaves_a_current_committed_run_and_replaces_a_stale_one(tmp_path, 
     f.write_text(json.dumps(dict(json.loads(f.read_text()), made_with={"digest": "old code"})))
     assert keep.keep(ddpg, build, P) == "kept" and store.is_current(ddpg, P)
     assert json.loads(f.read_text())["fps"] == 1.0
+    # that making carried to later code by make adopt, and the code moved on again: neither the committed record
+    # nor the build's is current, but the committed one is this making, adopted, and stays as it is
+    made = json.loads(f.read_text())["made_with"]["digest"]
+    entry = dict(old_digest=made, new_digest="later code", to="0" * 40)
+    keep.stamp_adopted(ddpg, P, entry, {"digest": "later code"})
+    assert keep.keep(ddpg, build, P) == "already kept" and json.loads(f.read_text())["adopted"]
+    assert not store.is_current(ddpg, P)
 
     # a pretraining made again beside its committed one is left, saying whether its snapshots are the
     # committed ones (what the fine-tunings made from them here need to be current against the store)

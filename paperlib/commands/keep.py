@@ -47,9 +47,21 @@ def write_run(run, profile: Profile, record: dict, tables: dict[str, pd.DataFram
     return where
 
 
+def same_making(committed: dict, record: dict) -> bool:
+    """Whether a committed record is this making of the run (`record`, from a build): the same record, or the same
+    carried on by `make adopt`, which stamps a new `made_with` and keeps the one it was made with as its first
+    adoption's `old_digest`."""
+    adopted = committed.get("adopted") or []
+    made_with = adopted[0]["old_digest"] if adopted else (committed.get("made_with") or {}).get("digest")
+    rest = ("tables", "made_with", "adopted")
+    return made_with == record["made_with"]["digest"] and all(
+        committed.get(k) == v for k, v in record.items() if k not in rest
+    )
+
+
 def keep(run, build, profile: Profile, into=None) -> str:
     """Put a finished run of `build` into the store (its eval and result tables byte for byte, a summary of its
-    metrics, its record). Returns what was done: 'kept', 'already kept' (this making is there) or 'left': a
+    metrics, its record). Returns what was done: 'kept', 'already kept' (this making is there, adopted or not) or 'left': a
     committed run that is current is never replaced by another making (one of other code or settings, or a
     pretraining made again, whose snapshots the committed fine-tunings did not load); delete its folder first
     to replace it."""
@@ -58,7 +70,7 @@ def keep(run, build, profile: Profile, into=None) -> str:
         there = read_record(run, profile, into)
     except DamagedRecord:
         there = None  # a damaged committed run is replaced by a whole one
-    if there and all(there.get(k) == v for k, v in record.items() if k != "tables"):  # this very making
+    if there and same_making(there, record):
         return "already kept"
     if there and state(run, profile, into)[0] == "current":
         return "left"
