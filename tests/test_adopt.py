@@ -332,3 +332,25 @@ def test_a_run_made_again_or_being_made_while_the_checks_ran_is_left_as_it_is(tm
     assert json.loads(paths.made_with_file(made_again).read_text())["digest"] == "a notebook's rerun"
     assert "adopted 1 runs" in said[0] and f"{checked[1].name} (made again while the checks ran)" in said[0]
     assert f"{checked[2].name} (being written by pid" in said[0]
+
+
+def test_an_unchecked_file_refuses_only_the_runs_it_shaped():
+    """A notebook no run to adopt reads (the batched one, added or changed, for single runs) refuses nothing;
+    one a run to adopt reads, or the lock, is named with the runs it shaped."""
+    from paperlib.commands import adopt
+    from paperlib.experiment.profiles import get_profile
+    from paperlib.pipeline import runs
+
+    p = get_profile("tiny")
+    single = runs.FinetuneRun.of("walker_run", "same", 0, p)
+    old = {str(single.folder("", p)): {"single": single.fingerprint(p), "batched": single.batched_fingerprint(p)}}
+    new = json.loads(json.dumps(old))
+    plan = [adopt.Adoptable(single, "store")]
+    assert "notebooks/batched.ipynb" not in old[str(single.folder("", p))]["single"]["code"]["modules"]
+    new[str(single.folder("", p))]["batched"]["code"]["modules"]["notebooks/batched.ipynb"] = "another cell"
+    assert adopt.unchecked_changes(plan, p, old, new) == {}
+    assert adopt.unchecked_changes([adopt.Adoptable(single, "store", "batched")], p, old, new) == {
+        "notebooks/batched.ipynb": [single.name]
+    }
+    new[str(single.folder("", p))]["single"]["code"]["modules"]["environment.lock"] = "another lock"
+    assert adopt.unchecked_changes(plan, p, old, new) == {"environment.lock": [single.name]}

@@ -68,8 +68,8 @@ def git(*args: str, cwd: Path = REPOSITORY) -> str:
 
 # What a run reads from the repository: the package, and (fingerprinted by content) the notebooks and the lock.
 EXPORTED = ("paperlib", "notebooks", "environment.lock")
-# The short checks run the package, not the notebooks, in this environment: these must not differ (every
-# notebook a run's fingerprint reads, a batched member's included, and the lock).
+# The short checks run the package, not the notebooks, in this environment: these must not differ in the
+# fingerprint of a run to adopt (every notebook a run's fingerprint reads, a batched member's included, and the lock).
 UNCHECKED = (
     "notebooks/pretrain.ipynb",
     "notebooks/finetune.ipynb",
@@ -365,6 +365,20 @@ def plan(profile: Profile, build: Path, old: dict, new: dict) -> tuple[list[Adop
     return adoptable, refusals
 
 
+def unchecked_changes(runs: list[Adoptable], profile: Profile, old: dict, new: dict) -> dict[str, list[str]]:
+    """The UNCHECKED files (a notebook, the lock) whose content differs between the old and the new fingerprint
+    of a run to adopt, each with the runs it shaped: a file no such run reads (the batched notebook, for single
+    runs) refuses nothing."""
+    changed: dict[str, list[str]] = {}
+    for a in runs:
+        key = str(a.run.folder("", profile))
+        then, now = (fp[key][a.made_as]["code"]["modules"] for fp in (old, new))
+        for file in UNCHECKED:
+            if then.get(file) != now.get(file):
+                changed.setdefault(file, []).append(a.run.name)
+    return changed
+
+
 def adopt(profile: Profile, build: Path, from_commit: str, jobs: int = 1, log=print) -> list:
     """Carry the finished runs made with `from_commit`'s code over to the current commit's, if every check
     agrees bit for bit (`jobs` short runs at a time); otherwise raise Refused and change nothing. Returns the
@@ -375,17 +389,17 @@ def adopt(profile: Profile, build: Path, from_commit: str, jobs: int = 1, log=pr
         raise Refused("the working tree has uncommitted changes: commit them first (adoption stamps a commit)")
     if subprocess.run(["git", "-C", str(REPOSITORY), "merge-base", "--is-ancestor", old_commit, head]).returncode:
         raise Refused(f"{from_commit} is not an ancestor of HEAD ({head[:10]}): adoption follows history forward")
-    changed = git("diff", "--name-only", old_commit, head, "--", *UNCHECKED).split()
-    if changed:
-        raise Refused(
-            f"{', '.join(changed)} changed between {from_commit} and HEAD: the short checks run the package in "
-            f"this environment, not the notebooks nor another lock, so they cannot show the results unchanged"
-        )
     with tempfile.TemporaryDirectory(prefix="paperlib-adopt-") as tmp:
         old_tree, new_tree = export(old_commit, Path(tmp) / "old"), export(head, Path(tmp) / "new")
         old_fp = json.loads(_python(old_tree, _FINGERPRINTS, profile.name))
         new_fp = json.loads(_python(new_tree, _FINGERPRINTS, profile.name))
         runs, refusals = plan(profile, build, old_fp, new_fp)
+        refusals += [
+            f"{file} changed between {from_commit} and HEAD, and {len(made)} of the runs to adopt were made by it "
+            f"({made[0]}{', ...' if len(made) > 1 else ''}): the short checks run the package in this environment, "
+            "not the notebooks nor another lock, so they cannot show the results unchanged"
+            for file, made in unchecked_changes(runs, profile, old_fp, new_fp).items()
+        ]
         if refusals:
             raise Refused("\n".join(refusals))
         if not runs:
