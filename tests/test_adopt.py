@@ -354,3 +354,20 @@ def test_an_unchecked_file_refuses_only_the_runs_it_shaped():
     }
     new[str(single.folder("", p))]["single"]["code"]["modules"]["environment.lock"] = "another lock"
     assert adopt.unchecked_changes(plan, p, old, new) == {"environment.lock": [single.name]}
+
+
+def test_adoption_fingerprints_every_seed_made_beyond_the_profiles(tmp_path, monkeypatch):
+    """A long run's seeds (committed or built) are not the profile's: adopt must fingerprint them too, at both
+    commits, or their runs are left stale while the profile's seeds are carried over."""
+    from paperlib.commands import adopt
+    from paperlib.experiment.profiles import get_profile
+    from paperlib.pipeline.fingerprint import REPOSITORY
+
+    monkeypatch.setenv("PAPERLIB_RESULTS", str(tmp_path / "results"))
+    (tmp_path / "results/tiny/finetune/walker_run/same/pretrain1000/frames1000/seed3").mkdir(parents=True)
+    (tmp_path / "build/tiny/pretrain/walker/seed5").mkdir(parents=True)
+    seeds = adopt.seeds_made(get_profile("tiny"), tmp_path / "build")
+    assert seeds == (0, 3, 5)
+    fingerprints = json.loads(adopt._python(REPOSITORY, adopt._FINGERPRINTS, "tiny", json.dumps(seeds)))
+    assert {k.rsplit("/", 1)[-1] for k in fingerprints} == {"seed0", "seed3", "seed5"}
+    assert "tiny/finetune/walker_run/same/pretrain1000/frames1000/seed3" in fingerprints

@@ -123,11 +123,12 @@ if _foreign:
 
 _FINGERPRINTS = (
     """
-import json, sys
+import dataclasses, json, sys
 """
     + _IMPORTS
     + """
-p = get_profile(sys.argv[1])
+# the profile with the seeds made (argv[2]): a long run makes seeds beyond the profile's, at either commit
+p = dataclasses.replace(get_profile(sys.argv[1]), seeds=tuple(json.loads(sys.argv[2])))
 # per run, the fingerprint its single run carries and, for a kind that can be batched (in a tree that has
 # batched runs), the one a batched member carries
 fingerprints = {
@@ -365,6 +366,12 @@ def plan(profile: Profile, build: Path, old: dict, new: dict) -> tuple[list[Adop
     return adoptable, refusals
 
 
+def seeds_made(profile: Profile, build: Path) -> tuple[int, ...]:
+    """The profile's seeds and every seed that a run folder of the build or of the store holds: a long run makes
+    seeds beyond the profile's, and its committed runs are adopted with the rest."""
+    return tuple(sorted({*keep.seeds_in(profile, build), *keep.seeds_in(profile, store.root())}))
+
+
 def unchecked_changes(runs: list[Adoptable], profile: Profile, old: dict, new: dict) -> dict[str, list[str]]:
     """The UNCHECKED files (a notebook, the lock) whose content differs between the old and the new fingerprint
     of a run to adopt, each with the runs it shaped: a file no such run reads (the batched notebook, for single
@@ -391,8 +398,11 @@ def adopt(profile: Profile, build: Path, from_commit: str, jobs: int = 1, log=pr
         raise Refused(f"{from_commit} is not an ancestor of HEAD ({head[:10]}): adoption follows history forward")
     with tempfile.TemporaryDirectory(prefix="paperlib-adopt-") as tmp:
         old_tree, new_tree = export(old_commit, Path(tmp) / "old"), export(head, Path(tmp) / "new")
-        old_fp = json.loads(_python(old_tree, _FINGERPRINTS, profile.name))
-        new_fp = json.loads(_python(new_tree, _FINGERPRINTS, profile.name))
+        profile = dataclasses.replace(profile, seeds=seeds_made(profile, build))
+        old_fp, new_fp = (
+            json.loads(_python(tree, _FINGERPRINTS, profile.name, json.dumps(profile.seeds)))
+            for tree in (old_tree, new_tree)
+        )
         runs, refusals = plan(profile, build, old_fp, new_fp)
         refusals += [
             f"{file} changed between {from_commit} and HEAD, and {len(made)} of the runs to adopt were made by it "
