@@ -170,6 +170,15 @@ def test_a_known_change_applies_between_runs_made_before_and_after_it():
     assert reproducibility._changed_between(change, made_at("not recorded"), None, "HEAD")
 
 
+def drawn_whole(folder, figure_id):
+    """Placeholders for the files of a figure's outputs not written yet: a drawing make publish takes as whole."""
+    from paperlib.reporting import registry
+
+    for suffix in registry.get_figure(figure_id).outputs:
+        if not (folder / f"{figure_id}{suffix}").exists():
+            (folder / f"{figure_id}{suffix}").write_text("drawn\n")
+
+
 def test_make_reproducibility_compares_with_the_committed_curves_and_publish_carries_the_answer(tmp_path):
     repo = copy_of_the_repository(tmp_path)
     (repo / "figures" / "small").mkdir(parents=True)
@@ -195,6 +204,7 @@ def test_make_reproducibility_compares_with_the_committed_curves_and_publish_car
     assert r.returncode != 0 and "error: nothing published: not current: figure-4.2 (a run missing" in r.stderr
     assert sorted(p.name for p in (repo / "figures" / "small").iterdir()) == ["figure-4.2_curves.csv"], "nothing copied"
     pretend_made(repo / "build", get_profile("small"), ["figure-4.2"])
+    drawn_whole(build_figures, "figure-4.2")  # a figure drawn in part is refused like one not current
     assert make_in(repo, "reproducibility", "PROFILE=small").returncode == 0  # after the figure, as it goes
     r = make_in(repo, "publish", "PROFILE=small")
     assert r.returncode == 0, r.stderr
@@ -229,6 +239,7 @@ def test_make_reproducibility_compares_with_the_committed_curves_and_publish_car
     # whose id its files' names begin with, are not taken for drawn (nor refused as not current)
     pretend_made(repo / "build", get_profile("small"), ["figure-4.2", "table-A.1-walker_run"])  # runs shared
     (build_figures / "table-A.1-walker_run.md").write_text("| task |\n")
+    drawn_whole(build_figures, "table-A.1-walker_run")
     for later in (*build_figures.glob("figure-4.2_reproducibility.*"), report):
         later.touch()
     r = make_in(repo, "publish", "PROFILE=small")

@@ -15,7 +15,7 @@ from paperlib.pipeline import paths, store
 from paperlib.reporting import registry
 from paperlib.reporting.registry import Figure
 
-REPRODUCIBILITY = ("_reproducibility.md", "_reproducibility.csv")  # `make reproducibility`'s report, if made
+REPRODUCIBILITY = ("_reproducibility.csv", "_reproducibility.md")  # `make reproducibility`'s report, if made
 
 
 def report_page(build, profile: Profile) -> Path:
@@ -69,9 +69,11 @@ def publish(profile: Profile, build, is_current: Callable[[Figure], bool], root:
     if page.exists():  # the page quotes every figure and reproducibility report: it must postdate each
         folder = paths.figures_dir(build, profile.name)
         for fig in registry.FIGURES.values():
-            for later in (fig.target(build, profile), folder / f"{fig.id}{REPRODUCIBILITY[0]}"):
+            target = fig.target(build, profile)
+            for later in (target, folder / f"{fig.id}_reproducibility.md"):
                 if _newer(later, page):
-                    raise ValueError(f"the report page is older than {later.name}; make report PROFILE={profile.name}")
+                    name = fig.id if later == target else later.name
+                    raise ValueError(f"the report page is older than {name}; make report PROFILE={profile.name}")
         copies.append((page, root / "figures" / profile.name / "report.html"))
     for source, destination in copies:
         destination.parent.mkdir(parents=True, exist_ok=True)
