@@ -26,7 +26,8 @@ def report_page(build, profile: Profile) -> Path:
 def drawn_files(fig: Figure, build, profile: Profile) -> dict[str, Path]:
     """A figure's files in the build, by suffix: its outputs and its reproducibility report, those that exist."""
     folder = paths.figures_dir(build, profile.name)
-    return {s: folder / f"{fig.id}{s}" for s in (*fig.outputs, *REPRODUCIBILITY) if (folder / f"{fig.id}{s}").exists()}
+    files = {s: folder / f"{fig.id}{s}" for s in (*fig.outputs, *REPRODUCIBILITY)}
+    return {s: f for s, f in files.items() if f.exists()}
 
 
 def _newer(a: Path, b: Path) -> bool:

@@ -341,11 +341,8 @@ def make_figure(figure_id: str, profile: Profile, build: str | Path = "build") -
         made.unlink(missing_ok=True)
         fp = fig.fingerprint(data.profile)
         written = fig.draw(data, paths.figures_dir(build, data.profile.name))
-        if {Path(w).name for w in written} != {f.name for f in fig.files(build, data.profile)}:
-            # `make publish` copies a figure's files by these names, and only these
-            raise RuntimeError(
-                f"{figure_id} wrote {sorted(Path(w).name for w in written)}, but its record names "
-                f"{sorted(f.name for f in fig.files(build, data.profile))} as its outputs"
-            )
+        wrote, named = sorted({Path(w).name for w in written}), sorted({f.name for f in fig.files(build, data.profile)})
+        if wrote != named:  # `make publish` copies a figure's files by these names, and only these
+            raise RuntimeError(f"{figure_id} wrote {wrote}, but its record names {named} as its outputs")
         write_json(fp, made)
         return written
