@@ -127,3 +127,26 @@ def test_a_module_created_after_its_import_was_read_is_in_the_closure(tmp_path, 
     assert fingerprint.closure(["rl.a"]) == ["rl.a"]
     (tmp_path / "rl" / "d.py").write_text('"""A module."""\n')
     assert fingerprint.closure(["rl.a"]) == ["rl.a", "rl.d"]
+
+
+def test_a_method_parts_digest_holds_the_helpers_it_calls(tmp_path, monkeypatch):
+    """`experiment.methods` is fingerprinted by its parts' sources: a helper that a start calls is part of that
+    start's digest (so editing it makes the start's runs stale), and a function it does not call is not."""
+    import importlib
+    import sys
+
+    from paperlib.experiment.methods import _source_digest
+
+    module = tmp_path / "method_parts.py"
+    helper = "def helper(agent):\n    return {}\n"
+    rest = "def start(agent):\n    return helper(agent)\n\n\ndef other(agent):\n    return None\n"
+    module.write_text(helper + "\n\n" + rest)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    parts = importlib.import_module("method_parts")
+    before = _source_digest(parts.start), _source_digest(parts.other)
+    module.write_text(helper.replace("{}", "{'changed': True}") + "\n\n" + rest)
+    parts = importlib.reload(parts)
+    after = _source_digest(parts.start), _source_digest(parts.other)
+    sys.modules.pop("method_parts")
+    assert after[0] != before[0], "a helper's change left the digest of the start that calls it as it was"
+    assert after[1] == before[1], "a helper's change moved the digest of a part that does not call it"

@@ -12,10 +12,32 @@ from paperlib.rl import skills
 
 
 def _source_digest(obj) -> str:
+    """A digest of `obj`'s source and of the source of each function or class of its module that it names,
+    and that those name, and so on: a helper's change (`urlb_start`, called by another start) changes the
+    digest of every part that calls it."""
+    import ast
     import hashlib
     import inspect
+    import sys
+    import textwrap
 
-    return hashlib.sha256(inspect.getsource(obj).encode()).hexdigest()[:12]
+    module = vars(sys.modules[obj.__module__])
+    seen, todo, sources = set(), [obj], []
+    while todo:
+        part = todo.pop()
+        if id(part) in seen:
+            continue
+        seen.add(id(part))
+        source = inspect.getsource(part)
+        sources.append(source)
+        named = sorted({n.id for n in ast.walk(ast.parse(textwrap.dedent(source))) if isinstance(n, ast.Name)})
+        todo += [
+            module[n]
+            for n in reversed(named)
+            if inspect.isfunction(module.get(n)) or inspect.isclass(module.get(n))
+            if module[n].__module__ == obj.__module__
+        ]
+    return hashlib.sha256("\n".join(sources).encode()).hexdigest()[:12]
 
 
 def _fusion():
