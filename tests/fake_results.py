@@ -35,7 +35,11 @@ def write_run_records(runs, build, profile, seconds: float = 60.0) -> None:
 
 def write_snapshots(runs, build, profile, content=lambda run: {}) -> None:
     """The snapshot files of the pretrainings the runs load, as training writes them (`results.atomic_write`:
-    through a temporary file), each holding its domain and seed (and `content`) instead of weights."""
+    through a temporary file), each holding its domain and seed (and `content`) instead of weights; each
+    fine-tuning's `run.json`, where there is one, records the file it loaded, as fine-tuning does."""
+    import hashlib
+    import json
+
     import torch
 
     from paperlib.pipeline.runs import PretrainRun
@@ -46,6 +50,12 @@ def write_snapshots(runs, build, profile, content=lambda run: {}) -> None:
         for frame in profile.snapshot_frames:
             state = dict(domain=r.domain, seed=r.seed, frame=frame, w=torch.arange(4.0) + r.seed) | content(r)
             atomic_write(r.snapshot(build, profile, frame), lambda tmp, state=state: torch.save(state, tmp))
+    for r in runs:
+        info = r.folder(build, profile) / "run.json"
+        if r.needs() and info.exists():
+            loaded = r.needs()[0].snapshot(build, profile, r.snapshot_frame)
+            sha = hashlib.sha256(loaded.read_bytes()).hexdigest()
+            info.write_text(json.dumps(json.loads(info.read_text()) | dict(snapshot_frame=r.snapshot_frame, snapshot_sha256=sha)))
 
 
 def pretend_made(build, profile, figure_ids=None) -> None:

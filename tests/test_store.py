@@ -166,7 +166,7 @@ def test_a_new_method_is_compared_against_committed_baselines_and_only_its_runs_
     assert len(to_make) == len(P.seeds)
 
 
-def test_keep_leaves_a_current_committed_run_and_replaces_a_stale_one(tmp_path, results):
+def test_keep_leaves_a_current_committed_run_and_replaces_a_stale_one(tmp_path, results, monkeypatch):
     build = tmp_path / "build"
     runs = finish(build, ["figure-4.2"])
     keep.keep_all(P, build, lambda _: None)
@@ -183,8 +183,16 @@ def test_keep_leaves_a_current_committed_run_and_replaces_a_stale_one(tmp_path, 
     made = json.loads(f.read_text())["made_with"]["digest"]
     entry = dict(old_digest=made, new_digest="later code", to="0" * 40)
     keep.stamp_adopted(ddpg, P, entry, {"digest": "later code"})
-    assert keep.keep(ddpg, build, P) == "already kept" and json.loads(f.read_text())["adopted"]
-    assert not store.is_current(ddpg, P)
+    real = store.fingerprint_like
+
+    def even_later(run, profile, like):
+        return dict(real(run, profile, like), digest="even later code")
+
+    with monkeypatch.context() as m:
+        m.setattr(keep, "fingerprint_like", even_later)
+        m.setattr(store, "fingerprint_like", even_later)
+        assert keep.keep(ddpg, build, P) == "already kept" and json.loads(f.read_text())["adopted"]
+        assert not store.is_current(ddpg, P)
 
     # a pretraining made again beside its committed one is left, saying whether its snapshots are the
     # committed ones (what the fine-tunings made from them here need to be current against the store)
@@ -232,3 +240,72 @@ def test_keep_takes_a_long_runs_seeds_beyond_the_profiles(tmp_path, results):
     done = keep.keep_all(P, build, lambda _: None)
     assert {r.seed for r in done["kept"]} == {0, 1} and len(done["kept"]) == len(runs)
     assert all(store.is_current(r, P) for r in runs if r.seed == 1)
+
+
+def test_a_fine_tuning_whose_pretraining_was_made_again_since_is_kept_stale(tmp_path, results):
+    """The snapshots a fine-tuning records are those it loaded (run.json's sha256 of the file), not whatever its
+    pretraining's folder holds when it is kept: made again in between, the pretraining's new snapshots would
+    otherwise pass for what the old fine-tuning learned from, and it for current."""
+    import torch
+
+    build = tmp_path / "build"
+    runs = finish(build, ["table-A.1-walker_run"])
+    tuned = next(r for r in runs if getattr(r, "method", "") == "same")
+    loaded = tuned.pretraining().snapshot(build, P, tuned.snapshot_frame)
+    torch.save({"w": torch.ones(4)}, loaded)  # the pretraining made again; the fine-tuning not yet
+    keep.keep_all(P, build, lambda line: None)
+    record = json.loads(store.record_file(tuned, P).read_text())
+    assert record["pretraining_snapshots"] == "made again since"
+    state, why = store.state(tuned, P)
+    assert state == "stale" and "made again since" in why, why
+    assert store.state(tuned.pretraining(), P)[0] == "current", "the pretraining itself is current"
+
+
+def test_adopt_stamps_only_the_committed_making_it_checked(tmp_path, results):
+    """A committed run replaced while adoption's checks ran (`make keep` of another making) is left as it is,
+    and named: what was checked is the making that was there before."""
+    from paperlib.commands import adopt
+
+    build = tmp_path / "build"
+    runs = [r for r in finish(build, ["table-A.1-walker_run"]) if hasattr(r, "budget")][:2]
+    keep.keep_all(P, build, lambda line: None)
+    old_fp, new_fp = {}, {}
+    for r in runs:
+        key, made = str(r.folder("", P)), json.loads(store.record_file(r, P).read_text())["made_with"]
+        old_fp[key], new_fp[key] = dict(single=made), dict(single=dict(made, digest="new code"))
+    replaced = store.record_file(runs[1], P)
+    record = json.loads(replaced.read_text())
+    replaced.write_text(json.dumps(dict(record, made_with=dict(record["made_with"], digest="another making"))))
+    said = []
+    stamped = adopt.stamp(
+        [adopt.Adoptable(r, "store") for r in runs], P, build, "a" * 40, "b" * 40, old_fp, new_fp,
+        {adopt.check_of(r): {"check": "c"} for r in runs}, said.append,
+    )  # fmt: skip
+    assert stamped == [adopt.Adoptable(runs[0], "store")]
+    assert json.loads(store.record_file(runs[0], P).read_text())["made_with"]["digest"] == "new code"
+    assert json.loads(replaced.read_text())["made_with"]["digest"] == "another making"
+    assert "adopted 1 runs" in said[0] and f"{runs[1].name} (its committed record changed" in said[0], said[0]
+
+
+def test_a_making_adopted_in_the_build_or_in_both_places_is_the_same_making(tmp_path, results):
+    """`make adopt` stamps a run where it finds it, the build or the store: keep knows the making by the digest
+    it was first made with. Adopted in both it is 'already kept'; adopted in the build alone to the current code,
+    its record replaces the committed one, which is stale."""
+    from paperlib.pipeline import paths
+
+    build = tmp_path / "build"
+    runs = finish(build, ["table-A.1-walker_run"])
+    tuned = next(r for r in runs if getattr(r, "method", "") == "ddpg")
+    keep.keep_all(P, build, lambda line: None)
+    committed = store.record_file(tuned, P)
+    current = json.loads(committed.read_text())["made_with"]
+    entry = dict(old_digest="older code", new_digest=current["digest"], to="0" * 40)
+    paths.adopted_file(tuned.folder(build, P)).write_text(json.dumps([entry]))  # adopted in the build
+    record = json.loads(committed.read_text())
+    committed.write_text(json.dumps(dict(record, adopted=[entry])))  # and in the store
+    assert keep.keep(tuned, build, P) == "already kept"
+
+    committed.write_text(json.dumps(dict(record, made_with=dict(current, digest="older code"))))  # not in the store
+    assert store.state(tuned, P)[0] == "stale"
+    assert keep.keep(tuned, build, P) == "kept"
+    assert store.state(tuned, P)[0] == "current" and json.loads(committed.read_text())["adopted"] == [entry]

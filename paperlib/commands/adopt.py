@@ -460,6 +460,13 @@ def stamp(runs, profile: Profile, build: Path, old_commit: str, head: str, old_f
             ),
         )
         if where == "store":
+            try:  # still the making that was checked: `make keep` may have replaced it while the checks ran
+                record = store.read_record(r, profile)
+            except store.DamagedRecord:
+                record = None
+            if not record or record["made_with"]["digest"] != entry["old_digest"]:
+                left.append(f"{r.name} (its committed record changed while the checks ran)")
+                continue
             keep.stamp_adopted(r, profile, entry, now)
             stamped.append(a)
             continue

@@ -14,7 +14,7 @@ import pandas as pd
 from paperlib.experiment.profiles import Profile, get_profile
 from paperlib.pipeline import store
 from paperlib.pipeline.outputs import read_exactly, write_json, write_table, write_text
-from paperlib.pipeline.runs import build_folder
+from paperlib.pipeline.runs import build_folder, fingerprint_like
 from paperlib.pipeline.store import DamagedRecord, folder, read_record, record_file, record_from_build, state
 from paperlib.reporting import registry
 
@@ -50,13 +50,18 @@ def write_run(run, profile: Profile, record: dict, tables: dict[str, pd.DataFram
 def same_making(committed: dict, record: dict) -> bool:
     """Whether a committed record is this making of the run (`record`, from a build): the same record, or the same
     carried on by `make adopt`, which stamps a new `made_with` and keeps the one it was made with as its first
-    adoption's `old_digest`."""
-    adopted = committed.get("adopted") or []
-    made_with = adopted[0]["old_digest"] if adopted else (committed.get("made_with") or {}).get("digest")
+    adoption's `old_digest` (in the store, in the build folder, or in both)."""
     rest = ("tables", "made_with", "adopted")
-    return made_with == record["made_with"]["digest"] and all(
+    return first_made_with(committed) == first_made_with(record) and all(
         committed.get(k) == v for k, v in record.items() if k not in rest
     )
+
+
+def first_made_with(record: dict) -> str | None:
+    """The digest a run was made with: its first adoption's old one if adopted (in the store or in its build
+    folder), else its own."""
+    adopted = record.get("adopted") or []
+    return adopted[0]["old_digest"] if adopted else (record.get("made_with") or {}).get("digest")
 
 
 def keep(run, build, profile: Profile, into=None) -> str:
@@ -71,7 +76,10 @@ def keep(run, build, profile: Profile, into=None) -> str:
     except DamagedRecord:
         there = None  # a damaged committed run is replaced by a whole one
     if there and same_making(there, record):
-        return "already kept"
+        made_with_now = fingerprint_like(run, profile, record["made_with"])["digest"]
+        if state(run, profile, into)[0] == "current" or record["made_with"]["digest"] != made_with_now:
+            return "already kept"
+        # else the build's own adoption carried this making to the current code, and the store's did not
     if there and state(run, profile, into)[0] == "current":
         return "left"
     f = run.folder(build, profile)

@@ -70,6 +70,21 @@ def snapshots_digest(run_folder: Path, frames) -> str:
     return whole.hexdigest()[:16]
 
 
+NOT_LOADED = ("not built", "made again since")  # what no pretraining's snapshots digest is: never a match
+
+
+def loaded_snapshots(info: dict, pretraining: Path, profile: Profile) -> str:
+    """The snapshots digest of the pretraining a fine-tuning loaded (its run.json `info`): the build's
+    pretraining's, if the file it loaded is still there byte for byte; 'made again since' if that pretraining
+    was made again after it (its snapshots are not what this run learned from), 'not built' if gone."""
+    loaded = paths.snapshot_path_in(pretraining, info.get("snapshot_frame", -1))
+    if not loaded.exists():
+        return "not built"
+    if hashlib.sha256(loaded.read_bytes()).hexdigest() != info.get("snapshot_sha256"):
+        return "made again since"
+    return snapshots_digest(pretraining, profile.snapshot_frames)
+
+
 def read_record(run, profile: Profile, store: Path | None = None) -> dict | None:
     """The committed record of `run`, checked whole (None if the store has none): a record that is not JSON,
     lacks a field, names another run, or whose tables are missing, unreadable or stop short of the run's
@@ -136,6 +151,8 @@ def judge(run, profile: Profile, store: Path | None = None) -> tuple[str, str, d
         if need_state != "current":
             return "stale", f"its pretraining, {need.name}, is {need_state} in the store ({why})", record
         loaded, there = record.get("pretraining_snapshots"), need_record.get("snapshots")
+        if loaded in (None, *NOT_LOADED):
+            return "stale", f"what it loaded is not known ({loaded or 'not recorded'}): make re-runs it", record
         if loaded != there:
             return "stale", f"it loaded snapshots {loaded}, and {need.name} in the store has {there}", record
     return "current", "", record
@@ -234,7 +251,7 @@ def record_from_build(run, build, profile: Profile) -> dict:
     if kind_of(run) == "pretrain":
         record["snapshots"] = snapshots_digest(f, profile.snapshot_frames)
     for need in run.needs():
-        record["pretraining_snapshots"] = snapshots_digest(need.folder(build, profile), profile.snapshot_frames)
+        record["pretraining_snapshots"] = loaded_snapshots(info, need.folder(build, profile), profile)
     adopted = paths.adopted_file(f)
     if adopted.exists():
         record["adopted"] = json.loads(adopted.read_text())
