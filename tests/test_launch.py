@@ -193,6 +193,11 @@ def test_status_says_why_a_run_is_stale_and_the_way_on(tmp_path):
         "code changed since 96a8b4d608: replay; make re-runs it, make adopt FROM=96a8b4d608 can carry it over"
     )
     assert status.why_stale({}, now, None) == "no record of what made it: make re-runs it"
+    other_notebook = json.loads(json.dumps(now))  # adopt's checks run the package, not the notebook: no adopt
+    other_notebook["code"]["modules"]["notebooks/finetune.ipynb"] = "0" * 16
+    assert status.why_stale(other_notebook, now, "96a8b4d608aa") == (
+        "notebooks/finetune.ipynb changed: make re-runs it (make adopt checks the package's code alone, not these)"
+    )
     other_head = json.loads(json.dumps(now))  # a method's source only: code, which adoption can check
     other_head["settings"]["method"]["head"] = other_head["settings"]["method"]["head"].split(":")[0] + ":0"
     assert status.why_stale(other_head, now, "96a8b4d608aa+dirty") == (

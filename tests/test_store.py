@@ -309,3 +309,22 @@ def test_a_making_adopted_in_the_build_or_in_both_places_is_the_same_making(tmp_
     assert store.state(tuned, P)[0] == "stale"
     assert keep.keep(tuned, build, P) == "kept"
     assert store.state(tuned, P)[0] == "current" and json.loads(committed.read_text())["adopted"] == [entry]
+
+
+def test_a_damaged_or_incomplete_run_in_the_build_is_named_and_the_others_kept(tmp_path, results):
+    """A run.json cut short, or a fine-tuning whose eval table is gone: keep names the run and the file, keeps
+    every other run, and says it did not keep them all; status names the damaged file and counts the rest."""
+    build = tmp_path / "build"
+    runs = finish(build, ["table-A.1-walker_run"])
+    damaged, emptied = [r for r in runs if hasattr(r, "budget")][:2]
+    (damaged.folder(build, P) / "run.json").write_text('{"train_seconds": 6')  # cut short
+    emptied.eval_table(build, P).unlink()
+    said = []
+    done = keep.keep_all(P, build, said.append)
+    assert sorted(r.name for r in done["not kept"]) == sorted([damaged.name, emptied.name])
+    assert len(done["kept"]) == len(runs) - 2
+    assert any(line.startswith(f"not kept {damaged.name}") and "run.json is damaged" in line for line in said), said
+    assert any(line.startswith(f"not kept {emptied.name}") and "its eval.csv is not in" in line for line in said)
+    assert not store.record_file(emptied, P).exists(), "no damaged record written"
+    row = status.run_state(damaged, build, P)
+    assert row["state"] == "stale" and "run.json is damaged" in row["why"], row

@@ -71,6 +71,9 @@ def keep(run, build, profile: Profile, into=None) -> str:
     pretraining made again, whose snapshots the committed fine-tunings did not load); delete its folder first
     to replace it."""
     record = record_from_build(run, build, profile)
+    result = store.RESULT[store.kind_of(run)]
+    if result and result not in record["tables"]:
+        raise ValueError(f"its {result} is not in {run.folder(build, profile)}: make the run again")
     try:
         there = read_record(run, profile, into)
     except DamagedRecord:
@@ -138,7 +141,12 @@ def keep_all(profile: Profile, build, log=print) -> dict[str, list]:
     done: dict[str, list] = {}
     for run in registry.all_runs(dataclasses.replace(profile, seeds=seeds_in(profile, build))):
         if store.finished_in(run, build, profile):
-            what = keep(run, build, profile)
+            try:
+                what = keep(run, build, profile)
+            except ValueError as damaged:  # named; the other runs are still kept
+                done.setdefault("not kept", []).append(run)
+                log(f"not kept {run.name}: {damaged}")
+                continue
             done.setdefault(what, []).append(run)
             if what != "already kept":
                 state, why = store.state(run, profile)
@@ -163,7 +171,8 @@ def main(argv=None) -> int:
             raise ValueError(
                 "the tiny profile's runs mean nothing and are never committed (RESULTS=<folder> for a test)"
             )
-        keep_all(profile, args.build)
+        if keep_all(profile, args.build).get("not kept"):
+            return 1
     except ValueError as e:
         print(f"error: nothing more kept: {e}", file=sys.stderr)
         return 1

@@ -16,6 +16,7 @@ import pandas as pd
 from paperlib.experiment.profiles import Profile, get_profile
 from paperlib.pipeline import paths, store
 from paperlib.pipeline.launch import holder, lock_path
+from paperlib.pipeline.outputs import read_json
 from paperlib.pipeline.runs import FinetuneRun, fingerprint_like, target
 from paperlib.pipeline.store import why_stale
 from paperlib.reporting import registry
@@ -75,11 +76,13 @@ def run_state(run, build, profile) -> dict:
     if who is not None:
         row.update(state="running", by=who, frame=latest_frame(folder, tgt), fps=recent_fps(tgt))
     elif tgt.exists():
-        recorded = json.loads(record.read_text()) if record.exists() else {}
+        try:
+            recorded, info = read_json(record, missing={}), read_json(folder / "run.json", missing={})
+        except ValueError as damaged:  # one damaged run is named, and the others still counted
+            row.update(state="stale", why=str(damaged))
+            return row
         current = fingerprint_like(run, profile, recorded)  # a batched member's, for a member made batched
         row.update(state="done" if recorded.get("digest") == current["digest"] else "stale")
-        run_json = folder / "run.json"
-        info = json.loads(run_json.read_text()) if run_json.exists() else {}
         if row["state"] == "stale":
             row["why"] = why_stale(recorded, current, made_at(folder, recorded, info))
         if row["state"] == "done" and isinstance(run, FinetuneRun) and run.eval_table(build, profile).exists():

@@ -77,6 +77,18 @@ def write_json(obj, path: str | Path) -> Path:
     return write_text(json.dumps(obj, indent=2, default=str), path)
 
 
+def read_json(path: str | Path, missing=None):
+    """A JSON file a run wrote (`missing` if there is none); one cut short or not JSON is a ValueError that
+    names it and the way on."""
+    path = Path(path)
+    if not path.exists() and missing is not None:
+        return missing
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path} is damaged ({e}): make its run again (delete the run's folder first)") from None
+
+
 def write_run(trained) -> None:
     """A finished run's outputs in its folder: metrics.csv, run.json, then eval.csv, last: a run that has it
     finished, and its checkpoints are no longer needed."""

@@ -15,7 +15,7 @@ from paperlib.experiment.profiles import Profile
 from paperlib.experiment.settings import differences
 from paperlib.pipeline import paths
 from paperlib.pipeline.fingerprint import REPOSITORY
-from paperlib.pipeline.outputs import read_exactly
+from paperlib.pipeline.outputs import read_exactly, read_json
 from paperlib.pipeline.runs import fingerprint_like, target
 
 RECORD = "record.json"
@@ -181,6 +181,8 @@ def why_stale(recorded: dict, current: dict, commit: str | None) -> str:
     code = sorted(m for m in then.keys() | now.keys() if then.get(m) != now.get(m))
     code += [k for k in differences(then_settings, now_settings)]  # a method's source
     what = ", ".join(c.split(":")[0] for c in code) or "its digest"
+    if code and all("/" in c or c.endswith(".lock") for c in code):  # files, not modules: a notebook, the lock
+        return f"{what} changed: make re-runs it (make adopt checks the package's code alone, not these)"
     if commit and commit.endswith("+dirty"):
         return f"code changed since {commit[:10]} with uncommitted changes: {what}; make re-runs it (no commit to adopt from)"
     since = f" since {commit[:10]}" if commit else ""
@@ -228,7 +230,7 @@ def finished_in(run, build, profile: Profile) -> bool:
 def record_from_build(run, build, profile: Profile) -> dict:
     """What the store keeps of a finished run: what made it, on what, how long it took, when it ended."""
     f = run.folder(build, profile)
-    info = json.loads((f / "run.json").read_text())
+    info = read_json(f / "run.json")
     code = info.get("code") or {}
     ended = dt.datetime.fromtimestamp((f / "run.json").stat().st_mtime).astimezone()
     record = dict(
@@ -236,7 +238,7 @@ def record_from_build(run, build, profile: Profile) -> dict:
         kind=kind_of(run),
         seed=run.seed,
         frames=run.frames(profile),
-        made_with=json.loads(paths.made_with_file(f).read_text()),
+        made_with=read_json(paths.made_with_file(f)),
         settings_digest=(info.get("fingerprint") or {}).get("digest"),  # settings and package code alone
         commit=code.get("commit"),
         dirty=code.get("dirty"),
@@ -254,5 +256,5 @@ def record_from_build(run, build, profile: Profile) -> dict:
         record["pretraining_snapshots"] = loaded_snapshots(info, need.folder(build, profile), profile)
     adopted = paths.adopted_file(f)
     if adopted.exists():
-        record["adopted"] = json.loads(adopted.read_text())
+        record["adopted"] = read_json(adopted)
     return record
