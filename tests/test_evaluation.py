@@ -122,8 +122,13 @@ def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path, monkeypatch):
     part_md = next(p for p in part if p.suffix == ".md" and "verdict" not in p.name).read_text()
     assert f"its {task} row" in part_md and part_md.count("\n|") == 2 + 1 and "of 1 task in this run" in part_md
     claims = next(p for p in part if p.name.endswith("_verdict.md")).read_text()
-    assert f"- {task}, same mean:" in claims and "Over 1 task:" in claims and "One task cannot settle" in claims
-    assert "4 tasks of 4" not in claims and "on all 1" not in claims, claims
+    assert (
+        f"- {task}, same mean:" in claims
+        and "Over 1 task:" in claims
+        and "One task's count (above or not) cannot settle" in claims
+    )
+    assert "tasks of a domain" not in claims and "on all 1" not in claims, claims
+    assert "(here p is at least 0.5: it cannot)" in claims, "one seed a side: one reversal pair, p at least 1/2"
     assert "walker" not in claims and "all tasks" not in claims and "jaco, " not in claims, claims
     # one domain's part: its 4 tasks' rows, judged as a domain (its sign test and aggregates), no other domain's
     assert registry.get_figure(f"table-A.1-{task}").part_of == "table-A.1-jaco"
@@ -267,7 +272,7 @@ WALKER = ("walker_flip", "walker_run", "walker_stand", "walker_walk")
                 "; with no true difference on any task, chance alone would put about 2.2 of these 12 above or below "
                 "(up to 3.5 by Welch's bound).",
                 "- walker: the thesis has same above urlb_diayn on all 4 (by more than 2 s.e. on 4): **cannot tell**, "
-                "leaning the thesis's way (here above on 4 of 4: p = 0.062 for that many or more",
+                "leaning the thesis's way; no count of 4 tasks can agree (here above on 4 of 4: p = 0.062 for that many or more",
                 "- walker: same's expert-normalised mean above urlb_diayn's (the thesis: 0.85 against 0.58): **agrees**",
             ],
         ),
@@ -289,7 +294,7 @@ WALKER = ("walker_flip", "walker_run", "walker_stand", "walker_walk")
                 "- 12 tasks: the thesis has same above urlb_diayn on all 12 (by more than 2 s.e. on 10): **cannot tell**",
                 # the whole domain reversed, short of p < 0.05 (0 of 4 is 1 in 16): not a bare 'cannot tell'
                 "- quadruped: the thesis has same above urlb_diayn on all 4 (by more than 2 s.e. on 2): **cannot tell**, "
-                "leaning the other way (here above on 0 of 4",
+                "leaning the other way; no count of 4 tasks can agree (here above on 0 of 4",
                 "- walker: same's expert-normalised mean above urlb_diayn's (the thesis: 0.85 against 0.58): **agrees**",
             ],
         ),
@@ -461,3 +466,25 @@ def test_figure_4_2_verdict_says_which_claims_the_added_seeds_changed():
     assert since.startswith("**Since 2 seeds** (seeds 0, 1 against all 5): 1 of 3 claims changed its word"), since
     assert "same > urlb_diayn: cannot tell → agrees" in since and "ddpg > urlb_diayn" not in since, since
     assert "Since 2 seeds" not in plots.verdict_4_2(curves[curves["seed"] < 2], get_profile("small"))
+
+
+def test_figure_4_3_states_its_scale_beside_the_thesiss_2m_frames():
+    """Figure 4.3's thesis fine-tunes for 2M frames, not Table A.1's 100k: its scale says so, with ours as drawn."""
+    from paperlib.reporting import plots, registry
+
+    curves = pd.DataFrame(
+        [
+            dict(task="walker_run", method=m, seed=s, frame=f, episode_return=100.0 * s + f)
+            for m in ("same", "scratch_ctrl")
+            for s in (0, 1)
+            for f in (0, 20_000)
+        ]
+    )
+    text = plots.verdict_4_3(curves, get_profile("small"))
+    assert "fine-tuning 20k" in text and "(thesis: 2M · 2M · 1024 · 1024 · 3)" in text, text
+    assert "1.0% of the thesis's length" in text
+    small, fig_4_3, fig_4_2 = get_profile("small"), registry.get_figure("figure-4.3"), registry.get_figure("figure-4.2")
+    assert registry.describe(small, fig_4_3.runs(small), fig_4_3.thesis_finetune_frames).endswith(
+        "2M · 2M · 1024 · 1024 · 3)"
+    )
+    assert registry.describe(small, fig_4_2.runs(small)).endswith("(thesis: 2M · 100k · 1024 · 1024 · 3)")

@@ -132,8 +132,9 @@ PROFILES["medium"] = dataclasses.replace(
     checkpoint_every_frames=50_000,
     checkpoint_every_seconds=600,
     resources=Resources(cpus=1, mem_gb=6, frames_per_second=150),
-    description="laptop: URLB's fine-tuning protocol (100k frames after 300k pretraining) with the small networks: "
-    "walker's figure 4.2 in about 1.5 hours, the 12 tasks in about 9-12 hours of 2 fast cores (22 measured on slower ones)",
+    description="laptop: URLB's fine-tuning protocol (100k frames after 300k pretraining) with the small networks, "
+    "5 seeds: on 2 cores a pretraining takes 67-86 min and a fine-tuning 15-17 min (AMD EPYC, AVX2), so the 12 "
+    "tasks' 195 runs take about 32 hours, 2.5 times the 13 measured at 2 seeds",
 )
 PROFILES = {k: PROFILES[k] for k in ("tiny", "small", "medium", "paper")}  # the order the errors list them
 
@@ -154,10 +155,11 @@ def short_number(n: int) -> str:
     return str(n)
 
 
-def scale(profile: Profile, finetune_frames=None, seeds: int | None = None) -> str:
+def scale(profile: Profile, finetune_frames=None, seeds: int | None = None, thesis_finetune_frames: int = 0) -> str:
     """A figure's scale beside the thesis's (Table A.2, the `paper` profile), as every caption states it:
     'pretraining 300k · fine-tuning 100k · width 256 · batch 256 · 2 seeds (thesis: 2M · 100k · 1024 · 1024 · 3)'.
-    `finetune_frames`: the figure's fine-tuning budgets (default the profile's); `seeds`: its seed count."""
+    `finetune_frames`: the figure's fine-tuning budgets (default the profile's); `seeds`: its seed count;
+    `thesis_finetune_frames`: the thesis's fine-tuning length for that figure (default Table A.2's, 100k)."""
     thesis = PROFILES["paper"]
 
     def line(p: Profile, budgets, n: int) -> list[str]:
@@ -165,7 +167,7 @@ def scale(profile: Profile, finetune_frames=None, seeds: int | None = None) -> s
                 str(p.agent.batch_size), str(n)]  # fmt: skip
 
     ours = line(profile, sorted(set(finetune_frames or [profile.finetune_frames])), seeds or len(profile.seeds))
-    theirs = line(thesis, [thesis.finetune_frames], len(thesis.seeds))
+    theirs = line(thesis, [thesis_finetune_frames or thesis.finetune_frames], len(thesis.seeds))
     names = ("pretraining", "fine-tuning", "width", "batch", "seeds")
     return (
         " · ".join(f"{k} {v}" if k != "seeds" else f"{v} seed{'s' * (v != '1')}" for k, v in zip(names, ours))

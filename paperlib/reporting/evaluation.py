@@ -332,6 +332,7 @@ def verdict_12_tasks(
     count = per["where"].value_counts()
     n_above, n_below, n = int(count.get("above", 0)), int(count.get("below", 0)), len(per)
     seeds = min(min(s) for s in per["seeds"])
+    least = int(per.groupby("domain").size().min())  # a domain's tasks: 4 in URLB
     alike, bound = chance_beyond(2.0, seeds, seeds)
     weighed, by_t, by_welch = expected_beyond(per["seeds"])
     lines = [
@@ -408,8 +409,11 @@ def verdict_12_tasks(
             if len(d) > 1
             else f"(by {'more' if clear else 'less'} than 2 s.e.)"
         )
+        said = word(p_up, p_down, wins - len(d) / 2)
+        if 0.5 ** len(d) > 0.05 and "cannot tell" in said:  # not the data's fault: no count of so few tasks can agree
+            said += f"; no count of {len(d)} task{'s' * (len(d) > 1)} can agree"
         return (
-            f"- {label}: the thesis has {a} above {b} {thesis}: {word(p_up, p_down, wins - len(d) / 2)} (here above on {wins} of "
+            f"- {label}: the thesis has {a} above {b} {thesis}: {said} (here above on {wins} of "
             f"{len(d)}: p = {p_up:.2g} for that many or more, {p_down:.2g} for that few or fewer, "
             f"{sign_flip_method(pairs[pairs['task'].isin(d['task'])], 'wins')}; by more than 2 "
             f"s.e. above on {int((d['where'] == 'above').sum())}, below on {int((d['where'] == 'below').sum())})"
@@ -439,11 +443,17 @@ def verdict_12_tasks(
         f"**agrees** where p < 0.05 with {a} ahead, **opposite** where p < 0.05 with {a} behind, and cannot tell "
         f"otherwise, saying which way the data leans. "
         + (
-            f"With {seeds} seeds a task's mean is above by chance half the time, so 4 tasks of 4 (p about 1/16) "
-            "cannot make a domain's task count agree; its mean can."
+            f"A task count is weak with few tasks, whatever the seeds: by chance {a}'s mean is above on each task "
+            f"half the time, so above on all {least} tasks of a domain has p about 1/{2**least}, above 0.05: a "
+            f"domain's task count cannot agree, and its mean is its test."
             if n > 1
-            else f"One task cannot settle either claim: its {seeds} pairs have {2**seeds} reversals, so p is at "
-            f"least {1 / 2**seeds:.2g}; the whole Table A.1 judges them."
+            else f"One task's count (above or not) cannot settle the claim: by chance {a}'s mean is above half "
+            f"the time. Its mean can only where its {seeds} pairs' {2**seeds} reversals let p fall below 0.05 "
+            + (
+                f"(here p can reach {1 / 2**seeds:.2g}); the whole Table A.1 judges both."
+                if 2**seeds > 20
+                else f"(here p is at least {1 / 2**seeds:.2g}: it cannot); the whole Table A.1 judges both."
+            )
         ),
         "",
         tasks_claim(whole if len(domains) == 1 and n > 1 else f"{n} task{'s' * (n != 1)}", per),

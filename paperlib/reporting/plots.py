@@ -196,10 +196,11 @@ def final_stats(curves: pd.DataFrame) -> pd.DataFrame:
     return out.sort_values("mean", ascending=False)
 
 
-def _scale_note(profile: Profile, n: int) -> str:
-    """The scale beside the thesis's, and what `n` seeds a side (the data's, not the profile's) can tell."""
+def _scale_note(profile: Profile, n: int, frames=None, thesis_frames: int = 0) -> str:
+    """The scale beside the thesis's (`frames`: the fine-tuning lengths drawn, default the profile's; `thesis_frames`:
+    the thesis's for this figure), and what `n` seeds a side (the data's, not the profile's) can tell."""
     alike, bound = evaluation.chance_beyond(2.0, n, n)
-    return f"Scale: {scale(profile, seeds=n)}. With so few seeds a standard error is a rough guide" + (
+    return f"Scale: {scale(profile, frames, n, thesis_frames)}. With so few seeds a standard error is a rough guide" + (
         f": with {n} seeds a side, chance alone puts one method more than 2 combined standard errors ahead "
         f"of an equal one {alike:.0%} of the time each way where the two vary alike across seeds (Student's "
         f"t), up to {bound:.0%} where they do not (Welch's bound), against 2% for a normal distribution."
@@ -243,6 +244,7 @@ FIGURE_4_2_CLAIMS = (
     ("scratch_ctrl", "ddpg"),
     ("diayn_ctrl", "ddpg"),
 )
+THESIS_FIGURE_4_3_FRAMES = 2_000_000  # the thesis's figure 4.3 fine-tunes this long (its Table A.1: 100k)
 FIGURE_4_3_CLAIMS = (
     ("same", "scratch_ctrl"),
     ("same", "diayn_ctrl"),
@@ -305,13 +307,14 @@ def verdict_4_3(curves: pd.DataFrame, profile: Profile) -> str:
         "",
         f"**Against the thesis's figure 4.3** (2M frames: the state-aware controllers end above the "
         f"state-agnostic mixes, diayn_ctrl above scratch_ctrl; at 100k the mixes lead). This run stops at "
-        f"{frame / 2_000_000:.1%} of the thesis's length, so whether the controllers overtake later cannot be "
+        f"{frame / THESIS_FIGURE_4_3_FRAMES:.1%} of the thesis's length, so whether the controllers overtake later cannot be "
         f"seen here; what can be seen is the early phase, where the thesis has the mixes ahead:",
     ]
     lines += [_claim(a, b, stats) for a, b in FIGURE_4_3_CLAIMS]
     lines += _chance_line(_seed_counts(FIGURE_4_3_CLAIMS, stats))
     lines += claims_since_fewer_seeds(curves, FIGURE_4_3_CLAIMS)
-    return "\n".join(lines + ["", _scale_note(profile, curves["seed"].nunique())]) + "\n"
+    note = _scale_note(profile, curves["seed"].nunique(), [frame], THESIS_FIGURE_4_3_FRAMES)
+    return "\n".join(lines + ["", note]) + "\n"
 
 
 def _curve_figure(data: FigureInputs, folder: Path, verdict, title: str = "") -> list[Path]:

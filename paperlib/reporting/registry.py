@@ -41,6 +41,7 @@ class Figure:
     # the figure this is a part of (drawn and published before the whole can be; `make all` draws the whole only):
     # a task's row of Table A.1 is a part of its domain's rows, which are a part of the table
     part_of: str = ""
+    thesis_finetune_frames: int = 0  # the thesis's fine-tuning length for it, where not Table A.2's 100k
 
     def fingerprint(self, profile: Profile) -> dict:
         """What shapes the drawing: the profile numbers it reads and the plotting code with all it imports (the
@@ -128,6 +129,7 @@ FIGURES: dict[str, Figure] = {
             plots.figure_4_3,
             _CURVES,
             "2M frames: the controllers end above same and simple; diayn_ctrl above scratch_ctrl",
+            thesis_finetune_frames=plots.THESIS_FIGURE_4_3_FRAMES,
         ),
         Figure(
             "figure-4.4",
@@ -231,10 +233,10 @@ def with_needs(runs) -> list:
     return list(dict.fromkeys([n for r in runs for n in r.needs()] + runs))
 
 
-def describe(profile: Profile, runs) -> str:
+def describe(profile: Profile, runs, thesis_finetune_frames: int = 0) -> str:
     """The figure's scale beside the thesis's: its fine-tuning budgets and seed count, the profile's networks."""
     budgets = sorted({r.budget for r in runs if isinstance(r, FinetuneRun)})
-    return scale(profile, budgets or None, len({r.seed for r in runs}) or None)
+    return scale(profile, budgets or None, len({r.seed for r in runs}) or None, thesis_finetune_frames)
 
 
 def machine_name(m: dict) -> str:
@@ -321,7 +323,7 @@ def figure_inputs(figure_id: str, profile: Profile, build: str | Path = "build")
         figure_id=fig.id,
         title=fig.title,
         profile=profile,
-        description=describe(profile, runs),
+        description=describe(profile, runs, fig.thesis_finetune_frames),
         curves=curves,
         zero_shot=store.read_results([store.result_table(r, build, profile) for r in zero]) if zero else pd.DataFrame(),
         methods=list(dict.fromkeys(r.method for r in tuned)),  # in the order the record lists its runs
