@@ -245,6 +245,12 @@ def test_make_reproducibility_compares_with_the_committed_curves_and_publish_car
     r = make_in(repo, "publish", "PROFILE=small")
     assert r.returncode == 0, r.stderr
     assert (repo / "figures" / "small" / "parts" / "table-A.1-walker_run.md").read_text() == "| task |\n"
+    # figure 4.2 published again without a reproducibility report: the published one, of another drawing, goes
+    for suffix in ("md", "csv"):
+        (build_figures / f"figure-4.2_reproducibility.{suffix}").unlink()
+    r = make_in(repo, "publish", "PROFILE=small")
+    assert r.returncode == 0 and "removed figures/small/figure-4.2_reproducibility.md" in r.stdout, r.stdout + r.stderr
+    assert not list((repo / "figures" / "small").glob("figure-4.2_reproducibility.*"))
     # the training code changed since the runs were made: the figure is no longer current, nor published
     with open(repo / "paperlib" / "experiment" / "training.py", "a") as f:
         f.write("\nCHANGED = True\n")

@@ -35,13 +35,16 @@ def _newer(a: Path, b: Path) -> bool:
     return a.exists() and a.stat().st_mtime > b.stat().st_mtime
 
 
-def publish(profile: Profile, build, is_current: Callable[[Figure], bool], root: Path = store.REPOSITORY) -> list[Path]:
+def publish(
+    profile: Profile, build, is_current: Callable[[Figure], bool], root: Path = store.REPOSITORY, log=print
+) -> list[Path]:
     """Copy every figure drawn in `build` into `root`'s figures/<profile>/ (a part's into parts/), and the report
     page. Each check runs before anything is copied, so a refusal leaves figures/ as it was: a figure drawn
     only in part, or not current (`is_current`: make's word), a reproducibility report older than its figure,
-    a report page older than a figure. Returns the files written."""
+    a report page older than a figure. A published reproducibility report of a figure published without one
+    is removed: it compared another drawing. Returns the files written."""
     build = Path(build)
-    copies, stale = [], []
+    copies, stale, outdated = [], [], []
     for fig in registry.FIGURES.values():
         drawn = drawn_files(fig, build, profile)
         if not drawn:
@@ -59,6 +62,7 @@ def publish(profile: Profile, build, is_current: Callable[[Figure], bool], root:
                     f"{fig.id}{s} is older than {fig.id}; make reproducibility PROFILE={profile.name} FIGURE={fig.id}"
                 )
         copies += [(path, root / fig.published(profile.name, s)) for s, path in drawn.items()]
+        outdated += [(fig.id, root / fig.published(profile.name, s)) for s in REPRODUCIBILITY if s not in drawn]
     if stale:
         ids = " ".join(stale)
         raise ValueError(
@@ -79,6 +83,12 @@ def publish(profile: Profile, build, is_current: Callable[[Figure], bool], root:
     for source, destination in copies:
         destination.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(source, destination)
+    for fig_id, old in [(i, f) for i, f in outdated if f.exists()]:
+        old.unlink()
+        log(
+            f"removed {old.relative_to(root)}: it compared an earlier drawing of {fig_id} "
+            f"(make reproducibility PROFILE={profile.name} FIGURE={fig_id} compares this one)"
+        )
     return [d for _, d in copies]
 
 
