@@ -55,7 +55,9 @@ def write_snapshots(runs, build, profile, content=lambda run: {}) -> None:
         if r.needs() and info.exists():
             loaded = r.needs()[0].snapshot(build, profile, r.snapshot_frame)
             sha = hashlib.sha256(loaded.read_bytes()).hexdigest()
-            info.write_text(json.dumps(json.loads(info.read_text()) | dict(snapshot_frame=r.snapshot_frame, snapshot_sha256=sha)))
+            info.write_text(
+                json.dumps(json.loads(info.read_text()) | dict(snapshot_frame=r.snapshot_frame, snapshot_sha256=sha))
+            )
 
 
 def pretend_made(build, profile, figure_ids=None) -> None:
