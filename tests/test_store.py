@@ -316,13 +316,19 @@ def test_a_damaged_or_incomplete_run_in_the_build_is_named_and_the_others_kept(t
     every other run, and says it did not keep them all; status names the damaged file and counts the rest."""
     build = tmp_path / "build"
     runs = finish(build, ["table-A.1-walker_run"])
-    damaged, emptied = [r for r in runs if hasattr(r, "budget")][:2]
+    damaged, emptied, other = [r for r in runs if hasattr(r, "budget")][:3]
     (damaged.folder(build, P) / "run.json").write_text('{"train_seconds": 6')  # cut short
     emptied.eval_table(build, P).unlink()
+    info, asked = (json.loads((other.folder(build, P) / f).read_text()) for f in ("run.json", "made_with.json"))
+    trained = json.loads(json.dumps(asked["settings"]))
+    trained["agent"]["lr"] = 1.0  # the run read other settings than make asked for
+    (other.folder(build, P) / "run.json").write_text(json.dumps(dict(info, fingerprint=dict(settings=trained))))
     said = []
     done = keep.keep_all(P, build, said.append)
-    assert sorted(r.name for r in done["not kept"]) == sorted([damaged.name, emptied.name])
-    assert len(done["kept"]) == len(runs) - 2
+    assert sorted(r.name for r in done["not kept"]) == sorted([damaged.name, emptied.name, other.name])
+    assert len(done["kept"]) == len(runs) - 3
+    assert any(line.startswith(f"not kept {other.name}: its run.json says it trained with other settings") and
+               "agent.lr: 1.0 then" in line for line in said), said  # fmt: skip
     assert any(line.startswith(f"not kept {damaged.name}") and "run.json is damaged" in line for line in said), said
     assert any(line.startswith(f"not kept {emptied.name}") and "its eval.csv is not in" in line for line in said)
     assert not store.record_file(emptied, P).exists(), "no damaged record written"

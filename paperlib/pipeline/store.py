@@ -231,6 +231,15 @@ def record_from_build(run, build, profile: Profile) -> dict:
     """What the store keeps of a finished run: what made it, on what, how long it took, when it ended."""
     f = run.folder(build, profile)
     info = read_json(f / "run.json")
+    made_with = read_json(paths.made_with_file(f))
+    trained_with = (info.get("fingerprint") or {}).get("settings")  # what the run read, against what make asked
+    asked = without_method_code(made_with.get("settings") or {})  # a method's source is code, and adoptable
+    if trained_with is not None and without_method_code(trained_with) != asked:
+        changed = differences(without_method_code(trained_with), asked)
+        raise ValueError(
+            f"its run.json says it trained with other settings than its made_with.json names ({'; '.join(changed[:2])}): "
+            "make the run again"
+        )
     code = info.get("code") or {}
     ended = dt.datetime.fromtimestamp((f / "run.json").stat().st_mtime).astimezone()
     record = dict(
@@ -238,7 +247,7 @@ def record_from_build(run, build, profile: Profile) -> dict:
         kind=kind_of(run),
         seed=run.seed,
         frames=run.frames(profile),
-        made_with=read_json(paths.made_with_file(f)),
+        made_with=made_with,
         settings_digest=(info.get("fingerprint") or {}).get("digest"),  # settings and package code alone
         commit=code.get("commit"),
         dirty=code.get("dirty"),
