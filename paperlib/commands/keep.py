@@ -69,7 +69,7 @@ def keep(run, build, profile: Profile, into=None) -> str:
     metrics, its record). Returns what was done: 'kept', 'already kept' (this making is there, adopted or not) or 'left': a
     committed run that is current is never replaced by another making (one of other code or settings, or a
     pretraining made again, whose snapshots the committed fine-tunings did not load); delete its folder first
-    to replace it."""
+    to replace it. A run whose files are damaged or incomplete is a ValueError that names what is wrong."""
     record = record_from_build(run, build, profile)
     result = store.RESULT[store.kind_of(run)]
     if result and result not in record["tables"]:

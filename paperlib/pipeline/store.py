@@ -228,7 +228,9 @@ def finished_in(run, build, profile: Profile) -> bool:
 
 
 def record_from_build(run, build, profile: Profile) -> dict:
-    """What the store keeps of a finished run: what made it, on what, how long it took, when it ended."""
+    """What the store keeps of a finished run: what made it, on what, how long it took, when it ended. A damaged
+    run.json or made_with.json, or a run.json whose settings are not those its made_with.json names, is a
+    ValueError."""
     f = run.folder(build, profile)
     info = read_json(f / "run.json")
     made_with = read_json(paths.made_with_file(f))
