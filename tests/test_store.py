@@ -334,3 +334,23 @@ def test_a_damaged_or_incomplete_run_in_the_build_is_named_and_the_others_kept(t
     assert not store.record_file(emptied, P).exists(), "no damaged record written"
     row = status.run_state(damaged, build, P)
     assert row["state"] == "stale" and "run.json is damaged" in row["why"], row
+
+
+def test_a_fine_tuning_on_a_pretraining_stale_in_the_build_is_stale_though_the_store_has_it(tmp_path, results):
+    """make re-makes a pretraining that is stale in its build, then the fine-tunings that load it, whatever the
+    store holds: status says so, not 'done'."""
+    from paperlib.pipeline import paths
+
+    build = tmp_path / "build"
+    runs = finish(build, ["table-A.1-walker_run"])
+    keep.keep_all(P, build, lambda line: None)
+    pretraining = next(r for r in runs if not hasattr(r, "budget"))
+    made = paths.made_with_file(pretraining.folder(build, P))
+    made.write_text(json.dumps(dict(json.loads(made.read_text()), digest="older code")))
+    for r in [r for r in runs if hasattr(r, "budget") and r.needs()]:
+        store.record_file(r, P).unlink()  # the fine-tunings made here only
+    rows, _ = status.survey(P, str(build), ["table-A.1-walker_run"])
+    by_run = {row["run"]: row for row in rows}
+    assert by_run[pretraining.name]["state"] == "committed"
+    tuned = next(r for r in runs if getattr(r, "method", "") == "same")
+    assert by_run[tuned.name]["state"] == "stale" and "is stale here" in by_run[tuned.name]["why"], by_run[tuned.name]

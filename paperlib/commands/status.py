@@ -102,6 +102,7 @@ def run_state(run, build, profile) -> dict:
         return row
     committed, why, record = store.judge(run, profile)
     if committed == "current":
+        row.update(built=row["state"])  # what make finds in the build: its fine-tunings depend on that
         row.update(state="committed", fps=record.get("fps"), train_s=record.get("wall_s"))
         row.pop("why", None)
         if isinstance(run, FinetuneRun):
@@ -248,8 +249,9 @@ def survey(profile: Profile, build: str, figure_ids=None) -> tuple[list[dict], l
         for need in run.needs():
             need_row, need_target = by_name[need.name], target(need, build, profile)
             if row["state"] == "done":  # done, but on a pretraining that make re-makes first (or made since)
-                if need_row["state"] not in FINISHED or not need_target.exists():  # its snapshot is needed here
-                    row.update(state="stale", why=f"{need.name} is {need_row['state']}: make re-makes it, then this")
+                built = need_row.get("built", need_row["state"])  # a pretraining committed, but stale in the build
+                if built not in FINISHED or not need_target.exists():  # its snapshot is needed here
+                    row.update(state="stale", why=f"{need.name} is {built} here: make re-makes it, then this")
                 elif need_target.stat().st_mtime > target(run, build, profile).stat().st_mtime:
                     row.update(state="stale", why=f"{need.name} was made again since: make re-runs this")
                 if row["state"] == "stale":  # not a current result: no final return to show
