@@ -83,7 +83,10 @@ def test_status_tells_done_running_interrupted_and_missing(tmp_path):
         paths.made_with_file(r.folder(tmp_path, p)).write_text(json.dumps(r.fingerprint(p)))
     runs.target(tuned, tmp_path, p).write_text("{}")
     row = {r["run"]: r for r in status.status(p, str(tmp_path))[0]}[tuned.name]
-    assert (row["state"], row["why"]) == ("stale", "pretrain walker seed 0 is missing here: make re-makes it, then this")
+    assert (row["state"], row["why"]) == (
+        "stale",
+        "pretrain walker seed 0 is missing here: make re-makes it, then this",
+    )
     runs.target(pre, tmp_path, p).write_text("{}")
     os.utime(runs.target(tuned, tmp_path, p), (1, 1))
     row = {r["run"]: r for r in status.status(p, str(tmp_path))[0]}[tuned.name]
