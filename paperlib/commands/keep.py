@@ -71,6 +71,9 @@ def keep(run, build, profile: Profile, into=None) -> str:
     pretraining made again, whose snapshots the committed fine-tunings did not load); delete its folder first
     to replace it. A run whose files are damaged or incomplete is a ValueError that names what is wrong."""
     record = record_from_build(run, build, profile)
+    other = store.trained_as_asked(run, build, profile)
+    if other:  # the pipeline's code is outside a run's fingerprint: what the training read is checked here
+        raise ValueError(f"its run.json says it trained with other settings than its made_with.json names ({other})")
     result = store.RESULT[store.kind_of(run)]
     if result and result not in record["tables"]:
         raise ValueError(f"its {result} is not in {run.folder(build, profile)}: make the run again")

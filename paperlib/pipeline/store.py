@@ -85,6 +85,17 @@ def loaded_snapshots(info: dict, pretraining: Path, profile: Profile) -> str:
     return snapshots_digest(pretraining, profile.snapshot_frames)
 
 
+def trained_as_asked(run, build, profile: Profile) -> str:
+    """'' if every setting the run's training recorded (its run.json) is what make asked for (its made_with.json),
+    else the first differences. make's settings may hold more (a contrastive run's zero-shot evaluation, run
+    after training); a method's source is code, compared by its fingerprint."""
+    f = run.folder(build, profile)
+    trained = without_method_code((read_json(f / "run.json").get("fingerprint") or {}).get("settings") or {})
+    asked = without_method_code(read_json(paths.made_with_file(f)).get("settings") or {})
+    changed = differences(trained, {k: asked[k] for k in trained if k in asked})
+    return "; ".join(changed[:2]) + (f" (and {len(changed) - 2} more)" if len(changed) > 2 else "")
+
+
 def read_record(run, profile: Profile, store: Path | None = None) -> dict | None:
     """The committed record of `run`, checked whole (None if the store has none): a record that is not JSON,
     lacks a field, names another run, or whose tables are missing, unreadable or stop short of the run's
@@ -229,19 +240,10 @@ def finished_in(run, build, profile: Profile) -> bool:
 
 def record_from_build(run, build, profile: Profile) -> dict:
     """What the store keeps of a finished run: what made it, on what, how long it took, when it ended. A damaged
-    run.json or made_with.json, or a run.json whose settings are not those its made_with.json names, is a
-    ValueError."""
+    run.json or made_with.json is a ValueError."""
     f = run.folder(build, profile)
     info = read_json(f / "run.json")
     made_with = read_json(paths.made_with_file(f))
-    trained_with = (info.get("fingerprint") or {}).get("settings")  # what the run read, against what make asked
-    asked = without_method_code(made_with.get("settings") or {})  # a method's source is code, and adoptable
-    if trained_with is not None and without_method_code(trained_with) != asked:
-        changed = differences(without_method_code(trained_with), asked)
-        raise ValueError(
-            f"its run.json says it trained with other settings than its made_with.json names ({'; '.join(changed[:2])}): "
-            "make the run again"
-        )
     code = info.get("code") or {}
     ended = dt.datetime.fromtimestamp((f / "run.json").stat().st_mtime).astimezone()
     record = dict(
