@@ -81,12 +81,13 @@ def keep(run, build, profile: Profile, into=None) -> str:
         there = read_record(run, profile, into)
     except DamagedRecord:
         there = None  # a damaged committed run is replaced by a whole one
+    current_there = there is not None and state(run, profile, into)[0] == "current"  # judged once
     if there and same_making(there, record):
         made_with_now = fingerprint_like(run, profile, record["made_with"])["digest"]
-        if state(run, profile, into)[0] == "current" or record["made_with"]["digest"] != made_with_now:
+        if current_there or record["made_with"]["digest"] != made_with_now:
             return "already kept"
         # else the build's own adoption carried this making to the current code, and the store's did not
-    if there and state(run, profile, into)[0] == "current":
+    if current_there:
         return "left"
     f = run.folder(build, profile)
     tables = {}

@@ -107,6 +107,11 @@ def of_run(settings: dict, code_modules) -> dict:
 REPOSITORY = PACKAGE.parent
 
 
+def is_input_file(key: str) -> bool:
+    """Whether a fingerprint's code key is one of `inputs`' files (a notebook, the lock), not a module."""
+    return key.startswith("notebooks/") or key == "environment.lock"
+
+
 def inputs(notebook: str) -> dict:
     """Digests of what a run reads besides the package, by content (never by date: a fresh clone or a
     rebuilt environment changes no result): its notebook's code and the environment lock. The code is that of

@@ -14,7 +14,7 @@ import pandas as pd
 from paperlib.experiment.profiles import Profile
 from paperlib.experiment.settings import differences
 from paperlib.pipeline import paths
-from paperlib.pipeline.fingerprint import REPOSITORY
+from paperlib.pipeline.fingerprint import REPOSITORY, is_input_file
 from paperlib.pipeline.outputs import read_exactly, read_json
 from paperlib.pipeline.runs import fingerprint_like, target
 
@@ -192,7 +192,7 @@ def why_stale(recorded: dict, current: dict, commit: str | None) -> str:
     code = sorted(m for m in then.keys() | now.keys() if then.get(m) != now.get(m))
     code += [k for k in differences(then_settings, now_settings)]  # a method's source
     what = ", ".join(c.split(":")[0] for c in code) or "its digest"
-    if code and all("/" in c or c.endswith(".lock") for c in code):  # files, not modules: a notebook, the lock
+    if code and all(map(is_input_file, code)):  # a notebook or the lock, which adoption's checks do not run
         return f"{what} changed: make re-runs it (make adopt checks the package's code alone, not these)"
     if commit and commit.endswith("+dirty"):
         return f"code changed since {commit[:10]} with uncommitted changes: {what}; make re-runs it (no commit to adopt from)"
