@@ -91,6 +91,8 @@ def _records(repo: Path) -> dict:
 
 
 def test_a_pure_refactor_is_adopted_and_make_is_then_up_to_date(repo):
+    from paperlib.rl.agents import resolve_device
+
     repo, first = repo
     assert _make(repo, "-q", *_targets(repo)).returncode == 0, "made with the first commit's code"
     # a helper renamed and moved: the code's digest changes, what it computes does not
@@ -129,11 +131,17 @@ def test_a_pure_refactor_is_adopted_and_make_is_then_up_to_date(repo):
         assert entry["check"]["configuration"]["finetune_frames"]
         made_with = json.loads((Path(tgt).parent / "made_with.json").read_text())
         assert made_with["digest"] == entry["new_digest"]
+        assert entry["check"]["machine"]["device"] == resolve_device()
         if "/same/" in tgt:  # the batched member: checked by a batched run's members, stamped as one
             assert entry["check"]["identical"] == [f"seed{s}/{t}" for s in (0, 1) for t in ("eval.csv", "metrics.csv")]
             assert made_with["settings"]["batched"]
+            # each member under the new code fine-tuned from the snapshot its seed's old pretraining wrote
+            assert entry["check"]["loaded_old_snapshot"] == ", ".join(
+                f"batched/tiny/pretrain/walker/seed{s}/snapshot_2000.pt" for s in (0, 1)
+            )
         else:
             assert "metrics.csv" in entry["check"]["identical"] and "batched" not in made_with["settings"]
+            assert "loaded_old_snapshot" not in entry["check"]  # ddpg and the pretraining load none
 
 
 def test_a_real_change_is_refused_and_nothing_changes(repo):
@@ -371,3 +379,96 @@ def test_adoption_fingerprints_every_seed_made_beyond_the_profiles(tmp_path, mon
     fingerprints = json.loads(adopt._python(REPOSITORY, adopt._FINGERPRINTS, "tiny", json.dumps(seeds)))
     assert {k.rsplit("/", 1)[-1] for k in fingerprints} == {"seed0", "seed3", "seed5"}
     assert "tiny/finetune/walker_run/same/pretrain1000/frames1000/seed3" in fingerprints
+
+
+def _fake_codes(formats: dict, reloads: bool = False):
+    """A stand-in for `adopt.run_side`: each code (tree 'old' or 'new') writes its snapshots as
+    '<its format>:<weights>' and reads only its own format; a fine-tuning writes the weights it read into its
+    tables, and records the snapshot it loaded as run.json does (with `reloads`, the new code loads one of
+    its own making)."""
+    from paperlib.commands import adopt
+
+    def run_side(check, profile, tree, build):
+        folder = build / check.kind / (check.task or check.domain)
+        folder.mkdir(parents=True)
+        info = dict(machines=[dict(device="cpu", cpu="a CPU")])
+        if check.kind == "pretrain":
+            (folder / "snapshot_1000.pt").write_text(f"{formats[tree.name]}:1.5")
+            weights = "1.5"
+        else:
+            snapshot = build / "pretrain" / check.domain / "snapshot_1000.pt"
+            if reloads and tree.name == "new":
+                snapshot = folder / "snapshot_1000.pt"
+                snapshot.write_text(f"{formats['new']}:1.50")  # the same weights, in other bytes
+            text = snapshot.read_text()
+            if not text.startswith(formats[tree.name] + ":"):  # as a real code reading a foreign format fails
+                raise adopt.Refused(f"the code of {tree.name} failed:\nKeyError: format {text.split(':')[0]}")
+            weights = text.split(":", 1)[1]
+            info["snapshot_sha256"] = hashlib.sha256(snapshot.read_bytes()).hexdigest()
+        (folder / "run.json").write_text(json.dumps(info))
+        for table in ("metrics.csv", "eval.csv"):
+            (folder / table).write_text(f"frame,weight\n0,{weights}\n")
+        return [folder]
+
+    return run_side
+
+
+def test_the_new_codes_fine_tuning_check_loads_the_old_codes_snapshots(tmp_path, monkeypatch):
+    """A snapshot format changed on both its saving and its loading side passes checks in which each code reads
+    its own files; the new code's fine-tuning check must load the old code's, as its runs will load the
+    adopted pretrainings' snapshots."""
+    from paperlib.commands import adopt
+    from paperlib.experiment.profiles import get_profile
+
+    p = get_profile("tiny")
+    checks = [adopt.Check("pretrain", "walker"), adopt.Check("finetune", "walker", task="walker_run", method="same")]
+    trees = {side: tmp_path / side for side in ("old", "new")}
+
+    def run(case: str, **fake) -> dict:
+        monkeypatch.setattr(adopt, "run_side", _fake_codes(**fake))
+        return adopt.run_checks(checks, p, trees["old"], trees["new"], tmp_path / case, jobs=2, log=lambda _: None)
+
+    with pytest.raises(adopt.Refused, match="the code of new failed:\nKeyError: format v1"):
+        run("a new format on both sides", formats=dict(old="v1", new="v2"))
+    results = run("one format", formats=dict(old="v1", new="v1"))
+    assert results[checks[1]]["loaded_old_snapshot"] == "single/pretrain/walker/snapshot_1000.pt"
+    assert results[checks[0]]["machine"] == dict(device="cpu", cpu="a CPU")
+    assert "loaded_old_snapshot" not in results[checks[0]]
+    with pytest.raises(
+        adopt.Refused, match="walker_run same: the new code's short fine-tuning loaded another snapshot"
+    ):
+        run("a snapshot of its own", formats=dict(old="v1", new="v1"), reloads=True)
+
+    (tmp_path / "named anew/new/single/pretrain/walker").mkdir(parents=True)
+    (tmp_path / "named anew/old/single/pretrain/walker").mkdir(parents=True)
+    (tmp_path / "named anew/old/single/pretrain/walker/snapshot_1000.pt").write_text("v1:1.5")
+    (tmp_path / "named anew/new/single/pretrain/walker/snapshot_1k.pt").write_text("v1:1.5")
+    with pytest.raises(adopt.Refused, match=r"other snapshot files \(only the old code's: single/pretrain/walker/"
+                       r"snapshot_1000.pt; only the new code's: single/pretrain/walker/snapshot_1k.pt\)"):  # fmt: skip
+        adopt.carry_snapshots(tmp_path / "named anew")
+
+
+def test_runs_made_on_another_device_are_left_to_a_machine_like_theirs(tmp_path, monkeypatch):
+    """Checks run the code path of the device they run on (CUDA graphs on a GPU): a run made on another, in whole
+    or in part, is not adopted by them."""
+    from paperlib.commands import adopt
+    from paperlib.experiment.profiles import get_profile
+    from paperlib.pipeline import runs
+
+    monkeypatch.setenv("PAPERLIB_RESULTS", str(tmp_path / "results"))
+    p = get_profile("tiny")
+    made = {"cpu": ["cpu"], "gpu": ["cuda"], "resumed on a gpu": ["cpu", "cuda"], "not recorded": []}
+    plan = []
+    for seed, devices in enumerate(made.values()):
+        run = runs.PretrainRun("walker", seed)
+        run.folder(tmp_path / "build", p).mkdir(parents=True)
+        machines = [dict(device=d) for d in devices]
+        (run.folder(tmp_path / "build", p) / "run.json").write_text(json.dumps(dict(machines=machines)))
+        plan.append(adopt.Adoptable(run, "build"))
+    # a record from before the device was recorded: a GPU there was the one used
+    old_record = runs.PretrainRun("walker", 9)
+    old_record.folder(tmp_path / "build", p).mkdir(parents=True)
+    (old_record.folder(tmp_path / "build", p) / "run.json").write_text('{"machines": [{"gpu": "NVIDIA H100"}]}')
+    plan.append(adopt.Adoptable(old_record, "build"))
+    assert adopt.made_elsewhere(plan, p, tmp_path / "build", "cpu") == plan[1:3] + plan[4:]
+    assert adopt.made_elsewhere(plan, p, tmp_path / "build", "cuda") == plan[:1] + plan[2:3]

@@ -23,13 +23,16 @@ import pandas as pd
 from paperlib.commands import keep
 from paperlib.experiment.profiles import Profile, get_profile
 from paperlib.experiment.settings import differences
+from paperlib.experiment.snapshots import snapshot_path_in
 from paperlib.pipeline import paths, store
 from paperlib.pipeline.fingerprint import REPOSITORY
-from paperlib.pipeline.outputs import read_exactly, write_json
+from paperlib.pipeline.outputs import device_of, read_exactly, read_json, write_json
 from paperlib.pipeline.store import without_method_code
+from paperlib.rl.agents import resolve_device
 
 # The short configuration of a check: the profile's own agent (its widths, fused Adam, precision) and
-# run settings, with frame counts that take seconds. Two walker episodes; half of them with updates.
+# run settings, with frame counts that take seconds. Two walker episodes; half of them with updates. The
+# replay buffer wraps at 1,500 frames and a checkpoint is written at 1,000, so both paths run.
 SHORT = dict(
     seed_frames=1_000,
     pretrain_frames=2_000,
@@ -39,8 +42,8 @@ SHORT = dict(
     eval_every=1_000,
     eval_episodes=1,
     orig_diayn_select_episodes=1,
-    replay_capacity=10_000,
-    checkpoint_every_frames=10**9,
+    replay_capacity=1_500,
+    checkpoint_every_frames=1_000,
     checkpoint_every_seconds=1e9,
 )
 # A batched check trains these seeds as one batched run: two members, so that one reading another would show.
@@ -298,13 +301,67 @@ def checks_for(runs, batched=()) -> list[Check]:
     return sorted(checks, key=lambda c: (c.kind != "pretrain", c.name))
 
 
+def carry_snapshots(work: Path) -> dict[str, str]:
+    """Put the old code's pretraining snapshots in place of the new code's, file for file, in the checks'
+    builds under `work`: the new code's fine-tuning checks then load what the old code wrote, as its runs will
+    load the snapshots of the pretrainings adopted. A format changed on both the saving and the loading side
+    shows then, where each code reading its own files hides it. Returns each carried file's sha256 with its
+    path below the side's folder."""
+    pattern = snapshot_path_in("", "*").name  # the new code's rule for a snapshot's name
+    found = {side: {p.relative_to(work / side) for p in (work / side).rglob(pattern)} for side in ("old", "new")}
+    if found["old"] != found["new"]:
+        only = {side: sorted(map(str, found[side] - found[other])) for side, other in (("old", "new"), ("new", "old"))}
+        raise Refused(
+            "the old and the new code's pretraining checks wrote other snapshot files (only the old code's: "
+            f"{', '.join(only['old']) or 'none'}; only the new code's: {', '.join(only['new']) or 'none'}): the "
+            "new code's fine-tunings would not find the adopted pretrainings' snapshots as it names them"
+        )
+    carried = {}
+    for rel in sorted(found["old"]):
+        data = (work / "old" / rel).read_bytes()
+        (work / "new" / rel).write_bytes(data)
+        carried[hashlib.sha256(data).hexdigest()] = str(rel)
+    return carried
+
+
+def _run_info(folder: Path) -> dict:
+    """A short run's run.json, as the new code wrote it."""
+    try:
+        return json.loads((folder / "run.json").read_text())
+    except (OSError, ValueError) as e:
+        raise Refused(f"the short run in {folder} left no readable run.json ({e})") from e
+
+
+def loaded_carried(check: Check, folders: list[Path], carried: dict[str, str]) -> str | None:
+    """For a fine-tuning check of a method that starts from a snapshot: the carried snapshot (path below the
+    side's folder) that the new code's short run loaded, each member the same way; refused if one loaded
+    anything else. None for the checks that load no snapshot."""
+    from paperlib.experiment.methods import METHODS
+
+    if check.kind != "finetune" or not METHODS[check.method].pretrained:
+        return None
+    loaded = {_run_info(f).get("snapshot_sha256") for f in folders}
+    if not loaded <= carried.keys():
+        raise Refused(
+            f"{check.name}: the new code's short fine-tuning loaded another snapshot than the old code's "
+            f"pretraining check wrote (sha256 {', '.join(sorted(str(x) for x in loaded - carried.keys()))}): "
+            "the check would not show that the new code reads the adopted snapshots as the old code did"
+        )
+    return ", ".join(sorted(carried[x] for x in loaded))
+
+
 def run_checks(checks, profile: Profile, old_tree: Path, new_tree: Path, work: Path, jobs: int, log=print) -> dict:
     """Every check under both codes, `jobs` short runs at a time, each code in its own build folder under
     `work`, the batched checks in one of their own (the checks of a folder share it: fine-tuning loads the
-    pretraining checked before it). The first difference refuses, and no further run starts."""
-    results = {}
+    pretraining checked before it, the new code the old code's snapshots). The first difference refuses, and
+    no further run starts. Each result names the machine the checks ran on and, for a fine-tuning that
+    loads a snapshot, the old code's snapshot the new code loaded."""
+    results, carried = {}, {}
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
         for phase in ([c for c in checks if c.kind == "pretrain"], [c for c in checks if c.kind != "pretrain"]):
+            if phase and phase[0].kind != "pretrain" and results:
+                carried = carry_snapshots(work)
+                log(f"  the new code's fine-tuning checks load the old code's {len(carried)} snapshots")
             sides = {
                 (c, side): pool.submit(run_side, c, profile, tree, work / side / ("batched" if c.batched else "single"))
                 for c in phase
@@ -313,7 +370,12 @@ def run_checks(checks, profile: Profile, old_tree: Path, new_tree: Path, work: P
             c = None
             try:
                 for c in phase:
-                    results[c] = compare(c, {side: sides[(c, side)].result() for side in ("old", "new")})
+                    folders = {side: sides[(c, side)].result() for side in ("old", "new")}
+                    results[c] = compare(c, folders)
+                    loaded = loaded_carried(c, folders["new"], carried)
+                    if loaded:
+                        results[c]["loaded_old_snapshot"] = loaded
+                    results[c]["machine"] = (_run_info(folders["new"][0]).get("machines") or [None])[-1]
                     log(f"  {c.name}: identical ({', '.join(results[c]['identical'])})")
             except BaseException as e:  # a refusal, Ctrl-C, or a failure of our own: start no further run
                 pool.shutdown(wait=False, cancel_futures=True)
@@ -366,6 +428,19 @@ def plan(profile: Profile, build: Path, old: dict, new: dict) -> tuple[list[Adop
     return adoptable, refusals
 
 
+def made_elsewhere(runs: list[Adoptable], profile: Profile, build: Path, device: str) -> list[Adoptable]:
+    """The runs to adopt whose record says they computed, in whole or in part (resumed elsewhere), on another
+    device than `device` (cpu, cuda): checks run here would not run their code path. A run that records
+    no machine is taken as made here."""
+
+    def machines(a: Adoptable) -> list[dict]:
+        if a.where == "store":
+            return (store.read_record(a.run, profile) or {}).get("machines", [])
+        return read_json(a.run.folder(build, profile) / "run.json", missing={}).get("machines", [])
+
+    return [a for a in runs if {device_of(m) for m in machines(a)} - {device}]
+
+
 def seeds_made(profile: Profile, build: Path) -> tuple[int, ...]:
     """The profile's seeds and every seed that a run folder of the build or of the store holds: a long run makes
     seeds beyond the profile's, and its committed runs are adopted with the rest."""
@@ -412,6 +487,16 @@ def adopt(profile: Profile, build: Path, from_commit: str, jobs: int = 1, log=pr
         ]
         if refusals:
             raise Refused("\n".join(refusals))
+        here = resolve_device()  # what the checks compute on: the code path they check is that device's
+        elsewhere = made_elsewhere(runs, profile, build, here)
+        if elsewhere:
+            names = [a.run.name for a in elsewhere]
+            log(
+                f"left as they are, not checked here: {len(elsewhere)} runs made on another device than this "
+                f"machine's {here}, whose code path these checks would not run ({names[0]}"
+                f"{', ...' if len(names) > 1 else ''}); adopt them on a machine like the one that made them"
+            )
+            runs = [a for a in runs if a not in elsewhere]
         if not runs:
             log(
                 f"no finished run of profile {profile.name} in {build} or in the store was made with "

@@ -41,7 +41,7 @@ def code_version() -> dict:
 
 
 def machine() -> dict:
-    """The arithmetic a run's numbers came from: the CPU, the CPU kernels torch dispatches to, its threads and
+    """The arithmetic a run's numbers came from: the device it computed on, the CPU, the CPU kernels torch dispatches to, its threads and
     the numerical libraries' versions. Two runs bit-identical on one machine need not be on another (see
     benchmarks/arithmetic.py), so a comparison of runs can say whether they shared it."""
     import platform
@@ -49,12 +49,15 @@ def machine() -> dict:
     import mujoco
     import torch
 
+    from paperlib.rl.agents import resolve_device
+
     cpu = platform.processor() or platform.machine()
     try:
         cpu = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name"))
     except (OSError, StopIteration):  # not Linux: platform's name is what there is
         pass
     return dict(
+        device=resolve_device(),
         cpu=cpu,
         cpu_capability=torch.backends.cpu.get_cpu_capability(),
         threads=torch.get_num_threads(),
@@ -63,6 +66,12 @@ def machine() -> dict:
         numpy=np.__version__,
         mujoco=mujoco.__version__,
     )
+
+
+def device_of(machine: dict) -> str:
+    """The device a run computed on, from its machine record ('cpu' or 'cuda'); a record from before the device
+    was recorded says only whether a GPU was there, which the run then used unless told otherwise."""
+    return machine.get("device") or ("cuda" if machine.get("gpu") else "cpu")
 
 
 def write_table(df: pd.DataFrame, path: str | Path) -> Path:
