@@ -381,42 +381,54 @@ def test_adoption_fingerprints_every_seed_made_beyond_the_profiles(tmp_path, mon
     assert "tiny/finetune/walker_run/same/pretrain1000/frames1000/seed3" in fingerprints
 
 
-def _fake_codes(formats: dict, reloads: bool = False):
-    """A stand-in for `adopt.run_side`: each code (tree 'old' or 'new') writes its snapshots as
-    '<its format>:<weights>' and reads only its own format; a fine-tuning writes the weights it read into its
-    tables, and records the snapshot it loaded as run.json does (with `reloads`, the new code loads one of
-    its own making)."""
+def _fake_codes(formats: dict, weights: dict | None = None, reloads: bool = False):
+    """A stand-in for `adopt.run_side`: each code (tree 'old' or 'new') pretrains by writing a snapshot
+    holding its format, its `weights` and its own fingerprint, and fine-tunes by loading one of its own format
+    only, writing the weights it read into its tables and recording the file it loaded as run.json does
+    (with `reloads`, the new code loads one of its own making, elsewhere)."""
+    import torch
+
     from paperlib.commands import adopt
+
+    weights = weights or dict(old=1.5, new=1.5)
 
     def run_side(check, profile, tree, build):
         folder = build / check.kind / (check.task or check.domain)
         folder.mkdir(parents=True)
         info = dict(machines=[dict(device="cpu", cpu="a CPU")])
         if check.kind == "pretrain":
-            (folder / "snapshot_1000.pt").write_text(f"{formats[tree.name]}:1.5")
-            weights = "1.5"
+            snapshot = dict(
+                format=formats[tree.name], weights=torch.tensor([weights[tree.name]]), fingerprint=tree.name
+            )
+            torch.save(snapshot, folder / "snapshot_1000.pt")
+            learned = 1.0  # its tables, whatever it saves: a code that saved other weights than it trained
         else:
-            snapshot = build / "pretrain" / check.domain / "snapshot_1000.pt"
+            file = build / "pretrain" / check.domain / "snapshot_1000.pt"
             if reloads and tree.name == "new":
-                snapshot = folder / "snapshot_1000.pt"
-                snapshot.write_text(f"{formats['new']}:1.50")  # the same weights, in other bytes
-            text = snapshot.read_text()
-            if not text.startswith(formats[tree.name] + ":"):  # as a real code reading a foreign format fails
-                raise adopt.Refused(f"the code of {tree.name} failed:\nKeyError: format {text.split(':')[0]}")
-            weights = text.split(":", 1)[1]
-            info["snapshot_sha256"] = hashlib.sha256(snapshot.read_bytes()).hexdigest()
+                file = folder / "snapshot_1000.pt"
+                torch.save(dict(format=formats["new"], weights=torch.tensor([1.5]), fingerprint="again"), file)
+            snapshot = torch.load(file)
+            if snapshot["format"] != formats[tree.name]:  # as a real code reading a foreign format fails
+                raise adopt.Refused(f"the code of {tree.name} failed:\nKeyError: format {snapshot['format']}")
+            learned = float(snapshot["weights"][0])
+            info["snapshot_sha256"] = hashlib.sha256(file.read_bytes()).hexdigest()
         (folder / "run.json").write_text(json.dumps(info))
         for table in ("metrics.csv", "eval.csv"):
-            (folder / table).write_text(f"frame,weight\n0,{weights}\n")
+            (folder / table).write_text(f"frame,weight\n0,{learned}\n")
         return [folder]
 
     return run_side
 
 
-def test_the_new_codes_fine_tuning_check_loads_the_old_codes_snapshots(tmp_path, monkeypatch):
+def test_snapshots_must_hold_the_same_under_both_codes_and_the_new_one_fine_tunes_from_the_old_ones(
+    tmp_path, monkeypatch
+):
     """A snapshot format changed on both its saving and its loading side passes checks in which each code reads
-    its own files; the new code's fine-tuning check must load the old code's, as its runs will load the
+    its own files: the two codes' snapshots must hold the same (what a pretraining made again would give
+    fine-tuning), and the new code's fine-tuning check loads the old code's, as its runs will load the
     adopted pretrainings' snapshots."""
+    import torch
+
     from paperlib.commands import adopt
     from paperlib.experiment.profiles import get_profile
 
@@ -428,10 +440,21 @@ def test_the_new_codes_fine_tuning_check_loads_the_old_codes_snapshots(tmp_path,
         monkeypatch.setattr(adopt, "run_side", _fake_codes(**fake))
         return adopt.run_checks(checks, p, trees["old"], trees["new"], tmp_path / case, jobs=2, log=lambda _: None)
 
-    with pytest.raises(adopt.Refused, match="the code of new failed:\nKeyError: format v1"):
+    with pytest.raises(
+        adopt.Refused,
+        match=r"snapshot single/pretrain/walker/snapshot_1000.pt holds other contents under the new code than "
+        r"under the old, \['format'\]: 'v1' then, 'v2' now",
+    ):
         run("a new format on both sides", formats=dict(old="v1", new="v2"))
-    results = run("one format", formats=dict(old="v1", new="v1"))
+    with pytest.raises(adopt.Refused, match=r"\['weights'\]: other tensors"):
+        run("other weights", formats=dict(old="v1", new="v1"), weights=dict(old=1.5, new=-1.5))
+    results = run("the same", formats=dict(old="v1", new="v1"))  # each code's own fingerprint differs: no matter
+    assert results[checks[0]]["snapshots"] == "the same contents under both codes"
     assert results[checks[1]]["loaded_old_snapshot"] == "single/pretrain/walker/snapshot_1000.pt"
+    loaded = json.loads((tmp_path / "the same/new/single/finetune/walker_run/run.json").read_text())
+    old_file = tmp_path / "the same/old/single/pretrain/walker/snapshot_1000.pt"
+    assert loaded["snapshot_sha256"] == hashlib.sha256(old_file.read_bytes()).hexdigest()
+    assert torch.load(old_file)["fingerprint"] == "old"
     assert results[checks[0]]["machine"] == dict(device="cpu", cpu="a CPU")
     assert "loaded_old_snapshot" not in results[checks[0]]
     with pytest.raises(
@@ -439,36 +462,52 @@ def test_the_new_codes_fine_tuning_check_loads_the_old_codes_snapshots(tmp_path,
     ):
         run("a snapshot of its own", formats=dict(old="v1", new="v1"), reloads=True)
 
-    (tmp_path / "named anew/new/single/pretrain/walker").mkdir(parents=True)
-    (tmp_path / "named anew/old/single/pretrain/walker").mkdir(parents=True)
-    (tmp_path / "named anew/old/single/pretrain/walker/snapshot_1000.pt").write_text("v1:1.5")
-    (tmp_path / "named anew/new/single/pretrain/walker/snapshot_1k.pt").write_text("v1:1.5")
-    with pytest.raises(adopt.Refused, match=r"other snapshot files \(only the old code's: single/pretrain/walker/"
-                       r"snapshot_1000.pt; only the new code's: single/pretrain/walker/snapshot_1k.pt\)"):  # fmt: skip
+    for side, name in (("old", "snapshot_1000.pt"), ("new", "snapshot_1k.pt")):
+        (tmp_path / f"named anew/{side}/single/pretrain/walker").mkdir(parents=True)
+        torch.save({}, tmp_path / f"named anew/{side}/single/pretrain/walker/{name}")
+    with pytest.raises(
+        adopt.Refused,
+        match=r"other snapshot files \(only the old code's: single/pretrain/walker/snapshot_1000.pt; only the new "
+        r"code's: single/pretrain/walker/snapshot_1k.pt\)",
+    ):
         adopt.carry_snapshots(tmp_path / "named anew")
 
 
 def test_runs_made_on_another_device_are_left_to_a_machine_like_theirs(tmp_path, monkeypatch):
     """Checks run the code path of the device they run on (CUDA graphs on a GPU): a run made on another, in whole
-    or in part, is not adopted by them."""
-    from paperlib.commands import adopt
+    or in part, or on one its record does not name, is not adopted by them."""
+    import pandas as pd
+
+    from paperlib.commands import adopt, keep
     from paperlib.experiment.profiles import get_profile
     from paperlib.pipeline import runs
 
     monkeypatch.setenv("PAPERLIB_RESULTS", str(tmp_path / "results"))
     p = get_profile("tiny")
-    made = {"cpu": ["cpu"], "gpu": ["cuda"], "resumed on a gpu": ["cpu", "cuda"], "not recorded": []}
+    machines = {
+        "cpu": [dict(device="cpu")],
+        "gpu": [dict(device="cuda:0")],
+        "resumed on a gpu": [dict(device="cpu"), dict(device="cuda")],
+        "no record of a machine": [],
+        "recorded before devices were, with a gpu there": [dict(gpu="NVIDIA H100")],
+        "recorded before devices were, without": [dict(gpu=None)],
+    }
     plan = []
-    for seed, devices in enumerate(made.values()):
+    for seed, made_on in enumerate(machines.values()):
         run = runs.PretrainRun("walker", seed)
         run.folder(tmp_path / "build", p).mkdir(parents=True)
-        machines = [dict(device=d) for d in devices]
-        (run.folder(tmp_path / "build", p) / "run.json").write_text(json.dumps(dict(machines=machines)))
+        (run.folder(tmp_path / "build", p) / "run.json").write_text(json.dumps(dict(machines=made_on)))
         plan.append(adopt.Adoptable(run, "build"))
-    # a record from before the device was recorded: a GPU there was the one used
-    old_record = runs.PretrainRun("walker", 9)
-    old_record.folder(tmp_path / "build", p).mkdir(parents=True)
-    (old_record.folder(tmp_path / "build", p) / "run.json").write_text('{"machines": [{"gpu": "NVIDIA H100"}]}')
-    plan.append(adopt.Adoptable(old_record, "build"))
-    assert adopt.made_elsewhere(plan, p, tmp_path / "build", "cpu") == plan[1:3] + plan[4:]
-    assert adopt.made_elsewhere(plan, p, tmp_path / "build", "cuda") == plan[:1] + plan[2:3]
+    committed = runs.PretrainRun("walker", 9)  # a committed run: its record in the store says where it was made
+    record = dict(
+        run=committed.name,
+        kind="pretrain",
+        seed=9,
+        frames=1,
+        made_with=dict(digest="x"),
+        machines=[dict(device="cuda")],
+    )
+    keep.write_run(committed, p, record, {"metrics.csv": pd.DataFrame(dict(frame=[0]))})
+    plan.append(adopt.Adoptable(committed, "store"))
+    assert adopt.made_elsewhere(plan, p, tmp_path / "build", "cpu") == [plan[i] for i in (1, 2, 4, 6)]
+    assert adopt.made_elsewhere(plan, p, tmp_path / "build", "cuda") == [plan[i] for i in (0, 2, 4, 5)]

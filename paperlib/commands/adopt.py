@@ -18,7 +18,9 @@ import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
+import torch
 
 from paperlib.commands import keep
 from paperlib.experiment.profiles import Profile, get_profile
@@ -301,12 +303,48 @@ def checks_for(runs, batched=()) -> list[Check]:
     return sorted(checks, key=lambda c: (c.kind != "pretrain", c.name))
 
 
+def snapshot_difference(old: Path, new: Path) -> str | None:
+    """Where two snapshot files' contents first differ (a key, a tensor, a value), or None: what fine-tuning
+    loads, bit for bit, less the fingerprint each code stamps on its own."""
+
+    def first(a, b, where: str) -> str | None:
+        if isinstance(a, torch.Tensor) or isinstance(b, torch.Tensor):
+            same = isinstance(a, torch.Tensor) and isinstance(b, torch.Tensor) and a.dtype == b.dtype
+            return None if same and a.shape == b.shape and torch.equal(a, b) else f"{where}: other tensors"
+        if isinstance(a, dict) and isinstance(b, dict):
+            if set(a) != set(b):
+                only = {side: sorted(map(str, set(x) - set(y))) for side, x, y in (("old", a, b), ("new", b, a))}
+                return (
+                    f"{where or 'the file'}: other keys (only the old code's: {', '.join(only['old']) or 'none'}; "
+                    f"only the new code's: {', '.join(only['new']) or 'none'})"
+                )
+            return next((d for k in a if (d := first(a[k], b[k], f"{where}[{k!r}]"))), None)
+        if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)) and len(a) == len(b):
+            return next((d for i, (x, y) in enumerate(zip(a, b)) if (d := first(x, y, f"{where}[{i}]"))), None)
+        if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+            same = isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and a.dtype == b.dtype
+            return None if same and np.array_equal(a, b) else f"{where}: other arrays"
+        return None if type(a) is type(b) and a == b else f"{where}: {a!r} then, {b!r} now"
+
+    contents = []
+    for f in (old, new):
+        try:
+            contents.append(torch.load(f, map_location="cpu", weights_only=False))
+        except Exception as e:  # a snapshot one code cannot read here is no match
+            raise Refused(f"the pretraining check's snapshot {f} cannot be read ({type(e).__name__}: {e})") from e
+    old_content, new_content = contents
+    for content in (old_content, new_content):
+        content.pop("fingerprint", None)
+    return first(old_content, new_content, "")
+
+
 def carry_snapshots(work: Path) -> dict[str, str]:
-    """Put the old code's pretraining snapshots in place of the new code's, file for file, in the checks'
-    builds under `work`: the new code's fine-tuning checks then load what the old code wrote, as its runs will
-    load the snapshots of the pretrainings adopted. A format changed on both the saving and the loading side
-    shows then, where each code reading its own files hides it. Returns each carried file's sha256 with its
-    path below the side's folder."""
+    """Check that the old and the new code's pretraining checks under `work` wrote the same snapshots, in
+    content (what a pretraining made again by the new code would give fine-tuning), then put the old code's
+    files in place of the new code's: the new code's fine-tuning checks load what the old code wrote, as its
+    runs will load the adopted pretrainings' snapshots. A format changed on both its saving and its loading
+    side shows in one or the other. Returns each carried file's sha256 with its path below a side's
+    folder."""
     pattern = snapshot_path_in("", "*").name  # the new code's rule for a snapshot's name
     found = {side: {p.relative_to(work / side) for p in (work / side).rglob(pattern)} for side in ("old", "new")}
     if found["old"] != found["new"]:
@@ -314,10 +352,17 @@ def carry_snapshots(work: Path) -> dict[str, str]:
         raise Refused(
             "the old and the new code's pretraining checks wrote other snapshot files (only the old code's: "
             f"{', '.join(only['old']) or 'none'}; only the new code's: {', '.join(only['new']) or 'none'}): the "
-            "new code's fine-tunings would not find the adopted pretrainings' snapshots as it names them"
+            "adopted pretrainings' snapshots are not those the new code makes and names"
         )
     carried = {}
     for rel in sorted(found["old"]):
+        diff = snapshot_difference(work / "old" / rel, work / "new" / rel)
+        if diff:
+            raise Refused(
+                f"the pretraining check's snapshot {rel} holds other contents under the new code than under the "
+                f"old, {diff}: a pretraining made again by the new code would start fine-tuning elsewhere than "
+                "the adopted one's snapshots"
+            )
         data = (work / "old" / rel).read_bytes()
         (work / "new" / rel).write_bytes(data)
         carried[hashlib.sha256(data).hexdigest()] = str(rel)
@@ -344,7 +389,7 @@ def loaded_carried(check: Check, folders: list[Path], carried: dict[str, str]) -
     if not loaded <= carried.keys():
         raise Refused(
             f"{check.name}: the new code's short fine-tuning loaded another snapshot than the old code's "
-            f"pretraining check wrote (sha256 {', '.join(sorted(str(x) for x in loaded - carried.keys()))}): "
+            f"pretraining check wrote ({', '.join(sorted(f'sha256 {x}' if x else 'none recorded' for x in loaded - carried.keys()))}): "
             "the check would not show that the new code reads the adopted snapshots as the old code did"
         )
     return ", ".join(sorted(carried[x] for x in loaded))
@@ -354,14 +399,12 @@ def run_checks(checks, profile: Profile, old_tree: Path, new_tree: Path, work: P
     """Every check under both codes, `jobs` short runs at a time, each code in its own build folder under
     `work`, the batched checks in one of their own (the checks of a folder share it: fine-tuning loads the
     pretraining checked before it, the new code the old code's snapshots). The first difference refuses, and
-    no further run starts. Each result names the machine the checks ran on and, for a fine-tuning that
-    loads a snapshot, the old code's snapshot the new code loaded."""
+    no further run starts. Each result names the machine the checks ran on; a pretraining's, that its
+    snapshots hold the same contents under both codes; a fine-tuning's that loads a snapshot, the old code's
+    snapshot the new code loaded."""
     results, carried = {}, {}
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
         for phase in ([c for c in checks if c.kind == "pretrain"], [c for c in checks if c.kind != "pretrain"]):
-            if phase and phase[0].kind != "pretrain" and results:
-                carried = carry_snapshots(work)
-                log(f"  the new code's fine-tuning checks load the old code's {len(carried)} snapshots")
             sides = {
                 (c, side): pool.submit(run_side, c, profile, tree, work / side / ("batched" if c.batched else "single"))
                 for c in phase
@@ -377,6 +420,14 @@ def run_checks(checks, profile: Profile, old_tree: Path, new_tree: Path, work: P
                         results[c]["loaded_old_snapshot"] = loaded
                     results[c]["machine"] = (_run_info(folders["new"][0]).get("machines") or [None])[-1]
                     log(f"  {c.name}: identical ({', '.join(results[c]['identical'])})")
+                if phase and phase[0].kind == "pretrain":
+                    carried = carry_snapshots(work)
+                    for c in phase:
+                        results[c]["snapshots"] = "the same contents under both codes"
+                    log(
+                        f"  their {len(carried)} snapshots: the same contents under both codes; the new code's "
+                        "fine-tuning checks load the old code's"
+                    )
             except BaseException as e:  # a refusal, Ctrl-C, or a failure of our own: start no further run
                 pool.shutdown(wait=False, cancel_futures=True)
                 if isinstance(e, (Refused, KeyboardInterrupt)):
@@ -430,15 +481,15 @@ def plan(profile: Profile, build: Path, old: dict, new: dict) -> tuple[list[Adop
 
 def made_elsewhere(runs: list[Adoptable], profile: Profile, build: Path, device: str) -> list[Adoptable]:
     """The runs to adopt whose record says they computed, in whole or in part (resumed elsewhere), on another
-    device than `device` (cpu, cuda): checks run here would not run their code path. A run that records
-    no machine is taken as made here."""
+    device than `device` (cpu, cuda, cuda:0), or on one not recorded: checks run here would not run their
+    code path. A run that records no machine at all is taken as made here."""
 
     def machines(a: Adoptable) -> list[dict]:
         if a.where == "store":
             return (store.read_record(a.run, profile) or {}).get("machines", [])
         return read_json(a.run.folder(build, profile) / "run.json", missing={}).get("machines", [])
 
-    return [a for a in runs if {device_of(m) for m in machines(a)} - {device}]
+    return [a for a in runs if {device_of(m) for m in machines(a)} - {device_of(dict(device=device))}]
 
 
 def seeds_made(profile: Profile, build: Path) -> tuple[int, ...]:
@@ -490,13 +541,15 @@ def adopt(profile: Profile, build: Path, from_commit: str, jobs: int = 1, log=pr
         here = resolve_device()  # what the checks compute on: the code path they check is that device's
         elsewhere = made_elsewhere(runs, profile, build, here)
         if elsewhere:
-            names = [a.run.name for a in elsewhere]
             log(
                 f"left as they are, not checked here: {len(elsewhere)} runs made on another device than this "
-                f"machine's {here}, whose code path these checks would not run ({names[0]}"
-                f"{', ...' if len(names) > 1 else ''}); adopt them on a machine like the one that made them"
+                f"machine's {here} (or on one not recorded), whose code path these checks would not run; adopt "
+                f"them on a machine like the one that made them: {', '.join(a.run.name for a in elsewhere)}"
             )
             runs = [a for a in runs if a not in elsewhere]
+            if not runs:
+                log("nothing adopted: every run made with that code was made on another device")
+                return []
         if not runs:
             log(
                 f"no finished run of profile {profile.name} in {build} or in the store was made with "

@@ -69,9 +69,14 @@ def machine() -> dict:
 
 
 def device_of(machine: dict) -> str:
-    """The device a run computed on, from its machine record ('cpu' or 'cuda'); a record from before the device
-    was recorded says only whether a GPU was there, which the run then used unless told otherwise."""
-    return machine.get("device") or ("cuda" if machine.get("gpu") else "cpu")
+    """The kind of device a run computed on, from its machine record: 'cpu', 'cuda' (of any index), or 'not
+    recorded' for a record from before the device was recorded that names a GPU, which the run may or may not
+    have used (PAPERLIB_DEVICE)."""
+    import torch
+
+    if machine.get("device"):
+        return torch.device(machine["device"]).type
+    return "not recorded" if machine.get("gpu") else "cpu"
 
 
 def write_table(df: pd.DataFrame, path: str | Path) -> Path:
