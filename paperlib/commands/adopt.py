@@ -28,7 +28,7 @@ from paperlib.experiment.settings import differences
 from paperlib.experiment.snapshots import snapshot_path_in
 from paperlib.pipeline import paths, store
 from paperlib.pipeline.fingerprint import REPOSITORY
-from paperlib.pipeline.outputs import device_of, read_exactly, read_json, write_json
+from paperlib.pipeline.outputs import device_kind, device_of, read_exactly, read_json, write_json
 from paperlib.pipeline.store import without_method_code
 from paperlib.rl.agents import resolve_device
 
@@ -369,30 +369,23 @@ def carry_snapshots(work: Path) -> dict[str, str]:
     return carried
 
 
-def _run_info(folder: Path) -> dict:
-    """A short run's run.json, as the new code wrote it."""
-    try:
-        return json.loads((folder / "run.json").read_text())
-    except (OSError, ValueError) as e:
-        raise Refused(f"the short run in {folder} left no readable run.json ({e})") from e
-
-
-def loaded_carried(check: Check, folders: list[Path], carried: dict[str, str]) -> str | None:
+def loaded_carried(check: Check, infos: list[dict], carried: dict[str, str]) -> str | None:
     """For a fine-tuning check of a method that starts from a snapshot: the carried snapshot (path below the
-    side's folder) that the new code's short run loaded, each member the same way; refused if one loaded
-    anything else. None for the checks that load no snapshot."""
+    side's folder) that the new code's short run loaded, each member (its run.json in `infos`) the same way;
+    refused if one loaded anything else. None for the checks that load no snapshot."""
     from paperlib.experiment.methods import METHODS
 
     if check.kind != "finetune" or not METHODS[check.method].pretrained:
         return None
-    loaded = {_run_info(f).get("snapshot_sha256") for f in folders}
-    if not loaded <= carried.keys():
+    other = {info.get("snapshot_sha256") for info in infos} - carried.keys()
+    if other:
+        named = ", ".join(sorted(f"sha256 {x}" if x else "none recorded" for x in other))
         raise Refused(
             f"{check.name}: the new code's short fine-tuning loaded another snapshot than the old code's "
-            f"pretraining check wrote ({', '.join(sorted(f'sha256 {x}' if x else 'none recorded' for x in loaded - carried.keys()))}): "
-            "the check would not show that the new code reads the adopted snapshots as the old code did"
+            f"pretraining check wrote ({named}): the check would not show that the new code reads the adopted "
+            "snapshots as the old code did"
         )
-    return ", ".join(sorted(carried[x] for x in loaded))
+    return ", ".join(sorted({carried[info["snapshot_sha256"]] for info in infos}))
 
 
 def run_checks(checks, profile: Profile, old_tree: Path, new_tree: Path, work: Path, jobs: int, log=print) -> dict:
@@ -415,10 +408,11 @@ def run_checks(checks, profile: Profile, old_tree: Path, new_tree: Path, work: P
                 for c in phase:
                     folders = {side: sides[(c, side)].result() for side in ("old", "new")}
                     results[c] = compare(c, folders)
-                    loaded = loaded_carried(c, folders["new"], carried)
+                    infos = [read_json(f / "run.json") for f in folders["new"]]  # as the new code wrote them
+                    loaded = loaded_carried(c, infos, carried)
                     if loaded:
                         results[c]["loaded_old_snapshot"] = loaded
-                    results[c]["machine"] = (_run_info(folders["new"][0]).get("machines") or [None])[-1]
+                    results[c]["machine"] = (infos[0].get("machines") or [None])[-1]
                     log(f"  {c.name}: identical ({', '.join(results[c]['identical'])})")
                 if phase and phase[0].kind == "pretrain":
                     carried = carry_snapshots(work)
@@ -489,7 +483,7 @@ def made_elsewhere(runs: list[Adoptable], profile: Profile, build: Path, device:
             return (store.read_record(a.run, profile) or {}).get("machines", [])
         return read_json(a.run.folder(build, profile) / "run.json", missing={}).get("machines", [])
 
-    return [a for a in runs if {device_of(m) for m in machines(a)} - {device_of(dict(device=device))}]
+    return [a for a in runs if {device_of(m) for m in machines(a)} - {device_kind(device)}]
 
 
 def seeds_made(profile: Profile, build: Path) -> tuple[int, ...]:

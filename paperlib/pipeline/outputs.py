@@ -41,8 +41,8 @@ def code_version() -> dict:
 
 
 def machine() -> dict:
-    """The arithmetic a run's numbers came from: the device it computed on, the CPU, the CPU kernels torch dispatches to, its threads and
-    the numerical libraries' versions. Two runs bit-identical on one machine need not be on another (see
+    """The arithmetic a run's numbers came from: the device it computed on, the CPU, the CPU kernels torch
+    dispatches to, its threads and the numerical libraries' versions. Two runs bit-identical on one machine need not be on another (see
     benchmarks/arithmetic.py), so a comparison of runs can say whether they shared it."""
     import platform
 
@@ -72,11 +72,16 @@ def device_of(machine: dict) -> str:
     """The kind of device a run computed on, from its machine record: 'cpu', 'cuda' (of any index), or 'not
     recorded' for a record from before the device was recorded that names a GPU, which the run may or may not
     have used (PAPERLIB_DEVICE)."""
+    if machine.get("device"):
+        return device_kind(machine["device"])
+    return "not recorded" if machine.get("gpu") else "cpu"
+
+
+def device_kind(device: str) -> str:
+    """'cuda' for 'cuda' or 'cuda:0', 'cpu' for 'cpu': a device's kind, which its code path depends on."""
     import torch
 
-    if machine.get("device"):
-        return torch.device(machine["device"]).type
-    return "not recorded" if machine.get("gpu") else "cpu"
+    return torch.device(device).type
 
 
 def write_table(df: pd.DataFrame, path: str | Path) -> Path:
