@@ -228,6 +228,17 @@ def test_time_left_is_sized_by_the_done_runs_of_the_same_kind_and_domain():
     assert status.expected_fps(dict(kind="FinetuneRun", domain="quadruped"), done, p) == 140.0  # any domain's
     assert status.expected_fps(dict(kind="PretrainRun", domain="jaco"), done, p) == 120.0
     assert status.expected_fps(dict(kind="ContrastiveRun", domain="walker"), done, p) == p.resources.frames_per_second
+    # a machine's speed drifts: the runs made in this build size what is left, before the committed ones
+    here = [
+        *done,
+        dict(kind="FinetuneRun", domain="jaco", fps=180.0, state="running"),
+        dict(kind="FinetuneRun", domain="walker", fps=200.0, state="committed", built="done"),
+        dict(kind="PretrainRun", domain="quadruped", fps=170.0, state="done"),
+    ]
+    assert status.expected_fps(dict(kind="FinetuneRun", domain="jaco"), here, p) == 180.0
+    assert status.expected_fps(dict(kind="FinetuneRun", domain="walker"), here, p) == 200.0
+    assert status.expected_fps(dict(kind="FinetuneRun", domain="quadruped"), here, p) == 190.0  # made here, any domain
+    assert status.expected_fps(dict(kind="PretrainRun", domain="walker"), here, p) == 120.0  # its domain's, committed
 
 
 def test_make_lab_starts_for_root_too():
@@ -309,7 +320,8 @@ def test_a_running_runs_speed_is_read_from_its_progress_bar_since_its_last_start
     row = next(r for r in rows if r["run"] == pretrain.name)
     assert (row["state"], row["frame"], row["fps"]) == ("running", 40000, pytest.approx(50.0))
     assert "none yet" not in summary and summary.endswith(
-        "from the frames per second of the runs committed, done or running; not measured yet: jaco fine-tunings (the "
+        "from the frames per second of the runs made in this build (done or running), else of those committed; not "
+        "measured yet: jaco fine-tunings (the "
         "profile's estimate, 150 fps: none of their kind measured)."
     )
     pretrainings = [r for r in rows if r["kind"] == "PretrainRun"]

@@ -170,22 +170,30 @@ def _duration(seconds: float) -> str:
     return f"{h} h {rem // 60:02d} min" if h else f"{rem // 60} min"
 
 
+def made_here(row: dict) -> bool:
+    """Whether a run was made (or is running) in the build surveyed: its speed is this machine's as it is now,
+    where a committed record's may be another machine's, or this one's on a day it ran slower or faster."""
+    return row.get("state") in ("done", "running") or row.get("built") == "done"
+
+
 def _median(rows: list[dict], like: dict, key: str, default: float) -> float:
-    """The median `key` of the done runs of `like`'s kind in its domain, else of its kind, else `default`."""
+    """The median `key` of the runs of `like`'s kind in its domain, made here if any are (`made_here`), else
+    of all of them; else of its kind in any domain, made here first; else `default`."""
     for same in (
         lambda r: r["kind"] == like["kind"] and r["domain"] == like["domain"],
         lambda r: r["kind"] == like["kind"],
     ):
-        seen = [r[key] for r in rows if same(r) and r.get(key) is not None]
-        if seen:
-            return statistics.median(seen)
+        for here in (True, False):
+            seen = [r[key] for r in rows if same(r) and (made_here(r) or not here) and r.get(key) is not None]
+            if seen:
+                return statistics.median(seen)
     return default
 
 
 def expected_fps(row: dict, rows: list[dict], profile) -> float:
-    """A run's frames per second to come: as its kind's done runs in its domain (a jaco env step costs 7x a
-    walker one, a jaco run about 1.3x: benchmarks/env_step.py), else in any domain, else the profile's
-    estimate."""
+    """A run's frames per second to come: as its kind's runs in its domain (a jaco env step costs 7x a
+    walker one, a jaco run about 1.3x: benchmarks/env_step.py), those made here first, else in any domain,
+    else the profile's estimate."""
     return _median(rows, row, "fps", profile.resources.frames_per_second)
 
 
@@ -292,7 +300,7 @@ def summary_of(profile: Profile, rows: list[dict], elsewhere: list[dict], jobs: 
         )
         + (
             f". About {_duration(left / jobs)} left at {jobs} runs at a time, from the frames per second of the "
-            f"runs committed, done or running"
+            f"runs made in this build (done or running), else of those committed"
             + ("" if measured else " (none yet: the profile's estimate)")
             + (f"; not measured yet: {'; '.join(guesses)}" if guesses else "")
             + "."
