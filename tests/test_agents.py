@@ -137,7 +137,7 @@ def test_twin_q_heads_are_two_separate_heads():
         assert torch.allclose(q[i][:, 0], want, atol=1e-6), i
         # each block starts orthogonal, as a separate head's layer would
         assert torch.allclose(W[rows] @ W[rows].T, torch.eye(H), atol=1e-5)
-        assert float(heads.out_weight[i].norm()) == pytest.approx(1.0, rel=1e-5)
+        assert heads.out_weight[i].detach().norm().item() == pytest.approx(1.0, rel=1e-5)
     q[0].sum().backward()
     assert torch.count_nonzero(W.grad[H:]) == 0 and torch.count_nonzero(heads.out_weight.grad[1]) == 0
     assert torch.count_nonzero(W.grad[:H]) > 0 and torch.count_nonzero(heads.out_weight.grad[0]) > 0
