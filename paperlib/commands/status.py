@@ -183,10 +183,9 @@ def _median(rows: list[dict], like: dict, key: str, default: float) -> float:
         lambda r: r["kind"] == like["kind"] and r["domain"] == like["domain"],
         lambda r: r["kind"] == like["kind"],
     ):
-        for here in (True, False):
-            seen = [r[key] for r in rows if same(r) and (made_here(r) or not here) and r.get(key) is not None]
-            if seen:
-                return statistics.median(seen)
+        seen = [r for r in rows if same(r) and r.get(key) is not None]
+        if seen:
+            return statistics.median(r[key] for r in ([r for r in seen if made_here(r)] or seen))
     return default
 
 

@@ -42,8 +42,9 @@ def code_version() -> dict:
 
 def machine() -> dict:
     """The arithmetic a run's numbers came from: the device it computed on, the CPU, the CPU kernels torch
-    dispatches to, its threads and the numerical libraries' versions. Two runs bit-identical on one machine need not be on another (see
-    benchmarks/arithmetic.py), so a comparison of runs can say whether they shared it."""
+    dispatches to, its threads and the numerical libraries' versions. Two runs bit-identical on one machine
+    need not be on another (see benchmarks/arithmetic.py), so a comparison of runs can say whether they shared
+    it."""
     import platform
 
     import mujoco
