@@ -288,6 +288,25 @@ def test_status_of_some_figures_sizes_their_time_by_the_runs_done_outside_them(t
     assert figure["left_s"] == pytest.approx(status.seconds_left(rows, [*rows, *timed], p))
 
 
+def test_the_time_left_is_never_less_than_the_longest_chain_of_runs_to_make():
+    """Two cores do not halve one run, nor start a fine-tuning before the pretraining it loads: the time left
+    is the runs' time shared by the cores, or their longest chain where that is longer."""
+    p = get_profile("tiny")
+
+    def row(name, frames, needs=(), state="missing"):
+        return dict(run=name, kind="Run", domain="walker", frames=frames, fps=10.0, needs=list(needs), state=state)
+
+    one = [row("a", 600)]
+    assert status.time_left(one, one, p, jobs=2) == pytest.approx(60)  # not 30
+    chain = [row("pre", 1000), row("ft1", 300, ["pre"]), row("ft2", 200, ["pre"])]
+    assert status.time_left(chain, chain, p, jobs=2) == pytest.approx(130)  # pre, then ft1: not 150 / 2
+    many = [row("pre", 100), *(row(f"ft{i}", 300, ["pre"]) for i in range(6))]
+    assert status.time_left(many, many, p, jobs=2) == pytest.approx(95)  # 1900 frames shared by 2 cores
+    done = [row("pre", 1000, state="committed"), row("ft", 300, ["pre"])]
+    assert status.time_left(done, done, p, jobs=2) == pytest.approx(30)  # a finished need adds nothing
+    assert status.time_left([], [], p, jobs=2) == 0
+
+
 def test_a_running_runs_speed_is_read_from_its_progress_bar_since_its_last_start(tmp_path):
     """A fresh build's first hour has no run done: the time left is sized by the runs in progress, each at the
     speed of its progress bar's last ten minutes, not by the profile's estimate (3x off for jaco)."""

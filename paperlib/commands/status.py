@@ -71,6 +71,7 @@ def run_state(run, build, profile) -> dict:
     folder, tgt = run.folder(build, profile), target(run, build, profile)
     domain = getattr(run, "domain", None) or domain_of(run.task)
     row = dict(run=run.name, kind=type(run).__name__, domain=domain, frames=run.frames(profile), folder=str(folder))
+    row["needs"] = [need.name for need in run.needs()]
     who = holder(tgt)
     record = paths.made_with_file(folder)
     if who is not None:
@@ -224,6 +225,19 @@ def seconds_left(these: list[dict], rows: list[dict], profile: Profile) -> float
     )
 
 
+def time_left(these: list[dict], rows: list[dict], profile: Profile, jobs: int) -> float:
+    """The wall time `these` runs still need at `jobs` at a time: their run time shared by the cores, but never
+    less than their longest chain (a run is not split across cores, and a fine-tuning waits for the
+    pretraining it loads when that is among them), so that one run left reads as its own time."""
+    own = {r["run"]: seconds_left([r], rows, profile) for r in these}
+    by_name = {r["run"]: r for r in these}
+
+    def chain(row: dict) -> float:  # the row's own time after the slowest of its needs still to make
+        return own[row["run"]] + max((chain(by_name[n]) for n in row.get("needs", ()) if own.get(n)), default=0.0)
+
+    return max([sum(own.values()) / jobs, *(chain(r) for r in these if own[r["run"]])], default=0.0)
+
+
 def by_figure(
     profile: Profile, rows: list[dict], figure_ids=None, jobs: int | None = None, timed: list[dict] = ()
 ) -> list[dict]:
@@ -241,7 +255,7 @@ def by_figure(
         # a pretraining trained again counts where one of this figure's runs still to make loads it
         loaded = {n.name for r in runs if by_name[r.name]["state"] not in FINISHED for n in r.needs()}
         to_make = [r for r in mine if not r.get("remake") or r["run"] in loaded]
-        left = seconds_left(to_make, [*rows, *timed], profile) / jobs
+        left = time_left(to_make, [*rows, *timed], profile, jobs)
         out.append(dict(figure=figure_id, done=done, committed=committed, runs=len(mine), left_s=left))
     return out
 
@@ -277,7 +291,7 @@ def summary_of(profile: Profile, rows: list[dict], elsewhere: list[dict], jobs: 
     states = ("committed", "done", "running", "interrupted", "stale", "missing")
     counts = {s: sum(r["state"] == s for r in rows) for s in states}
     timed = [*rows, *elsewhere]
-    left = seconds_left(rows, timed, profile)
+    left = time_left(rows, timed, profile, jobs)
     measured = any(r.get("fps") for r in timed)
     from_others, from_profile = unmeasured(rows, timed) if measured else ([], [])
     guesses = [f"{', '.join(from_others)} (guessed from other domains' runs of their kind)"] if from_others else []
@@ -298,7 +312,7 @@ def summary_of(profile: Profile, rows: list[dict], elsewhere: list[dict], jobs: 
             else ""
         )
         + (
-            f". About {_duration(left / jobs)} left at {jobs} runs at a time, from the frames per second of the "
+            f". About {_duration(left)} left at {jobs} runs at a time, from the frames per second of the "
             f"runs made in this build (done or running), else of those committed"
             + ("" if measured else " (none yet: the profile's estimate)")
             + (f"; not measured yet: {'; '.join(guesses)}" if guesses else "")
