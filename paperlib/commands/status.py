@@ -235,7 +235,7 @@ def time_left(these: list[dict], rows: list[dict], profile: Profile, jobs: int) 
     def chain(row: dict) -> float:  # the row's own time after the slowest of its needs still to make
         return own[row["run"]] + max((chain(by_name[n]) for n in row.get("needs", ()) if own.get(n)), default=0.0)
 
-    return max([sum(own.values()) / jobs, *(chain(r) for r in these if own[r["run"]])], default=0.0)
+    return max([sum(own.values()) / jobs, *map(chain, these)])
 
 
 def by_figure(
