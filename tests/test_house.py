@@ -2,9 +2,11 @@
 
 import dataclasses
 import json
+import re
 import subprocess
 from pathlib import Path
 
+import pandas as pd
 import pytest
 import torch
 from fake_results import pretend_made
@@ -105,6 +107,35 @@ def test_the_results_page_quotes_only_what_the_published_verdicts_say():
     assert quoted, "docs/results.md quotes no verdict"
     stale = [q for q in quoted if q not in said]
     assert not stale, "quoted in docs/results.md but in no published file: " + " | ".join(q[:80] for q in stale)
+
+
+def test_the_numbers_the_readme_and_results_page_give_are_those_of_a_published_table():
+    # The pages' tables and intervals are typed by hand; drawn again at more seeds, a figure must not leave
+    # a number behind that no published file holds. A Table A.1 row is `| task | same | urlb_diayn | ddpg |
+    # thesis same / URLB DIAYN | same − urlb_diayn | ...`, seeds' finals in brackets where it gives them.
+    published = list((ROOT / "figures").rglob("*.md"))
+    said = "\n".join(f.read_text() for f in published)
+    rows = set()
+    for f in (ROOT / "figures").rglob("table-A.1*_full.csv"):
+        for r in pd.read_csv(f).itertuples():
+            rows.add((r.task, r.ours_same, r.ours_urlb_diayn, r.ours_ddpg, f"{r.paper_same} / {r.paper_urlb_diayn}"))
+    assert rows and published, "no published Table A.1"
+    tasks = {t for t, *_ in rows}
+    unbacked = []
+    for doc in ("README.md", "docs/results.md"):
+        text = (ROOT / doc).read_text()
+        intervals = re.findall(r"\d+\.\d+ \[\d+\.\d+, \d+\.\d+\]", text)
+        unbacked += [f"{doc}: {i}" for i in intervals if i not in said]
+        for line in text.splitlines():
+            cells = [c.strip() for c in line.strip().strip("|").split("|")]
+            if not line.startswith("| ") or cells[0] not in tasks or len(cells) < 6:
+                continue
+            plain = [re.sub(r" \(.*\)$", "", c).replace(" ± ", "±") for c in cells[1:4]]
+            thesis = cells[4].replace(" ± ", "±")
+            gap = f"- {cells[0]}: {cells[5].replace('−', '-')}"
+            if (cells[0], *plain, thesis) not in rows or gap not in said:
+                unbacked.append(f"{doc}: {line[:90]}")
+    assert not unbacked, "given by hand but in no published table or verdict: " + " | ".join(unbacked)
 
 
 # ---- make -q knows what is stale -------------------------------------------------------------
