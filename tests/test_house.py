@@ -97,11 +97,14 @@ def test_the_readme_lists_the_targets_of_the_registry():
     assert "make table-A.1-<task>" in readme and "make table-A.1-<domain>" in readme
 
 
+def _published_markdown() -> str:
+    """Every published Markdown file (tables and verdicts) as one text."""
+    return "\n".join(f.read_text() for f in (ROOT / "figures").rglob("*.md"))
+
+
 def test_the_results_page_quotes_only_what_the_published_verdicts_say():
     # docs/results.md quotes the verdicts; a figure drawn again must not leave its old words quoted there
-    said = set()
-    for f in (ROOT / "figures").rglob("*.md"):
-        said |= set(f.read_text().splitlines())
+    said = set(_published_markdown().splitlines())
     page = (ROOT / "docs" / "results.md").read_text().splitlines()
     quoted = [line[2:] for line in page if line.startswith("> ") and line[2:].strip()]
     assert quoted, "docs/results.md quotes no verdict"
@@ -113,13 +116,12 @@ def test_the_numbers_the_readme_and_results_page_give_are_those_of_a_published_t
     # The pages' tables and intervals are typed by hand; drawn again at more seeds, a figure must not leave
     # a number behind that no published file holds. A Table A.1 row is `| task | same | urlb_diayn | ddpg |
     # thesis same / URLB DIAYN | same − urlb_diayn | ...`, seeds' finals in brackets where it gives them.
-    published = list((ROOT / "figures").rglob("*.md"))
-    said = "\n".join(f.read_text() for f in published)
+    said = _published_markdown()
     rows = set()
     for f in (ROOT / "figures").rglob("table-A.1*_full.csv"):
         for r in pd.read_csv(f).itertuples():
             rows.add((r.task, r.ours_same, r.ours_urlb_diayn, r.ours_ddpg, f"{r.paper_same} / {r.paper_urlb_diayn}"))
-    assert rows and published, "no published Table A.1"
+    assert rows and said, "no published Table A.1"
     tasks = {t for t, *_ in rows}
     unbacked = []
     for doc in ("README.md", "docs/results.md"):
