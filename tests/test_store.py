@@ -12,7 +12,7 @@ from fake_results import pretend_made, write_eval_tables, write_run_records, wri
 from paperlib.commands import dag, keep, status
 from paperlib.experiment import methods
 from paperlib.experiment.profiles import get_profile
-from paperlib.pipeline import store
+from paperlib.pipeline import paths, store
 from paperlib.pipeline.runs import target
 from paperlib.reporting import registry
 
@@ -203,17 +203,70 @@ def test_keep_leaves_a_current_committed_run_and_replaces_a_stale_one(tmp_path, 
     keep.keep_all(P, build, said.append)
     (line,) = [x for x in said if pretraining.name in x]
     assert line.startswith("left") and "its snapshots are the committed ones" in line and "a copy" in line, line
-    write_snapshots(runs, build, P, lambda r: {"w": 7})  # other weights: a replicate
+    write_snapshots(runs, build, P, lambda r: {"w": 7})  # other weights, and made by other code: no replicate
+    made_with = paths.made_with_file(pretraining.folder(build, P))
+    made_with.write_text(json.dumps(dict(json.loads(made_with.read_text()), digest="other code")))
     said = []
     keep.keep_all(P, build, said.append)
     (line,) = [x for x in said if pretraining.name in x]
     assert "are not the committed ones" in line and "stale against the store" in line, line
+    assert not store.read_record(pretraining, P).get("replicates")
     for frame in P.snapshot_frames:  # and one whose snapshots are gone: nothing here can load them
         pretraining.snapshot(build, P, frame).unlink()
     said = []
     keep.keep_all(P, build, said.append)
     (line,) = [x for x in said if pretraining.name in x]
     assert "its snapshots are not in" in line and "replicate" not in line, line
+
+
+def test_a_pretraining_made_again_with_other_weights_is_kept_as_a_replicate(tmp_path, results):
+    """Made again by the same code and settings, a pretraining whose weights came out otherwise (another CPU
+    rounds otherwise) is another draw of the same experiment: the store keeps it beside the committed making, and
+    a fine-tuning made from it is current and says which making it loaded. The committed fine-tunings stay."""
+    build = tmp_path / "build"
+    runs = finish(build, ["table-A.1-walker_run"])
+    keep.keep_all(P, build, lambda _: None)
+    pretraining = next(r for r in runs if not r.needs())
+    tuned, other = [r for r in runs if getattr(r, "method", "") in ("same", "urlb_diayn") and r.seed == 0]
+    committed = store.read_record(pretraining, P)["snapshots"]
+    shutil.rmtree(store.folder(tuned, P))  # a fine-tuning the store has no making of yet
+    write_snapshots(runs, build, P, lambda r: {"w": 7})  # other weights, which the build's fine-tunings load
+
+    def making_here():
+        rows, _ = status.survey(P, str(build), ["table-A.1-walker_run"])
+        return next(r for r in rows if r["run"] == pretraining.name).get("making_here", "")
+
+    assert "a replicate" in making_here() and "make keep adds it" in making_here()
+    said = []
+    keep.keep_all(P, build, said.append)
+    assert "a replicate the store keeps" in making_here()
+    (line,) = [x for x in said if pretraining.name in x and "seed 0" in x]
+    assert line.startswith("kept as a replicate") and "commit it" in said[-1], said
+    record = store.read_record(pretraining, P)
+    (replicate,) = record["replicates"]
+    assert record["snapshots"] == committed != replicate["snapshots"]
+    assert (store.replicate_folder(pretraining, P, replicate["snapshots"]) / "metrics.csv").exists()
+    tuned_record = store.current_record(tuned, P)
+    assert tuned_record and store.loaded_replicate(tuned, tuned_record, P) == replicate
+    other_record = store.current_record(other, P)  # made from the committed making: left as it was
+    assert other_record and store.loaded_replicate(other, other_record, P) is None
+    assert other_record["pretraining_snapshots"] == committed
+    rows = registry.provenance_of([tuned, other], build, P).set_index("run")["pretraining"]
+    assert replicate["snapshots"] in rows[tuned.name] and "loaded a replicate" in rows[tuned.name]
+    assert pd.isna(rows[other.name])
+    keep.keep_all(P, build, lambda _: None)  # kept once
+    assert len(store.read_record(pretraining, P)["replicates"]) == 1
+    # a replicate made by code the committed making never stood for: what was made from it is not current
+    f = store.record_file(pretraining, P)
+    whole = json.loads(f.read_text())
+    f.write_text(json.dumps(dict(whole, replicates=[dict(replicate, made_with="other code")])))
+    state, why = store.state(tuned, P)
+    assert state == "stale" and "never stood for" in why, why
+    f.write_text(json.dumps(whole))
+    assert store.is_current(tuned, P)
+    (store.replicate_folder(pretraining, P, replicate["snapshots"]) / "metrics.csv").unlink()
+    with pytest.raises(store.DamagedRecord, match=f"replicate {replicate['snapshots']}'s metrics.csv is missing"):
+        store.state(tuned, P)
 
 
 def test_a_remade_pretraining_with_the_same_weights_has_the_same_snapshots_digest(tmp_path):

@@ -66,10 +66,10 @@ def first_made_with(record: dict) -> str | None:
 
 def keep(run, build, profile: Profile, into=None) -> str:
     """Put a finished run of `build` into the store (its eval and result tables byte for byte, a summary of its
-    metrics, its record). Returns what was done: 'kept', 'already kept' (this making is there, adopted or not) or 'left': a
-    committed run that is current is never replaced by another making (one of other code or settings, or a
-    pretraining made again, whose snapshots the committed fine-tunings did not load); delete its folder first
-    to replace it. A run whose files are damaged or incomplete is a ValueError that names what is wrong."""
+    metrics, its record). Returns what was done: 'kept', 'already kept' (this making is there, adopted or not),
+    'kept as a replicate' (`keep_replicate`) or 'left': a committed run that is current is never replaced by another
+    making (one of other code or settings, or a pretraining made again, whose snapshots the committed fine-tunings
+    did not load: it is added beside it as a replicate instead); delete its folder first to replace it. A run whose files are damaged or incomplete is a ValueError that names what is wrong."""
     record = record_from_build(run, build, profile)
     other = store.trained_as_asked(run, build, profile)
     if other:  # the pipeline's code is outside a run's fingerprint: what the training read is checked here
@@ -87,6 +87,8 @@ def keep(run, build, profile: Profile, into=None) -> str:
         if current_there or record["made_with"]["digest"] != made_with_now:
             return "already kept"
         # else the build's own adoption carried this making to the current code, and the store's did not
+    if current_there and store.kind_of(run) == "pretrain":
+        return keep_replicate(run, build, profile, there, record, into)
     if current_there:
         return "left"
     f = run.folder(build, profile)
@@ -96,6 +98,31 @@ def keep(run, build, profile: Profile, into=None) -> str:
         tables[name] = summarise_metrics(read_exactly(f / name)) if name == "metrics.csv" else text
     write_run(run, profile, record, tables, into)
     return "kept"
+
+
+def keep_replicate(run, build, profile: Profile, committed: dict, record: dict, into=None) -> str:
+    """A pretraining made again beside its current committed making, by the same code and settings: its snapshots
+    are the committed ones (a copy: 'left', nothing to add), or other weights, a replicate: its tables and an
+    entry appended to the committed record ('kept as a replicate'), so that the fine-tunings made from it here are
+    current against the store and say which making they loaded. One made by other code or settings is 'left'."""
+    here = record.get("snapshots")
+    made_with_now = fingerprint_like(run, profile, record["made_with"])["digest"]
+    if here in store.NOT_LOADED or record["made_with"]["digest"] != made_with_now:
+        return "left"
+    if here in store.makings(committed):
+        return "left" if here == committed.get("snapshots") else "already kept"
+    f, where = run.folder(build, profile), store.replicate_folder(run, profile, here, into)
+    where.mkdir(parents=True, exist_ok=True)
+    for name in record["tables"]:
+        table = read_exactly(f / name)
+        write_table(summarise_metrics(table) if name == "metrics.csv" else table, where / name)
+    keys = ("commit", "dirty", "machines", "wall_s", "fps", "finished", "tables")
+    entry = dict(snapshots=here, made_with=record["made_with"]["digest"], **{k: record.get(k) for k in keys})
+    committed_file = record_file(run, profile, into)
+    whole = json.loads(committed_file.read_text())
+    whole[store.REPLICATES] = [*(whole.get(store.REPLICATES) or []), entry]
+    write_json(whole, committed_file)
+    return "kept as a replicate"
 
 
 def stamp_adopted(run, profile: Profile, entry: dict, new_fingerprint: dict, into=None) -> None:
@@ -131,8 +158,8 @@ def _snapshots_against_committed(run, build, profile: Profile) -> str:
     if here == committed:
         return f"  (its snapshots are the committed ones, {here}: a copy)"
     return (
-        f"  (its snapshots, {here}, are not the committed ones, {committed}: a replicate; the fine-tunings made "
-        f"from them in {build} are stale against the store)"
+        f"  (its snapshots, {here}, are not the committed ones, {committed}, and other code or settings made it: "
+        f"the fine-tunings made from them in {build} are stale against the store)"
     )
 
 
@@ -143,7 +170,8 @@ def keep_all(profile: Profile, build, log=print) -> dict[str, list]:
     if not (Path(build) / profile.name).is_dir():
         raise ValueError(f"{build} holds no runs of profile {profile.name} (no folder {Path(build) / profile.name})")
     done: dict[str, list] = {}
-    for run in registry.all_runs(dataclasses.replace(profile, seeds=seeds_in(profile, build))):
+    runs = registry.all_runs(dataclasses.replace(profile, seeds=seeds_in(profile, build)))
+    for run in sorted(runs, key=lambda r: bool(r.needs())):  # pretrainings first: a replicate is kept before its fine-tunings
         if store.finished_in(run, build, profile):
             try:
                 what = keep(run, build, profile)
@@ -152,7 +180,10 @@ def keep_all(profile: Profile, build, log=print) -> dict[str, list]:
                 log(f"not kept {run.name}: {damaged}")
                 continue
             done.setdefault(what, []).append(run)
-            if what != "already kept":
+            if what == "kept as a replicate":
+                log(f"{what} {run.name}  (its snapshots, {store.read_record(run, profile)[store.REPLICATES][-1]['snapshots']}, "
+                    "are other weights than the committed making's: the fine-tunings made from them here are current)")
+            elif what != "already kept":
                 state, why = store.state(run, profile)
                 log(
                     f"{what:<6} {run.name}"
@@ -160,7 +191,7 @@ def keep_all(profile: Profile, build, log=print) -> dict[str, list]:
                     + (_snapshots_against_committed(run, build, profile) if what == "left" else "")
                 )
     counts = ", ".join(f"{len(v)} {k}" for k, v in done.items()) or "no finished run"
-    log(f"{build}: {counts}, into {store.root() / profile.name}" + (": commit it" if done.get("kept") else ""))
+    log(f"{build}: {counts}, into {store.root() / profile.name}" + (": commit it" if done.get("kept") or done.get("kept as a replicate") else ""))
     return done
 
 

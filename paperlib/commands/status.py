@@ -106,6 +106,8 @@ def run_state(run, build, profile) -> dict:
         row.update(built=row["state"])  # what make finds in the build: its fine-tunings depend on that
         row.update(state="committed", fps=record.get("fps"), train_s=record.get("wall_s"))
         row.pop("why", None)
+        if row["built"] == "done" and "snapshots" in record:
+            row.update(making_here=making_built(folder, record, profile))
         if isinstance(run, FinetuneRun):
             last = pd.read_csv(store.folder(run, profile) / "eval.csv").iloc[-1]
             row.update(task=run.task, column=condition(run, profile))
@@ -113,6 +115,20 @@ def run_state(run, build, profile) -> dict:
     elif committed == "stale" and row["state"] in ("missing", "interrupted"):
         row.update(state="stale", why=f"committed, but {why}")
     return row
+
+
+def making_built(folder: Path, record: dict, profile: Profile) -> str:
+    """What a committed pretraining made again in the build is beside its committed making, by its snapshots: a
+    copy, a replicate the store keeps, or one it does not keep yet (`make keep` adds it, if the same code and
+    settings made it)."""
+    here = store.snapshots_digest(folder, profile.snapshot_frames)
+    if here == record.get("snapshots"):
+        return f"built here: a copy, snapshots {here}"
+    if here in store.makings(record):
+        return f"built here: a replicate the store keeps, snapshots {here}"
+    if here in store.NOT_LOADED:
+        return "built here, its snapshots gone"
+    return f"built here: a replicate, snapshots {here}, not in the store yet: make keep adds it"
 
 
 def _speed(info: dict, tgt: Path) -> dict:
@@ -366,6 +382,8 @@ def main(argv=None) -> None:
             extra = f"  {r['fps']:.0f} fps"
         if r.get("remake"):
             extra += f"  (to train again here first: {r['remake']})"
+        if r.get("making_here"):
+            extra += f"  ({r['making_here']})"
         if "final" in r:
             extra += f"  final return {r['final']:.1f} at frame {r['final_frame']:,}"
         if r["state"] == "stale":

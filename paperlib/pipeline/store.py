@@ -71,6 +71,25 @@ def snapshots_digest(run_folder: Path, frames) -> str:
 
 
 NOT_LOADED = ("not built", "made again since")  # what no pretraining's snapshots digest is: never a match
+REPLICATES = "replicates"  # a committed pretraining's folder of its replicates' tables, one folder per snapshots digest
+
+
+def replicate_folder(run, profile: Profile, snapshots: str, store: Path | None = None) -> Path:
+    return folder(run, profile, store) / REPLICATES / snapshots
+
+
+def makings(record: dict) -> dict[str, dict | None]:
+    """The snapshots a committed pretraining stands for, by digest: its own making's (None), then each replicate's
+    entry. A replicate is the same run made again by the same code and settings whose weights came out otherwise
+    (another CPU's kernels round otherwise): another draw of the same experiment, which a fine-tuning may load."""
+    return {record.get("snapshots"): None} | {r["snapshots"]: r for r in record.get(REPLICATES) or []}
+
+
+def digests_passed(record: dict) -> set[str]:
+    """The fingerprint digests a record has stood for: the one it was made with and each its adoptions gave it
+    (an adoption checked that the code change leaves the run's results as they were)."""
+    adopted = record.get("adopted") or []
+    return {record["made_with"]["digest"], *(a.get("old_digest") for a in adopted), *(a.get("new_digest") for a in adopted)}
 
 
 def loaded_snapshots(info: dict, pretraining: Path, profile: Profile) -> str:
@@ -124,6 +143,16 @@ def read_record(run, profile: Profile, store: Path | None = None) -> dict | None
     result = RESULT[kind_of(run)]
     if result and result not in record["tables"]:
         raise damaged(f"it keeps no {result}, the result a figure draws")
+    replicates = record.get(REPLICATES) or []
+    if not isinstance(replicates, list) or not all(
+        isinstance(r, dict) and isinstance(r.get("snapshots"), str) and isinstance(r.get("made_with"), str)
+        for r in replicates
+    ):
+        raise damaged(f"its {REPLICATES} are not a list of entries, each with its snapshots and made_with digests")
+    for r in replicates:
+        for table in r.get("tables", []):
+            if not (f.parent / REPLICATES / r["snapshots"] / table).exists():
+                raise damaged(f"its replicate {r['snapshots']}'s {table} is missing")
     for table in record["tables"]:
         t = f.parent / table
         try:
@@ -139,7 +168,7 @@ def read_record(run, profile: Profile, store: Path | None = None) -> dict | None
 def state(run, profile: Profile, store: Path | None = None) -> tuple[str, str]:
     """('absent' | 'current' | 'stale', why) for `run` in the store. Current: its record's fingerprint is the one
     this checkout gives the run, and a fine-tuning's pretraining is committed and current with the very
-    snapshots it loaded. A damaged record raises DamagedRecord."""
+    snapshots it loaded (its committed making's or a replicate's, `makings`). A damaged record raises DamagedRecord."""
     return judge(run, profile, store)[:2]
 
 
@@ -161,12 +190,26 @@ def judge(run, profile: Profile, store: Path | None = None) -> tuple[str, str, d
         need_state, why, need_record = judge(need, profile, store)
         if need_state != "current":
             return "stale", f"its pretraining, {need.name}, is {need_state} in the store ({why})", record
-        loaded, there = record.get("pretraining_snapshots"), need_record.get("snapshots")
+        loaded, known = record.get("pretraining_snapshots"), makings(need_record)
         if loaded in (None, *NOT_LOADED):
             return "stale", f"what it loaded is not known ({loaded or 'not recorded'}): make re-runs it", record
-        if loaded != there:
+        if loaded not in known:
+            there = need_record.get("snapshots") + "".join(f", replicate {d}" for d in list(known)[1:])
             return "stale", f"it loaded snapshots {loaded}, and {need.name} in the store has {there}", record
+        replicate = known[loaded]
+        if replicate is not None and replicate["made_with"] not in digests_passed(need_record):
+            why = f"it loaded the replicate {loaded} of {need.name}, made by code its committed making never stood for"
+            return "stale", why, record
     return "current", "", record
+
+
+def loaded_replicate(run, record: dict, profile: Profile, store: Path | None = None) -> dict | None:
+    """The replicate entry of the pretraining a committed fine-tuning loaded, if it loaded a replicate's snapshots
+    rather than the committed making's (None for those, or for a run that loads none)."""
+    for need in run.needs():
+        need_record = read_record(need, profile, store) or {}
+        return makings(need_record).get(record.get("pretraining_snapshots"))
+    return None
 
 
 def without_method_code(settings: dict) -> dict:

@@ -274,6 +274,13 @@ def provenance_of(runs, build, profile: Profile) -> pd.DataFrame:
             snapshots=record.get("snapshots", ""),
             source=source,
         )
+        replicate = store.loaded_replicate(r, record, profile) if source == "committed" else None
+        if replicate:  # a figure may mix fine-tunings of both makings of a pretraining: it says which loaded which
+            made = " then ".join(map(machine_name, replicate.get("machines") or [])) or "a machine not recorded"
+            row["pretraining"] = (
+                f"loaded a replicate of its pretraining, snapshots {replicate['snapshots']} "
+                f"(made at {(replicate.get('commit') or '?')[:10]} on {made})"
+            )
         if record.get("batched"):  # a figure may mix batched members and single runs: it says which is which
             row["batched"] = "seeds " + ",".join(map(str, record["batched"]["seeds"])) + " in one process"
         last = (record.get("adopted") or [None])[-1]

@@ -231,6 +231,8 @@ COLUMNS = {
     "code with its notebook and the environment lock; where this checkout's differs, `make` trains it again",
     "snapshots": "for a pretraining, a digest of its snapshot files, the weights fine-tuning starts from",
     "source": "committed (kept in the repository's results store) or built (only in this build folder)",
+    "pretraining": "for a fine-tuning that loaded a replicate of its pretraining (the same run made again by the "
+    "same code and settings, whose weights came out otherwise): that making's snapshots, commit and machine",
     "batched": "for a member of a batched run (`BATCH_SEEDS=1`): the seeds trained with it in one process, "
     "as a replicate of its single run (its own weights, data and generators; batched kernels may round otherwise)",
     "adopted": "for a run made by older code: the commit it was made at, the commit it was adopted at, and the "
@@ -243,7 +245,7 @@ COLUMNS = {
 # the cells of an HTML output).
 NO_WRAP = ("state", "seed", "frames", "wall_min", "fps", "source", "commit", "settings", "made_with", "snapshots")
 NUMBERS = ("seed", "frames", "wall_min", "fps")
-MIN_WIDTH = {"run": "12em", "finished": "6.5em", "machine": "10em", "adopted": "12em"}  # fewer lines a row
+MIN_WIDTH = {"run": "12em", "finished": "6.5em", "machine": "10em", "adopted": "12em", "pretraining": "12em"}  # fewer lines a row
 _P = ".jp-RenderedHTMLCommon .paperlib-provenance"
 _STYLE = f"""<style>
 details.paperlib-provenance > summary {{ cursor: pointer; font-size: 1.25em; margin: 1em 0 0.5em; }}
