@@ -339,13 +339,21 @@ def test_a_running_runs_speed_is_read_from_its_progress_bar_since_its_last_start
     row = next(r for r in rows if r["run"] == pretrain.name)
     assert (row["state"], row["frame"], row["fps"]) == ("running", 40000, pytest.approx(50.0))
     assert "none yet" not in summary and summary.endswith(
-        "from the frames per second of the runs made in this build (done or running), else of those committed; not "
+        "from the frames per second of the runs made in this build (done, running or stopped part-way), else of "
+        "those committed; not "
         "measured yet: jaco fine-tunings (the "
         "profile's estimate, 150 fps: none of their kind measured)."
     )
     pretrainings = [r for r in rows if r["kind"] == "PretrainRun"]
     left = sum(r["frames"] - (r.get("frame") or 0) for r in pretrainings) / 50.0
     assert status.seconds_left(pretrainings, rows, p) == pytest.approx(left)
+    # stopped part-way (its checkpoint, no process): its last make's bar still sizes the time left
+    (pretrain.folder(tmp_path, p) / "checkpoints").mkdir()
+    (pretrain.folder(tmp_path, p) / "checkpoints" / "ckpt_40000.pt").write_bytes(b"")
+    rows, summary = status.status(p, str(tmp_path), jobs=1, figure_ids=["table-A.1-jaco_reach_top_left"])
+    row = next(r for r in rows if r["run"] == pretrain.name)
+    assert (row["state"], row["frame"], row["fps"]) == ("interrupted", 40000, pytest.approx(50.0))
+    assert status.seconds_left([r for r in rows if r["kind"] == "PretrainRun"], rows, p) == pytest.approx(left)
 
 
 def test_status_counts_the_committed_runs_current_here_and_only_those(tmp_path, capsys, monkeypatch):

@@ -96,7 +96,8 @@ def run_state(run, build, profile) -> dict:
         # a result, but no executed notebook: trained outside make (a notebook in JupyterLab)
         row.update(state="stale", why="trained in a notebook, not by make (no executed notebook): make re-runs it")
     elif (folder / "checkpoints").exists() and any((folder / "checkpoints").glob("ckpt_*.pt")):
-        row.update(state="interrupted", frame=latest_frame(folder, tgt))
+        # its last make's progress bar measures this machine as well as a running one does
+        row.update(state="interrupted", frame=latest_frame(folder, tgt), fps=recent_fps(tgt))
     else:
         row.update(state="missing")
     if row["state"] == "running":
@@ -188,9 +189,10 @@ def _duration(seconds: float) -> str:
 
 
 def made_here(row: dict) -> bool:
-    """Whether a run was made (or is running) in the build surveyed: its speed is this machine's as it is now,
-    where a committed record's may be another machine's, or this one's on a day it ran slower or faster."""
-    return row.get("state") in ("done", "running") or row.get("built") == "done"
+    """Whether a run was made (or is running, or was stopped part-way) in the build surveyed: its speed is this
+    machine's as it is now, where a committed record's may be another machine's, or this one's on a day it ran
+    slower or faster."""
+    return row.get("state") in ("done", "running", "interrupted") or row.get("built") == "done"
 
 
 def _median(rows: list[dict], like: dict, key: str, default: float) -> float:
@@ -329,7 +331,7 @@ def summary_of(profile: Profile, rows: list[dict], elsewhere: list[dict], jobs: 
         )
         + (
             f". About {_duration(left)} left at {jobs} runs at a time, from the frames per second of the "
-            f"runs made in this build (done or running), else of those committed"
+            f"runs made in this build (done, running or stopped part-way), else of those committed"
             + ("" if measured else " (none yet: the profile's estimate)")
             + (f"; not measured yet: {'; '.join(guesses)}" if guesses else "")
             + "."
@@ -378,6 +380,8 @@ def main(argv=None) -> None:
             extra = f"  frame {r['frame']:,}/{r['frames']:,}"
         if r["state"] == "running":
             extra += f"  ({r['by']})" + (f"  {r['fps']:.0f} fps now" if r.get("fps") else "")
+        if r["state"] == "interrupted" and r.get("fps"):
+            extra += f"  ({r['fps']:.0f} fps before it stopped)"
         if r["state"] in FINISHED and r.get("fps"):
             extra = f"  {r['fps']:.0f} fps"
         if r.get("remake"):
