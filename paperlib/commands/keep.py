@@ -38,13 +38,26 @@ def write_run(run, profile: Profile, record: dict, tables: dict[str, pd.DataFram
     for old in where.glob("*.csv"):
         if old.name not in tables:
             old.unlink()
+    write_tables(tables, where)
+    write_json(dict(record, tables=list(tables)), where / store.RECORD)
+    return where
+
+
+def tables_from_build(run_folder: Path, names) -> dict[str, pd.DataFrame | str]:
+    """What the store keeps of a run's tables: each as its CSV's text, byte for byte, but the training metrics,
+    summarised (`summarise_metrics`)."""
+    return {
+        name: summarise_metrics(read_exactly(run_folder / name)) if name == "metrics.csv" else (run_folder / name).read_text()
+        for name in names
+    }
+
+
+def write_tables(tables: dict[str, pd.DataFrame | str], where: Path) -> None:
     for name, table in tables.items():
         if isinstance(table, str):
             write_text(table, where / name)
         else:
             write_table(table, where / name)
-    write_json(dict(record, tables=list(tables)), where / store.RECORD)
-    return where
 
 
 def same_making(committed: dict, record: dict) -> bool:
@@ -91,12 +104,7 @@ def keep(run, build, profile: Profile, into=None) -> str:
         return keep_replicate(run, build, profile, there, record, into)
     if current_there:
         return "left"
-    f = run.folder(build, profile)
-    tables = {}
-    for name in record["tables"]:
-        text = (f / name).read_text()
-        tables[name] = summarise_metrics(read_exactly(f / name)) if name == "metrics.csv" else text
-    write_run(run, profile, record, tables, into)
+    write_run(run, profile, record, tables_from_build(run.folder(build, profile), record["tables"]), into)
     return "kept"
 
 
@@ -111,11 +119,9 @@ def keep_replicate(run, build, profile: Profile, committed: dict, record: dict, 
         return "left"
     if here in store.makings(committed):
         return "left" if here == committed.get("snapshots") else "already kept"
-    f, where = run.folder(build, profile), store.replicate_folder(run, profile, here, into)
+    where = store.replicate_folder(run, profile, here, into)
     where.mkdir(parents=True, exist_ok=True)
-    for name in record["tables"]:
-        table = read_exactly(f / name)
-        write_table(summarise_metrics(table) if name == "metrics.csv" else table, where / name)
+    write_tables(tables_from_build(run.folder(build, profile), record["tables"]), where)
     keys = ("commit", "dirty", "machines", "wall_s", "fps", "finished", "tables")
     entry = dict(snapshots=here, made_with=record["made_with"]["digest"], **{k: record.get(k) for k in keys})
     committed_file = record_file(run, profile, into)
