@@ -47,7 +47,9 @@ def tables_from_build(run_folder: Path, names) -> dict[str, pd.DataFrame | str]:
     """What the store keeps of a run's tables: each as its CSV's text, byte for byte, but the training metrics,
     summarised (`summarise_metrics`)."""
     return {
-        name: summarise_metrics(read_exactly(run_folder / name)) if name == "metrics.csv" else (run_folder / name).read_text()
+        name: summarise_metrics(read_exactly(run_folder / name))
+        if name == "metrics.csv"
+        else (run_folder / name).read_text()
         for name in names
     }
 
@@ -82,7 +84,8 @@ def keep(run, build, profile: Profile, into=None) -> str:
     metrics, its record). Returns what was done: 'kept', 'already kept' (this making is there, adopted or not),
     'kept as a replicate' (`keep_replicate`) or 'left': a committed run that is current is never replaced by another
     making (one of other code or settings, or a pretraining made again, whose snapshots the committed fine-tunings
-    did not load: it is added beside it as a replicate instead); delete its folder first to replace it. A run whose files are damaged or incomplete is a ValueError that names what is wrong."""
+    did not load: it is added beside it as a replicate instead); delete its folder first to replace it. A run
+    whose files are damaged or incomplete is a ValueError that names what is wrong."""
     record = record_from_build(run, build, profile)
     other = store.trained_as_asked(run, build, profile)
     if other:  # the pipeline's code is outside a run's fingerprint: what the training read is checked here
@@ -177,7 +180,9 @@ def keep_all(profile: Profile, build, log=print) -> dict[str, list]:
         raise ValueError(f"{build} holds no runs of profile {profile.name} (no folder {Path(build) / profile.name})")
     done: dict[str, list] = {}
     runs = registry.all_runs(dataclasses.replace(profile, seeds=seeds_in(profile, build)))
-    for run in sorted(runs, key=lambda r: bool(r.needs())):  # pretrainings first: a replicate is kept before its fine-tunings
+    for run in sorted(
+        runs, key=lambda r: bool(r.needs())
+    ):  # pretrainings first: a replicate is kept before its fine-tunings
         if store.finished_in(run, build, profile):
             try:
                 what = keep(run, build, profile)
@@ -187,8 +192,10 @@ def keep_all(profile: Profile, build, log=print) -> dict[str, list]:
                 continue
             done.setdefault(what, []).append(run)
             if what == "kept as a replicate":
-                log(f"{what} {run.name}  (its snapshots, {store.read_record(run, profile)[store.REPLICATES][-1]['snapshots']}, "
-                    "are other weights than the committed making's: the fine-tunings made from them here are current)")
+                log(
+                    f"{what} {run.name}  (its snapshots, {store.read_record(run, profile)[store.REPLICATES][-1]['snapshots']}, "
+                    "are other weights than the committed making's: the fine-tunings made from them here are current)"
+                )
             elif what != "already kept":
                 state, why = store.state(run, profile)
                 log(
@@ -197,7 +204,10 @@ def keep_all(profile: Profile, build, log=print) -> dict[str, list]:
                     + (_snapshots_against_committed(run, build, profile) if what == "left" else "")
                 )
     counts = ", ".join(f"{len(v)} {k}" for k, v in done.items()) or "no finished run"
-    log(f"{build}: {counts}, into {store.root() / profile.name}" + (": commit it" if done.get("kept") or done.get("kept as a replicate") else ""))
+    log(
+        f"{build}: {counts}, into {store.root() / profile.name}"
+        + (": commit it" if done.get("kept") or done.get("kept as a replicate") else "")
+    )
     return done
 
 

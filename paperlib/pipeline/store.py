@@ -81,7 +81,8 @@ def replicate_folder(run, profile: Profile, snapshots: str, store: Path | None =
 def makings(record: dict) -> dict[str, dict | None]:
     """The snapshots a committed pretraining stands for, by digest: its own making's (None), then each replicate's
     entry. A replicate is the same run made again by the same code and settings whose weights came out otherwise
-    (another CPU's kernels round otherwise): another draw of the same experiment, which a fine-tuning may load."""
+    (arithmetic that rounds otherwise: docs/reproducibility.md): another draw of the same experiment, which a
+    fine-tuning may load."""
     return {record.get("snapshots"): None} | {r["snapshots"]: r for r in record.get(REPLICATES) or []}
 
 
@@ -89,7 +90,11 @@ def digests_passed(record: dict) -> set[str]:
     """The fingerprint digests a record has stood for: the one it was made with and each its adoptions gave it
     (an adoption checked that the code change leaves the run's results as they were)."""
     adopted = record.get("adopted") or []
-    return {record["made_with"]["digest"], *(a.get("old_digest") for a in adopted), *(a.get("new_digest") for a in adopted)}
+    return {
+        record["made_with"]["digest"],
+        *(a.get("old_digest") for a in adopted),
+        *(a.get("new_digest") for a in adopted),
+    }
 
 
 def loaded_snapshots(info: dict, pretraining: Path, profile: Profile) -> str:

@@ -245,7 +245,8 @@ COLUMNS = {
 # the cells of an HTML output).
 NO_WRAP = ("state", "seed", "frames", "wall_min", "fps", "source", "commit", "settings", "made_with", "snapshots")
 NUMBERS = ("seed", "frames", "wall_min", "fps")
-MIN_WIDTH = {"run": "12em", "finished": "6.5em", "machine": "10em", "adopted": "12em", "pretraining": "12em"}  # fewer lines a row
+# fewer lines a row
+MIN_WIDTH = {"run": "12em", "finished": "6.5em", "machine": "10em", "adopted": "12em", "pretraining": "12em"}
 _P = ".jp-RenderedHTMLCommon .paperlib-provenance"
 _STYLE = f"""<style>
 details.paperlib-provenance > summary {{ cursor: pointer; font-size: 1.25em; margin: 1em 0 0.5em; }}
