@@ -239,6 +239,9 @@ def test_time_left_is_sized_by_the_done_runs_of_the_same_kind_and_domain():
     assert status.expected_fps(dict(kind="FinetuneRun", domain="walker"), here, p) == 200.0
     assert status.expected_fps(dict(kind="FinetuneRun", domain="quadruped"), here, p) == 190.0  # made here, any domain
     assert status.expected_fps(dict(kind="PretrainRun", domain="walker"), here, p) == 120.0  # its domain's, committed
+    stopped = [*here, dict(kind="ContrastiveRun", domain="walker", fps=150.0, state="committed"),
+               dict(kind="ContrastiveRun", domain="walker", fps=80.0, state="interrupted")]  # fmt: skip
+    assert status.expected_fps(dict(kind="ContrastiveRun", domain="walker"), stopped, p) == 80.0  # made here, stopped
 
 
 def test_make_lab_starts_for_root_too():

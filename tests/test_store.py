@@ -206,11 +206,16 @@ def test_keep_leaves_a_current_committed_run_and_replaces_a_stale_one(tmp_path, 
     write_snapshots(runs, build, P, lambda r: {"w": 7})  # other weights, and made by other code: no replicate
     made_with = paths.made_with_file(pretraining.folder(build, P))
     made_with.write_text(json.dumps(dict(json.loads(made_with.read_text()), digest="other code")))
+    tuned = next(r for r in runs if getattr(r, "method", "") == "same")
+    shutil.rmtree(store.folder(tuned, P))  # one of its fine-tunings, made from it and not in the store yet
     said = []
     keep.keep_all(P, build, said.append)
-    (line,) = [x for x in said if pretraining.name in x]
+    (line,) = [x for x in said if x.startswith(f"left   {pretraining.name}")]
     assert "are not the committed ones" in line and "stale against the store" in line, line
     assert not store.read_record(pretraining, P).get("replicates")
+    assert any(x.startswith(f"kept   {tuned.name}") and "not current here" in x for x in said), said
+    state, why = store.state(tuned, P)
+    assert state == "stale" and "it loaded snapshots" in why, why
     for frame in P.snapshot_frames:  # and one whose snapshots are gone: nothing here can load them
         pretraining.snapshot(build, P, frame).unlink()
     said = []
@@ -219,7 +224,7 @@ def test_keep_leaves_a_current_committed_run_and_replaces_a_stale_one(tmp_path, 
     assert "its snapshots are not in" in line and "replicate" not in line, line
 
 
-def test_a_pretraining_made_again_with_other_weights_is_kept_as_a_replicate(tmp_path, results):
+def test_a_pretraining_made_again_with_other_weights_is_kept_as_a_replicate(tmp_path, results, monkeypatch):
     """Made again by the same code and settings, a pretraining whose weights came out otherwise (another CPU
     rounds otherwise) is another draw of the same experiment: the store keeps it beside the committed making, and
     a fine-tuning made from it is current and says which making it loaded. The committed fine-tunings stay."""
@@ -259,14 +264,59 @@ def test_a_pretraining_made_again_with_other_weights_is_kept_as_a_replicate(tmp_
     # a replicate made by code the committed making never stood for: what was made from it is not current
     f = store.record_file(pretraining, P)
     whole = json.loads(f.read_text())
-    f.write_text(json.dumps(dict(whole, replicates=[dict(replicate, made_with="other code")])))
+    f.write_text(json.dumps(dict(whole, replicates=[dict(replicate, made_with=dict(replicate["made_with"], digest="other code"))])))
     state, why = store.state(tuned, P)
-    assert state == "stale" and "never stood for" in why, why
+    assert state == "stale" and "made by other code or settings" in why, why
     f.write_text(json.dumps(whole))
     assert store.is_current(tuned, P)
+    # the code moves on and make adopt carries the committed makings over: the replicate rides with its record
+    real = store.fingerprint_like
+
+    def later(run, profile, like):
+        return dict(real(run, profile, like), digest="later code")
+
+    with monkeypatch.context() as m:
+        m.setattr(store, "fingerprint_like", later)
+        assert not store.is_current(tuned, P)
+        for r in (pretraining, tuned):
+            made = store.read_record(r, P)["made_with"]["digest"]
+            keep.stamp_adopted(
+                r, P, dict(old_digest=made, new_digest="later code", to="0" * 40), {"digest": "later code"}
+            )
+        assert store.is_current(tuned, P), store.state(tuned, P)
+    f.write_text(json.dumps(whole))
+    f.write_text(json.dumps(dict(whole, replicates=[dict(replicate, snapshots=committed)])))
+    with pytest.raises(store.DamagedRecord, match="its own snapshots digest"):
+        store.read_record(pretraining, P)
+    f.write_text(json.dumps(whole))
     (store.replicate_folder(pretraining, P, replicate["snapshots"]) / "metrics.csv").unlink()
     with pytest.raises(store.DamagedRecord, match=f"replicate {replicate['snapshots']}'s metrics.csv is missing"):
-        store.state(tuned, P)
+        store.read_record(pretraining, P)
+    # replaced by another making (its committed record damaged, say), it takes its replicates with it
+    keep.keep_all(P, build, lambda _: None)
+    record = store.read_record(pretraining, P)
+    assert record["snapshots"] == replicate["snapshots"] and not record.get("replicates")
+    assert not (store.folder(pretraining, P) / "replicates").exists()
+
+
+def test_a_pretraining_made_again_as_a_batched_member_is_a_replicate_too(tmp_path, results):
+    """A batched member is a replicate of its single run (its own fingerprint, both current): made again as one
+    beside a committed single making, it is kept as a replicate, which the fine-tunings made from it are current
+    with, and its entry says it was batched."""
+    build = tmp_path / "build"
+    runs = finish(build, ["table-A.1-walker_run"])
+    keep.keep_all(P, build, lambda _: None)
+    pretraining = next(r for r in runs if not r.needs() and r.seed == 0)
+    tuned = next(r for r in runs if getattr(r, "method", "") == "same" and r.seed == 0)
+    shutil.rmtree(store.folder(tuned, P))
+    write_snapshots(runs, build, P, lambda r: {"w": 7})
+    paths.made_with_file(pretraining.folder(build, P)).write_text(json.dumps(pretraining.batched_fingerprint(P)))
+    run_json = pretraining.folder(build, P) / "run.json"
+    run_json.write_text(json.dumps(dict(json.loads(run_json.read_text()), batched=dict(seeds=[0], member=0))))
+    keep.keep_all(P, build, lambda _: None)
+    (replicate,) = store.read_record(pretraining, P)["replicates"]
+    assert replicate["batched"]["seeds"] == [0] and replicate["made_with"] == pretraining.batched_fingerprint(P)
+    assert store.is_current(tuned, P), store.state(tuned, P)
 
 
 def test_a_remade_pretraining_with_the_same_weights_has_the_same_snapshots_digest(tmp_path):

@@ -6,6 +6,7 @@ import argparse
 import dataclasses
 import json
 import re
+import shutil
 import sys
 from pathlib import Path
 
@@ -107,6 +108,10 @@ def keep(run, build, profile: Profile, into=None) -> str:
         return keep_replicate(run, build, profile, there, record, into)
     if current_there:
         return "left"
+    if there and same_making(there, record) and there.get(store.REPLICATES):  # its adoption, carried: so are they
+        record = dict(record, **{store.REPLICATES: there[store.REPLICATES]})
+    else:  # another making replaces it: the replicates of the one replaced go with it
+        shutil.rmtree(store.folder(run, profile, into) / store.REPLICATES, ignore_errors=True)
     write_run(run, profile, record, tables_from_build(run.folder(build, profile), record["tables"]), into)
     return "kept"
 
@@ -117,16 +122,15 @@ def keep_replicate(run, build, profile: Profile, committed: dict, record: dict, 
     entry appended to the committed record ('kept as a replicate'), so that the fine-tunings made from it here are
     current against the store and say which making they loaded. One made by other code or settings is 'left'."""
     here = record.get("snapshots")
-    made_with_now = fingerprint_like(run, profile, record["made_with"])["digest"]
-    if here in store.NOT_LOADED or record["made_with"]["digest"] != made_with_now:
+    keys = ("made_with", "commit", "dirty", "machines", "wall_s", "fps", "finished", "tables", "batched")
+    entry = dict(snapshots=here, **{k: record[k] for k in keys if k in record})
+    if here in store.NOT_LOADED or not store.replicate_current(run, entry, committed, profile):
         return "left"
     if here in store.makings(committed):
         return "left" if here == committed.get("snapshots") else "already kept"
     where = store.replicate_folder(run, profile, here, into)
     where.mkdir(parents=True, exist_ok=True)
     write_tables(tables_from_build(run.folder(build, profile), record["tables"]), where)
-    keys = ("commit", "dirty", "machines", "wall_s", "fps", "finished", "tables")
-    entry = dict(snapshots=here, made_with=record["made_with"]["digest"], **{k: record.get(k) for k in keys})
     committed_file = record_file(run, profile, into)
     whole = json.loads(committed_file.read_text())
     whole[store.REPLICATES] = [*(whole.get(store.REPLICATES) or []), entry]

@@ -108,7 +108,7 @@ def run_state(run, build, profile) -> dict:
         row.update(state="committed", fps=record.get("fps"), train_s=record.get("wall_s"))
         row.pop("why", None)
         if row["built"] == "done" and "snapshots" in record:
-            row.update(making_here=making_built(folder, record, profile))
+            row.update(making_here=making_built(run, folder, record, profile))
         if isinstance(run, FinetuneRun):
             last = pd.read_csv(store.folder(run, profile) / "eval.csv").iloc[-1]
             row.update(task=run.task, column=condition(run, profile))
@@ -118,10 +118,10 @@ def run_state(run, build, profile) -> dict:
     return row
 
 
-def making_built(folder: Path, record: dict, profile: Profile) -> str:
+def making_built(run, folder: Path, record: dict, profile: Profile) -> str:
     """What a committed pretraining made again in the build is beside its committed making, by its snapshots: a
-    copy, a replicate the store keeps, or one it does not keep yet (`make keep` adds it, if the same code and
-    settings made it)."""
+    copy, a replicate the store keeps, one `make keep` adds (made by this checkout's code and settings), or
+    one made by other code or settings, from which no fine-tuning is current."""
     here = store.snapshots_digest(folder, profile.snapshot_frames)
     if here == record.get("snapshots"):
         return f"built here: a copy, snapshots {here}"
@@ -129,7 +129,10 @@ def making_built(folder: Path, record: dict, profile: Profile) -> str:
         return f"built here: a replicate the store keeps, snapshots {here}"
     if here in store.NOT_LOADED:
         return "built here, its snapshots gone"
-    return f"built here: a replicate, snapshots {here}, not in the store yet: make keep adds it"
+    made_with = read_json(paths.made_with_file(folder), missing={})
+    if "digest" in made_with and store.replicate_current(run, dict(made_with=made_with), record, profile):
+        return f"built here: a replicate, snapshots {here}, not in the store yet: make keep adds it"
+    return f"built here: other snapshots, {here}, by other code or settings: fine-tunings made from them are stale"
 
 
 def _speed(info: dict, tgt: Path) -> dict:

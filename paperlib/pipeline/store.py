@@ -86,6 +86,18 @@ def makings(record: dict) -> dict[str, dict | None]:
     return {record.get("snapshots"): None} | {r["snapshots"]: r for r in record.get(REPLICATES) or []}
 
 
+def replicate_current(run, replicate: dict, record: dict, profile: Profile) -> bool:
+    """Whether a committed pretraining's replicate stands for this checkout's code and settings: its own
+    fingerprint is the one this checkout gives it (a batched member's, for one made batched), or the committed
+    making's adoptions carried the fingerprint it was made with to this code."""
+    made_with = replicate["made_with"]
+    now = fingerprint_like(run, profile, made_with)["digest"]
+    return made_with["digest"] == now or (
+        made_with["digest"] in digests_passed(record)
+        and record["made_with"]["digest"] == fingerprint_like(run, profile, record["made_with"])["digest"]
+    )
+
+
 def digests_passed(record: dict) -> set[str]:
     """The fingerprint digests a record has stood for: the one it was made with and each its adoptions gave it
     (an adoption checked that the code change leaves the run's results as they were)."""
@@ -148,16 +160,30 @@ def read_record(run, profile: Profile, store: Path | None = None) -> dict | None
     result = RESULT[kind_of(run)]
     if result and result not in record["tables"]:
         raise damaged(f"it keeps no {result}, the result a figure draws")
+    if not isinstance(record["tables"], list) or not all(isinstance(t, str) for t in record["tables"]):
+        raise damaged("its tables are not a list of file names")
     replicates = record.get(REPLICATES) or []
     if not isinstance(replicates, list) or not all(
-        isinstance(r, dict) and isinstance(r.get("snapshots"), str) and isinstance(r.get("made_with"), str)
+        isinstance(r, dict)
+        and isinstance(r.get("snapshots"), str)
+        and r["snapshots"] != record.get("snapshots")
+        and isinstance(r.get("made_with"), dict)
+        and "digest" in r["made_with"]
+        and isinstance(r.get("tables", []), list)
         for r in replicates
     ):
-        raise damaged(f"its {REPLICATES} are not a list of entries, each with its snapshots and made_with digests")
+        raise damaged(
+            f"its {REPLICATES} are not a list of entries, each with its own snapshots digest (not the committed "
+            "making's), its made_with and its tables"
+        )
     for r in replicates:
         for table in r.get("tables", []):
-            if not (f.parent / REPLICATES / r["snapshots"] / table).exists():
-                raise damaged(f"its replicate {r['snapshots']}'s {table} is missing")
+            try:
+                read_exactly(f.parent / REPLICATES / r["snapshots"] / str(table))
+            except (OSError, ValueError) as e:
+                raise damaged(
+                    f"its replicate {r['snapshots']}'s {table} is missing or unreadable ({type(e).__name__})"
+                ) from None
     for table in record["tables"]:
         t = f.parent / table
         try:
@@ -202,8 +228,10 @@ def judge(run, profile: Profile, store: Path | None = None) -> tuple[str, str, d
             there = need_record.get("snapshots") + "".join(f", replicate {d}" for d in list(known)[1:])
             return "stale", f"it loaded snapshots {loaded}, and {need.name} in the store has {there}", record
         replicate = known[loaded]
-        if replicate is not None and replicate["made_with"] not in digests_passed(need_record):
-            why = f"it loaded the replicate {loaded} of {need.name}, made by code its committed making never stood for"
+        if replicate is not None and not replicate_current(need, replicate, need_record, profile):
+            why = (
+                f"it loaded the replicate {loaded} of {need.name}, made by other code or settings than this checkout's"
+            )
             return "stale", why, record
     return "current", "", record
 
