@@ -225,7 +225,7 @@ def test_keep_leaves_a_current_committed_run_and_replaces_a_stale_one(tmp_path, 
 
 
 def test_a_pretraining_made_again_with_other_weights_is_kept_as_a_replicate(tmp_path, results, monkeypatch):
-    """Made again by the same code and settings, a pretraining whose weights came out otherwise (another CPU
+    """Made again by the same code and settings, a pretraining whose weights came out otherwise (arithmetic that
     rounds otherwise) is another draw of the same experiment: the store keeps it beside the committed making, and
     a fine-tuning made from it is current and says which making it loaded. The committed fine-tunings stay."""
     build = tmp_path / "build"
@@ -248,23 +248,26 @@ def test_a_pretraining_made_again_with_other_weights_is_kept_as_a_replicate(tmp_
     (line,) = [x for x in said if pretraining.name in x and "seed 0" in x]
     assert line.startswith("kept as a replicate") and "commit it" in said[-1], said
     record = store.read_record(pretraining, P)
-    (replicate,) = record["replicates"]
+    (replicate,) = record["makings"]
+    assert replicate["kind"] == "replicate"
     assert record["snapshots"] == committed != replicate["snapshots"]
-    assert (store.replicate_folder(pretraining, P, replicate["snapshots"]) / "metrics.csv").exists()
+    assert (store.making_folder(pretraining, P, replicate["snapshots"]) / "metrics.csv").exists()
     tuned_record = store.current_record(tuned, P)
-    assert tuned_record and store.loaded_replicate(tuned, tuned_record, P) == replicate
+    assert tuned_record and store.loaded_making(tuned, tuned_record, P) == replicate
     other_record = store.current_record(other, P)  # made from the committed making: left as it was
-    assert other_record and store.loaded_replicate(other, other_record, P) is None
+    assert other_record and store.loaded_making(other, other_record, P) is None
     assert other_record["pretraining_snapshots"] == committed
     rows = registry.provenance_of([tuned, other], build, P).set_index("run")["pretraining"]
     assert replicate["snapshots"] in rows[tuned.name] and "loaded a replicate" in rows[tuned.name]
     assert pd.isna(rows[other.name])
     keep.keep_all(P, build, lambda _: None)  # kept once
-    assert len(store.read_record(pretraining, P)["replicates"]) == 1
+    assert len(store.read_record(pretraining, P)["makings"]) == 1
     # a replicate made by code the committed making never stood for: what was made from it is not current
     f = store.record_file(pretraining, P)
     whole = json.loads(f.read_text())
-    f.write_text(json.dumps(dict(whole, replicates=[dict(replicate, made_with=dict(replicate["made_with"], digest="other code"))])))
+    f.write_text(
+        json.dumps(dict(whole, makings=[dict(replicate, made_with=dict(replicate["made_with"], digest="other code"))]))
+    )
     state, why = store.state(tuned, P)
     assert state == "stale" and "made by other code or settings" in why, why
     f.write_text(json.dumps(whole))
@@ -285,18 +288,18 @@ def test_a_pretraining_made_again_with_other_weights_is_kept_as_a_replicate(tmp_
             )
         assert store.is_current(tuned, P), store.state(tuned, P)
     f.write_text(json.dumps(whole))
-    f.write_text(json.dumps(dict(whole, replicates=[dict(replicate, snapshots=committed)])))
+    f.write_text(json.dumps(dict(whole, makings=[dict(replicate, snapshots=committed)])))
     with pytest.raises(store.DamagedRecord, match="its own snapshots digest"):
         store.read_record(pretraining, P)
     f.write_text(json.dumps(whole))
-    (store.replicate_folder(pretraining, P, replicate["snapshots"]) / "metrics.csv").unlink()
-    with pytest.raises(store.DamagedRecord, match=f"replicate {replicate['snapshots']}'s metrics.csv is missing"):
+    (store.making_folder(pretraining, P, replicate["snapshots"]) / "metrics.csv").unlink()
+    with pytest.raises(store.DamagedRecord, match=f"other making {replicate['snapshots']}'s metrics.csv is missing"):
         store.read_record(pretraining, P)
-    # replaced by another making (its committed record damaged, say), it takes its replicates with it
+    # replaced by another making (its committed record damaged, say), it takes its other makings with it
     keep.keep_all(P, build, lambda _: None)
     record = store.read_record(pretraining, P)
-    assert record["snapshots"] == replicate["snapshots"] and not record.get("replicates")
-    assert not (store.folder(pretraining, P) / "replicates").exists()
+    assert record["snapshots"] == replicate["snapshots"] and not record.get("makings")
+    assert not (store.folder(pretraining, P) / "makings").exists()
 
 
 def test_a_pretraining_made_again_as_a_batched_member_is_a_replicate_too(tmp_path, results):
@@ -314,9 +317,59 @@ def test_a_pretraining_made_again_as_a_batched_member_is_a_replicate_too(tmp_pat
     run_json = pretraining.folder(build, P) / "run.json"
     run_json.write_text(json.dumps(dict(json.loads(run_json.read_text()), batched=dict(seeds=[0], member=0))))
     keep.keep_all(P, build, lambda _: None)
-    (replicate,) = store.read_record(pretraining, P)["replicates"]
-    assert replicate["batched"]["seeds"] == [0] and replicate["made_with"] == pretraining.batched_fingerprint(P)
+    (replicate,) = store.read_record(pretraining, P)["makings"]
+    assert (
+        replicate["kind"] == "replicate"
+        and replicate["batched"]["seeds"] == [0]
+        and replicate["made_with"] == pretraining.batched_fingerprint(P)
+    )
     assert store.is_current(tuned, P), store.state(tuned, P)
+
+
+def test_a_pretraining_made_again_by_other_code_with_the_same_weights_is_kept_as_a_copy(tmp_path, results):
+    """Training stamps each snapshot with the digest of the code that wrote it, so a pretraining made again by
+    adopted code has other snapshot files though its weights are the committed ones, bit for bit: stamped as the
+    committed making was, its snapshots have the committed digest. It is kept as a copy, whatever made it, and
+    the fine-tunings made from it are current; other weights under another stamp are no copy."""
+    build = tmp_path / "build"
+    runs = finish(build, ["table-A.1-walker_run"])
+    pretraining = next(r for r in runs if not r.needs() and r.seed == 0)
+    tuned = next(r for r in runs if getattr(r, "method", "") == "same" and r.seed == 0)
+    run_json = pretraining.folder(build, P) / "run.json"
+
+    def made_by(stamp, content=lambda r: {}):  # training's stamp, in the snapshots and in run.json alike
+        write_snapshots(runs, build, P, lambda r: {"fingerprint": stamp} | content(r))
+        run_json.write_text(json.dumps(dict(json.loads(run_json.read_text()), fingerprint={"digest": stamp})))
+
+    made_by("old code")
+    keep.keep_all(P, build, lambda _: None)
+    committed = store.read_record(pretraining, P)
+    assert committed["settings_digest"] == "old code"
+    shutil.rmtree(store.folder(tuned, P))
+    made_by("new code")  # the same weights, under the new code's stamp; and made by other code altogether
+    made_with = paths.made_with_file(pretraining.folder(build, P))
+    made_with.write_text(json.dumps(dict(json.loads(made_with.read_text()), digest="other code")))
+    here = store.snapshots_digest(pretraining.folder(build, P), P.snapshot_frames)
+    assert here != committed["snapshots"]
+    assert store.snapshots_digest(pretraining.folder(build, P), P.snapshot_frames, "old code") == committed["snapshots"]
+    said = []
+    keep.keep_all(P, build, said.append)
+    assert any(x.startswith(f"kept as a copy {pretraining.name}") for x in said), said
+    (copy,) = store.read_record(pretraining, P)["makings"]
+    assert (copy["kind"], copy["snapshots"], copy["settings_digest"]) == ("copy", here, "new code")
+    assert store.is_current(tuned, P), store.state(tuned, P)
+    rows = registry.provenance_of([tuned], build, P).set_index("run")["pretraining"]
+    assert "loaded a copy" in rows[tuned.name] and here in rows[tuned.name]
+    # other weights under another stamp, from other code: neither copy nor replicate
+    shutil.rmtree(store.folder(tuned, P))
+    shutil.rmtree(store.folder(pretraining, P) / "makings")
+    f = store.record_file(pretraining, P)
+    f.write_text(json.dumps(committed))
+    made_by("new code", lambda r: {"w": 7})
+    said = []
+    keep.keep_all(P, build, said.append)
+    assert any(x.startswith(f"left   {pretraining.name}") for x in said), said
+    assert not store.read_record(pretraining, P).get("makings") and not store.is_current(tuned, P)
 
 
 def test_a_remade_pretraining_with_the_same_weights_has_the_same_snapshots_digest(tmp_path):

@@ -83,10 +83,10 @@ def first_made_with(record: dict) -> str | None:
 def keep(run, build, profile: Profile, into=None) -> str:
     """Put a finished run of `build` into the store (its eval and result tables byte for byte, a summary of its
     metrics, its record). Returns what was done: 'kept', 'already kept' (this making is there, adopted or not),
-    'kept as a replicate' (`keep_replicate`) or 'left': a committed run that is current is never replaced by another
-    making (one of other code or settings, or a pretraining made again, whose snapshots the committed fine-tunings
-    did not load: it is added beside it as a replicate instead); delete its folder first to replace it. A run
-    whose files are damaged or incomplete is a ValueError that names what is wrong."""
+    'kept as a copy' or 'kept as a replicate' (`keep_other_making`), or 'left': a committed run that is current is
+    never replaced by another making (one of other code or settings, or a pretraining made again, whose snapshots
+    the committed fine-tunings did not load: it is added beside it instead, where it may be); delete its folder
+    first to replace it. A run whose files are damaged or incomplete is a ValueError that names what is wrong."""
     record = record_from_build(run, build, profile)
     other = store.trained_as_asked(run, build, profile)
     if other:  # the pipeline's code is outside a run's fingerprint: what the training read is checked here
@@ -105,37 +105,47 @@ def keep(run, build, profile: Profile, into=None) -> str:
             return "already kept"
         # else the build's own adoption carried this making to the current code, and the store's did not
     if current_there and store.kind_of(run) == "pretrain":
-        return keep_replicate(run, build, profile, there, record, into)
+        return keep_other_making(run, build, profile, there, record, into)
     if current_there:
         return "left"
-    if there and same_making(there, record) and there.get(store.REPLICATES):  # its adoption, carried: so are they
-        record = dict(record, **{store.REPLICATES: there[store.REPLICATES]})
-    else:  # another making replaces it: the replicates of the one replaced go with it
-        shutil.rmtree(store.folder(run, profile, into) / store.REPLICATES, ignore_errors=True)
+    if there and same_making(there, record) and there.get(store.MAKINGS):  # its adoption, carried: so are they
+        record = dict(record, **{store.MAKINGS: there[store.MAKINGS]})
+    else:  # another making replaces it: the other makings of the one replaced go with it
+        shutil.rmtree(store.folder(run, profile, into) / store.MAKINGS, ignore_errors=True)
     write_run(run, profile, record, tables_from_build(run.folder(build, profile), record["tables"]), into)
     return "kept"
 
 
-def keep_replicate(run, build, profile: Profile, committed: dict, record: dict, into=None) -> str:
-    """A pretraining made again beside its current committed making, by the same code and settings: its snapshots
-    are the committed ones (a copy: 'left', nothing to add), or other weights, a replicate: its tables and an
-    entry appended to the committed record ('kept as a replicate'), so that the fine-tunings made from it here are
-    current against the store and say which making they loaded. One made by other code or settings is 'left'."""
+def keep_other_making(run, build, profile: Profile, committed: dict, record: dict, into=None) -> str:
+    """A pretraining made again beside its current committed making. Its snapshots the committed ones: 'left',
+    nothing to add. The committed weights under another code stamp (its snapshots, stamped with the committed
+    making's digest, have the committed digest): a copy. Other weights, made by this checkout's code and settings:
+    a replicate. Either is 'kept as' what it is: its tables under `makings/<its snapshots digest>/` and an entry
+    appended to the committed record, so that the fine-tunings made from it here are current against the store
+    and say which making they loaded. Other weights from other code or settings: 'left'."""
     here = record.get("snapshots")
-    keys = ("made_with", "commit", "dirty", "machines", "wall_s", "fps", "finished", "tables", "batched")
-    entry = dict(snapshots=here, **{k: record[k] for k in keys if k in record})
-    if here in store.NOT_LOADED or not store.replicate_current(run, entry, committed, profile):
+    if here in store.NOT_LOADED or here == committed.get("snapshots"):
         return "left"
     if here in store.makings(committed):
-        return "left" if here == committed.get("snapshots") else "already kept"
-    where = store.replicate_folder(run, profile, here, into)
+        return "already kept"
+    keys = ("made_with", "settings_digest", "commit", "dirty", "machines", "wall_s", "fps", "finished", "tables")
+    entry = dict(snapshots=here, **{k: record[k] for k in (*keys, "batched") if k in record})
+    stamp = committed.get("settings_digest")  # the digest training stamped the committed snapshots with
+    folder = run.folder(build, profile)
+    if stamp and store.snapshots_digest(folder, profile.snapshot_frames, stamp) == committed["snapshots"]:
+        entry = dict(entry, kind="copy")
+    elif store.replicate_current(run, entry, committed, profile):
+        entry = dict(entry, kind="replicate")
+    else:
+        return "left"
+    where = store.making_folder(run, profile, here, into)
     where.mkdir(parents=True, exist_ok=True)
-    write_tables(tables_from_build(run.folder(build, profile), record["tables"]), where)
+    write_tables(tables_from_build(folder, record["tables"]), where)
     committed_file = record_file(run, profile, into)
     whole = json.loads(committed_file.read_text())
-    whole[store.REPLICATES] = [*(whole.get(store.REPLICATES) or []), entry]
+    whole[store.MAKINGS] = [*(whole.get(store.MAKINGS) or []), entry]
     write_json(whole, committed_file)
-    return "kept as a replicate"
+    return f"kept as a {entry['kind']}"
 
 
 def stamp_adopted(run, profile: Profile, entry: dict, new_fingerprint: dict, into=None) -> None:
@@ -195,10 +205,14 @@ def keep_all(profile: Profile, build, log=print) -> dict[str, list]:
                 log(f"not kept {run.name}: {damaged}")
                 continue
             done.setdefault(what, []).append(run)
-            if what == "kept as a replicate":
+            if what.startswith("kept as a"):
+                said = {
+                    "kept as a copy": "the committed weights, written by other code",
+                    "kept as a replicate": "other weights than the committed making's, from the same code and settings",
+                }[what]
+                digest = store.read_record(run, profile)[store.MAKINGS][-1]["snapshots"]
                 log(
-                    f"{what} {run.name}  (its snapshots, {store.read_record(run, profile)[store.REPLICATES][-1]['snapshots']}, "
-                    "are other weights than the committed making's: the fine-tunings made from them here are current)"
+                    f"{what} {run.name}  (its snapshots, {digest}: {said}; the fine-tunings made from them here are current)"
                 )
             elif what != "already kept":
                 state, why = store.state(run, profile)
@@ -210,7 +224,7 @@ def keep_all(profile: Profile, build, log=print) -> dict[str, list]:
     counts = ", ".join(f"{len(v)} {k}" for k, v in done.items()) or "no finished run"
     log(
         f"{build}: {counts}, into {store.root() / profile.name}"
-        + (": commit it" if done.get("kept") or done.get("kept as a replicate") else "")
+        + (": commit it" if any(what.startswith("kept") for what in done) else "")
     )
     return done
 

@@ -119,16 +119,20 @@ def run_state(run, build, profile) -> dict:
 
 
 def making_built(run, folder: Path, record: dict, profile: Profile) -> str:
-    """What a committed pretraining made again in the build is beside its committed making, by its snapshots: a
-    copy, a replicate the store keeps, one `make keep` adds (made by this checkout's code and settings), or
-    one made by other code or settings, from which no fine-tuning is current."""
+    """What a committed pretraining made again in the build is beside its committed making, by its snapshots
+    (`keep.keep_other_making` keeps it): the committed snapshots, another making the store keeps, one `make keep`
+    adds (a copy, or a replicate of this checkout's code and settings), or one from which no fine-tuning is current."""
     here = store.snapshots_digest(folder, profile.snapshot_frames)
+    known = store.makings(record)
     if here == record.get("snapshots"):
         return f"built here: a copy, snapshots {here}"
-    if here in store.makings(record):
-        return f"built here: a replicate the store keeps, snapshots {here}"
+    if here in known:
+        return f"built here: a {known[here]['kind']} the store keeps, snapshots {here}"
     if here in store.NOT_LOADED:
         return "built here, its snapshots gone"
+    stamp = record.get("settings_digest")
+    if stamp and store.snapshots_digest(folder, profile.snapshot_frames, stamp) == record.get("snapshots"):
+        return f"built here: a copy written by other code, snapshots {here}, not in the store yet: make keep adds it"
     made_with = read_json(paths.made_with_file(folder), missing={})
     if "digest" in made_with and store.replicate_current(run, dict(made_with=made_with), record, profile):
         return f"built here: a replicate, snapshots {here}, not in the store yet: make keep adds it"

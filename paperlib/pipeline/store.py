@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import datetime as dt
 import hashlib
+import io
 import json
 import os
 import zipfile
@@ -53,37 +54,53 @@ def record_file(run, profile: Profile, store: Path | None = None) -> Path:
     return folder(run, profile, store) / RECORD
 
 
-def snapshots_digest(run_folder: Path, frames) -> str:
-    """A digest (16 hex) of a pretraining's snapshot files' contents, the weights fine-tuning loads: the same
-    pretraining made again, elsewhere or later, is told to be a copy or a replicate by it. Each snapshot is a
-    zip whose members sit in a folder named after the temporary file it was written to
-    (`results.atomic_write`), so members are hashed by their names within that folder and their bytes."""
+def snapshots_digest(run_folder: Path, frames, stamp: str | None = None) -> str:
+    """A digest (16 hex) of a pretraining's snapshot files' contents, the weights fine-tuning loads (and the
+    settings and code stamp written beside them): the same pretraining made again, elsewhere or later, is told
+    to be a copy or a replicate by it. Each snapshot is a zip whose members sit in a folder named after the
+    temporary file it was written to (`results.atomic_write`), so members are hashed by their names within that
+    folder and their bytes. With `stamp`, the digest the snapshots would have if the digest of the code that
+    wrote them (their `fingerprint`) were `stamp`: a pretraining made again by adopted code writes the same
+    weights under another stamp."""
     files = [paths.snapshot_path_in(run_folder, f) for f in frames]
     if not all(f.exists() for f in files):
         return "not built"
     whole = hashlib.sha256()
     for f in files:
-        with zipfile.ZipFile(f) as snapshot:
+        with zipfile.ZipFile(f if stamp is None else _restamped(f, stamp)) as snapshot:
             members = sorted(snapshot.infolist(), key=lambda m: m.filename.split("/", 1)[-1])
             for m in members:
                 whole.update(m.filename.split("/", 1)[-1].encode() + b"\0" + snapshot.read(m))
     return whole.hexdigest()[:16]
 
 
+def _restamped(snapshot: Path, stamp: str) -> io.BytesIO:
+    """A snapshot file as torch would write it with `stamp` for its code's digest, all else as it is."""
+    import torch
+
+    state = torch.load(snapshot, map_location="cpu", weights_only=False)
+    state["fingerprint"] = stamp
+    out = io.BytesIO()
+    torch.save(state, out)
+    out.seek(0)
+    return out
+
+
 NOT_LOADED = ("not built", "made again since")  # what no pretraining's snapshots digest is: never a match
-REPLICATES = "replicates"  # a committed pretraining's folder of its replicates' tables, one folder per snapshots digest
+MAKINGS = "makings"  # a committed pretraining's other makings: its record's entries, and a folder of their tables
 
 
-def replicate_folder(run, profile: Profile, snapshots: str, store: Path | None = None) -> Path:
-    return folder(run, profile, store) / REPLICATES / snapshots
+def making_folder(run, profile: Profile, snapshots: str, store: Path | None = None) -> Path:
+    return folder(run, profile, store) / MAKINGS / snapshots
 
 
 def makings(record: dict) -> dict[str, dict | None]:
-    """The snapshots a committed pretraining stands for, by digest: its own making's (None), then each replicate's
-    entry. A replicate is the same run made again by the same code and settings whose weights came out otherwise
-    (arithmetic that rounds otherwise: docs/reproducibility.md): another draw of the same experiment, which a
-    fine-tuning may load."""
-    return {record.get("snapshots"): None} | {r["snapshots"]: r for r in record.get(REPLICATES) or []}
+    """The snapshots a committed pretraining stands for, by digest: its own making's (None), then each other
+    making's entry, kept by `make keep` when the pretraining was made again. Its `kind`: a copy (the committed
+    weights, bit for bit, written under another code stamp: its snapshots, stamped as the committed ones were,
+    have their digest) or a replicate (other weights from the same code and settings, as arithmetic that rounds
+    otherwise gives: docs/reproducibility.md), another draw of the same experiment. A fine-tuning may load any."""
+    return {record.get("snapshots"): None} | {r["snapshots"]: r for r in record.get(MAKINGS) or []}
 
 
 def replicate_current(run, replicate: dict, record: dict, profile: Profile) -> bool:
@@ -162,28 +179,28 @@ def read_record(run, profile: Profile, store: Path | None = None) -> dict | None
         raise damaged(f"it keeps no {result}, the result a figure draws")
     if not isinstance(record["tables"], list) or not all(isinstance(t, str) for t in record["tables"]):
         raise damaged("its tables are not a list of file names")
-    replicates = record.get(REPLICATES) or []
-    if not isinstance(replicates, list) or not all(
+    others = record.get(MAKINGS) or []
+    if not isinstance(others, list) or not all(
         isinstance(r, dict)
         and isinstance(r.get("snapshots"), str)
         and r["snapshots"] != record.get("snapshots")
+        and r.get("kind") in ("copy", "replicate")
         and isinstance(r.get("made_with"), dict)
         and "digest" in r["made_with"]
         and isinstance(r.get("tables", []), list)
-        for r in replicates
+        for r in others
     ):
         raise damaged(
-            f"its {REPLICATES} are not a list of entries, each with its own snapshots digest (not the committed "
-            "making's), its made_with and its tables"
+            f"its {MAKINGS} are not a list of entries, each with its own snapshots digest (not the committed "
+            "making's), its kind (copy or replicate), its made_with and its tables"
         )
-    for r in replicates:
+    for r in others:
         for table in r.get("tables", []):
             try:
-                read_exactly(f.parent / REPLICATES / r["snapshots"] / str(table))
+                read_exactly(f.parent / MAKINGS / r["snapshots"] / str(table))
             except (OSError, ValueError) as e:
-                raise damaged(
-                    f"its replicate {r['snapshots']}'s {table} is missing or unreadable ({type(e).__name__})"
-                ) from None
+                why = f"{table} is missing or unreadable ({type(e).__name__})"
+                raise damaged(f"its other making {r['snapshots']}'s {why}") from None
     for table in record["tables"]:
         t = f.parent / table
         try:
@@ -199,7 +216,7 @@ def read_record(run, profile: Profile, store: Path | None = None) -> dict | None
 def state(run, profile: Profile, store: Path | None = None) -> tuple[str, str]:
     """('absent' | 'current' | 'stale', why) for `run` in the store. Current: its record's fingerprint is the one
     this checkout gives the run, and a fine-tuning's pretraining is committed and current with the very
-    snapshots it loaded (its committed making's or a replicate's, `makings`). A damaged record raises DamagedRecord."""
+    snapshots it loaded (its committed making's or another's, `makings`). A damaged record raises DamagedRecord."""
     return judge(run, profile, store)[:2]
 
 
@@ -225,10 +242,14 @@ def judge(run, profile: Profile, store: Path | None = None) -> tuple[str, str, d
         if loaded in (None, *NOT_LOADED):
             return "stale", f"what it loaded is not known ({loaded or 'not recorded'}): make re-runs it", record
         if loaded not in known:
-            there = need_record.get("snapshots") + "".join(f", replicate {d}" for d in list(known)[1:])
+            there = need_record.get("snapshots") + "".join(f", {e['kind']} {d}" for d, e in list(known.items())[1:])
             return "stale", f"it loaded snapshots {loaded}, and {need.name} in the store has {there}", record
-        replicate = known[loaded]
-        if replicate is not None and not replicate_current(need, replicate, need_record, profile):
+        other = known[loaded]  # a copy holds the committed weights: current as they are
+        if (
+            other is not None
+            and other["kind"] == "replicate"
+            and not replicate_current(need, other, need_record, profile)
+        ):
             why = (
                 f"it loaded the replicate {loaded} of {need.name}, made by other code or settings than this checkout's"
             )
@@ -236,9 +257,9 @@ def judge(run, profile: Profile, store: Path | None = None) -> tuple[str, str, d
     return "current", "", record
 
 
-def loaded_replicate(run, record: dict, profile: Profile, store: Path | None = None) -> dict | None:
-    """The replicate entry of the pretraining a committed fine-tuning loaded, if it loaded a replicate's snapshots
-    rather than the committed making's (None for those, or for a run that loads none)."""
+def loaded_making(run, record: dict, profile: Profile, store: Path | None = None) -> dict | None:
+    """The entry of the other making of its pretraining whose snapshots a committed fine-tuning loaded (a copy's
+    or a replicate's: `makings`); None for the committed making's, or for a run that loads none."""
     for need in run.needs():
         need_record = read_record(need, profile, store) or {}
         return makings(need_record).get(record.get("pretraining_snapshots"))

@@ -274,12 +274,13 @@ def provenance_of(runs, build, profile: Profile) -> pd.DataFrame:
             snapshots=record.get("snapshots", ""),
             source=source,
         )
-        replicate = store.loaded_replicate(r, record, profile) if source == "committed" else None
-        if replicate:  # a figure may mix fine-tunings of both makings of a pretraining: it says which loaded which
-            made = " then ".join(map(machine_name, replicate.get("machines") or [])) or "a machine not recorded"
+        other = store.loaded_making(r, record, profile) if source == "committed" else None
+        if other:  # a figure may mix fine-tunings of two makings of a pretraining: it says which loaded which
+            made = " then ".join(map(machine_name, other.get("machines") or [])) or "a machine not recorded"
+            what = "a copy (the same weights, written by other code)" if other["kind"] == "copy" else "a replicate"
             row["pretraining"] = (
-                f"loaded a replicate of its pretraining, snapshots {replicate['snapshots']} "
-                f"(made at {(replicate.get('commit') or '?')[:10]} on {made})"
+                f"loaded {what} of its pretraining, snapshots {other['snapshots']} "
+                f"(made at {(other.get('commit') or '?')[:10]} on {made})"
             )
         if record.get("batched"):  # a figure may mix batched members and single runs: it says which is which
             row["batched"] = "seeds " + ",".join(map(str, record["batched"]["seeds"])) + " in one process"

@@ -231,8 +231,9 @@ COLUMNS = {
     "code with its notebook and the environment lock; where this checkout's differs, `make` trains it again",
     "snapshots": "for a pretraining, a digest of its snapshot files, the weights fine-tuning starts from",
     "source": "committed (kept in the repository's results store) or built (only in this build folder)",
-    "pretraining": "for a fine-tuning that loaded a replicate of its pretraining (the same run made again by the "
-    "same code and settings, whose weights came out otherwise): that making's snapshots, commit and machine",
+    "pretraining": "for a fine-tuning that loaded another making of its pretraining than the committed one (a copy: "
+    "its weights, written by other code; a replicate: other weights from the same code and settings): that making's "
+    "snapshots, commit and machine",
     "batched": "for a member of a batched run (`BATCH_SEEDS=1`): the seeds trained with it in one process, "
     "as a replicate of its single run (its own weights, data and generators; batched kernels may round otherwise)",
     "adopted": "for a run made by older code: the commit it was made at, the commit it was adopted at, and the "
