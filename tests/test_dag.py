@@ -77,6 +77,10 @@ def test_contrastive_zero_shot_figure(tiny_dag):
     assert set(rows["method"]) == {"zero-shot nce", "zero-shot fb", "random policy", "same, fine-tuned 1000 frames"}
     assert set(rows["task"]) == {"walker_flip", "walker_run", "walker_stand", "walker_walk"}
     assert rows["episode_return"].notna().all()
+    verdict = (tiny_dag / "figures" / "figure-contrastive_verdict.md").read_text()
+    assert "- zero-shot fb against random policy:" in verdict and "does not evaluate it" in verdict
+    provenance = pd.read_csv(tiny_dag / "figures" / "figure-contrastive_provenance.csv")
+    assert {"contrastive walker nce seed 0", "contrastive walker fb seed 0"} <= set(provenance["run"])
 
 
 def test_table_3_1_lists_every_method(tiny_dag):

@@ -488,3 +488,28 @@ def test_figure_4_3_states_its_scale_beside_the_thesiss_2m_frames():
         "2M · 2M · 1024 · 1024 · 3)"
     )
     assert registry.describe(small, fig_4_2.runs(small)).endswith("(thesis: 2M · 100k · 1024 · 1024 · 3)")
+
+
+def test_the_contrastive_verdict_weighs_each_zero_shot_policy_against_a_random_one_and_same_task_by_task():
+    """The thesis never evaluates zero-shot adaptation: the verdict says above, level or below for each
+    objective against the random policy and against `same` fine-tuned, and says there is no thesis number."""
+
+    def rows(method, task, returns):
+        return [dict(task=task, method=method, seed=s, episode_return=r) for s, r in enumerate(returns)]
+
+    data = pd.DataFrame(
+        rows("zero-shot nce", "walker_stand", [500.0, 510.0])  # 505 ± 5, far above the random policy
+        + rows("zero-shot nce", "walker_run", [20.0, 30.0])  # 25 ± 5, level with it
+        + rows("random policy", "walker_stand", [100.0, 110.0])
+        + rows("random policy", "walker_run", [25.0, 35.0])
+        + rows("same, fine-tuned 100000 frames", "walker_stand", [800.0, 820.0])
+        + rows("same, fine-tuned 100000 frames", "walker_run", [300.0, 320.0])
+    )
+    text = plots.verdict_contrastive(data, get_profile("medium"))
+    assert "| walker_run | 25 ± 5 (n=2) | 30 ± 5 (n=2) | 310 ± 10 (n=2) |" in text, text
+    assert (
+        "- zero-shot nce against random policy: above on 1, level on 1, below on 0 of 2 tasks (walker_run -5 "
+        "(-0.7 s.e.): level; walker_stand +400 (+56.6 s.e.): above)." in text
+    ), text
+    assert "- zero-shot nce against same, fine-tuned 100000 frames: above on 0, level on 0, below on 2 of 2" in text
+    assert "does not evaluate it" in text and "Scale:" in text

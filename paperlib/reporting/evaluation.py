@@ -253,7 +253,8 @@ def in_se(z: float) -> str:
     return f"{z:+.1f} s.e."
 
 
-def _where(z: float) -> str:
+def where_word(z: float) -> str:
+    """A comparison's word: above or below past 2 combined s.e., level within; 'no s.e.' where a side has one seed."""
     return "no s.e." if np.isnan(z) else "above" if z > 2 else "below" if z < -2 else "level"
 
 
@@ -269,7 +270,7 @@ def aggregates_by_domain(norm: pd.DataFrame, methods, reps: int) -> pd.DataFrame
 def task_words(norm: pd.DataFrame, paper: pd.DataFrame, a: str, b: str) -> dict[str, str]:
     """Each task's word for `a` against `b` (above, level, below: 2 combined s.e.) from the finals in `norm`."""
     table = table_a1(norm, [a, b], paper[paper["task"].isin(norm["task"])])
-    return {r["task"]: _where(z) for (_, r), z in zip(table.iterrows(), task_z(table, a, b))}
+    return {r["task"]: where_word(z) for (_, r), z in zip(table.iterrows(), task_z(table, a, b))}
 
 
 def words_since_fewer_seeds(norm: pd.DataFrame, paper: pd.DataFrame, a: str, b: str, fewer: int = 2) -> list[str]:
@@ -319,7 +320,7 @@ def verdict_12_tasks(
             task=r["task"],
             diff=r[f"ours_{a}_mean"] - r[f"ours_{b}_mean"],
             z=z,
-            where=_where(z),
+            where=where_word(z),
             seeds=(int(r[f"ours_{a}_seeds"]), int(r[f"ours_{b}_seeds"])),
         )
         for (_, r), z in zip(table.iterrows(), task_z(table, a, b))

@@ -676,7 +676,62 @@ def figure_contrastive(data: FigureInputs, folder: Path) -> list[Path]:
         *_save(fig, folder, data.figure_id),
         write_table(rows, _out(folder, data.figure_id, "_returns.csv")),
         write_table(summary, _out(folder, data.figure_id, "_summary.csv")),
+        write_table(data.provenance, _out(folder, data.figure_id, "_provenance.csv")),
+        write_text(verdict_contrastive(rows, data.profile), _out(folder, data.figure_id, "_verdict.md")),
     ]
+
+
+RANDOM_POLICY = "random policy"  # the baseline every contrastive run evaluates beside its zero-shot policy
+
+
+def verdict_contrastive(rows: pd.DataFrame, profile: Profile) -> str:
+    """Does each objective's zero-shot policy read its task from reward samples alone: above a random policy,
+    task by task, and how far below `same` fine-tuned? The thesis proposes the method and never evaluates it,
+    so there is no thesis number to agree with: the words are above, below or level (2 combined s.e.)."""
+    g = rows.groupby(["method", "task"])["episode_return"]
+    stats = pd.DataFrame(dict(mean=g.mean(), se=g.sem(), seeds=g.count())).reset_index()
+    at = stats.set_index(["method", "task"])
+    tasks = sorted(stats["task"].unique())
+    zero_shot = sorted(m for m in stats["method"].unique() if m.startswith("zero-shot"))
+    tuned = [m for m in stats["method"].unique() if m.startswith("same")]
+    domains = " and ".join(sorted({TASKS[t] for t in tasks}))
+    lines = [f"**Zero-shot return on {len(tasks)} {domains} tasks** (mean ± s.e. over seeds):", ""]
+    columns = [*zero_shot, RANDOM_POLICY, *tuned]
+    lines += ["| task | " + " | ".join(columns) + " |", "|---" * (len(columns) + 1) + "|"]
+    for task in tasks:
+        cells = [_mean_seeds(at.loc[(m, task)]) if (m, task) in at.index else "" for m in columns]
+        lines.append(f"| {task} | " + " | ".join(cells) + " |")
+    lines.append("")
+    seed_counts = []
+    for method in zero_shot:
+        for other in [RANDOM_POLICY, *tuned]:
+            words = []
+            for task in tasks:
+                if (method, task) not in at.index or (other, task) not in at.index:
+                    continue
+                a, b = at.loc[(method, task)], at.loc[(other, task)]
+                z = evaluation.combined_z(a["mean"], a["se"], b["mean"], b["se"])
+                seed_counts.append((int(a["seeds"]), int(b["seeds"])))
+                where = evaluation.where_word(z)
+                words.append((task, a["mean"] - b["mean"], z, where))
+            counts = ", ".join(f"{w} on {sum(x[3] == w for x in words)}" for w in ("above", "level", "below"))
+            detail = "; ".join(
+                f"{task} {_signed(d)}" + ("" if np.isnan(z) else f" ({evaluation.in_se(z)})") + f": {w}"
+                for task, d, z, w in words
+            )
+            lines.append(f"- {method} against {other}: {counts} of {len(words)} tasks ({detail}).")
+    lines += _chance_line(seed_counts)
+    seeds = int(stats["seeds"].max()) if len(stats) else 0
+    lines += [
+        "",
+        "The thesis proposes this zero-shot adaptation (Sec. 3.2, Algorithm 1) and does not evaluate it: there is "
+        "no thesis number to agree or disagree with. A zero-shot policy above the random one has read its task "
+        "from the reward samples alone; level with it, it has not, at this scale. `same` is fine-tuned on each task "
+        "with its reward for the frames its label says, a policy the zero-shot one is given no training to match.",
+        "",
+        _scale_note(profile, seeds),
+    ]
+    return "\n".join(lines) + "\n"
 
 
 def show(files) -> None:

@@ -191,7 +191,7 @@ FIGURES: dict[str, Figure] = {
             "Zero-shot adaptation of the contrastive representation (thesis Sec. 3.2)",
             _runs_contrastive,
             plots.figure_contrastive,
-            (".png", ".pdf", "_returns.csv", "_summary.csv"),
+            (".png", ".pdf", "_returns.csv", "_summary.csv", "_verdict.md", "_provenance.csv"),
             "not evaluated in the thesis",
         ),
     ]
