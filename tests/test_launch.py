@@ -392,6 +392,17 @@ def test_status_counts_the_committed_runs_current_here_and_only_those(tmp_path, 
     out = capsys.readouterr().out
     assert f"committed    {needed[0].name}  80 fps" in out
     assert f"{part}  {len(needed) - 1} of {len(needed)} done ({len(needed) - 1} committed); about" in out
+    # a committed pretraining being made again here (for its snapshots) stays committed, its time to go counted
+    pretraining = next(r for r in needed if not r.needs())
+    folder = pretraining.folder(build, p)
+    (folder / "checkpoints").mkdir(parents=True)
+    (folder / "checkpoints" / f"ckpt_{p.pretrain_frames // 2}.pt").write_bytes(b"")
+    rows, summary = status.status(p, build, jobs=1, figure_ids=[part])
+    row = {r["run"]: r for r in rows}[pretraining.name]
+    assert (row["state"], row["built"]) == ("committed", "interrupted") and "being made again here" in row["remake"]
+    assert status.seconds_left([row], rows, p) > 0
+    (figure,) = status.by_figure(p, rows, [part], jobs=1)
+    assert figure["done"] == len(needed) - 1  # the stale ddpg alone is not done
 
 
 @pytest.mark.parametrize(

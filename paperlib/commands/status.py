@@ -100,9 +100,13 @@ def run_state(run, build, profile) -> dict:
         row.update(state="interrupted", frame=latest_frame(folder, tgt), fps=recent_fps(tgt))
     else:
         row.update(state="missing")
-    if row["state"] == "running":
-        return row
     committed, why, record = store.judge(run, profile)
+    if row["state"] in ("running", "interrupted"):
+        if committed == "current":  # made again here (a pretraining, for its snapshots): the store's stands
+            where = f"at frame {row['frame']:,}" if row.get("frame") is not None else "started"
+            by = f", {row['by']}" if row["state"] == "running" else ", stopped part-way"
+            row.update(built=row["state"], state="committed", remake=f"being made again here, {where}{by}")
+        return row
     if committed == "current":
         row.update(built=row["state"])  # what make finds in the build: its fine-tunings depend on that
         row.update(state="committed", fps=record.get("fps"), train_s=record.get("wall_s"))
@@ -199,7 +203,11 @@ def made_here(row: dict) -> bool:
     """Whether a run was made (or is running, or was stopped part-way) in the build surveyed: its speed is this
     machine's as it is now, where a committed record's may be another machine's, or this one's on a day it ran
     slower or faster."""
-    return row.get("state") in ("done", "running", "interrupted") or row.get("built") == "done"
+    return row.get("state") in ("done", "running", "interrupted") or row.get("built") in (
+        "done",
+        "running",
+        "interrupted",
+    )
 
 
 def _median(rows: list[dict], like: dict, key: str, default: float) -> float:
@@ -392,7 +400,8 @@ def main(argv=None) -> None:
         if r["state"] in FINISHED and r.get("fps"):
             extra = f"  {r['fps']:.0f} fps"
         if r.get("remake"):
-            extra += f"  (to train again here first: {r['remake']})"
+            again = r.get("built") in ("running", "interrupted")  # already being made again, or still to
+            extra += f"  ({r['remake']})" if again else f"  (to train again here first: {r['remake']})"
         if r.get("making_here"):
             extra += f"  ({r['making_here']})"
         if "final" in r:
