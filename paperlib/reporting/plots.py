@@ -726,7 +726,8 @@ def verdict_contrastive(rows: pd.DataFrame, profile: Profile) -> str:
         "",
         "The thesis proposes this zero-shot adaptation (Sec. 3.2, Algorithm 1) and does not evaluate it: there is "
         "no thesis number to agree or disagree with. A zero-shot policy above the random one has read its task "
-        "from the reward samples alone; level with it, it has not, at this scale. `same` is fine-tuned on each task "
+        "from the reward samples alone; level with it, it has not, at this scale; below it, it acts worse than at "
+        "random. `same` is fine-tuned on each task "
         "with its reward for the frames its label says, a policy the zero-shot one is given no training to match.",
         "",
         _scale_note(profile, seeds),
