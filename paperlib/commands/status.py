@@ -101,11 +101,13 @@ def run_state(run, build, profile) -> dict:
     else:
         row.update(state="missing")
     committed, why, record = store.judge(run, profile)
-    if row["state"] in ("running", "interrupted"):
-        if committed == "current":  # made again here (a pretraining, for its snapshots): the store's stands
-            where = f"at frame {row['frame']:,}" if row.get("frame") is not None else "started"
-            by = f", {row['by']}" if row["state"] == "running" else ", stopped part-way"
-            row.update(built=row["state"], state="committed", remake=f"being made again here, {where}{by}")
+    if row["state"] in ("running", "interrupted") and committed == "current":
+        # made again here (a pretraining, for its snapshots): the store's making stands
+        where = f"at frame {row['frame']:,}" if row.get("frame") is not None else "started"
+        by = f", {row['by']}" if row["state"] == "running" else ", stopped part-way"
+        row.update(built=row["state"], state="committed", remake=f"being made again here, {where}{by}")
+        return row
+    if row["state"] == "running":
         return row
     if committed == "current":
         row.update(built=row["state"])  # what make finds in the build: its fine-tunings depend on that
