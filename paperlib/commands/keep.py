@@ -99,7 +99,8 @@ def keep(run, build, profile: Profile, into=None) -> str:
     except DamagedRecord:
         there = None  # a damaged committed run is replaced by a whole one
     current_there = there is not None and state(run, profile, into)[0] == "current"  # judged once
-    if there and same_making(there, record):
+    same = there is not None and same_making(there, record)
+    if same:
         made_with_now = fingerprint_like(run, profile, record["made_with"])["digest"]
         if current_there or record["made_with"]["digest"] != made_with_now:
             return "already kept"
@@ -108,7 +109,7 @@ def keep(run, build, profile: Profile, into=None) -> str:
         return keep_other_making(run, build, profile, there, record, into)
     if current_there:
         return "left"
-    if there and same_making(there, record) and there.get(store.MAKINGS):  # its adoption, carried: so are they
+    if same and there.get(store.MAKINGS):  # its adoption, carried: so are they
         record = dict(record, **{store.MAKINGS: there[store.MAKINGS]})
     else:  # another making replaces it: the other makings of the one replaced go with it
         shutil.rmtree(store.folder(run, profile, into) / store.MAKINGS, ignore_errors=True)
@@ -117,27 +118,19 @@ def keep(run, build, profile: Profile, into=None) -> str:
 
 
 def keep_other_making(run, build, profile: Profile, committed: dict, record: dict, into=None) -> str:
-    """A pretraining made again beside its current committed making. Its snapshots the committed ones: 'left',
-    nothing to add. The committed weights under another code stamp (its snapshots, stamped with the committed
-    making's digest, have the committed digest): a copy. Other weights, made by this checkout's code and settings:
-    a replicate. Either is 'kept as' what it is: its tables under `makings/<its snapshots digest>/` and an entry
-    appended to the committed record, so that the fine-tunings made from it here are current against the store
-    and say which making they loaded. Other weights from other code or settings: 'left'."""
-    here = record.get("snapshots")
-    if here in store.NOT_LOADED or here == committed.get("snapshots"):
+    """A pretraining made again beside its current committed making (`store.making_built`). A copy, or a
+    replicate of code and settings the committed making stands for, is 'kept as' what it is: its tables under
+    `makings/<its snapshots digest>/` and an entry appended to the committed record, so that the fine-tunings
+    made from it here are current against the store and say which making they loaded. The committed snapshots
+    themselves, or other weights from other code or settings: 'left'."""
+    folder = run.folder(build, profile)
+    kind, here = store.making_built(run, folder, committed, profile)
+    if kind not in ("copy", "replicate"):
         return "left"
     if here in store.makings(committed):
         return "already kept"
     keys = ("made_with", "settings_digest", "commit", "dirty", "machines", "wall_s", "fps", "finished", "tables")
-    entry = dict(snapshots=here, **{k: record[k] for k in (*keys, "batched") if k in record})
-    stamp = committed.get("settings_digest")  # the digest training stamped the committed snapshots with
-    folder = run.folder(build, profile)
-    if stamp and store.snapshots_digest(folder, profile.snapshot_frames, stamp) == committed["snapshots"]:
-        entry = dict(entry, kind="copy")
-    elif store.replicate_current(run, entry, committed, profile):
-        entry = dict(entry, kind="replicate")
-    else:
-        return "left"
+    entry = dict(snapshots=here, kind=kind, **{k: record[k] for k in (*keys, "batched") if k in record})
     where = store.making_folder(run, profile, here, into)
     where.mkdir(parents=True, exist_ok=True)
     write_tables(tables_from_build(folder, record["tables"]), where)
@@ -145,7 +138,20 @@ def keep_other_making(run, build, profile: Profile, committed: dict, record: dic
     whole = json.loads(committed_file.read_text())
     whole[store.MAKINGS] = [*(whole.get(store.MAKINGS) or []), entry]
     write_json(whole, committed_file)
-    return f"kept as a {entry['kind']}"
+    return f"kept as a {kind}"
+
+
+def making_words(kind: str, here: str, committed: dict, build) -> str:
+    """What a pretraining built in `build` is beside its committed making (`store.making_built`), in words."""
+    kept = " the store keeps" if here in store.makings(committed) else ", not in the store yet: make keep adds it"
+    return {
+        "not built": f"its snapshots are not in {build}: nothing here loads them",
+        "committed": f"its snapshots are the committed ones, {here}: a copy",
+        "copy": f"its snapshots, {here}, hold the committed weights under another code stamp: a copy{kept}",
+        "replicate": f"its snapshots, {here}, are other weights from the same code and settings: a replicate{kept}",
+        "other": f"its snapshots, {here}, are not the committed ones, {committed.get('snapshots')}, and other code "
+        f"or settings made it: the fine-tunings made from them in {build} are stale against the store",
+    }[kind]
 
 
 def stamp_adopted(run, profile: Profile, entry: dict, new_fingerprint: dict, into=None) -> None:
@@ -169,23 +175,6 @@ def seeds_in(profile: Profile, build) -> tuple[int, ...]:
     return tuple(sorted(found | set(profile.seeds)))
 
 
-def _snapshots_against_committed(run, build, profile: Profile) -> str:
-    """For a pretraining made again beside its committed one: whether its snapshots are the committed ones
-    (the fine-tunings made from them here are current against the store) or not."""
-    committed = (store.read_record(run, profile) or {}).get("snapshots")
-    if not committed:
-        return ""
-    here = store.snapshots_digest(run.folder(build, profile), profile.snapshot_frames)
-    if here == "not built":
-        return f"  (its snapshots are not in {build}: nothing here loads them)"
-    if here == committed:
-        return f"  (its snapshots are the committed ones, {here}: a copy)"
-    return (
-        f"  (its snapshots, {here}, are not the committed ones, {committed}, and other code or settings made it: "
-        f"the fine-tunings made from them in {build} are stale against the store)"
-    )
-
-
 def keep_all(profile: Profile, build, log=print) -> dict[str, list]:
     """Every run of the profile that `build` holds finished, of any seed, into the store; the runs by what was
     done."""
@@ -194,9 +183,8 @@ def keep_all(profile: Profile, build, log=print) -> dict[str, list]:
         raise ValueError(f"{build} holds no runs of profile {profile.name} (no folder {Path(build) / profile.name})")
     done: dict[str, list] = {}
     runs = registry.all_runs(dataclasses.replace(profile, seeds=seeds_in(profile, build)))
-    for run in sorted(
-        runs, key=lambda r: bool(r.needs())
-    ):  # pretrainings first: a replicate is kept before its fine-tunings
+    # pretrainings first: another making of one is kept before the fine-tunings made from it
+    for run in sorted(runs, key=lambda r: bool(r.needs())):
         if store.finished_in(run, build, profile):
             try:
                 what = keep(run, build, profile)
@@ -205,22 +193,19 @@ def keep_all(profile: Profile, build, log=print) -> dict[str, list]:
                 log(f"not kept {run.name}: {damaged}")
                 continue
             done.setdefault(what, []).append(run)
+            if what == "already kept":
+                continue
+            state, why, committed = store.judge(run, profile)
+            about = ""
+            if what != "kept" and (committed or {}).get("snapshots"):  # a pretraining made again beside its own
+                about = making_words(
+                    *store.making_built(run, run.folder(build, profile), committed, profile), committed, build
+                )
             if what.startswith("kept as a"):
-                said = {
-                    "kept as a copy": "the committed weights, written by other code",
-                    "kept as a replicate": "other weights than the committed making's, from the same code and settings",
-                }[what]
-                digest = store.read_record(run, profile)[store.MAKINGS][-1]["snapshots"]
-                log(
-                    f"{what} {run.name}  (its snapshots, {digest}: {said}; the fine-tunings made from them here are current)"
-                )
-            elif what != "already kept":
-                state, why = store.state(run, profile)
-                log(
-                    f"{what:<6} {run.name}"
-                    + ("" if state == "current" else f"  (not current here: {why})")
-                    + (_snapshots_against_committed(run, build, profile) if what == "left" else "")
-                )
+                log(f"{what} {run.name}  ({about}; the fine-tunings made from them here are current)")
+            else:
+                not_current = "" if state == "current" else f"  (not current here: {why})"
+                log(f"{what:<6} {run.name}{not_current}" + (f"  ({about})" if about else ""))
     counts = ", ".join(f"{len(v)} {k}" for k, v in done.items()) or "no finished run"
     log(
         f"{build}: {counts}, into {store.root() / profile.name}"

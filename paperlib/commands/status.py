@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from paperlib.commands.keep import making_words
 from paperlib.experiment.profiles import Profile, get_profile
 from paperlib.pipeline import paths, store
 from paperlib.pipeline.launch import holder, lock_path
@@ -23,6 +24,7 @@ from paperlib.reporting import registry
 from paperlib.rl.envs import domain_of
 
 FINISHED = ("committed", "done")  # states with nothing left to run: in the results store, or made in the build
+MADE_HERE = ("done", "running", "interrupted")  # a run made, or being made, in the build surveyed
 _PROGRESS = re.compile(r"(\d+)/\d+ \[(?:(\d+):)?(\d+):(\d+)<")  # tqdm's "61599/300000 [20:01<" (h:mm:ss past an hour)
 
 
@@ -114,7 +116,8 @@ def run_state(run, build, profile) -> dict:
         row.update(state="committed", fps=record.get("fps"), train_s=record.get("wall_s"))
         row.pop("why", None)
         if row["built"] == "done" and "snapshots" in record:
-            row.update(making_here=making_built(run, folder, record, profile))
+            words = making_words(*store.making_built(run, folder, record, profile), record, build)
+            row.update(making_here=f"built here: {words}")
         if isinstance(run, FinetuneRun):
             last = pd.read_csv(store.folder(run, profile) / "eval.csv").iloc[-1]
             row.update(task=run.task, column=condition(run, profile))
@@ -122,27 +125,6 @@ def run_state(run, build, profile) -> dict:
     elif committed == "stale" and row["state"] in ("missing", "interrupted"):
         row.update(state="stale", why=f"committed, but {why}")
     return row
-
-
-def making_built(run, folder: Path, record: dict, profile: Profile) -> str:
-    """What a committed pretraining made again in the build is beside its committed making, by its snapshots
-    (`keep.keep_other_making` keeps it): the committed snapshots, another making the store keeps, one `make keep`
-    adds (a copy, or a replicate of this checkout's code and settings), or one from which no fine-tuning is current."""
-    here = store.snapshots_digest(folder, profile.snapshot_frames)
-    known = store.makings(record)
-    if here == record.get("snapshots"):
-        return f"built here: a copy, snapshots {here}"
-    if here in known:
-        return f"built here: a {known[here]['kind']} the store keeps, snapshots {here}"
-    if here in store.NOT_LOADED:
-        return "built here, its snapshots gone"
-    stamp = record.get("settings_digest")
-    if stamp and store.snapshots_digest(folder, profile.snapshot_frames, stamp) == record.get("snapshots"):
-        return f"built here: a copy written by other code, snapshots {here}, not in the store yet: make keep adds it"
-    made_with = read_json(paths.made_with_file(folder), missing={})
-    if "digest" in made_with and store.replicate_current(run, dict(made_with=made_with), record, profile):
-        return f"built here: a replicate, snapshots {here}, not in the store yet: make keep adds it"
-    return f"built here: other snapshots, {here}, by other code or settings: fine-tunings made from them are stale"
 
 
 def _speed(info: dict, tgt: Path) -> dict:
@@ -205,11 +187,7 @@ def made_here(row: dict) -> bool:
     """Whether a run was made (or is running, or was stopped part-way) in the build surveyed: its speed is this
     machine's as it is now, where a committed record's may be another machine's, or this one's on a day it ran
     slower or faster."""
-    return row.get("state") in ("done", "running", "interrupted") or row.get("built") in (
-        "done",
-        "running",
-        "interrupted",
-    )
+    return row.get("state") in MADE_HERE or row.get("built") in MADE_HERE
 
 
 def _median(rows: list[dict], like: dict, key: str, default: float) -> float:

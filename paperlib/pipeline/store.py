@@ -126,6 +126,27 @@ def digests_passed(record: dict) -> set[str]:
     }
 
 
+def making_built(run, run_folder: Path, committed: dict, profile: Profile) -> tuple[str, str]:
+    """What a pretraining built in `run_folder` is beside its committed record, and its snapshots digest: 'not
+    built' (its snapshots gone), 'committed' (the committed snapshots), 'copy' (the committed weights: its
+    snapshots, stamped with the committed making's digest, have the committed digest), 'replicate' (other
+    weights, by code and settings the committed making stands for: `replicate_current`) or 'other' (other
+    weights from other code or settings). A copy or replicate may be one the record already keeps (`makings`)."""
+    here = snapshots_digest(run_folder, profile.snapshot_frames)
+    if here in NOT_LOADED or here == committed.get("snapshots"):
+        return ("not built" if here in NOT_LOADED else "committed"), here
+    known = makings(committed).get(here)
+    if known:
+        return known["kind"], here
+    stamp = committed.get("settings_digest")  # the digest training stamped the committed snapshots with
+    if stamp and snapshots_digest(run_folder, profile.snapshot_frames, stamp) == committed.get("snapshots"):
+        return "copy", here
+    made_with = read_json(paths.made_with_file(run_folder), missing={})
+    if "digest" in made_with and replicate_current(run, dict(made_with=made_with), committed, profile):
+        return "replicate", here
+    return "other", here
+
+
 def loaded_snapshots(info: dict, pretraining: Path, profile: Profile) -> str:
     """The snapshots digest of the pretraining a fine-tuning loaded (its run.json `info`): the build's
     pretraining's, if the file it loaded is still there byte for byte; 'made again since' if that pretraining
@@ -260,10 +281,10 @@ def judge(run, profile: Profile, store: Path | None = None) -> tuple[str, str, d
 def loaded_making(run, record: dict, profile: Profile, store: Path | None = None) -> dict | None:
     """The entry of the other making of its pretraining whose snapshots a committed fine-tuning loaded (a copy's
     or a replicate's: `makings`); None for the committed making's, or for a run that loads none."""
-    for need in run.needs():
-        need_record = read_record(need, profile, store) or {}
-        return makings(need_record).get(record.get("pretraining_snapshots"))
-    return None
+    if not run.needs():
+        return None
+    need_record = read_record(run.needs()[0], profile, store) or {}
+    return makings(need_record).get(record.get("pretraining_snapshots"))
 
 
 def without_method_code(settings: dict) -> dict:

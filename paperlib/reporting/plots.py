@@ -712,8 +712,7 @@ def verdict_contrastive(rows: pd.DataFrame, profile: Profile) -> str:
                 a, b = at.loc[(method, task)], at.loc[(other, task)]
                 z = evaluation.combined_z(a["mean"], a["se"], b["mean"], b["se"])
                 seed_counts.append((int(a["seeds"]), int(b["seeds"])))
-                where = evaluation.where_word(z)
-                words.append((task, a["mean"] - b["mean"], z, where))
+                words.append((task, a["mean"] - b["mean"], z, evaluation.where_word(z)))
             counts = ", ".join(f"{w} on {sum(x[3] == w for x in words)}" for w in ("above", "level", "below"))
             detail = "; ".join(
                 f"{task} {_signed(d)}" + ("" if np.isnan(z) else f" ({evaluation.in_se(z)})") + f": {w}"
@@ -727,8 +726,8 @@ def verdict_contrastive(rows: pd.DataFrame, profile: Profile) -> str:
         "The thesis proposes this zero-shot adaptation (Sec. 3.2, Algorithm 1) and does not evaluate it: there is "
         "no thesis number to agree or disagree with. A zero-shot policy above the random one has read its task "
         "from the reward samples alone; level with it, it has not, at this scale; below it, it acts worse than at "
-        "random. `same` is fine-tuned on each task "
-        "with its reward for the frames its label says, a policy the zero-shot one is given no training to match.",
+        "random. `same` is fine-tuned on each task with its reward for the frames its label says, a policy the "
+        "zero-shot one is given no training to match.",
         "",
         _scale_note(profile, seeds),
     ]
