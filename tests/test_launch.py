@@ -328,6 +328,12 @@ def test_a_running_runs_speed_is_read_from_its_progress_bar_since_its_last_start
     assert status.recent_fps(tgt) == pytest.approx(10.0) and status.latest_frame(tgt.parent, tgt) == 36600
     log.write_text(bar.format(0, 36000, "00:05"))  # under a minute of bar: no speed yet
     assert status.recent_fps(tgt) is None
+    # just started: its seed frames (no updates) are fast, and only the frames past them measure the machine
+    log.write_text("\r".join(bar.format(0, n, t) for n, t in [(1000, "00:05"), (4000, "00:20"), (5200, "01:50")]))
+    assert status.recent_fps(tgt, p.seed_frames) == pytest.approx(1200 / 90)
+    assert status.recent_fps(tgt) == pytest.approx(4200 / 105)  # counting seed frames: 3x too fast
+    log.write_text("\r".join(bar.format(0, n, t) for n, t in [(1000, "00:05"), (4000, "00:20"), (4600, "01:10")]))
+    assert status.recent_fps(tgt, p.seed_frames) is None  # under a minute past its seed frames
 
     log.write_text("\r".join(bar.format(0, n, t) for n, t in [(10000, "1:00:00"), (40000, "1:10:00")]))
     lock = open(launch.lock_path(tgt), "a+")

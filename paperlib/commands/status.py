@@ -57,11 +57,12 @@ def latest_frame(folder: Path, tgt: Path) -> int | None:
     return int(ckpts[-1].stem.split("_")[1]) if ckpts else None
 
 
-def recent_fps(tgt: Path, window_s: int = 600) -> float | None:
-    """A running run's frames per second over the last `window_s` seconds of its progress bar (None before a
-    minute of it): this machine's speed now, which sizes the time left before any run of its kind is done (a
-    fresh build's first hour, when the profile's estimate may be 3x off)."""
-    updates = bar_updates(_live_log(tgt))
+def recent_fps(tgt: Path, seed_frames: int = 0, window_s: int = 600) -> float | None:
+    """A running run's frames per second over the last `window_s` seconds of its progress bar past its
+    `seed_frames` (None before a minute of them): this machine's speed now, which sizes the time left before
+    any run of its kind is done (a fresh build's first hour, when the profile's estimate may be 3x off). Seed
+    frames make no updates and run several times faster, so a bar just past them would overstate it."""
+    updates = [u for u in bar_updates(_live_log(tgt)) if u[0] >= seed_frames]
     if not updates:
         return None
     frame, now = updates[-1]
@@ -77,7 +78,7 @@ def run_state(run, build, profile) -> dict:
     who = holder(tgt)
     record = paths.made_with_file(folder)
     if who is not None:
-        row.update(state="running", by=who, frame=latest_frame(folder, tgt), fps=recent_fps(tgt))
+        row.update(state="running", by=who, frame=latest_frame(folder, tgt), fps=recent_fps(tgt, profile.seed_frames))
     elif tgt.exists():
         try:
             recorded, info = read_json(record, missing={}), read_json(folder / "run.json", missing={})
@@ -99,7 +100,7 @@ def run_state(run, build, profile) -> dict:
         row.update(state="stale", why="trained in a notebook, not by make (no executed notebook): make re-runs it")
     elif (folder / "checkpoints").exists() and any((folder / "checkpoints").glob("ckpt_*.pt")):
         # its last make's progress bar measures this machine as well as a running one does
-        row.update(state="interrupted", frame=latest_frame(folder, tgt), fps=recent_fps(tgt))
+        row.update(state="interrupted", frame=latest_frame(folder, tgt), fps=recent_fps(tgt, profile.seed_frames))
     else:
         row.update(state="missing")
     committed, why, record = store.judge(run, profile)
