@@ -3,9 +3,9 @@ new build folder, or any change in paperlib/, the notebooks or the lock), writin
 paperlib.commands.dag`, which fingerprints every run and figure of the profile), and how much of that is parsing module
 sources to find each run's import closure.
 
-Each run's fingerprint walks its code's import closure (`fingerprint.closure`), parsing every module of it
-anew; the digests of the sources are cached, the closure is not. This prints the parses and their share, the
-bound on what caching the closure could save.
+Each run's fingerprint holds the digest of its code's import closure (`fingerprint.closure`), which is found
+once per version of paperlib's module files. This prints the parses, and the share of the fingerprints' time
+spent finding closures.
 
     python benchmarks/make_startup.py [--profiles tiny medium] [--out build/make_startup.json]
 """

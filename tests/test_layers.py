@@ -150,3 +150,29 @@ def test_a_method_parts_digest_holds_the_helpers_it_calls(tmp_path, monkeypatch)
     sys.modules.pop("method_parts")
     assert after[0] != before[0], "a helper's change left the digest of the start that calls it as it was"
     assert after[1] == before[1], "a helper's change moved the digest of a part that does not call it"
+
+
+def test_a_fine_tunings_settings_are_read_anew_when_a_part_of_its_method_is_edited(tmp_path, monkeypatch):
+    """A DAG reads each fine-tuning's settings once per version of its method's files (the parts' sources are
+    most of the time it takes to write): an edit to a part's file is seen at once, as before any cache, and a
+    caller that changes the settings it got does not change the next caller's."""
+    import dataclasses
+    import importlib
+    import sys
+
+    from paperlib.experiment.methods import METHODS
+
+    module = tmp_path / "edited_parts.py"
+    module.write_text("def start(agent, snapshot):\n    return None\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    parts = importlib.import_module("edited_parts")
+    monkeypatch.setitem(METHODS, "edited", dataclasses.replace(METHODS["same"], name="edited", start_from=parts.start))
+    run, profile = FinetuneRun("walker_run", "edited", 0, 1000, 1000), get_profile("tiny")
+    first = run.run_settings(profile)
+    first["method"]["start_from"] = "tampered"
+    assert run.run_settings(profile) != first, "a caller's change to the settings reached the next caller"
+    before = run.run_settings(profile)["method"]["start_from"]
+    module.write_text("def start(agent, snapshot):\n    return {'changed': True}\n")  # same function object
+    after = run.run_settings(profile)["method"]["start_from"]
+    sys.modules.pop("edited_parts")
+    assert after != before, "an edit to a method part's file left its fine-tunings' settings as they were"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import ast
 import hashlib
 import json
+import os
 from functools import cache
 from pathlib import Path
 
@@ -65,13 +66,30 @@ def _import_statements(source: str) -> tuple[tuple[str, ...], tuple[tuple[int, s
 
 def closure(modules) -> list[str]:
     """`modules` and every paperlib module they import, directly or not."""
+    return list(_closure(tuple(sorted(modules)), _tree()))
+
+
+def _tree() -> tuple:
+    """paperlib's module files, each with its modification time and size: what an import closure can change
+    with. Every run of a DAG asks for the closure of one of a few entry points, so it is found once per tree."""
+    found = []
+    for folder, _, names in os.walk(PACKAGE):
+        for name in names:
+            if name.endswith(".py"):
+                st = os.stat(os.path.join(folder, name))
+                found.append((folder, name, st.st_mtime_ns, st.st_size))
+    return (str(PACKAGE), *sorted(found))
+
+
+@cache
+def _closure(modules: tuple[str, ...], tree: tuple) -> tuple[str, ...]:
     seen, todo = set(), list(modules)
     while todo:
         m = todo.pop()
         if m not in seen:
             seen.add(m)
             todo += sorted(local_imports(m))
-    return sorted(seen)
+    return tuple(sorted(seen))
 
 
 @cache
@@ -91,10 +109,15 @@ def _normalised_source(module: str, mtime_ns: int) -> str:
     return ast.dump(tree)
 
 
+@cache
+def _source_digest(module: str, mtime_ns: int) -> str:
+    return digest(_normalised_source(module, mtime_ns))
+
+
 def code(entry_modules) -> dict:
     """The digest of the code that `entry_modules` run: their import closure, less what is fingerprinted by value."""
     mods = [m for m in closure(entry_modules) if m not in BY_VALUE]
-    per = {m: digest(_normalised_source(m, source_file(m).stat().st_mtime_ns)) for m in mods}
+    per = {m: _source_digest(m, source_file(m).stat().st_mtime_ns) for m in mods}
     return dict(digest=digest(per), modules=per)
 
 

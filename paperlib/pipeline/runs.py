@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import inspect
 import json
+import os
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
+from functools import cache
 from pathlib import Path
 
 import pandas as pd
@@ -109,6 +113,20 @@ def _written_members(profile: Profile, train_members, *args) -> list:
     for trained in members:
         write_run(trained)
     return members
+
+
+@cache
+def _finetune_settings(profile: Profile, method, frames: int, snapshot_frame: int, version: tuple) -> dict:
+    """A fine-tuning's settings, once per `version` of its method's sources: a method's definition digests
+    the source of its parts, which is most of the time a DAG takes to write (each run's fingerprints read it)."""
+    return settings.finetune_settings(profile, method, frames, snapshot_frame)
+
+
+def _version(method) -> tuple[int, ...]:
+    """The modification times of the files that hold a method's parts, and so every source its definition
+    digests (a part's helpers are in its module): an edit makes its settings read anew."""
+    parts = [type(method.skill_choice), method.head, method.start_from, type(method)]
+    return tuple(os.stat(inspect.getsourcefile(p)).st_mtime_ns for p in parts if p is not None)
 
 
 class Batchable:
@@ -275,7 +293,8 @@ class FinetuneRun(Batchable):
         return [r for r in [self.pretraining()] if r is not None]
 
     def run_settings(self, profile: Profile) -> dict:
-        return settings.finetune_settings(profile, METHODS[self.method], self.budget, self.snapshot_frame)
+        method = METHODS[self.method]
+        return copy.deepcopy(_finetune_settings(profile, method, self.budget, self.snapshot_frame, _version(method)))
 
     def fingerprint(self, profile: Profile) -> dict:
         return with_inputs(fingerprint.of_run(self.run_settings(profile), pretraining.TRAINING_CODE), self.notebook)
