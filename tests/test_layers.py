@@ -174,5 +174,8 @@ def test_a_fine_tunings_settings_are_read_anew_when_a_part_of_its_method_is_edit
     before = run.run_settings(profile)["method"]["start_from"]
     module.write_text("def start(agent, snapshot):\n    return {'changed': True}\n")  # same function object
     after = run.run_settings(profile)["method"]["start_from"]
+    # a profile rebuilt from JSON (as make adopt's checks build theirs) holds lists and cannot key a cache
+    listed = run.run_settings(dataclasses.replace(profile, seeds=list(profile.seeds)))["method"]["start_from"]
     sys.modules.pop("edited_parts")
     assert after != before, "an edit to a method part's file left its fine-tunings' settings as they were"
+    assert listed == after

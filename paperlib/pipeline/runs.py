@@ -115,10 +115,20 @@ def _written_members(profile: Profile, train_members, *args) -> list:
     return members
 
 
+def _finetune_settings(profile: Profile, method, frames: int, snapshot_frame: int) -> dict:
+    """A fine-tuning's settings, once per version of its method's sources: a method's definition digests the
+    source of its parts, which is most of the time a DAG takes to write (each run's fingerprints read it). A
+    profile that cannot be hashed (one rebuilt from JSON, with lists) is read each time."""
+    key = (profile, method, frames, snapshot_frame, _version(method))
+    try:
+        hash(key)
+    except TypeError:
+        return settings.finetune_settings(profile, method, frames, snapshot_frame)
+    return copy.deepcopy(_cached_finetune_settings(*key))
+
+
 @cache
-def _finetune_settings(profile: Profile, method, frames: int, snapshot_frame: int, version: tuple) -> dict:
-    """A fine-tuning's settings, once per `version` of its method's sources: a method's definition digests
-    the source of its parts, which is most of the time a DAG takes to write (each run's fingerprints read it)."""
+def _cached_finetune_settings(profile: Profile, method, frames: int, snapshot_frame: int, version: tuple) -> dict:
     return settings.finetune_settings(profile, method, frames, snapshot_frame)
 
 
@@ -293,8 +303,7 @@ class FinetuneRun(Batchable):
         return [r for r in [self.pretraining()] if r is not None]
 
     def run_settings(self, profile: Profile) -> dict:
-        method = METHODS[self.method]
-        return copy.deepcopy(_finetune_settings(profile, method, self.budget, self.snapshot_frame, _version(method)))
+        return _finetune_settings(profile, METHODS[self.method], self.budget, self.snapshot_frame)
 
     def fingerprint(self, profile: Profile) -> dict:
         return with_inputs(fingerprint.of_run(self.run_settings(profile), pretraining.TRAINING_CODE), self.notebook)
