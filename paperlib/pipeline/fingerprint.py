@@ -110,14 +110,14 @@ def _normalised_source(module: str, mtime_ns: int) -> str:
 
 
 @cache
-def _source_digest(module: str, mtime_ns: int) -> str:
+def _module_digest(module: str, mtime_ns: int) -> str:
     return digest(_normalised_source(module, mtime_ns))
 
 
 def code(entry_modules) -> dict:
     """The digest of the code that `entry_modules` run: their import closure, less what is fingerprinted by value."""
     mods = [m for m in closure(entry_modules) if m not in BY_VALUE]
-    per = {m: _source_digest(m, source_file(m).stat().st_mtime_ns) for m in mods}
+    per = {m: _module_digest(m, source_file(m).stat().st_mtime_ns) for m in mods}
     return dict(digest=digest(per), modules=per)
 
 
