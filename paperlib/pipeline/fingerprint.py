@@ -109,15 +109,16 @@ def _normalised_source(module: str, mtime_ns: int) -> str:
     return ast.dump(tree)
 
 
-@cache
-def _module_digest(module: str, mtime_ns: int) -> str:
-    return digest(_normalised_source(module, mtime_ns))
-
-
 def code(entry_modules) -> dict:
     """The digest of the code that `entry_modules` run: their import closure, less what is fingerprinted by value."""
-    mods = [m for m in closure(entry_modules) if m not in BY_VALUE]
-    per = {m: _module_digest(m, source_file(m).stat().st_mtime_ns) for m in mods}
+    found = _code(tuple(sorted(entry_modules)), _tree())  # once per tree, as the closure
+    return dict(digest=found["digest"], modules=dict(found["modules"]))
+
+
+@cache
+def _code(entry_modules: tuple[str, ...], tree: tuple) -> dict:
+    mods = [m for m in _closure(entry_modules, tree) if m not in BY_VALUE]
+    per = {m: digest(_normalised_source(m, source_file(m).stat().st_mtime_ns)) for m in mods}
     return dict(digest=digest(per), modules=per)
 
 
