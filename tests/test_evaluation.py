@@ -497,19 +497,28 @@ def test_the_contrastive_verdict_weighs_each_zero_shot_policy_against_a_random_o
     def rows(method, task, returns):
         return [dict(task=task, method=method, seed=s, episode_return=r) for s, r in enumerate(returns)]
 
+    # rows come by run (nce's, then fb's), each run's random policy beside its zero-shot one, tasks in any order
     data = pd.DataFrame(
-        rows("zero-shot nce", "walker_stand", [500.0, 510.0])  # 505 ± 5, far above the random policy
-        + rows("zero-shot nce", "walker_run", [20.0, 30.0])  # 25 ± 5, level with it
-        + rows("random policy", "walker_stand", [100.0, 110.0])
+        rows("zero-shot nce", "walker_run", [20.0, 30.0])  # 25 ± 5, level with the random policy
         + rows("random policy", "walker_run", [25.0, 35.0])
+        + rows("zero-shot nce", "walker_stand", [500.0, 510.0])  # 505 ± 5, far above it
+        + rows("random policy", "walker_stand", [100.0, 110.0])
+        + rows("zero-shot fb", "walker_run", [40.0, 40.0])
+        + rows("zero-shot fb", "walker_stand", [90.0, 90.0])
         + rows("same, fine-tuned 100000 frames", "walker_stand", [800.0, 820.0])
         + rows("same, fine-tuned 100000 frames", "walker_run", [300.0, 320.0])
     )
     text = plots.verdict_contrastive(data, get_profile("medium"))
-    assert "| walker_run | 25 ± 5 (n=2) | 30 ± 5 (n=2) | 310 ± 10 (n=2) |" in text, text
+    # the runs' order of objectives, then the two baselines; the tasks in the thesis's order (stand before run)
+    header = "| task | zero-shot nce | zero-shot fb | random policy | same, fine-tuned 100000 frames |"
+    stand = "| walker_stand | 505 ± 5 (n=2) | 90 ± 0 (n=2) | 105 ± 5 (n=2) | 810 ± 10 (n=2) |"
+    run = "| walker_run | 25 ± 5 (n=2) | 40 ± 0 (n=2) | 30 ± 5 (n=2) | 310 ± 10 (n=2) |"
+    assert header in text and stand in text and run in text, text
+    assert text.index(header) < text.index(stand) < text.index(run), text
+    assert text.index("- zero-shot nce against random policy") < text.index("- zero-shot fb against random policy")
     assert (
-        "- zero-shot nce against random policy: above on 1, level on 1, below on 0 of 2 tasks (walker_run -5 "
-        "(-0.7 s.e.): level; walker_stand +400 (+56.6 s.e.): above)." in text
+        "- zero-shot nce against random policy: above on 1, level on 1, below on 0 of 2 tasks (walker_stand +400 "
+        "(+56.6 s.e.): above; walker_run -5 (-0.7 s.e.): level)." in text
     ), text
     assert "- zero-shot nce against same, fine-tuned 100000 frames: above on 0, level on 0, below on 2 of 2" in text
     assert "does not evaluate it" in text and "Scale:" in text

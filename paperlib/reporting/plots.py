@@ -654,20 +654,25 @@ def figure_contrastive(data: FigureInputs, folder: Path) -> list[Path]:
     rows = pd.concat([data.zero_shot[cols], tuned[cols]], ignore_index=True)
     # the random policy is evaluated in every contrastive run: keep one set per seed
     rows = rows.drop_duplicates(["task", "method", "seed"])
+    tasks, labels = _contrastive_order(rows)
     fig, ax = plt.subplots(figsize=(8, 4.2))
-    labels = list(dict.fromkeys(rows["method"]))
     others = iter(sns.color_palette("Set2", len(labels)))
-    # `same` keeps its colour of every other figure; the zero-shot and random bars get colours of their own
-    palette = {m: METHOD_COLOURS["same"] if m.startswith("same") else next(others) for m in labels}
+    # `same` keeps its colour of every other figure, the random policy is a grey baseline, and each zero-shot
+    # policy gets a colour of its own
+    palette = {
+        m: METHOD_COLOURS["same"] if m.startswith("same") else "0.65" if m == RANDOM_POLICY else next(others)
+        for m in labels
+    }
     sns.barplot(
         rows,
         x="task",
         y="episode_return",
         hue="method",
+        hue_order=labels,
         errorbar="se",
         ax=ax,
         palette=palette,
-        order=sorted(rows["task"].unique()),
+        order=tasks,
     )
     ax.set(xlabel="", ylabel="episode return (mean ± s.e. over seeds)", title=f"{data.title}\n{data.description}")
     ax.legend(fontsize=7)
@@ -684,6 +689,16 @@ def figure_contrastive(data: FigureInputs, folder: Path) -> list[Path]:
 RANDOM_POLICY = "random policy"  # the baseline every contrastive run evaluates beside its zero-shot policy
 
 
+def _contrastive_order(rows: pd.DataFrame) -> tuple[list[str], list[str]]:
+    """The tasks in the thesis's order, and the methods as the figure and its verdict list them: each
+    zero-shot policy in the order its runs come (the registry's objectives), then the random policy, then `same`."""
+    tasks = [t for t in TASKS if t in set(rows["task"])]
+    methods = list(dict.fromkeys(rows["method"]))
+    zero_shot = [m for m in methods if m.startswith("zero-shot")]
+    tuned = [m for m in methods if m.startswith("same")]
+    return tasks, [*zero_shot, *([RANDOM_POLICY] if RANDOM_POLICY in methods else []), *tuned]
+
+
 def verdict_contrastive(rows: pd.DataFrame, profile: Profile) -> str:
     """Does each objective's zero-shot policy read its task from reward samples alone: above a random policy,
     task by task, and how far below `same` fine-tuned? The thesis proposes the method and never evaluates it,
@@ -691,12 +706,11 @@ def verdict_contrastive(rows: pd.DataFrame, profile: Profile) -> str:
     g = rows.groupby(["method", "task"])["episode_return"]
     stats = pd.DataFrame(dict(mean=g.mean(), se=g.sem(), seeds=g.count())).reset_index()
     at = stats.set_index(["method", "task"])
-    tasks = sorted(stats["task"].unique())
-    zero_shot = sorted(m for m in stats["method"].unique() if m.startswith("zero-shot"))
-    tuned = [m for m in stats["method"].unique() if m.startswith("same")]
+    tasks, columns = _contrastive_order(rows)
+    zero_shot = [m for m in columns if m.startswith("zero-shot")]
+    tuned = [m for m in columns if m.startswith("same")]
     domains = " and ".join(sorted({TASKS[t] for t in tasks}))
     lines = [f"**Zero-shot return on {len(tasks)} {domains} tasks** (mean ± s.e. over seeds):", ""]
-    columns = [*zero_shot, RANDOM_POLICY, *tuned]
     lines += ["| task | " + " | ".join(columns) + " |", "|---" * (len(columns) + 1) + "|"]
     for task in tasks:
         cells = [_mean_seeds(at.loc[(m, task)]) if (m, task) in at.index else "" for m in columns]
