@@ -409,6 +409,11 @@ def test_status_counts_the_committed_runs_current_here_and_only_those(tmp_path, 
     assert status.seconds_left([row], rows, p) > 0
     (figure,) = status.by_figure(p, rows, [part], jobs=1)
     assert figure["done"] == len(needed) - 1  # the stale ddpg alone is not done
+    # ... but no run of this figure still to make loads it (ddpg trains from scratch), so `make <part>` leaves
+    # it as it is: neither the summary nor the figure's line counts it, only the stale ddpg's time
+    stale = {r["run"]: r for r in rows}[older.name]
+    assert older.needs() == [] and "to train again" not in summary, summary
+    assert figure["left_s"] == status.time_left([stale], rows, p, 1) > 0
 
 
 @pytest.mark.parametrize(

@@ -252,6 +252,13 @@ def time_left(these: list[dict], rows: list[dict], profile: Profile, jobs: int) 
     return max([sum(own.values()) / jobs, *map(chain, these)])
 
 
+def to_make(rows: list[dict]) -> list[dict]:
+    """The rows that make still runs for these runs: those not finished, and a committed pretraining trained
+    again (`remake`) only where one of them still to make loads its snapshot (else make leaves it as it is)."""
+    loaded = {n for r in rows if r["state"] not in FINISHED for n in r.get("needs", ())}
+    return [r for r in rows if r["state"] not in FINISHED or (r.get("remake") and r["run"] in loaded)]
+
+
 def by_figure(
     profile: Profile, rows: list[dict], figure_ids=None, jobs: int | None = None, timed: list[dict] = ()
 ) -> list[dict]:
@@ -266,10 +273,7 @@ def by_figure(
         mine = [by_name[r.name] for r in runs]
         done = sum(r["state"] in FINISHED for r in mine)
         committed = sum(r["state"] == "committed" for r in mine)
-        # a pretraining trained again counts where one of this figure's runs still to make loads it
-        loaded = {n.name for r in runs if by_name[r.name]["state"] not in FINISHED for n in r.needs()}
-        to_make = [r for r in mine if not r.get("remake") or r["run"] in loaded]
-        left = time_left(to_make, [*rows, *timed], profile, jobs)
+        left = time_left(to_make(mine), [*rows, *timed], profile, jobs)
         out.append(dict(figure=figure_id, done=done, committed=committed, runs=len(mine), left_s=left))
     return out
 
@@ -305,7 +309,7 @@ def summary_of(profile: Profile, rows: list[dict], elsewhere: list[dict], jobs: 
     states = ("committed", "done", "running", "interrupted", "stale", "missing")
     counts = {s: sum(r["state"] == s for r in rows) for s in states}
     timed = [*rows, *elsewhere]
-    left = time_left(rows, timed, profile, jobs)
+    left = time_left(to_make(rows), timed, profile, jobs)
     measured = any(r.get("fps") for r in timed)
     from_others, from_profile = unmeasured(rows, timed) if measured else ([], [])
     guesses = [f"{', '.join(from_others)} (guessed from other domains' runs of their kind)"] if from_others else []
@@ -315,7 +319,7 @@ def summary_of(profile: Profile, rows: list[dict], elsewhere: list[dict], jobs: 
             f"{', '.join(from_profile)} (the profile's estimate, {fps:.0f} fps: none of their kind measured)"
         )
     which = f" ({', '.join(figure_ids)})" if figure_ids else ""
-    remade = sum(bool(r.get("remake")) for r in rows)
+    remade = sum(bool(r.get("remake")) for r in to_make(rows))
     return (
         f"{profile.name}{which}: {len(rows)} runs: "
         + ", ".join(f"{n} {s}" for s, n in counts.items() if n)
