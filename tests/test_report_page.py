@@ -97,6 +97,25 @@ def test_a_verdicts_words_are_counted_one_claim_a_bullet():
     assert report.counted(words) == "2 agree · 1 opposite · 1 disagree · 3 cannot tell · 1 ahead · 1 not run"
 
 
+def test_a_verdict_with_no_thesis_claim_is_summed_up_by_its_comparisons(tmp_path):
+    """The thesis proposes zero-shot adaptation and never evaluates it: the page's summary gives that figure's
+    comparisons, counted task by task, instead of claim words it has none of."""
+    verdict = tmp_path / "figure-contrastive_verdict.md"
+    verdict.write_text(
+        "| task | zero-shot nce | random policy |\n|---|---|---|\n| walker_stand | 136 ± 27 (n=5) | 131 ± 2 (n=5) |\n\n"
+        "- zero-shot nce against random policy: above on 0, level on 3, below on 1 of 4 tasks (walker_stand +5 "
+        "(+0.2 s.e.): level; ...).\n"
+        "- zero-shot nce against same, fine-tuned 100000 frames: above on 0, level on 0, below on 4 of 4 tasks (...).\n"
+    )
+    line = report.summary([(registry.FIGURES["figure-contrastive"], [verdict])]).splitlines()[-1]
+    assert line == (
+        "- [figure-contrastive](#figure-contrastive): no claim of the thesis to weigh — "
+        f"{registry.FIGURES['figure-contrastive'].title}: zero-shot nce against random policy: above on 0, level on "
+        "3, below on 1 of 4 tasks; zero-shot nce against same, fine-tuned 100000 frames: above on 0, level on 0, "
+        "below on 4 of 4 tasks"
+    ), line
+
+
 def test_the_notebook_is_thin_and_names_the_page():
     nb = json.loads((REPO / "notebooks" / "report.ipynb").read_text())
     code = [c for c in nb["cells"] if c["cell_type"] == "code"]

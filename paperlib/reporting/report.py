@@ -163,6 +163,8 @@ _SAID = "|".join(VERDICT_WORDS)
 # a claim's word: the first in bold in its bullet, or one right after a colon (a claim without an s.e. to weigh)
 _VERDICT_WORD = re.compile(rf"\*\*({_SAID})\*\*|: ({_SAID})\b")
 _PLURAL = {"agrees": "agree", "disagrees": "disagree"}  # "3 agree"
+# a verdict's comparison of two policies task by task, with no thesis number to weigh (plots.verdict_contrastive)
+_COMPARISON = re.compile(r"^- (.+? against .+?: above on \d+, level on \d+, below on \d+ of \d+ tasks?)", re.M)
 
 
 def verdict_words(text: str) -> Counter:
@@ -191,6 +193,11 @@ def summary(figures: list[tuple]) -> str:
         if words:
             n = sum(words.values())
             lines.append(f"- [{fig.id}](#{fig.id}): {counted(words)} (of {n} claim{'s' * (n != 1)}) — {fig.title}")
+        elif verdict and (compared := _COMPARISON.findall(verdict.read_text())):
+            # a method the thesis proposes and never evaluates (figure-contrastive): its comparisons, counted
+            lines.append(
+                f"- [{fig.id}](#{fig.id}): no claim of the thesis to weigh — {fig.title}: " + "; ".join(compared)
+            )
     missing = [fig for fig, files in figures if not files]
     text = [
         "## What holds and what does not",
