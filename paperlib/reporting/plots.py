@@ -655,7 +655,9 @@ def figure_contrastive(data: FigureInputs, folder: Path) -> list[Path]:
     # the random policy is evaluated in every contrastive run: keep one set per seed
     rows = rows.drop_duplicates(["task", "method", "seed"])
     tasks, labels = _contrastive_order(rows)
-    fig, ax = plt.subplots(figsize=(8, 4.2))
+    # left, every policy; right, without `same`, on their own scale: the zero-shot policies beside the random one,
+    # the comparison the verdict weighs first (beside `same`'s bars theirs are a few pixels high)
+    fig, (ax, zoom) = plt.subplots(1, 2, figsize=(12, 4.2), gridspec_kw=dict(width_ratios=[3, 2]))
     others = iter(sns.color_palette("Set2", len(labels)))
     # `same` keeps its colour of every other figure, the random policy is a grey baseline, and each zero-shot
     # policy gets a colour of its own
@@ -663,19 +665,26 @@ def figure_contrastive(data: FigureInputs, folder: Path) -> list[Path]:
         m: METHOD_COLOURS["same"] if m.startswith("same") else "0.65" if m == RANDOM_POLICY else next(others)
         for m in labels
     }
-    sns.barplot(
-        rows,
-        x="task",
-        y="episode_return",
-        hue="method",
-        hue_order=labels,
-        errorbar="se",
-        ax=ax,
-        palette=palette,
-        order=tasks,
-    )
-    ax.set(xlabel="", ylabel="episode return (mean ± s.e. over seeds)", title=f"{data.title}\n{data.description}")
+    untrained = [m for m in labels if not m.startswith("same")]
+    for axis, shown in ((ax, labels), (zoom, untrained)):
+        sns.barplot(
+            rows[rows["method"].isin(shown)],
+            x="task",
+            y="episode_return",
+            hue="method",
+            hue_order=shown,
+            errorbar="se",
+            ax=axis,
+            palette=palette,
+            order=tasks,
+        )
+        axis.tick_params(axis="x", labelsize=8)
+    ax.set(xlabel="", ylabel="episode return (mean ± s.e. over seeds)", title="every policy")
     ax.legend(fontsize=7)
+    zoom.set(xlabel="", ylabel="", title="zero-shot and random policies alone, on their own scale")
+    zoom.get_legend().remove()
+    fig.suptitle(f"{data.title}\n{data.description}", fontsize=11)
+    fig.tight_layout()
     summary = rows.groupby(["task", "method"])["episode_return"].agg(["mean", "sem", "count"]).reset_index()
     return [
         *_save(fig, folder, data.figure_id),
