@@ -309,7 +309,8 @@ def summary_of(profile: Profile, rows: list[dict], elsewhere: list[dict], jobs: 
     states = ("committed", "done", "running", "interrupted", "stale", "missing")
     counts = {s: sum(r["state"] == s for r in rows) for s in states}
     timed = [*rows, *elsewhere]
-    left = time_left(to_make(rows), timed, profile, jobs)
+    pending = to_make(rows)
+    left = time_left(pending, timed, profile, jobs)
     measured = any(r.get("fps") for r in timed)
     from_others, from_profile = unmeasured(rows, timed) if measured else ([], [])
     guesses = [f"{', '.join(from_others)} (guessed from other domains' runs of their kind)"] if from_others else []
@@ -319,7 +320,7 @@ def summary_of(profile: Profile, rows: list[dict], elsewhere: list[dict], jobs: 
             f"{', '.join(from_profile)} (the profile's estimate, {fps:.0f} fps: none of their kind measured)"
         )
     which = f" ({', '.join(figure_ids)})" if figure_ids else ""
-    remade = sum(bool(r.get("remake")) for r in to_make(rows))
+    remade = sum(bool(r.get("remake")) for r in pending)
     return (
         f"{profile.name}{which}: {len(rows)} runs: "
         + ", ".join(f"{n} {s}" for s, n in counts.items() if n)

@@ -654,18 +654,18 @@ def figure_contrastive(data: FigureInputs, folder: Path) -> list[Path]:
     rows = pd.concat([data.zero_shot[cols], tuned[cols]], ignore_index=True)
     # the random policy is evaluated in every contrastive run: keep one set per seed
     rows = rows.drop_duplicates(["task", "method", "seed"])
-    tasks, labels = _contrastive_order(rows)
+    tasks, zero_shot, random, tuned = _contrastive_order(rows)
+    labels, untrained = [*zero_shot, *random, *tuned], [*zero_shot, *random]
     # left, every policy; right, without `same`, on their own scale: the zero-shot policies beside the random one,
     # the comparison the verdict weighs first (beside `same`'s bars theirs are a few pixels high)
     fig, (ax, zoom) = plt.subplots(1, 2, figsize=(12, 4.2), gridspec_kw=dict(width_ratios=[3, 2]))
-    others = iter(sns.color_palette("Set2", len(labels)))
-    # `same` keeps its colour of every other figure, the random policy is a grey baseline, and each zero-shot
-    # policy gets a colour of its own
+    # each zero-shot policy gets a colour of its own, the random policy is a grey baseline, and `same` keeps its
+    # colour of every other figure
     palette = {
-        m: METHOD_COLOURS["same"] if m.startswith("same") else "0.65" if m == RANDOM_POLICY else next(others)
-        for m in labels
+        **dict(zip(zero_shot, sns.color_palette("Set2", len(zero_shot)))),
+        **{m: "0.65" for m in random},
+        **{m: METHOD_COLOURS["same"] for m in tuned},
     }
-    untrained = [m for m in labels if not m.startswith("same")]
     for axis, shown in ((ax, labels), (zoom, untrained)):
         sns.barplot(
             rows[rows["method"].isin(shown)],
@@ -698,14 +698,15 @@ def figure_contrastive(data: FigureInputs, folder: Path) -> list[Path]:
 RANDOM_POLICY = "random policy"  # the baseline every contrastive run evaluates beside its zero-shot policy
 
 
-def _contrastive_order(rows: pd.DataFrame) -> tuple[list[str], list[str]]:
-    """The tasks in the thesis's order, and the methods as the figure and its verdict list them: each
-    zero-shot policy in the order its runs come (the registry's objectives), then the random policy, then `same`."""
+def _contrastive_order(rows: pd.DataFrame) -> tuple[list[str], list[str], list[str], list[str]]:
+    """The tasks in the thesis's order, and the methods by kind, as the figure and its verdict list them: the
+    zero-shot policies in the order their runs come (the registry's objectives), the random policy (if there),
+    and `same` fine-tuned."""
     tasks = [t for t in TASKS if t in set(rows["task"])]
     methods = list(dict.fromkeys(rows["method"]))
     zero_shot = [m for m in methods if m.startswith("zero-shot")]
     tuned = [m for m in methods if m.startswith("same")]
-    return tasks, [*zero_shot, *([RANDOM_POLICY] if RANDOM_POLICY in methods else []), *tuned]
+    return tasks, zero_shot, [RANDOM_POLICY] if RANDOM_POLICY in methods else [], tuned
 
 
 def verdict_contrastive(rows: pd.DataFrame, profile: Profile) -> str:
@@ -715,9 +716,8 @@ def verdict_contrastive(rows: pd.DataFrame, profile: Profile) -> str:
     g = rows.groupby(["method", "task"])["episode_return"]
     stats = pd.DataFrame(dict(mean=g.mean(), se=g.sem(), seeds=g.count())).reset_index()
     at = stats.set_index(["method", "task"])
-    tasks, columns = _contrastive_order(rows)
-    zero_shot = [m for m in columns if m.startswith("zero-shot")]
-    tuned = [m for m in columns if m.startswith("same")]
+    tasks, zero_shot, random, tuned = _contrastive_order(rows)
+    columns = [*zero_shot, *random, *tuned]
     domains = " and ".join(sorted({TASKS[t] for t in tasks}))
     lines = [f"**Zero-shot return on {len(tasks)} {domains} tasks** (mean ± s.e. over seeds):", ""]
     lines += ["| task | " + " | ".join(columns) + " |", "|---" * (len(columns) + 1) + "|"]

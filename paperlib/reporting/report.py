@@ -189,11 +189,12 @@ def summary(figures: list[tuple]) -> str:
     lines = []
     for fig, files in figures:
         verdict = _verdict_file(files)
-        words = verdict_words(verdict.read_text()) if verdict else Counter()
+        text = verdict.read_text() if verdict else ""
+        words = verdict_words(text)
         if words:
             n = sum(words.values())
             lines.append(f"- [{fig.id}](#{fig.id}): {counted(words)} (of {n} claim{'s' * (n != 1)}) — {fig.title}")
-        elif verdict and (compared := _COMPARISON.findall(verdict.read_text())):
+        elif compared := _COMPARISON.findall(text):
             # a method the thesis proposes and never evaluates (figure-contrastive): its comparisons, counted
             lines.append(
                 f"- [{fig.id}](#{fig.id}): no claim of the thesis to weigh — {fig.title}: " + "; ".join(compared)
