@@ -96,6 +96,19 @@ def test_rliable_aggregates_and_profile():
     assert prof["b"].tolist() == pytest.approx([(b > 0.25).mean(), (b > 0.75).mean()])
 
 
+@pytest.mark.parametrize("runs", [2, 5])
+def test_the_bootstrap_intervals_are_as_much_narrower_than_the_standard_error_as_the_verdict_says(runs):
+    # rliable's stratified bootstrap of a mean over tasks, against the usual standard error of that mean
+    rng = np.random.default_rng(0)
+    scores = rng.normal(0.5, 0.1, (runs, 12)) * rng.uniform(0.5, 2.0, 12)  # each task its own spread
+    mean = evaluation.aggregates({"m": scores}, reps=5000).set_index("metric").loc["mean"]
+    se = np.sqrt((scores.var(axis=0, ddof=1) / runs).sum()) / 12
+    width = (mean["ci_high"] - mean["ci_low"]) / (2 * 1.959964 * se)
+    assert width == pytest.approx(1 - evaluation.bootstrap_narrowing(runs), rel=0.03)
+    assert f"(the mean's by {evaluation.bootstrap_narrowing(runs):.0%})" in evaluation.bootstrap_caveat(runs)
+    assert round(evaluation.bootstrap_narrowing(2), 2) == 0.29 and round(evaluation.bootstrap_narrowing(5), 2) == 0.11
+
+
 def test_figure_4_4_and_table_a1_from_eval_tables(tmp_path, monkeypatch):
     profile = get_profile("tiny")
     rng = np.random.default_rng(0)
@@ -328,6 +341,7 @@ def test_twelve_task_verdict_weighs_each_claim_of_the_thesis(reversed_tasks, lev
     text = evaluation.verdict_12_tasks(table, norm, agg, paper, "scale")
     for w in words:
         assert w in text, (w, text)
+    assert "with 2 runs a task " + evaluation.bootstrap_caveat(2) in text  # the aggregates' intervals, too narrow
 
 
 def test_chance_gaps_of_few_seeds_and_the_sign_flip_test():

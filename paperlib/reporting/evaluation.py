@@ -118,6 +118,23 @@ def aggregates(scores: dict, reps: int, seed: int = 0) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def bootstrap_narrowing(runs: int) -> float:
+    """How much narrower a bootstrap interval of a mean of `runs` values is than its standard error implies.
+
+    Resampling n values with replacement gives the mean a variance of (n - 1) / n times the usual s² / n, and
+    stratifying by task keeps that ratio for the mean over tasks: 1 - sqrt((n - 1) / n), 29% at 2 runs, 11% at 5.
+    """
+    return 1 - np.sqrt((runs - 1) / runs)
+
+
+def bootstrap_caveat(runs: int) -> str:
+    """Why a stratified-bootstrap interval over `runs` runs a task is too narrow, in the verdict's words."""
+    return (
+        f"the bootstrap redraws from only {runs} values per task, so these intervals are narrower than the "
+        f"uncertainty they stand for (the mean's by {bootstrap_narrowing(runs):.0%})"
+    )
+
+
 def performance_profile(scores: dict, thresholds: np.ndarray, reps: int):
     """Fraction of runs above each normalised-score threshold, with bootstrap CIs (rliable)."""
     from rliable import library as rly
@@ -367,12 +384,7 @@ def verdict_12_tasks(
     ]
     lines += [
         "**Aggregates** (expert-normalised, rliable, 95% stratified-bootstrap intervals"
-        + (
-            f"; with {seeds} runs a task the bootstrap redraws from only {seeds} values per task, so these "
-            "intervals are narrower than the uncertainty they stand for"
-            if 2 <= seeds <= 3
-            else ""
-        )
+        + (f"; with {seeds} runs a task {bootstrap_caveat(seeds)}" if seeds >= 2 else "")
         + "):",
         "",
     ]

@@ -578,9 +578,8 @@ def figure_4_4(data: FigureInputs, folder: Path) -> list[Path]:
     interval_note = (
         "one seed: no interval"
         if one_seed
-        else f"95% stratified-bootstrap CI over {runs_a_task} runs a task: narrower than the uncertainty"
-        if runs_a_task < 5
-        else f"95% stratified-bootstrap CI over {runs_a_task} runs a task"
+        else f"95% stratified-bootstrap CI over {runs_a_task} runs a task: narrower than the uncertainty "
+        f"(the mean's by {evaluation.bootstrap_narrowing(runs_a_task):.0%})"
     )
     label = {m: METHODS[m].label for m in methods}
 
