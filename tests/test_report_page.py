@@ -116,6 +116,19 @@ def test_a_verdict_with_no_thesis_claim_is_summed_up_by_its_comparisons(tmp_path
     ), line
 
 
+def test_the_summary_says_what_figure_pretrainings_words_weigh(tmp_path):
+    verdict = tmp_path / "figure-pretraining_verdict.md"
+    verdict.write_text(
+        "- same, 100,000 → 300,000 pretraining frames: -21 (-0.1 s.e.): **cannot tell** (within 2 s.e., falling)\n"
+        "- same from 100,000 pretraining frames against DDPG from scratch: +178 (+2.4 s.e.): **ahead**\n"
+    )
+    text = report.summary([(registry.FIGURES["figure-pretraining"], [verdict])])
+    assert "shorter one (*grows*, *falls*) and each against none (*ahead*, *behind*)" in text, text
+    assert text.splitlines()[-1].startswith(
+        "- [figure-pretraining](#figure-pretraining): 1 cannot tell · 1 ahead (of 2"
+    )
+
+
 def test_the_notebook_is_thin_and_names_the_page():
     nb = json.loads((REPO / "notebooks" / "report.ipynb").read_text())
     code = [c for c in nb["cells"] if c["cell_type"] == "code"]

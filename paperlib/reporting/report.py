@@ -208,8 +208,8 @@ def summary(figures: list[tuple]) -> str:
         "seeds (Table A.1's claims: by a paired sign-flip test, p < 0.05); *opposite*: they put them the other "
         "way, as far; *cannot tell*: neither, with these seeds."
         + (
-            " Figure-pretraining's words (*ahead*, *behind*) weigh a longer pretraining against a shorter one, or "
-            "against none: URLB's question, not the thesis's."
+            " Figure-pretraining's words weigh a longer pretraining against a shorter one (*grows*, *falls*) and "
+            "each against none (*ahead*, *behind*): URLB's question, not the thesis's."
             if any(fig.id == "figure-pretraining" and _verdict_file(files) for fig, files in figures)
             else ""
         ),
