@@ -186,9 +186,10 @@ def _verdict_file(files: list[Path]) -> Path | None:
 def summary(figures: list[tuple]) -> str:
     """What holds and what does not, as Markdown: one line a figure with a verdict, its words counted (linked to
     the figure below), and the figures not built."""
+    verdicts = {fig.id: _verdict_file(files) for fig, files in figures}
     lines = []
-    for fig, files in figures:
-        verdict = _verdict_file(files)
+    for fig, _ in figures:
+        verdict = verdicts[fig.id]
         text = verdict.read_text() if verdict else ""
         words = verdict_words(text)
         if words:
@@ -200,7 +201,7 @@ def summary(figures: list[tuple]) -> str:
                 f"- [{fig.id}](#{fig.id}): no claim of the thesis to weigh — {fig.title}: " + "; ".join(compared)
             )
     missing = [fig for fig, files in figures if not files]
-    text = [
+    page = [
         "## What holds and what does not",
         "",
         "Each figure's verdict, below it, weighs the thesis's claims one at a time against these runs. "
@@ -210,15 +211,15 @@ def summary(figures: list[tuple]) -> str:
         + (
             " Figure-pretraining's words weigh a longer pretraining against a shorter one (*grows*, *falls*) and "
             "each against none (*ahead*, *behind*): URLB's question, not the thesis's."
-            if any(fig.id == "figure-pretraining" and _verdict_file(files) for fig, files in figures)
+            if verdicts.get("figure-pretraining")
             else ""
         ),
         "",
         *(lines or ["- No figure with a verdict is built for this profile yet."]),
     ]
     if missing:
-        text += ["", "Not built for this profile yet: " + ", ".join(f"`{fig.id}`" for fig in missing) + "."]
-    return "\n".join(text)
+        page += ["", "Not built for this profile yet: " + ", ".join(f"`{fig.id}`" for fig in missing) + "."]
+    return "\n".join(page)
 
 
 # --- the provenance of every run, closed until opened ----------------------------------------------------------
